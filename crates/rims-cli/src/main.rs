@@ -1,0 +1,34 @@
+//! `rims-cli`: simulate, inspect, analyse and report on RIMS recordings.
+//!
+//! Exit codes are documented in [`exit`].
+
+mod commands;
+mod exit;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// RIMS — rotating inertial measurement systems for trolley surveying.
+#[derive(Parser, Debug)]
+#[command(name = "rims-cli", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Design a Butterworth filter and print its sections and response.
+    Filter(commands::filter::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Filter(args) => commands::filter::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => exit::report(&e),
+    }
+}

@@ -1,0 +1,12 @@
+#![doc = include_str!("../README.md")]
+
+pub mod allan;
+pub mod calib;
+pub mod filter;
+pub mod frames;
+pub mod nav;
+pub mod protocol;
+pub mod sample;
+pub mod setup;
+pub mod sim;
+pub mod time;
