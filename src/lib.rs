@@ -3,3 +3,4 @@
 
 pub use rims_core as core;
 pub use rims_record as record;
+pub use rims_sim as sim;

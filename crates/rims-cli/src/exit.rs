@@ -64,7 +64,10 @@ impl std::error::Error for Tagged {}
 
 /// Build a tagged error.
 pub fn fail(failure: Failure, message: impl Into<String>) -> anyhow::Error {
-    anyhow::Error::new(Tagged { failure, message: message.into() })
+    anyhow::Error::new(Tagged {
+        failure,
+        message: message.into(),
+    })
 }
 
 /// Tag any error result with a failure category, keeping its message.
@@ -81,7 +84,10 @@ impl<T, E: fmt::Display> WithFailure<T> for Result<T, E> {
 
 /// Print the error chain on one line to stderr and turn it into the exit code.
 pub fn report(err: &anyhow::Error) -> ExitCode {
-    let failure = err.chain().find_map(|e| e.downcast_ref::<Tagged>()).map_or(Failure::Internal, |t| t.failure);
+    let failure = err
+        .chain()
+        .find_map(|e| e.downcast_ref::<Tagged>())
+        .map_or(Failure::Internal, |t| t.failure);
     let mut line = String::new();
     for (i, cause) in err.chain().enumerate() {
         if i > 0 {

@@ -111,7 +111,9 @@ mod tests {
         assert_eq!(platform_angle_from_steps(0, 3200), 0.0);
         assert!((platform_angle_from_steps(800, 3200) - TAU / 4.0).abs() < 1e-15);
         assert!((platform_angle_from_steps(-800, 3200) - 3.0 * TAU / 4.0).abs() < 1e-15);
-        assert!((platform_angle_from_steps(3200 * 1_000_000 + 1600, 3200) - TAU / 2.0).abs() < 1e-15);
+        assert!(
+            (platform_angle_from_steps(3200 * 1_000_000 + 1600, 3200) - TAU / 2.0).abs() < 1e-15
+        );
     }
 
     #[test]

@@ -26,7 +26,6 @@ pub enum SetupError {
 
 /// Trolley geometry and odometry.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct TrolleySetup {
     /// Encoder ticks per metre travelled.
     pub encoder_counts_per_metre: f64,
@@ -36,7 +35,6 @@ pub struct TrolleySetup {
 
 /// Stepper platforms.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct PlatformsSetup {
     /// Motor steps (microsteps) per platform revolution.
     pub steps_per_revolution: u32,
@@ -71,7 +69,6 @@ pub struct ImuSetup {
 
 /// A surveyed control point in the local level frame (x east, y north), metres.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ControlPoint {
     /// Control point id, as marked in `/control_point`.
     pub id: u32,
@@ -83,7 +80,6 @@ pub struct ControlPoint {
 
 /// The surveyed course (optional).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields)]
 pub struct CourseSetup {
     /// Trolley x axis at the start, degrees counter-clockwise from east.
     #[serde(default)]
@@ -123,7 +119,8 @@ impl Setup {
     /// keys are errors naming the key with line and column.
     pub fn from_toml_str(text: &str) -> Result<ParsedSetup, SetupError> {
         let mut warnings = Vec::new();
-        let de = toml::Deserializer::parse(text).map_err(|e| SetupError::Toml(format_toml_error(&e, text)))?;
+        let de = toml::Deserializer::parse(text)
+            .map_err(|e| SetupError::Toml(format_toml_error(&e, text)))?;
         let setup: Setup = serde_ignored::deserialize(de, |path| {
             warnings.push(format!("setup: unknown key `{path}` ignored"));
         })
@@ -154,22 +151,47 @@ impl Setup {
 
     /// Check the values (finite numbers, invertible matrices, positive scales).
     pub fn validate(&self) -> Result<(), SetupError> {
-        let invalid = |key: &str, reason: &str| SetupError::Invalid { key: key.into(), reason: reason.into() };
-        if !(self.trolley.encoder_counts_per_metre.is_finite() && self.trolley.encoder_counts_per_metre > 0.0) {
-            return Err(invalid("trolley.encoder_counts_per_metre", "must be a positive number"));
+        let invalid = |key: &str, reason: &str| SetupError::Invalid {
+            key: key.into(),
+            reason: reason.into(),
+        };
+        if !(self.trolley.encoder_counts_per_metre.is_finite()
+            && self.trolley.encoder_counts_per_metre > 0.0)
+        {
+            return Err(invalid(
+                "trolley.encoder_counts_per_metre",
+                "must be a positive number",
+            ));
         }
-        if self.trolley.platform_positions_m.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(invalid("trolley.platform_positions_m", "must be finite numbers"));
+        if self
+            .trolley
+            .platform_positions_m
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite())
+        {
+            return Err(invalid(
+                "trolley.platform_positions_m",
+                "must be finite numbers",
+            ));
         }
         if self.platforms.steps_per_revolution == 0 {
-            return Err(invalid("platforms.steps_per_revolution", "must be positive"));
+            return Err(invalid(
+                "platforms.steps_per_revolution",
+                "must be positive",
+            ));
         }
         for (name, imu) in [("imu1", &self.imu1), ("imu2", &self.imu2)] {
             imu.gyro_model()
                 .map_err(|r| invalid(&format!("{name}.gyro_matrix"), &r))?;
             imu.accel_model()
                 .map_err(|r| invalid(&format!("{name}.accel_matrix"), &r))?;
-            let finite = imu.lever_arm_m.iter().chain(&imu.gyro_bias_rad_s).chain(&imu.accel_bias_m_s2).all(|v| v.is_finite());
+            let finite = imu
+                .lever_arm_m
+                .iter()
+                .chain(&imu.gyro_bias_rad_s)
+                .chain(&imu.accel_bias_m_s2)
+                .all(|v| v.is_finite());
             if !finite {
                 return Err(invalid(name, "lever arm and biases must be finite numbers"));
             }
@@ -209,25 +231,36 @@ impl ImuSetup {
 
     /// The gyro error model, or why the matrix is unusable.
     pub fn gyro_model(&self) -> Result<ErrorModel, String> {
-        ErrorModel::new(matrix_from_rows(&self.gyro_matrix), Vector3::from(self.gyro_bias_rad_s))
+        ErrorModel::new(
+            matrix_from_rows(&self.gyro_matrix),
+            Vector3::from(self.gyro_bias_rad_s),
+        )
     }
 
     /// The accelerometer error model, or why the matrix is unusable.
     pub fn accel_model(&self) -> Result<ErrorModel, String> {
-        ErrorModel::new(matrix_from_rows(&self.accel_matrix), Vector3::from(self.accel_bias_m_s2))
+        ErrorModel::new(
+            matrix_from_rows(&self.accel_matrix),
+            Vector3::from(self.accel_bias_m_s2),
+        )
     }
 }
 
 /// Build a matrix from row arrays.
 pub fn matrix_from_rows(rows: &[[f64; 3]; 3]) -> Matrix3<f64> {
     Matrix3::from_row_slice(&[
-        rows[0][0], rows[0][1], rows[0][2], rows[1][0], rows[1][1], rows[1][2], rows[2][0], rows[2][1], rows[2][2],
+        rows[0][0], rows[0][1], rows[0][2], rows[1][0], rows[1][1], rows[1][2], rows[2][0],
+        rows[2][1], rows[2][2],
     ])
 }
 
 /// Row arrays from a matrix (the setup's layout).
 pub fn rows_from_matrix(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
-    [[m[(0, 0)], m[(0, 1)], m[(0, 2)]], [m[(1, 0)], m[(1, 1)], m[(1, 2)]], [m[(2, 0)], m[(2, 1)], m[(2, 2)]]]
+    [
+        [m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+        [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+        [m[(2, 0)], m[(2, 1)], m[(2, 2)]],
+    ]
 }
 
 /// The static part of a sensor's systematic error (SPSE): `raw = matrix · true + bias`.
@@ -249,15 +282,27 @@ impl ErrorModel {
         }
         let det = matrix.determinant();
         if det.abs() < 1e-6 {
-            return Err(format!("matrix is singular or nearly so (determinant {det:.3e})"));
+            return Err(format!(
+                "matrix is singular or nearly so (determinant {det:.3e})"
+            ));
         }
-        let matrix_inv = matrix.try_inverse().ok_or_else(|| "matrix is not invertible".to_string())?;
-        Ok(Self { matrix, bias, matrix_inv })
+        let matrix_inv = matrix
+            .try_inverse()
+            .ok_or_else(|| "matrix is not invertible".to_string())?;
+        Ok(Self {
+            matrix,
+            bias,
+            matrix_inv,
+        })
     }
 
     /// The identity model (no error).
     pub fn identity() -> Self {
-        Self { matrix: Matrix3::identity(), bias: Vector3::zeros(), matrix_inv: Matrix3::identity() }
+        Self {
+            matrix: Matrix3::identity(),
+            bias: Vector3::zeros(),
+            matrix_inv: Matrix3::identity(),
+        }
     }
 
     /// `true = matrix⁻¹ · (raw − bias)`.
@@ -288,7 +333,10 @@ fn format_toml_error(e: &toml::de::Error, text: &str) -> String {
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
     let before = &text[..offset.min(text.len())];
     let line = before.matches('\n').count() + 1;
-    let col = before.rfind('\n').map_or(before.len(), |p| before.len() - p - 1) + 1;
+    let col = before
+        .rfind('\n')
+        .map_or(before.len(), |p| before.len() - p - 1)
+        + 1;
     (line, col)
 }
 
@@ -335,7 +383,11 @@ control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
         let text = EXAMPLE.replace("[platforms]", "[platforms]\nmystery = 3");
         let parsed = Setup::from_toml_str(&text).unwrap();
         assert_eq!(parsed.warnings.len(), 1);
-        assert!(parsed.warnings[0].contains("platforms.mystery"), "{:?}", parsed.warnings);
+        assert!(
+            parsed.warnings[0].contains("platforms.mystery"),
+            "{:?}",
+            parsed.warnings
+        );
     }
 
     #[test]
@@ -347,7 +399,10 @@ control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
 
     #[test]
     fn syntax_error_has_line_and_column() {
-        let text = EXAMPLE.replace("steps_per_revolution = 3200", "steps_per_revolution = = 3200");
+        let text = EXAMPLE.replace(
+            "steps_per_revolution = 3200",
+            "steps_per_revolution = = 3200",
+        );
         let err = Setup::from_toml_str(&text).unwrap_err().to_string();
         assert!(err.contains("line 6"), "{err}");
         assert!(err.contains("column"), "{err}");
@@ -355,14 +410,21 @@ control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
 
     #[test]
     fn singular_matrix_rejected() {
-        let text = EXAMPLE.replace("[[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]", "[[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]");
+        let text = EXAMPLE.replace(
+            "[[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]",
+            "[[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+        );
         let err = Setup::from_toml_str(&text).unwrap_err().to_string();
         assert!(err.contains("imu1.gyro_matrix"), "{err}");
     }
 
     #[test]
     fn error_model_inverts() {
-        let m = ErrorModel::new(Matrix3::new(1.001, 0.002, 0.0, -0.001, 0.999, 0.003, 0.0, 0.0, 1.0), Vector3::new(0.1, -0.2, 0.3)).unwrap();
+        let m = ErrorModel::new(
+            Matrix3::new(1.001, 0.002, 0.0, -0.001, 0.999, 0.003, 0.0, 0.0, 1.0),
+            Vector3::new(0.1, -0.2, 0.3),
+        )
+        .unwrap();
         let truth = Vector3::new(0.3, -9.0, 2.0);
         assert!((m.correct(&m.distort(&truth)) - truth).norm() < 1e-12);
     }

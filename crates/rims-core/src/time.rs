@@ -7,7 +7,9 @@ use serde::{Deserialize, Serialize};
 pub const NS_PER_S: i64 = 1_000_000_000;
 
 /// A point in time: nanoseconds since the UNIX epoch on the recording's common clock.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 #[serde(transparent)]
 pub struct TimestampNs(pub u64);
 
@@ -40,7 +42,10 @@ impl TimestampNs {
 
     /// Split into ROS `builtin_interfaces/Time` seconds and nanoseconds.
     pub fn to_ros(self) -> (i32, u32) {
-        ((self.0 / 1_000_000_000) as i32, (self.0 % 1_000_000_000) as u32)
+        (
+            (self.0 / 1_000_000_000) as i32,
+            (self.0 % 1_000_000_000) as u32,
+        )
     }
 
     /// From ROS `builtin_interfaces/Time` seconds and nanoseconds (negative seconds clamp to 0).

@@ -6,5 +6,8 @@ pub struct Args {}
 
 /// Run the command.
 pub fn run(_args: Args) -> anyhow::Result<()> {
-    Err(crate::exit::fail(crate::exit::Failure::Internal, "filter: being built"))
+    Err(crate::exit::fail(
+        crate::exit::Failure::Internal,
+        "filter: being built",
+    ))
 }
