@@ -275,6 +275,9 @@ pub struct NoiseTerm {
     pub tau_range_s: [f64; 2],
     /// Number of curve points used.
     pub points: usize,
+    /// The value is only an upper bound: the curve was still falling at the longest
+    /// reliable cluster time (bias instability only).
+    pub upper_bound: bool,
 }
 
 /// The IEEE Std 952 noise terms of one axis.
@@ -283,9 +286,9 @@ pub struct NoiseFit {
     /// White rate noise density `N` (angle random walk for a gyro in rad/s/√Hz = rad/√s;
     /// velocity random walk for an accelerometer in m/s²/√Hz): `σ(τ) = N/√τ`.
     pub white: Option<NoiseTerm>,
-    /// Bias instability `B` (unit): `σ_min / √(2 ln 2 / π)`, at the curve's minimum.
-    /// `None` when the minimum is the last point (the curve is still falling: the recording
-    /// is too short to see the floor).
+    /// Bias instability `B` (unit): `σ_min / √(2 ln 2 / π)`, at the curve's minimum. When
+    /// the minimum is the last reliable point (the recording is too short to see the
+    /// floor) the term is flagged [`NoiseTerm::upper_bound`].
     pub bias_instability: Option<NoiseTerm>,
     /// Rate random walk `K` (unit/√s): `σ(τ) = K √(τ/3)`; `None` when no part of the curve
     /// rises with slope ≈ +½.
@@ -294,6 +297,11 @@ pub struct NoiseFit {
 
 /// How far (in slope) a curve point may be from the ideal −½ or +½ to count for a term.
 pub const SLOPE_TOLERANCE: f64 = 0.15;
+
+/// [`fit_noise`] only reads points with at least this many independent clusters
+/// (`N/m`): beyond, a single estimate scatters by tens of percent and would let a random dip
+/// pose as the bias-instability floor.
+pub const MIN_INDEPENDENT_CLUSTERS: usize = 8;
 
 /// Fit the noise terms of one axis from its curve (points in increasing τ).
 ///
@@ -305,7 +313,13 @@ pub const SLOPE_TOLERANCE: f64 = 0.15;
 pub fn fit_noise(curve: &[AllanPoint]) -> NoiseFit {
     let pts: Vec<&AllanPoint> = curve
         .iter()
-        .filter(|p| p.adev > 0.0 && p.adev.is_finite() && p.tau_s > 0.0)
+        .filter(|p| {
+            let n_samples = p.terms + 2 * p.cluster_size - 1;
+            p.adev > 0.0
+                && p.adev.is_finite()
+                && p.tau_s > 0.0
+                && n_samples / p.cluster_size >= MIN_INDEPENDENT_CLUSTERS
+        })
         .collect();
     if pts.len() < 2 {
         return NoiseFit::default();
@@ -346,6 +360,7 @@ pub fn fit_noise(curve: &[AllanPoint]) -> NoiseFit {
             value: (acc / wsum + target * at_tau.ln()).exp(),
             tau_range_s: tau_range,
             points: used,
+            upper_bound: false,
         })
     };
 
@@ -353,10 +368,11 @@ pub fn fit_noise(curve: &[AllanPoint]) -> NoiseFit {
     let white = fixed_slope_fit(0..i_min + 1, -0.5, 1.0);
     // K: σ(τ) = K √(τ/3)  ⇒  K = σ(3 s) on the +½ line.
     let rate_random_walk = fixed_slope_fit(i_min..pts.len(), 0.5, 3.0);
-    let bias_instability = (i_min + 1 < pts.len()).then(|| NoiseTerm {
+    let bias_instability = Some(NoiseTerm {
         value: pts[i_min].adev / BIAS_INSTABILITY_FACTOR,
         tau_range_s: [pts[i_min].tau_s, pts[i_min].tau_s],
         points: 1,
+        upper_bound: i_min + 1 == pts.len(),
     });
     NoiseFit {
         white,
@@ -502,7 +518,7 @@ mod tests {
     }
 
     #[test]
-    fn falling_curve_has_no_bias_instability() {
+    fn falling_curve_gives_only_a_bound() {
         let y = white(10_000, 1.0, 6);
         let sizes = log_spaced_cluster_sizes(y.len(), 10);
         let mut curve = overlapping_adev(&y, 1.0, &sizes).unwrap();
@@ -510,7 +526,7 @@ mod tests {
         for (i, p) in curve.iter_mut().enumerate() {
             p.adev = 1.0 / (1.0 + i as f64);
         }
-        assert!(fit_noise(&curve).bias_instability.is_none());
+        assert!(fit_noise(&curve).bias_instability.unwrap().upper_bound);
     }
 
     #[test]
