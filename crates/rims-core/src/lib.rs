@@ -2,6 +2,7 @@
 
 pub mod allan;
 pub mod calib;
+pub mod clock;
 pub mod filter;
 pub mod frames;
 pub mod nav;
