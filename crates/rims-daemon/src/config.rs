@@ -1,0 +1,516 @@
+//! The daemon's configuration file (`/etc/rims/rims.toml`; example in `packaging/rims.toml`).
+//!
+//! Parsing is strict: unknown keys, missing keys, wrong types and unusable values are errors
+//! that name the dotted key and, where it can be found in the text, its line.
+
+use rims_core::setup::Setup;
+use serde::Deserialize;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Default location of the configuration file.
+pub const DEFAULT_CONFIG_PATH: &str = "/etc/rims/rims.toml";
+
+/// Wire protocol spoken on one serial port.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    /// WitMotion standard protocol (11-byte frames, WT901 family); IMU ports only.
+    Witmotion,
+    /// The project's own IMU frame (COBS, CRC-16, sequence counter, device µs clock).
+    Rims,
+    /// The project's MCU protocol (telemetry and commands); the MCU port only.
+    Mcu,
+}
+
+impl Protocol {
+    /// The name as written in the configuration.
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Witmotion => "witmotion",
+            Protocol::Rims => "rims",
+            Protocol::Mcu => "mcu",
+        }
+    }
+}
+
+/// One serial port.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PortConfig {
+    /// Device path (`/dev/serial/by-id/...`, `/dev/rims-imu1`, a pseudo-terminal).
+    pub path: PathBuf,
+    /// Baud rate.
+    pub baud: u32,
+    /// Protocol spoken on the port.
+    pub protocol: Protocol,
+    /// Nominal sample rate of the device, Hz (used to smooth receive-time stamps and to
+    /// count lost samples on devices without a sequence counter).
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+}
+
+fn default_rate_hz() -> f64 {
+    1000.0
+}
+
+/// The three ports of the rig.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PortsConfig {
+    /// IMU1 (turning at `+ω_r`).
+    pub imu1: PortConfig,
+    /// IMU2 (turning at `−ω_r`).
+    pub imu2: PortConfig,
+    /// The stepper/encoder microcontroller.
+    pub mcu: PortConfig,
+}
+
+/// Platform rotation.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotationConfig {
+    /// Platform rate `ω_r`, degrees per second (IMU1 turns at `+rate`, IMU2 at `−rate`).
+    pub rate_deg_s: f64,
+    /// Ramp time from standstill to `rate` (and back down on stop), seconds.
+    pub ramp_s: f64,
+    /// Home both platforms before starting (default true).
+    #[serde(default = "default_true")]
+    pub home: bool,
+    /// Longest wait for the MCU to report both platforms homed, seconds.
+    #[serde(default = "default_home_timeout_s")]
+    pub home_timeout_s: f64,
+    /// Heartbeat period, milliseconds (the MCU stops the motors after 500 ms without one).
+    #[serde(default = "default_heartbeat_ms")]
+    pub heartbeat_ms: u64,
+    /// Relative deviation of the measured from the commanded rate that counts as a stall or
+    /// missed steps (default 0.05 = 5 %).
+    #[serde(default = "default_tolerance")]
+    pub rate_tolerance: f64,
+    /// How long the deviation must last before it is flagged, seconds.
+    #[serde(default = "default_stall_after_s")]
+    pub stall_after_s: f64,
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_home_timeout_s() -> f64 {
+    10.0
+}
+fn default_heartbeat_ms() -> u64 {
+    100
+}
+fn default_tolerance() -> f64 {
+    0.05
+}
+fn default_stall_after_s() -> f64 {
+    1.0
+}
+
+/// Recording files.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Folder for `rims-YYYYMMDD-HHMMSS.mcap` files (created if missing).
+    pub output_dir: PathBuf,
+    /// Flush and fsync period, seconds (at most 1).
+    #[serde(default = "default_flush_s")]
+    pub flush_interval_s: f64,
+    /// Start a new file after this many minutes (optional).
+    #[serde(default)]
+    pub split_minutes: Option<f64>,
+    /// Start a new file after this many megabytes (optional).
+    #[serde(default)]
+    pub split_megabytes: Option<f64>,
+    /// Fault injection for tests: the output behaves like a full disk (ENOSPC) once this
+    /// many bytes have been written to a file. Never set it on a real rig.
+    #[serde(default)]
+    pub fault_disk_full_after_bytes: Option<u64>,
+}
+
+fn default_flush_s() -> f64 {
+    1.0
+}
+
+/// Health thresholds.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HealthConfig {
+    /// A stream without samples for longer than this is reported silent (degraded), seconds.
+    #[serde(default = "default_silent_s")]
+    pub silent_after_s: f64,
+    /// Period of the `/status` record, seconds.
+    #[serde(default = "default_status_s")]
+    pub status_interval_s: f64,
+}
+
+impl Default for HealthConfig {
+    fn default() -> Self {
+        Self {
+            silent_after_s: default_silent_s(),
+            status_interval_s: default_status_s(),
+        }
+    }
+}
+
+fn default_silent_s() -> f64 {
+    1.0
+}
+fn default_status_s() -> f64 {
+    1.0
+}
+
+/// The whole daemon configuration.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Serial ports.
+    pub ports: PortsConfig,
+    /// Platform rotation.
+    pub rotation: RotationConfig,
+    /// Recording files.
+    pub recording: RecordingConfig,
+    /// Health thresholds.
+    #[serde(default)]
+    pub health: HealthConfig,
+    /// The rig description embedded in every recording (`rims.setup`), the tables of
+    /// [`rims_core::setup::Setup`] under `[setup.*]`.
+    pub setup: Setup,
+}
+
+/// A configuration error: the key, its line when known, and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// File the error is in.
+    pub file: String,
+    /// Dotted key (`ports.imu1.baud`), empty for syntax errors.
+    pub key: String,
+    /// One-based line, when known.
+    pub line: Option<usize>,
+    /// What is wrong.
+    pub reason: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file)?;
+        if let Some(line) = self.line {
+            write!(f, ":{line}")?;
+        }
+        if !self.key.is_empty() {
+            write!(f, ": key `{}`", self.key)?;
+        }
+        write!(f, ": {}", self.reason)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+impl Config {
+    /// Read and validate a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: file.clone(),
+            key: String::new(),
+            line: None,
+            reason: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&text, &file)
+    }
+
+    /// Parse and validate configuration text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let err = |key: String, line: Option<usize>, reason: String| ConfigError {
+            file: file.to_string(),
+            key,
+            line,
+            reason,
+        };
+        let de = toml::Deserializer::parse(text).map_err(|e| {
+            err(
+                String::new(),
+                span_line(text, e.span()),
+                e.message().trim().into(),
+            )
+        })?;
+        let mut unknown: Option<String> = None;
+        let parsed: Result<Config, toml::de::Error> = serde_ignored::deserialize(de, |path| {
+            if unknown.is_none() {
+                unknown = Some(path.to_string());
+            }
+        });
+        let config = match parsed {
+            Ok(c) => c,
+            Err(e) => {
+                let message = e.message().trim().to_string();
+                let line = span_line(text, e.span());
+                let at = line.map(|l| key_at_line(text, l)).unwrap_or_default();
+                let key = match missing_field(&message) {
+                    Some(field) if at.is_empty() => field,
+                    Some(field) => format!("{at}.{field}"),
+                    None => at,
+                };
+                let line = line.or_else(|| locate_key(text, &key));
+                return Err(err(key, line, message));
+            }
+        };
+        if let Some(key) = unknown {
+            let line = locate_key(text, &key);
+            return Err(err(key, line, "unknown key".into()));
+        }
+        if let Err((key, reason)) = config.validate() {
+            let line = locate_key(text, &key);
+            return Err(err(key, line, reason));
+        }
+        Ok(config)
+    }
+
+    /// Value checks beyond types: `(dotted key, reason)` of the first problem.
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        for (name, port, mcu) in [
+            ("imu1", &self.ports.imu1, false),
+            ("imu2", &self.ports.imu2, false),
+            ("mcu", &self.ports.mcu, true),
+        ] {
+            if port.path.as_os_str().is_empty() {
+                return bad(&format!("ports.{name}.path"), "must not be empty");
+            }
+            if port.baud == 0 || port.baud > 12_000_000 {
+                return bad(&format!("ports.{name}.baud"), "must be 1..=12000000");
+            }
+            match (mcu, port.protocol) {
+                (true, Protocol::Mcu) | (false, Protocol::Witmotion | Protocol::Rims) => {}
+                (true, _) => return bad("ports.mcu.protocol", "the MCU port speaks `mcu`"),
+                (false, _) => {
+                    return bad(
+                        &format!("ports.{name}.protocol"),
+                        "an IMU port speaks `witmotion` or `rims`",
+                    )
+                }
+            }
+            if !(port.rate_hz.is_finite() && port.rate_hz > 0.0 && port.rate_hz <= 10_000.0) {
+                return bad(&format!("ports.{name}.rate_hz"), "must be in (0, 10000]");
+            }
+        }
+        let r = &self.rotation;
+        if !(r.rate_deg_s.is_finite() && r.rate_deg_s > 0.0 && r.rate_deg_s <= 3600.0) {
+            return bad("rotation.rate_deg_s", "must be in (0, 3600]");
+        }
+        if !(r.ramp_s.is_finite() && (0.0..=600.0).contains(&r.ramp_s)) {
+            return bad("rotation.ramp_s", "must be in [0, 600]");
+        }
+        if !(r.home_timeout_s.is_finite() && r.home_timeout_s > 0.0) {
+            return bad("rotation.home_timeout_s", "must be positive");
+        }
+        if !(10..=400).contains(&r.heartbeat_ms) {
+            return bad(
+                "rotation.heartbeat_ms",
+                "must be 10..=400 (the MCU stops after 500 ms)",
+            );
+        }
+        if !(r.rate_tolerance.is_finite() && r.rate_tolerance > 0.0 && r.rate_tolerance < 1.0) {
+            return bad("rotation.rate_tolerance", "must be in (0, 1)");
+        }
+        if !(r.stall_after_s.is_finite() && r.stall_after_s > 0.0) {
+            return bad("rotation.stall_after_s", "must be positive");
+        }
+        let rec = &self.recording;
+        if rec.output_dir.as_os_str().is_empty() {
+            return bad("recording.output_dir", "must not be empty");
+        }
+        if !(rec.flush_interval_s.is_finite()
+            && rec.flush_interval_s > 0.0
+            && rec.flush_interval_s <= 1.0)
+        {
+            return bad("recording.flush_interval_s", "must be in (0, 1]");
+        }
+        if let Some(m) = rec.split_minutes {
+            if !(m.is_finite() && m > 0.0) {
+                return bad("recording.split_minutes", "must be positive");
+            }
+        }
+        if let Some(m) = rec.split_megabytes {
+            if !(m.is_finite() && m > 0.0) {
+                return bad("recording.split_megabytes", "must be positive");
+            }
+        }
+        let h = &self.health;
+        if !(h.silent_after_s.is_finite() && h.silent_after_s > 0.0) {
+            return bad("health.silent_after_s", "must be positive");
+        }
+        if !(h.status_interval_s.is_finite() && h.status_interval_s > 0.0) {
+            return bad("health.status_interval_s", "must be positive");
+        }
+        if let Err(e) = self.setup.validate() {
+            return match e {
+                rims_core::setup::SetupError::Invalid { key, reason } => {
+                    Err((format!("setup.{key}"), reason))
+                }
+                other => Err(("setup".into(), other.to_string())),
+            };
+        }
+        Ok(())
+    }
+
+    /// Platform rate in rad/s.
+    pub fn rate_rad_s(&self) -> f64 {
+        self.rotation.rate_deg_s.to_radians()
+    }
+}
+
+fn missing_field(message: &str) -> Option<String> {
+    let start = message.find("missing field `")? + "missing field `".len();
+    let end = message[start..].find('`')? + start;
+    Some(message[start..end].to_string())
+}
+
+fn span_line(text: &str, span: Option<std::ops::Range<usize>>) -> Option<usize> {
+    let span = span?;
+    let before = &text[..span.start.min(text.len())];
+    Some(before.matches('\n').count() + 1)
+}
+
+/// The dotted key defined on (or the table opened by) a one-based line.
+fn key_at_line(text: &str, line_no: usize) -> String {
+    let mut current = String::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(h) = line.strip_prefix('[') {
+            let h = h.trim_start_matches('[');
+            current = h.split(']').next().unwrap_or("").replace(' ', "");
+            if i + 1 == line_no {
+                return current;
+            }
+            continue;
+        }
+        if i + 1 == line_no {
+            return match line.split_once('=') {
+                Some((k, _)) => {
+                    let k = k.trim().trim_matches('"');
+                    if current.is_empty() {
+                        k.to_string()
+                    } else {
+                        format!("{current}.{k}")
+                    }
+                }
+                None => current,
+            };
+        }
+    }
+    current
+}
+
+/// Best-effort line of a dotted key: the `key =` line inside the table that holds it, else
+/// the table header itself.
+pub fn locate_key(text: &str, dotted: &str) -> Option<usize> {
+    if dotted.is_empty() {
+        return None;
+    }
+    let (table, leaf) = match dotted.rsplit_once('.') {
+        Some((t, l)) => (t, l),
+        None => ("", dotted),
+    };
+    let mut current = String::new();
+    let mut header_line = None;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if let Some(h) = line.strip_prefix('[') {
+            let h = h.trim_start_matches('[');
+            let name = h.split(']').next().unwrap_or("").trim();
+            current = name.replace(' ', "");
+            if current == dotted {
+                return Some(i + 1);
+            }
+            if current == table {
+                header_line = Some(i + 1);
+            }
+            continue;
+        }
+        let Some((k, _)) = line.split_once('=') else {
+            continue;
+        };
+        let k = k.trim().trim_matches('"');
+        let full = if current.is_empty() {
+            k.to_string()
+        } else {
+            format!("{current}.{k}")
+        };
+        if full == dotted || (current == table && k == leaf) {
+            return Some(i + 1);
+        }
+    }
+    header_line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The example shipped in `packaging/rims.toml` must always be valid.
+    pub(crate) const EXAMPLE: &str = include_str!("../../../packaging/rims.toml");
+
+    #[test]
+    fn packaged_example_is_valid() {
+        let c = Config::parse(EXAMPLE, "rims.toml").unwrap();
+        assert_eq!(c.ports.imu1.protocol, Protocol::Witmotion);
+        assert_eq!(c.ports.mcu.protocol, Protocol::Mcu);
+        assert!(c.rate_rad_s() > 0.0);
+    }
+
+    #[test]
+    fn wrong_type_names_key_and_line() {
+        let text = EXAMPLE.replacen("baud = 921600", "baud = \"fast\"", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "ports.imu1.baud", "{e}");
+        let want = text.lines().position(|l| l.contains("\"fast\"")).unwrap() + 1;
+        assert_eq!(e.line, Some(want), "{e}");
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_with_line() {
+        let text = EXAMPLE.replacen("ramp_s =", "rmap_s = 1.0\nramp_s =", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "rotation.rmap_s", "{e}");
+        let want = text.lines().position(|l| l.starts_with("rmap_s")).unwrap() + 1;
+        assert_eq!(e.line, Some(want));
+        assert!(e.to_string().contains("unknown"), "{e}");
+        let text = EXAMPLE.replacen("[setup.platforms]", "[setup.platforms]\nmystery = 1", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "setup.platforms.mystery", "{e}");
+        assert!(e.line.is_some(), "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let text = EXAMPLE.replacen("protocol = \"mcu\"", "protocol = \"rims\"", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "ports.mcu.protocol", "{e}");
+        assert!(e.line.is_some());
+        let text = EXAMPLE.replacen("steps_per_revolution = 3200", "steps_per_revolution = 0", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "setup.platforms.steps_per_revolution", "{e}");
+        assert!(e.line.is_some());
+    }
+
+    #[test]
+    fn missing_key_is_named() {
+        let text: String = EXAMPLE
+            .lines()
+            .filter(|l| !l.starts_with("output_dir"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert!(e.to_string().contains("output_dir"), "{e}");
+    }
+
+    #[test]
+    fn syntax_error_has_line() {
+        let text = EXAMPLE.replacen("ramp_s =", "ramp_s = =", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        let want = text.lines().position(|l| l.contains("= =")).unwrap() + 1;
+        assert_eq!(e.line, Some(want), "{e}");
+    }
+}

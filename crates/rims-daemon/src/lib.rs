@@ -1,0 +1,29 @@
+//! The RIMS acquisition daemon (library part, shared by the `rims-daemon` and
+//! `rims-emulator` binaries and the process-level tests).
+//!
+//! ```text
+//!  imu1 port ─▶ reader thread ─┐  bounded queue   ┌─▶ MCAP file (rims-YYYYMMDD-HHMMSS.mcap)
+//!  imu2 port ─▶ reader thread ─┼────────────────▶ writer thread ─▶ /status, fsync, watchdog
+//!  mcu  port ─▶ reader thread ─┘                  └─▶ measured ω_rot ─▶ platform controller
+//!        ▲                                                               │
+//!        └────────────── commands (rates, enable, home, heartbeat) ◀─────┘
+//! ```
+//!
+//! * [`config`] — `/etc/rims/rims.toml`, errors naming key and line;
+//! * [`acquisition`] — serial readers, reconnects, counters; [`framing`] adapts the
+//!   `rims-core` framers; [`stamp`] maps device clocks to the host clock;
+//! * [`writer`] / [`recorder`] — the recording; [`status`] — health counters and `/status`;
+//! * [`platform`] — home, ramp, hold, heartbeat, stall detection, ramp down;
+//! * [`systemd`] — `Type=notify` and the watchdog; [`run`] ties it together;
+
+pub mod acquisition;
+pub mod config;
+pub mod framing;
+pub mod hostclock;
+pub mod platform;
+pub mod recorder;
+pub mod run;
+pub mod stamp;
+pub mod status;
+pub mod systemd;
+pub mod writer;
