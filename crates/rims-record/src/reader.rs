@@ -1,0 +1,827 @@
+//! The tolerant streaming reader.
+//!
+//! It reads the file front to back through the mcap crate's sans-IO
+//! [`LinearReader`](mcap::sans_io::LinearReader), holding at most one chunk in memory. The
+//! summary section, when present, is used only for an early check of the channels; a file
+//! without footer or summary (the recorder lost power) is read the same way, and a file whose
+//! last chunk is cut off yields every message that could still be decompressed, then a warning
+//! ([`RecordingReader::warnings`]) says how many bytes at the end could not be read.
+
+use crate::error::RecordError;
+use crate::msg;
+use crate::schema::*;
+use mcap::records::op;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
+use rims_core::setup::{ParsedSetup, Setup};
+use rims_core::time::TimestampNs;
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+/// Footer record (9 + 20 bytes) plus the end magic.
+const FOOTER_AND_MAGIC_LEN: u64 = 9 + 20 + 8;
+/// Largest summary section the reader will load for the early channel check.
+const MAX_SUMMARY_BYTES: u64 = 64 << 20;
+/// Largest non-chunk record accepted (guards against a corrupt length).
+const MAX_RECORD_BYTES: usize = 256 << 20;
+const READ_SIZE: usize = 256 << 10;
+
+/// One decoded message, in file order.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Record {
+    /// A raw IMU measurement (`sample.t` is `header.stamp`).
+    Imu {
+        /// Which IMU (from the topic).
+        imu: ImuId,
+        /// The sample.
+        sample: ImuSample,
+        /// MCAP log time (when it was received).
+        log_time: TimestampNs,
+    },
+    /// A wheel-encoder count.
+    Encoder {
+        /// The sample.
+        sample: EncoderSample,
+        /// MCAP log time.
+        log_time: TimestampNs,
+    },
+    /// The platforms' state.
+    Platforms {
+        /// The sample.
+        sample: PlatformSample,
+        /// MCAP log time.
+        log_time: TimestampNs,
+    },
+    /// A control-point mark.
+    ControlPoint {
+        /// The mark.
+        sample: ControlPointMark,
+        /// MCAP log time.
+        log_time: TimestampNs,
+    },
+    /// A message on any other channel (use [`RecordingReader::next_raw`] for its bytes).
+    Other {
+        /// The topic.
+        topic: String,
+        /// MCAP log time.
+        log_time: TimestampNs,
+    },
+}
+
+impl Record {
+    /// The MCAP log time of the message.
+    pub fn log_time(&self) -> TimestampNs {
+        match self {
+            Record::Imu { log_time, .. }
+            | Record::Encoder { log_time, .. }
+            | Record::Platforms { log_time, .. }
+            | Record::ControlPoint { log_time, .. }
+            | Record::Other { log_time, .. } => *log_time,
+        }
+    }
+}
+
+/// What a channel carries, as far as this crate knows.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ChannelKind {
+    /// `/imu1/data_raw` or `/imu2/data_raw`.
+    Imu(ImuId),
+    /// `/encoder`.
+    Encoder,
+    /// `/platforms`.
+    Platforms,
+    /// `/control_point`.
+    ControlPoint,
+    /// `/nav/pose` (`geometry_msgs/msg/PoseStamped`).
+    NavPose,
+    /// Anything else.
+    Other,
+}
+
+/// A channel of the recording.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// MCAP channel id.
+    pub id: u16,
+    /// Topic name.
+    pub topic: String,
+    /// Schema name (`sensor_msgs/msg/Imu`), empty without schema.
+    pub schema_name: String,
+    /// Schema encoding (`ros2msg`).
+    pub schema_encoding: String,
+    /// Schema text.
+    pub schema_text: String,
+    /// Message encoding (`cdr`).
+    pub message_encoding: String,
+    /// What it carries.
+    pub kind: ChannelKind,
+}
+
+/// A message as stored: its channel and CDR bytes (encapsulation header included).
+#[derive(Debug)]
+pub struct RawMessage<'a> {
+    /// The channel.
+    pub channel: &'a ChannelInfo,
+    /// MCAP log time.
+    pub log_time: TimestampNs,
+    /// MCAP publish time.
+    pub publish_time: TimestampNs,
+    /// Per-channel sequence number as written.
+    pub sequence: u32,
+    /// The CDR message.
+    pub data: &'a [u8],
+}
+
+impl RawMessage<'_> {
+    /// Decode a standard message into a [`Record`]; `Other` for anything else.
+    pub fn decode(&self) -> Result<Record, RecordError> {
+        decode_record(self.channel, self.log_time, self.data)
+    }
+}
+
+/// Reader settings.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ReadOptions {
+    /// Topics that must be present ([`RecordError::MissingChannel`] otherwise). Defaults to
+    /// [`REQUIRED_TOPICS`]; empty to inspect any MCAP file.
+    pub required_topics: Vec<String>,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self {
+            required_topics: REQUIRED_TOPICS.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+}
+
+impl ReadOptions {
+    /// No required channels (for inspection and export).
+    pub fn lenient() -> Self {
+        Self {
+            required_topics: Vec::new(),
+        }
+    }
+}
+
+/// Counts and times from the file's summary section, when it has one.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SummaryStats {
+    /// Messages in the file.
+    pub message_count: u64,
+    /// Earliest log time.
+    pub message_start_time: TimestampNs,
+    /// Latest log time.
+    pub message_end_time: TimestampNs,
+    /// Chunks in the file.
+    pub chunk_count: u32,
+    /// Messages per topic.
+    pub per_topic: Vec<(String, u64)>,
+}
+
+struct Pending {
+    channel_id: u16,
+    log_time: u64,
+    publish_time: u64,
+    sequence: u32,
+    data: Vec<u8>,
+}
+
+/// Streaming reader of a RIMS recording. Iterate it for decoded [`Record`]s in file order.
+///
+/// ```no_run
+/// use rims_record::{RecordingReader, Record};
+/// let mut reader = RecordingReader::open(std::path::Path::new("run.mcap"))?;
+/// let setup = reader.setup()?; // the rig description embedded in the recording
+/// for record in reader.by_ref() {
+///     if let Record::Imu { imu, sample, .. } = record? {
+///         let _ = (imu, sample.gyro_body_rad_s);
+///     }
+/// }
+/// for w in reader.warnings() {
+///     eprintln!("warning: {w}");
+/// }
+/// # Ok::<(), rims_record::RecordError>(())
+/// ```
+pub struct RecordingReader {
+    path: PathBuf,
+    file: File,
+    file_len: u64,
+    linear: LinearReader,
+    schemas: Vec<Option<(String, String, String)>>,
+    /// Indexed by channel id.
+    by_id: Vec<Option<usize>>,
+    channels: Vec<ChannelInfo>,
+    setup_toml: Option<String>,
+    summary: Option<SummaryStats>,
+    options: ReadOptions,
+    warnings: Vec<String>,
+    pending: Option<Pending>,
+    raw_buf: Vec<u8>,
+    messages_read: u64,
+    last_log_time: Option<u64>,
+    done: bool,
+    final_check_done: bool,
+}
+
+impl RecordingReader {
+    /// Open a recording, requiring the channels in [`REQUIRED_TOPICS`].
+    pub fn open(path: &Path) -> Result<RecordingReader, RecordError> {
+        Self::open_with(path, ReadOptions::default())
+    }
+
+    /// Open a recording with explicit [`ReadOptions`].
+    pub fn open_with(path: &Path, options: ReadOptions) -> Result<RecordingReader, RecordError> {
+        let mut file =
+            File::open(path).map_err(|e| RecordError::io(format!("open {}", path.display()), e))?;
+        let meta = file
+            .metadata()
+            .map_err(|e| RecordError::io(format!("stat {}", path.display()), e))?;
+        if meta.is_dir() {
+            return Err(RecordError::NotMcap {
+                path: path.into(),
+                reason: "it is a directory".into(),
+            });
+        }
+        let file_len = meta.len();
+        let mut head = [0u8; 8];
+        let n = read_up_to(&mut file, &mut head)
+            .map_err(|e| RecordError::io(format!("read {}", path.display()), e))?;
+        if n < 8 || &head != MAGIC {
+            let reason = if n == 0 {
+                "the file is empty".to_string()
+            } else {
+                format!(
+                    "it starts with {:02x?} instead of the MCAP magic 89 4d 43 41 50 30 0d 0a",
+                    &head[..n]
+                )
+            };
+            return Err(RecordError::NotMcap {
+                path: path.into(),
+                reason,
+            });
+        }
+        let mut reader = RecordingReader {
+            path: path.into(),
+            file,
+            file_len,
+            linear: LinearReader::new_with_options(
+                LinearReaderOptions::default()
+                    .with_validate_chunk_crcs(true)
+                    .with_record_length_limit(MAX_RECORD_BYTES),
+            ),
+            schemas: Vec::new(),
+            by_id: Vec::new(),
+            channels: Vec::new(),
+            setup_toml: None,
+            summary: None,
+            options,
+            warnings: Vec::new(),
+            pending: None,
+            raw_buf: Vec::new(),
+            messages_read: 0,
+            last_log_time: None,
+            done: false,
+            final_check_done: false,
+        };
+        // The summary (if the recording was finished) tells the channels up front.
+        reader.read_summary();
+        reader
+            .file
+            .seek(SeekFrom::Start(0))
+            .map_err(|e| RecordError::io(format!("seek {}", path.display()), e))?;
+        // Read up to the first message: schemas, channels and the setup come before it.
+        let first = reader.advance(|_, h, data| {
+            Some(Pending {
+                channel_id: h.channel_id,
+                log_time: h.log_time,
+                publish_time: h.publish_time,
+                sequence: h.sequence,
+                data: data.to_vec(),
+            })
+        });
+        match first {
+            Some(Ok(p)) => reader.pending = Some(p),
+            Some(Err(e)) => return Err(e),
+            None => {}
+        }
+        if reader.summary.is_some() || reader.done {
+            reader.check_required()?;
+            reader.final_check_done = reader.done;
+        }
+        Ok(reader)
+    }
+
+    /// The file being read.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The embedded `setup.toml` text, once seen (our writer puts it before the first message).
+    pub fn setup_toml(&self) -> Option<&str> {
+        self.setup_toml.as_deref()
+    }
+
+    /// The embedded setup, parsed and validated.
+    pub fn setup(&self) -> Result<ParsedSetup, RecordError> {
+        let text = self.setup_toml().ok_or(RecordError::MissingSetup)?;
+        Ok(Setup::from_toml_str(text)?)
+    }
+
+    /// The channels seen so far (all of them once the summary was read or iteration ended).
+    pub fn channels(&self) -> &[ChannelInfo] {
+        &self.channels
+    }
+
+    /// Counts from the summary section, if the file has one.
+    pub fn summary(&self) -> Option<&SummaryStats> {
+        self.summary.as_ref()
+    }
+
+    /// Problems that did not stop reading (truncated tail, damaged chunk, unknown keys…).
+    pub fn warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+
+    /// Messages returned so far.
+    pub fn messages_read(&self) -> u64 {
+        self.messages_read
+    }
+
+    /// The next message as stored (channel and CDR bytes), in file order.
+    pub fn next_raw(&mut self) -> Option<Result<RawMessage<'_>, RecordError>> {
+        let mut buf = std::mem::take(&mut self.raw_buf);
+        let got = if let Some(p) = self.pending.take() {
+            buf.clear();
+            buf.extend_from_slice(&p.data);
+            Some(Ok((p.channel_id, p.log_time, p.publish_time, p.sequence)))
+        } else {
+            self.advance(|_, h, data| {
+                buf.clear();
+                buf.extend_from_slice(data);
+                Some((h.channel_id, h.log_time, h.publish_time, h.sequence))
+            })
+        };
+        self.raw_buf = buf;
+        match got {
+            None => self.final_check().map(Err),
+            Some(Err(e)) => Some(Err(e)),
+            Some(Ok((channel_id, log_time, publish_time, sequence))) => {
+                self.messages_read += 1;
+                let idx = self.by_id[channel_id as usize].expect("advance checks the channel");
+                Some(Ok(RawMessage {
+                    channel: &self.channels[idx],
+                    log_time: TimestampNs(log_time),
+                    publish_time: TimestampNs(publish_time),
+                    sequence,
+                    data: &self.raw_buf,
+                }))
+            }
+        }
+    }
+
+    fn final_check(&mut self) -> Option<RecordError> {
+        if self.final_check_done {
+            return None;
+        }
+        self.final_check_done = true;
+        self.check_required().err()
+    }
+
+    fn check_required(&self) -> Result<(), RecordError> {
+        for topic in &self.options.required_topics {
+            if !self.channels.iter().any(|c| &c.topic == topic) {
+                let present: Vec<&str> = self.channels.iter().map(|c| c.topic.as_str()).collect();
+                return Err(RecordError::MissingChannel {
+                    topic: topic.clone(),
+                    present: if present.is_empty() {
+                        "none".into()
+                    } else {
+                        present.join(", ")
+                    },
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Drive the linear reader to the next message and hand it to `f`.
+    fn advance<T>(
+        &mut self,
+        mut f: impl FnMut(&ChannelInfo, &mcap::records::MessageHeader, &[u8]) -> Option<T>,
+    ) -> Option<Result<T, RecordError>> {
+        if self.done {
+            return None;
+        }
+        loop {
+            let event = match self.linear.next_event() {
+                None => {
+                    self.done = true;
+                    return None;
+                }
+                Some(Err(e)) => {
+                    self.done = true;
+                    self.note_damage(e);
+                    return None;
+                }
+                Some(Ok(ev)) => ev,
+            };
+            match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let want = need.clamp(READ_SIZE, 16 << 20);
+                    let buf = self.linear.insert(want);
+                    match read_up_to(&mut self.file, buf) {
+                        Ok(n) => self.linear.notify_read(n),
+                        Err(e) => {
+                            self.done = true;
+                            return Some(Err(RecordError::io(
+                                format!("read {}", self.path.display()),
+                                e,
+                            )));
+                        }
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => match opcode {
+                    op::MESSAGE => {
+                        if data.len() < 22 {
+                            continue;
+                        }
+                        let header = mcap::records::MessageHeader {
+                            channel_id: u16::from_le_bytes([data[0], data[1]]),
+                            sequence: u32::from_le_bytes([data[2], data[3], data[4], data[5]]),
+                            log_time: u64::from_le_bytes(data[6..14].try_into().unwrap()),
+                            publish_time: u64::from_le_bytes(data[14..22].try_into().unwrap()),
+                        };
+                        let Some(Some(idx)) = self.by_id.get(header.channel_id as usize) else {
+                            self.done = true;
+                            return Some(Err(RecordError::Mcap {
+                                path: self.path.clone(),
+                                source: mcap::McapError::UnknownChannel(
+                                    header.sequence,
+                                    header.channel_id,
+                                ),
+                            }));
+                        };
+                        let channel = &self.channels[*idx];
+                        self.last_log_time = Some(header.log_time);
+                        if let Some(out) = f(channel, &header, &data[22..]) {
+                            return Some(Ok(out));
+                        }
+                    }
+                    op::SCHEMA | op::CHANNEL | op::METADATA | op::HEADER => {
+                        let record = match mcap::parse_record(opcode, data) {
+                            Ok(r) => r.into_owned(),
+                            Err(e) => {
+                                self.done = true;
+                                self.note_damage(e);
+                                return None;
+                            }
+                        };
+                        if let Err(e) = self.handle_record(record) {
+                            self.done = true;
+                            return Some(Err(e));
+                        }
+                    }
+                    _ => {}
+                },
+            }
+        }
+    }
+
+    fn handle_record(&mut self, record: mcap::records::Record<'static>) -> Result<(), RecordError> {
+        use mcap::records::Record as R;
+        match record {
+            R::Header(h) if h.profile != PROFILE => {
+                let w = format!(
+                    "MCAP profile is `{}`, expected `{PROFILE}`; reading anyway",
+                    h.profile
+                );
+                if !self.warnings.contains(&w) {
+                    self.warnings.push(w);
+                }
+            }
+            R::Schema { header, data } => {
+                let id = header.id as usize;
+                if self.schemas.len() <= id {
+                    self.schemas.resize(id + 1, None);
+                }
+                self.schemas[id] = Some((
+                    header.name,
+                    header.encoding,
+                    String::from_utf8_lossy(&data).into_owned(),
+                ));
+            }
+            R::Channel(c) => self.add_channel(c)?,
+            R::Metadata(m) if m.name == SETUP_METADATA_NAME => {
+                match m.metadata.get(SETUP_METADATA_KEY) {
+                    Some(text) => self.setup_toml = Some(text.clone()),
+                    None => self.warnings.push(format!(
+                        "metadata `{SETUP_METADATA_NAME}` has no key `{SETUP_METADATA_KEY}`"
+                    )),
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn add_channel(&mut self, c: mcap::records::Channel) -> Result<(), RecordError> {
+        let id = c.id as usize;
+        if self.by_id.get(id).copied().flatten().is_some() {
+            return Ok(()); // repeated in the summary
+        }
+        let (schema_name, schema_encoding, schema_text) = self
+            .schemas
+            .get(c.schema_id as usize)
+            .cloned()
+            .flatten()
+            .unwrap_or_default();
+        let kind = match c.topic.as_str() {
+            TOPIC_IMU1 => ChannelKind::Imu(ImuId::Imu1),
+            TOPIC_IMU2 => ChannelKind::Imu(ImuId::Imu2),
+            TOPIC_ENCODER => ChannelKind::Encoder,
+            TOPIC_PLATFORMS => ChannelKind::Platforms,
+            TOPIC_CONTROL_POINT => ChannelKind::ControlPoint,
+            TOPIC_NAV_POSE => ChannelKind::NavPose,
+            _ => ChannelKind::Other,
+        };
+        if let Some(expected) = schema_name_for_topic(&c.topic) {
+            let ok = schema_name == expected
+                && schema_encoding == SCHEMA_ENCODING
+                && c.message_encoding == MESSAGE_ENCODING;
+            if !ok {
+                let found = if schema_name.is_empty() {
+                    format!("no schema, messages as `{}`", c.message_encoding)
+                } else {
+                    format!(
+                        "{schema_name} as `{schema_encoding}`, messages as `{}`",
+                        c.message_encoding
+                    )
+                };
+                return Err(RecordError::WrongSchema {
+                    topic: c.topic,
+                    expected: format!(
+                        "{expected} as `{SCHEMA_ENCODING}`, messages as `{MESSAGE_ENCODING}`"
+                    ),
+                    found,
+                });
+            }
+        }
+        if self.by_id.len() <= id {
+            self.by_id.resize(id + 1, None);
+        }
+        self.by_id[id] = Some(self.channels.len());
+        self.channels.push(ChannelInfo {
+            id: c.id,
+            topic: c.topic,
+            schema_name,
+            schema_encoding,
+            schema_text,
+            message_encoding: c.message_encoding,
+            kind,
+        });
+        Ok(())
+    }
+
+    /// Record why reading stopped early, with how much of the file was lost.
+    fn note_damage(&mut self, err: mcap::McapError) {
+        let upto = match self.last_log_time {
+            Some(t) => format!(
+                "{} messages were read, up to log time {:.3} s",
+                self.messages_read + self.pending.is_some() as u64,
+                t as f64 * 1e-9
+            ),
+            None => "no messages could be read".to_string(),
+        };
+        let msg = match scan_tail(&self.path, self.file_len) {
+            Some(tail) if tail.lost_bytes > 0 => format!(
+                "recording is cut off (not finished, e.g. power loss): the last {} bytes of {} \
+                 ({}) are incomplete and were skipped; {upto}",
+                tail.lost_bytes, self.file_len, tail.what
+            ),
+            _ => format!("recording is damaged ({err}); reading stopped there; {upto}"),
+        };
+        self.warnings.push(msg);
+    }
+
+    /// Read the summary section via the footer, if the file has one (a few small reads).
+    fn read_summary(&mut self) {
+        if self.file_len < 8 + FOOTER_AND_MAGIC_LEN {
+            return;
+        }
+        let mut tail = [0u8; FOOTER_AND_MAGIC_LEN as usize];
+        if self
+            .file
+            .seek(SeekFrom::Start(self.file_len - FOOTER_AND_MAGIC_LEN))
+            .is_err()
+            || read_up_to(&mut self.file, &mut tail).ok() != Some(tail.len())
+        {
+            return;
+        }
+        if &tail[29..] != MAGIC || tail[0] != op::FOOTER {
+            return;
+        }
+        let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap());
+        let footer_start = self.file_len - FOOTER_AND_MAGIC_LEN;
+        if summary_start == 0
+            || summary_start >= footer_start
+            || footer_start - summary_start > MAX_SUMMARY_BYTES
+        {
+            return;
+        }
+        let mut section = vec![0u8; (footer_start - summary_start) as usize];
+        if self.file.seek(SeekFrom::Start(summary_start)).is_err()
+            || read_up_to(&mut self.file, &mut section).ok() != Some(section.len())
+        {
+            return;
+        }
+        let mut stats = None;
+        let mut metadata_offset = None;
+        let mut pos = 0usize;
+        let mut records = Vec::new();
+        while pos + 9 <= section.len() {
+            let opcode = section[pos];
+            let len = u64::from_le_bytes(section[pos + 1..pos + 9].try_into().unwrap()) as usize;
+            let Some(body) = section.get(pos + 9..pos + 9 + len) else {
+                break;
+            };
+            pos += 9 + len;
+            match mcap::parse_record(opcode, body) {
+                Ok(mcap::records::Record::Statistics(s)) => stats = Some(s),
+                Ok(mcap::records::Record::MetadataIndex(m)) if m.name == SETUP_METADATA_NAME => {
+                    metadata_offset = Some((m.offset, m.length))
+                }
+                Ok(
+                    r @ (mcap::records::Record::Schema { .. } | mcap::records::Record::Channel(_)),
+                ) => records.push(r.into_owned()),
+                Ok(_) => {}
+                Err(_) => return,
+            }
+        }
+        // Schemas first (a channel names its schema by id).
+        records.sort_by_key(|r| !matches!(r, mcap::records::Record::Schema { .. }));
+        for r in records {
+            // A wrong schema found here is reported again (as an error) by the stream.
+            let _ = self.handle_record(r);
+        }
+        if let Some((offset, length)) = metadata_offset {
+            if length < MAX_SUMMARY_BYTES && length > 9 {
+                let mut rec = vec![0u8; length as usize];
+                if self.file.seek(SeekFrom::Start(offset)).is_ok()
+                    && read_up_to(&mut self.file, &mut rec).ok() == Some(rec.len())
+                    && rec[0] == op::METADATA
+                {
+                    if let Ok(r) = mcap::parse_record(op::METADATA, &rec[9..]) {
+                        let _ = self.handle_record(r.into_owned());
+                    }
+                }
+            }
+        }
+        if let Some(s) = stats {
+            let per_topic = s
+                .channel_message_counts
+                .iter()
+                .filter_map(|(id, n)| {
+                    let idx = (*self.by_id.get(*id as usize)?)?;
+                    Some((self.channels[idx].topic.clone(), *n))
+                })
+                .collect();
+            self.summary = Some(SummaryStats {
+                message_count: s.message_count,
+                message_start_time: TimestampNs(s.message_start_time),
+                message_end_time: TimestampNs(s.message_end_time),
+                chunk_count: s.chunk_count,
+                per_topic,
+            });
+        }
+        // Channels stay known; the stream skips their repeated records.
+    }
+}
+
+impl Iterator for RecordingReader {
+    type Item = Result<Record, RecordError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let out = if let Some(p) = self.pending.take() {
+            let idx = self.by_id[p.channel_id as usize].expect("checked when read");
+            Some(decode_record(
+                &self.channels[idx],
+                TimestampNs(p.log_time),
+                &p.data,
+            ))
+        } else {
+            self.advance(|c, h, data| Some(decode_record(c, TimestampNs(h.log_time), data)))
+                .map(|r| r.and_then(|x| x))
+        };
+        match out {
+            Some(r) => {
+                self.messages_read += 1;
+                Some(r)
+            }
+            None => self.final_check().map(Err),
+        }
+    }
+}
+
+#[inline]
+fn decode_record(
+    channel: &ChannelInfo,
+    log_time: TimestampNs,
+    data: &[u8],
+) -> Result<Record, RecordError> {
+    let wrap = |source| RecordError::Decode {
+        topic: channel.topic.clone(),
+        log_time_ns: log_time.0,
+        source,
+    };
+    Ok(match channel.kind {
+        ChannelKind::Imu(imu) => Record::Imu {
+            imu,
+            sample: msg::decode_imu(data).map_err(wrap)?.0,
+            log_time,
+        },
+        ChannelKind::Encoder => Record::Encoder {
+            sample: msg::decode_encoder(data).map_err(wrap)?,
+            log_time,
+        },
+        ChannelKind::Platforms => Record::Platforms {
+            sample: msg::decode_platforms(data).map_err(wrap)?,
+            log_time,
+        },
+        ChannelKind::ControlPoint => Record::ControlPoint {
+            sample: msg::decode_control_point(data).map_err(wrap)?,
+            log_time,
+        },
+        ChannelKind::NavPose | ChannelKind::Other => Record::Other {
+            topic: channel.topic.clone(),
+            log_time,
+        },
+    })
+}
+
+/// Fill `buf` as far as the file allows; returns bytes read (less than `buf.len()` at EOF).
+fn read_up_to(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match file.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+struct Tail {
+    lost_bytes: u64,
+    what: String,
+}
+
+/// Walk the top-level records (headers only, seeking over bodies) to find where the last
+/// complete one ends.
+fn scan_tail(path: &Path, file_len: u64) -> Option<Tail> {
+    let mut f = File::open(path).ok()?;
+    let mut off = 8u64;
+    let mut head = [0u8; 9];
+    loop {
+        if off == file_len {
+            return Some(Tail {
+                lost_bytes: 0,
+                what: String::new(),
+            });
+        }
+        f.seek(SeekFrom::Start(off)).ok()?;
+        let n = read_up_to(&mut f, &mut head).ok()?;
+        if n < 9 {
+            if n == 8 && file_len - off == 8 {
+                return Some(Tail {
+                    lost_bytes: 0,
+                    what: String::new(),
+                }); // end magic
+            }
+            return Some(Tail {
+                lost_bytes: file_len - off,
+                what: "a partial record header".into(),
+            });
+        }
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap());
+        let end = off.checked_add(9).and_then(|x| x.checked_add(len));
+        match end {
+            Some(end) if end <= file_len => off = end,
+            _ => {
+                let what = match head[0] {
+                    op::CHUNK if len == u64::MAX => "a chunk that was still being written".into(),
+                    op::CHUNK => "an incomplete chunk".into(),
+                    op => format!("an incomplete record, opcode 0x{op:02x}"),
+                };
+                return Some(Tail {
+                    lost_bytes: file_len - off,
+                    what,
+                });
+            }
+        }
+    }
+}
