@@ -1,0 +1,386 @@
+//! Stage 1 — time alignment onto IMU1's sample instants, with fixed-capacity buffers.
+//!
+//! IMU1, IMU2, the encoder and the platform state arrive at their own instants. Every IMU1
+//! sample becomes one [`AlignedEpoch`]: IMU2 is linearly interpolated onto IMU1's time, and so
+//! are the platform step counts and the encoder count (as `f64`, so sub-tick positions are
+//! kept). An IMU1 sample is released as soon as every stream that has ever delivered data has
+//! a sample at or after it, or when IMU1 has run `max_wait_ns` ahead of it (then the missing
+//! stream is held at its last value). Decisions depend on sample timestamps only, never on a
+//! clock, so the same input always gives the same epochs.
+//!
+//! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
+
+use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
+use crate::time::TimestampNs;
+
+/// A ring buffer of fixed capacity, allocated once.
+#[derive(Clone, Debug)]
+pub struct Ring<T: Copy> {
+    buf: Vec<Option<T>>,
+    head: usize,
+    len: usize,
+}
+
+impl<T: Copy> Ring<T> {
+    /// A ring holding at most `capacity` items (at least 2).
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            buf: vec![None; capacity.max(2)],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    /// Number of items held.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether the ring is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Whether the ring is full.
+    pub fn is_full(&self) -> bool {
+        self.len == self.buf.len()
+    }
+
+    /// Append; when full, the oldest item is dropped and returned.
+    pub fn push(&mut self, v: T) -> Option<T> {
+        let cap = self.buf.len();
+        let dropped = if self.len == cap { self.pop() } else { None };
+        let idx = (self.head + self.len) % cap;
+        self.buf[idx] = Some(v);
+        self.len += 1;
+        dropped
+    }
+
+    /// Remove and return the oldest item.
+    pub fn pop(&mut self) -> Option<T> {
+        if self.len == 0 {
+            return None;
+        }
+        let v = self.buf[self.head].take();
+        self.head = (self.head + 1) % self.buf.len();
+        self.len -= 1;
+        v
+    }
+
+    /// The `i`-th oldest item.
+    pub fn get(&self, i: usize) -> Option<T> {
+        if i >= self.len {
+            return None;
+        }
+        self.buf[(self.head + i) % self.buf.len()]
+    }
+
+    /// The newest item.
+    pub fn last(&self) -> Option<T> {
+        if self.len == 0 {
+            None
+        } else {
+            self.get(self.len - 1)
+        }
+    }
+
+    /// Remove everything.
+    pub fn clear(&mut self) {
+        while self.pop().is_some() {}
+    }
+}
+
+/// One IMU1 instant with every other stream brought onto it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignedEpoch {
+    /// IMU1's sample time.
+    pub t: TimestampNs,
+    /// Raw (uncalibrated) samples of IMU1 and IMU2 at `t` (IMU2 interpolated).
+    pub imu: [ImuSample; 2],
+    /// Whether IMU2 was bracketed (interpolated) rather than held or absent.
+    pub imu2_interpolated: bool,
+    /// Whether IMU2 data exist at all (else `imu[1]` is a copy of IMU1 and must not be used).
+    pub imu2_present: bool,
+    /// Platform step counts at `t` (interpolated, fractional), when platform data exist.
+    pub steps: Option<[f64; 2]>,
+    /// Commanded platform rates (rad/s) of the latest platform sample at or before `t`.
+    pub commanded_rate_rad_s: Option<[f64; 2]>,
+    /// Encoder count at `t` (interpolated, fractional), when encoder data exist.
+    pub encoder_count: Option<f64>,
+}
+
+/// Counters of what the aligner had to discard or patch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AlignStats {
+    /// Samples dropped because their time went backwards within their stream.
+    pub out_of_order: u64,
+    /// Epochs released before every stream had caught up (value held).
+    pub held: u64,
+    /// Samples dropped because a buffer overflowed.
+    pub overflow: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Scalar2 {
+    t: TimestampNs,
+    v: [f64; 2],
+    cmd: [f64; 2],
+}
+
+/// The stage-1 aligner (see the module docs).
+#[derive(Clone, Debug)]
+pub struct TimeAligner {
+    imu1: Ring<ImuSample>,
+    imu2: Ring<ImuSample>,
+    platforms: Ring<Scalar2>,
+    encoder: Ring<Scalar2>,
+    max_wait_ns: i64,
+    stats: AlignStats,
+    last_t: [Option<TimestampNs>; 4],
+}
+
+fn lerp(a: f64, b: f64, w: f64) -> f64 {
+    a + (b - a) * w
+}
+
+impl TimeAligner {
+    /// An aligner whose buffers hold `capacity` samples per stream, waiting at most
+    /// `max_wait_ns` of IMU1 time for a late stream.
+    pub fn new(capacity: usize, max_wait_ns: i64) -> Self {
+        Self {
+            imu1: Ring::with_capacity(capacity),
+            imu2: Ring::with_capacity(capacity),
+            platforms: Ring::with_capacity(capacity),
+            encoder: Ring::with_capacity(capacity),
+            max_wait_ns,
+            stats: AlignStats::default(),
+            last_t: [None; 4],
+        }
+    }
+
+    /// What had to be dropped or held so far.
+    pub fn stats(&self) -> AlignStats {
+        self.stats
+    }
+
+    fn accept(&mut self, stream: usize, t: TimestampNs) -> bool {
+        if let Some(last) = self.last_t[stream] {
+            if t <= last {
+                self.stats.out_of_order += 1;
+                return false;
+            }
+        }
+        self.last_t[stream] = Some(t);
+        true
+    }
+
+    /// Push an IMU sample.
+    pub fn push_imu(&mut self, imu: ImuId, s: ImuSample) {
+        if !self.accept(imu.index(), s.t) {
+            return;
+        }
+        let ring = match imu {
+            ImuId::Imu1 => &mut self.imu1,
+            ImuId::Imu2 => &mut self.imu2,
+        };
+        if ring.push(s).is_some() {
+            self.stats.overflow += 1;
+        }
+    }
+
+    /// Push a platform sample.
+    pub fn push_platforms(&mut self, s: PlatformSample) {
+        if !self.accept(2, s.t) {
+            return;
+        }
+        let v = Scalar2 {
+            t: s.t,
+            v: [s.steps[0] as f64, s.steps[1] as f64],
+            cmd: s.commanded_rate_rad_s,
+        };
+        if self.platforms.push(v).is_some() {
+            self.stats.overflow += 1;
+        }
+    }
+
+    /// Push an encoder sample.
+    pub fn push_encoder(&mut self, s: EncoderSample) {
+        if !self.accept(3, s.t) {
+            return;
+        }
+        let v = Scalar2 {
+            t: s.t,
+            v: [s.count as f64, 0.0],
+            cmd: [0.0; 2],
+        };
+        if self.encoder.push(v).is_some() {
+            self.stats.overflow += 1;
+        }
+    }
+
+    fn stream_ready(&self, stream: usize, t: TimestampNs, newest_imu1: TimestampNs) -> bool {
+        match self.last_t[stream] {
+            None => true,
+            Some(last) => last >= t || newest_imu1.ns_since(t) > self.max_wait_ns,
+        }
+    }
+
+    /// The next aligned epoch, if IMU1's oldest pending sample can be released.
+    /// With `flush`, release it even if other streams have not caught up (end of input).
+    pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
+        let s1 = self.imu1.get(0)?;
+        let t = s1.t;
+        let newest = self.imu1.last().map_or(t, |s| s.t);
+        let ready = flush
+            || self.imu1.is_full()
+            || (self.stream_ready(1, t, newest)
+                && self.stream_ready(2, t, newest)
+                && self.stream_ready(3, t, newest));
+        if !ready {
+            return None;
+        }
+        self.imu1.pop();
+        let mut held = false;
+        let (imu2, imu2_interpolated) = match Self::bracket_imu(&mut self.imu2, t) {
+            Some((s, interp)) => {
+                held |= !interp;
+                (s, interp)
+            }
+            None => (s1, false),
+        };
+        let imu2_present = self.last_t[1].is_some();
+        let steps = Self::bracket_scalar(&mut self.platforms, t).map(|(v, cmd, interp)| {
+            held |= !interp;
+            (v, cmd)
+        });
+        let encoder = Self::bracket_scalar(&mut self.encoder, t).map(|(v, _, interp)| {
+            held |= !interp;
+            v[0]
+        });
+        if held {
+            self.stats.held += 1;
+        }
+        Some(AlignedEpoch {
+            t,
+            imu: [s1, imu2],
+            imu2_interpolated,
+            imu2_present,
+            steps: steps.map(|s| s.0),
+            commanded_rate_rad_s: steps.map(|s| s.1),
+            encoder_count: encoder,
+        })
+    }
+
+    /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t`.
+    fn bracket_imu(ring: &mut Ring<ImuSample>, t: TimestampNs) -> Option<(ImuSample, bool)> {
+        while ring.len() >= 2 && ring.get(1).is_some_and(|s| s.t <= t) {
+            ring.pop();
+        }
+        let a = ring.get(0)?;
+        match ring.get(1) {
+            Some(b) if a.t <= t && b.t > t => {
+                let w = t.ns_since(a.t) as f64 / b.t.ns_since(a.t) as f64;
+                let s = ImuSample {
+                    t,
+                    gyro_body_rad_s: a.gyro_body_rad_s
+                        + (b.gyro_body_rad_s - a.gyro_body_rad_s) * w,
+                    accel_body_m_s2: a.accel_body_m_s2
+                        + (b.accel_body_m_s2 - a.accel_body_m_s2) * w,
+                };
+                Some((s, true))
+            }
+            _ => Some((ImuSample { t, ..a }, a.t == t)),
+        }
+    }
+
+    fn bracket_scalar(
+        ring: &mut Ring<Scalar2>,
+        t: TimestampNs,
+    ) -> Option<([f64; 2], [f64; 2], bool)> {
+        while ring.len() >= 2 && ring.get(1).is_some_and(|s| s.t <= t) {
+            ring.pop();
+        }
+        let a = ring.get(0)?;
+        match ring.get(1) {
+            Some(b) if a.t <= t && b.t > t => {
+                let w = t.ns_since(a.t) as f64 / b.t.ns_since(a.t) as f64;
+                Some((
+                    [lerp(a.v[0], b.v[0], w), lerp(a.v[1], b.v[1], w)],
+                    a.cmd,
+                    true,
+                ))
+            }
+            _ => Some((a.v, a.cmd, a.t == t)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn imu(t: u64, v: f64) -> ImuSample {
+        ImuSample {
+            t: TimestampNs(t),
+            gyro_body_rad_s: Vector3::new(v, 0.0, 0.0),
+            accel_body_m_s2: Vector3::new(0.0, 0.0, v),
+        }
+    }
+
+    #[test]
+    fn interpolates_offset_imu2_and_steps() {
+        let mut a = TimeAligner::new(16, 50_000_000);
+        // IMU1 at 0, 10, 20 ms; IMU2 offset by 3 ms with value = time in ms.
+        for k in 0..4u64 {
+            a.push_imu(ImuId::Imu1, imu(k * 10_000_000, 0.0));
+            a.push_imu(
+                ImuId::Imu2,
+                imu(k * 10_000_000 + 3_000_000, (k * 10 + 3) as f64),
+            );
+            a.push_platforms(PlatformSample {
+                t: TimestampNs(k * 10_000_000 + 5_000_000),
+                commanded_rate_rad_s: [1.0, -1.0],
+                steps: [(k * 100) as i64, -((k * 100) as i64)],
+            });
+        }
+        let e0 = a.pop(false).unwrap();
+        // before the first IMU2 sample: held
+        assert!(!e0.imu2_interpolated);
+        let e1 = a.pop(false).unwrap();
+        assert!(e1.imu2_interpolated);
+        assert!((e1.imu[1].gyro_body_rad_s.x - 10.0).abs() < 1e-12);
+        // steps: 0 at 5 ms, 100 at 15 ms → 50 at 10 ms
+        let s = e1.steps.unwrap();
+        assert!((s[0] - 50.0).abs() < 1e-12 && (s[1] + 50.0).abs() < 1e-12);
+        let e2 = a.pop(false).unwrap();
+        assert!((e2.imu[1].gyro_body_rad_s.x - 20.0).abs() < 1e-12);
+        // IMU1 at 30 ms: IMU2's newest is 33 ms, platforms' 35 ms → releasable
+        let e3 = a.pop(false).unwrap();
+        assert_eq!(e3.t, TimestampNs(30_000_000));
+        assert!(a.pop(false).is_none());
+    }
+
+    #[test]
+    fn waits_for_late_stream_then_holds() {
+        let mut a = TimeAligner::new(16, 20_000_000);
+        a.push_encoder(EncoderSample {
+            t: TimestampNs(0),
+            count: 7,
+        });
+        a.push_imu(ImuId::Imu1, imu(10_000_000, 0.0));
+        assert!(a.pop(false).is_none(), "encoder has not caught up");
+        a.push_imu(ImuId::Imu1, imu(40_000_000, 0.0));
+        let e = a.pop(false).unwrap();
+        assert_eq!(e.encoder_count, Some(7.0));
+        assert_eq!(a.stats().held, 1);
+    }
+
+    #[test]
+    fn out_of_order_is_dropped() {
+        let mut a = TimeAligner::new(4, 0);
+        a.push_imu(ImuId::Imu1, imu(10, 0.0));
+        a.push_imu(ImuId::Imu1, imu(5, 0.0));
+        assert_eq!(a.stats().out_of_order, 1);
+    }
+}

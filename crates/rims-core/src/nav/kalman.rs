@@ -1,0 +1,580 @@
+//! Stage 10 — error-state Kalman filter (forward, live) and Rauch–Tung–Striebel smoother
+//! (reprocessing) fusing the pair, stops and the encoder.
+//!
+//! Nominal state (planar, trolley origin): position `p` and velocity `v` (east/north),
+//! heading `ψ`, the pair's turn-rate error `b_g + c·ω_rot` (bias and sensitivity to the
+//! platform rate), trolley-frame accelerometer biases `b_a` (level/leakage) and the encoder
+//! scale error `k` (`v_encoder = (1 + k)·v_forward`). Errors are `δ = true − estimate`, with
+//! `nav_from_trolley = Rz(ψ)` ([`crate::frames`]):
+//!
+//! ```text
+//! δṗ = δv
+//! δv̇ = J·Rz(ψ)·(a − b_a)·δψ − Rz(ψ)·δb_a + noise          J = [[0, −1], [1, 0]]
+//! δψ̇ = −δb_g − ω_rot·δc + noise
+//! δḃ_g, δḃ_a = random walks;  δċ = δk̇ = 0
+//! ```
+//!
+//! Propagation runs every IMU epoch; measurements are applied at block boundaries
+//! (`block_s`, default 0.1 s): at stops ZUPT (`v = 0`) and ZARU (the mean turn rate is
+//! `b_g + c·ω_rot`); the encoder's mean forward speed over the block; while going straight,
+//! the non-holonomic constraint (no sideways velocity). Each update is injected into the
+//! nominal state and the error reset. For reprocessing the forward pass keeps, per block,
+//! the prior and posterior covariances and the block transition; the RTS pass then smooths
+//! the block states, and each epoch gets the smoothed correction interpolated between its
+//! two block boundaries. All matrices are fixed-size (stack), so the forward filter never
+//! allocates (the history for the smoother is reserved by the caller).
+
+use crate::frames::wrap_pi;
+use crate::nav::mechanize::{nav_to_trolley, trolley_to_nav};
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+/// Number of error states.
+pub const N: usize = 10;
+type Mat = SMatrix<f64, N, N>;
+type Vecn = SVector<f64, N>;
+
+const IP: usize = 0;
+const IV: usize = 2;
+const IPSI: usize = 4;
+const IBG: usize = 5;
+const IC: usize = 6;
+const IBA: usize = 7;
+const IK: usize = 9;
+
+/// Noise and timing of the fused filter.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct KalmanConfig {
+    /// Measurement block length, s.
+    pub block_s: f64,
+    /// White noise of the pair's horizontal acceleration, m/s²/√Hz (`None`: from the setup,
+    /// else 1e-3).
+    pub accel_noise_m_s2_sqrt_hz: Option<f64>,
+    /// White noise of the pair's turn rate, rad/s/√Hz (`None`: from the setup, else 1e-4).
+    pub gyro_noise_rad_s_sqrt_hz: Option<f64>,
+    /// Random walk of the turn-rate bias, rad/s/√s.
+    pub gyro_bias_random_walk: f64,
+    /// Random walk of the trolley-frame accelerometer biases, m/s²/√s.
+    pub accel_bias_random_walk: f64,
+    /// Initial uncertainty of the turn-rate bias, rad/s.
+    pub gyro_bias_sigma0: f64,
+    /// Initial uncertainty of the rate sensitivity `c`.
+    pub rate_coeff_sigma0: f64,
+    /// Initial uncertainty of the accelerometer biases, m/s².
+    pub accel_bias_sigma0: f64,
+    /// Initial uncertainty of the encoder scale error.
+    pub encoder_scale_sigma0: f64,
+    /// ZUPT velocity noise, m/s.
+    pub zupt_sigma_m_s: f64,
+    /// Encoder speed noise, m/s.
+    pub encoder_sigma_m_s: f64,
+    /// Non-holonomic constraint noise, m/s (0 disables the constraint).
+    pub nhc_sigma_m_s: f64,
+    /// The constraint applies only while the turn rate is below this, rad/s.
+    pub nhc_max_turn_rate_rad_s: f64,
+}
+
+impl Default for KalmanConfig {
+    fn default() -> Self {
+        Self {
+            block_s: 0.1,
+            accel_noise_m_s2_sqrt_hz: None,
+            gyro_noise_rad_s_sqrt_hz: None,
+            gyro_bias_random_walk: 5e-6,
+            accel_bias_random_walk: 2e-5,
+            gyro_bias_sigma0: 0.02,
+            rate_coeff_sigma0: 1e-3,
+            accel_bias_sigma0: 0.05,
+            encoder_scale_sigma0: 0.01,
+            zupt_sigma_m_s: 0.002,
+            encoder_sigma_m_s: 0.003,
+            nhc_sigma_m_s: 0.005,
+            nhc_max_turn_rate_rad_s: 0.02,
+        }
+    }
+}
+
+/// The nominal state.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct FusedState {
+    /// Position east/north, m.
+    pub p_m: [f64; 2],
+    /// Velocity east/north, m/s.
+    pub v_m_s: [f64; 2],
+    /// Heading, rad (unwrapped).
+    pub heading_rad: f64,
+    /// Turn-rate bias, rad/s.
+    pub gyro_bias_rad_s: f64,
+    /// Turn-rate sensitivity to the platform rate (dimensionless).
+    pub rate_coeff: f64,
+    /// Trolley-frame accelerometer biases, m/s².
+    pub accel_bias_m_s2: [f64; 2],
+    /// Encoder scale error.
+    pub encoder_scale: f64,
+}
+
+impl FusedState {
+    fn to_vec(self) -> Vecn {
+        Vecn::from_column_slice(&[
+            self.p_m[0],
+            self.p_m[1],
+            self.v_m_s[0],
+            self.v_m_s[1],
+            self.heading_rad,
+            self.gyro_bias_rad_s,
+            self.rate_coeff,
+            self.accel_bias_m_s2[0],
+            self.accel_bias_m_s2[1],
+            self.encoder_scale,
+        ])
+    }
+
+    fn inject(&mut self, d: &Vecn) {
+        self.p_m[0] += d[IP];
+        self.p_m[1] += d[IP + 1];
+        self.v_m_s[0] += d[IV];
+        self.v_m_s[1] += d[IV + 1];
+        self.heading_rad += d[IPSI];
+        self.gyro_bias_rad_s += d[IBG];
+        self.rate_coeff += d[IC];
+        self.accel_bias_m_s2[0] += d[IBA];
+        self.accel_bias_m_s2[1] += d[IBA + 1];
+        self.encoder_scale += d[IK];
+    }
+
+    /// `a ⊖ b` in error coordinates (heading wrapped).
+    fn minus(&self, b: &FusedState) -> Vecn {
+        let mut d = self.to_vec() - b.to_vec();
+        d[IPSI] = wrap_pi(d[IPSI]);
+        d
+    }
+}
+
+/// Inputs of one epoch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FusedInput {
+    /// Seconds since the previous epoch.
+    pub dt_s: f64,
+    /// The pair's turn rate `ω_motion`, rad/s (before error removal).
+    pub omega_motion_rad_s: f64,
+    /// Smoothed platform rate `ω_rot`, rad/s.
+    pub omega_rot_rad_s: f64,
+    /// The pair's trolley-frame horizontal acceleration (rotation removed), m/s².
+    pub accel_trolley_m_s2: [f64; 2],
+    /// Encoder distance so far, m (`None` without an encoder).
+    pub encoder_m: Option<f64>,
+    /// Whether the stop detector says the trolley stands.
+    pub stationary: bool,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct BlockAcc {
+    n: usize,
+    t_s: f64,
+    all_still: bool,
+    sum_w: f64,
+    sum_wrot: f64,
+    sum_fwd: f64,
+    sum_side: f64,
+    enc_start: Option<f64>,
+}
+
+impl BlockAcc {
+    fn new(enc: Option<f64>) -> Self {
+        Self {
+            n: 0,
+            t_s: 0.0,
+            all_still: true,
+            sum_w: 0.0,
+            sum_wrot: 0.0,
+            sum_fwd: 0.0,
+            sum_side: 0.0,
+            enc_start: enc,
+        }
+    }
+}
+
+/// One block of the forward pass, kept for the smoother.
+#[derive(Clone, Copy, Debug)]
+pub struct BlockRecord {
+    /// Epoch index of the boundary that ends the block.
+    pub end_epoch: usize,
+    /// Nominal state at the boundary before the update.
+    pub prior: FusedState,
+    /// Covariance before the update.
+    pub p_prior: Mat,
+    /// Nominal state after the update.
+    pub post: FusedState,
+    /// Covariance after the update.
+    pub p_post: Mat,
+    /// Transition of the error state over the block that ends here.
+    pub phi: Mat,
+}
+
+/// The forward error-state filter.
+#[derive(Clone, Debug)]
+pub struct FusedFilter {
+    cfg: KalmanConfig,
+    accel_q: f64,
+    gyro_q: f64,
+    block_n: usize,
+    /// The nominal state.
+    pub state: FusedState,
+    p: Mat,
+    phi: Mat,
+    acc: BlockAcc,
+    epoch: usize,
+    prev_rate: Option<f64>,
+    prev_a_nav: Option<[f64; 2]>,
+    last_enc: Option<f64>,
+    history: Option<Vec<BlockRecord>>,
+}
+
+impl FusedFilter {
+    /// A filter starting at rest at `p_m`, `heading_rad`, for epochs `dt_s` apart, with
+    /// white-noise densities `accel_noise`, `gyro_noise` (already resolved). With
+    /// `history_blocks > 0` the per-block records for the smoother are kept (capacity
+    /// reserved up front).
+    pub fn new(
+        cfg: KalmanConfig,
+        p_m: [f64; 2],
+        heading_rad: f64,
+        dt_s: f64,
+        accel_noise: f64,
+        gyro_noise: f64,
+        history_blocks: usize,
+    ) -> Self {
+        let mut p = Mat::zeros();
+        p[(IP, IP)] = 1e-8;
+        p[(IP + 1, IP + 1)] = 1e-8;
+        p[(IV, IV)] = 1e-6;
+        p[(IV + 1, IV + 1)] = 1e-6;
+        p[(IPSI, IPSI)] = 1e-8;
+        p[(IBG, IBG)] = cfg.gyro_bias_sigma0.powi(2);
+        p[(IC, IC)] = cfg.rate_coeff_sigma0.powi(2);
+        p[(IBA, IBA)] = cfg.accel_bias_sigma0.powi(2);
+        p[(IBA + 1, IBA + 1)] = cfg.accel_bias_sigma0.powi(2);
+        p[(IK, IK)] = cfg.encoder_scale_sigma0.powi(2);
+        let block_n = ((cfg.block_s / dt_s.max(1e-6)).round() as usize).max(1);
+        Self {
+            cfg,
+            accel_q: accel_noise * accel_noise,
+            gyro_q: gyro_noise * gyro_noise,
+            block_n,
+            state: FusedState {
+                p_m,
+                heading_rad,
+                ..FusedState::default()
+            },
+            p,
+            phi: Mat::identity(),
+            acc: BlockAcc::new(None),
+            epoch: 0,
+            prev_rate: None,
+            prev_a_nav: None,
+            last_enc: None,
+            history: (history_blocks > 0).then(|| Vec::with_capacity(history_blocks)),
+        }
+    }
+
+    /// The turn rate with the estimated error removed.
+    #[inline]
+    pub fn corrected_rate(&self, omega_motion: f64, omega_rot: f64) -> f64 {
+        omega_motion - self.state.gyro_bias_rad_s - self.state.rate_coeff * omega_rot
+    }
+
+    /// One epoch: propagate, and at a block boundary apply the measurements.
+    pub fn step(&mut self, u: &FusedInput) {
+        if self.epoch == 0 {
+            self.acc = BlockAcc::new(u.encoder_m);
+            self.last_enc = u.encoder_m;
+        }
+        let dt = u.dt_s;
+        let s = &mut self.state;
+        // nominal propagation (trapezoid on rate and acceleration)
+        let rate = u.omega_motion_rad_s - s.gyro_bias_rad_s - s.rate_coeff * u.omega_rot_rad_s;
+        let prev_rate = self.prev_rate.unwrap_or(rate);
+        s.heading_rad += 0.5 * (prev_rate + rate) * dt;
+        self.prev_rate = Some(rate);
+        let a_t = [
+            u.accel_trolley_m_s2[0] - s.accel_bias_m_s2[0],
+            u.accel_trolley_m_s2[1] - s.accel_bias_m_s2[1],
+        ];
+        let a_n = trolley_to_nav(a_t, s.heading_rad);
+        let prev_a = self.prev_a_nav.unwrap_or(a_n);
+        let v0 = s.v_m_s;
+        let v1 = [
+            v0[0] + 0.5 * (prev_a[0] + a_n[0]) * dt,
+            v0[1] + 0.5 * (prev_a[1] + a_n[1]) * dt,
+        ];
+        s.p_m[0] += 0.5 * (v0[0] + v1[0]) * dt;
+        s.p_m[1] += 0.5 * (v0[1] + v1[1]) * dt;
+        s.v_m_s = v1;
+        self.prev_a_nav = Some(a_n);
+        // error-state transition Φ = I + F·dt
+        let (sn, cs) = s.heading_rad.sin_cos();
+        let mut f = Mat::identity();
+        f[(IP, IV)] = dt;
+        f[(IP + 1, IV + 1)] = dt;
+        // J·R·a_t = (−a_n.y, a_n.x)
+        f[(IV, IPSI)] = -a_n[1] * dt;
+        f[(IV + 1, IPSI)] = a_n[0] * dt;
+        f[(IV, IBA)] = -cs * dt;
+        f[(IV, IBA + 1)] = sn * dt;
+        f[(IV + 1, IBA)] = -sn * dt;
+        f[(IV + 1, IBA + 1)] = -cs * dt;
+        f[(IPSI, IBG)] = -dt;
+        f[(IPSI, IC)] = -u.omega_rot_rad_s * dt;
+        self.p = f * self.p * f.transpose();
+        self.p[(IV, IV)] += self.accel_q * dt;
+        self.p[(IV + 1, IV + 1)] += self.accel_q * dt;
+        self.p[(IPSI, IPSI)] += self.gyro_q * dt;
+        self.p[(IBG, IBG)] += self.cfg.gyro_bias_random_walk.powi(2) * dt;
+        self.p[(IBA, IBA)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
+        self.p[(IBA + 1, IBA + 1)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
+        if self.history.is_some() {
+            self.phi = f * self.phi;
+        }
+        // block statistics
+        let u_t = nav_to_trolley(s.v_m_s, s.heading_rad);
+        let a = &mut self.acc;
+        a.n += 1;
+        a.t_s += dt;
+        a.all_still &= u.stationary;
+        a.sum_w += u.omega_motion_rad_s;
+        a.sum_wrot += u.omega_rot_rad_s;
+        a.sum_fwd += u_t[0];
+        a.sum_side += u_t[1];
+        self.epoch += 1;
+        if a.n >= self.block_n {
+            self.boundary(u.encoder_m);
+        }
+    }
+
+    fn update(&mut self, h: &SVector<f64, N>, y: f64, r: f64) {
+        let ph = self.p * h;
+        let s = h.dot(&ph) + r;
+        if s <= 0.0 || !s.is_finite() {
+            return;
+        }
+        let k = ph / s;
+        let dx = k * y;
+        self.state.inject(&dx);
+        // Joseph form for symmetry and positivity
+        let ikh = Mat::identity() - k * h.transpose();
+        self.p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+    }
+
+    fn boundary(&mut self, encoder_m: Option<f64>) {
+        let acc = self.acc;
+        let prior = self.state;
+        let p_prior = self.p;
+        let n = acc.n as f64;
+        let t = acc.t_s.max(1e-9);
+        let (sn, cs) = self.state.heading_rad.sin_cos();
+        if acc.all_still {
+            // ZUPT
+            for i in 0..2 {
+                let mut h = Vecn::zeros();
+                h[IV + i] = 1.0;
+                let y = -self.state.v_m_s[i];
+                self.update(&h, y, self.cfg.zupt_sigma_m_s.powi(2));
+            }
+            // ZARU: mean turn rate at rest = b_g + c·ω_rot
+            let wrot = acc.sum_wrot / n;
+            let mut h = Vecn::zeros();
+            h[IBG] = 1.0;
+            h[IC] = wrot;
+            let y = acc.sum_w / n - self.state.gyro_bias_rad_s - self.state.rate_coeff * wrot;
+            self.update(&h, y, self.gyro_q / t);
+        }
+        if let (Some(e0), Some(e1)) = (acc.enc_start, encoder_m) {
+            let z = (e1 - e0) / t;
+            let k = self.state.encoder_scale;
+            let fwd = acc.sum_fwd / n;
+            let side = acc.sum_side / n;
+            let mut h = Vecn::zeros();
+            h[IV] = (1.0 + k) * cs;
+            h[IV + 1] = (1.0 + k) * sn;
+            h[IPSI] = (1.0 + k) * side;
+            h[IK] = fwd;
+            let y = z - (1.0 + k) * fwd;
+            self.update(&h, y, self.cfg.encoder_sigma_m_s.powi(2));
+        }
+        let turn =
+            (acc.sum_w / n - self.state.gyro_bias_rad_s - self.state.rate_coeff * acc.sum_wrot / n)
+                .abs();
+        if self.cfg.nhc_sigma_m_s > 0.0 && !acc.all_still && turn < self.cfg.nhc_max_turn_rate_rad_s
+        {
+            let (sn, cs) = self.state.heading_rad.sin_cos();
+            let fwd = acc.sum_fwd / n;
+            let side = acc.sum_side / n;
+            let mut h = Vecn::zeros();
+            h[IV] = -sn;
+            h[IV + 1] = cs;
+            h[IPSI] = -fwd;
+            self.update(&h, -side, self.cfg.nhc_sigma_m_s.powi(2));
+        }
+        // keep the covariance symmetric
+        self.p = 0.5 * (self.p + self.p.transpose());
+        if let Some(hist) = &mut self.history {
+            hist.push(BlockRecord {
+                end_epoch: self.epoch - 1,
+                prior,
+                p_prior,
+                post: self.state,
+                p_post: self.p,
+                phi: self.phi,
+            });
+        }
+        // the next nominal acceleration starts from the updated state
+        self.prev_a_nav = None;
+        self.prev_rate = None;
+        self.phi = Mat::identity();
+        self.last_enc = encoder_m;
+        self.acc = BlockAcc::new(encoder_m);
+    }
+
+    /// The forward pass's block records (reprocessing).
+    pub fn history(&self) -> &[BlockRecord] {
+        self.history.as_deref().unwrap_or(&[])
+    }
+}
+
+/// RTS smoothing of the block records: the smoothed state at each block boundary.
+pub fn rts_smooth(history: &[BlockRecord]) -> Vec<FusedState> {
+    let n = history.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut xs: Vec<FusedState> = history.iter().map(|b| b.post).collect();
+    for k in (0..n - 1).rev() {
+        let next = &history[k + 1];
+        let Some(p_inv) = next.p_prior.try_inverse() else {
+            continue;
+        };
+        let c = history[k].p_post * next.phi.transpose() * p_inv;
+        let d = xs[k + 1].minus(&next.prior);
+        let dx = c * d;
+        let mut s = history[k].post;
+        s.inject(&dx);
+        xs[k] = s;
+    }
+    xs
+}
+
+/// Smoothed corrections per epoch: for epoch `j` in the block ending at boundary `k`, the
+/// correction interpolates between the correction at the previous boundary (smoothed − post)
+/// and at boundary `k` (smoothed − prior). Returns `(Δp, Δv, Δψ)` per epoch.
+pub fn epoch_corrections(
+    history: &[BlockRecord],
+    smoothed: &[FusedState],
+    n_epochs: usize,
+) -> Vec<([f64; 2], [f64; 2], f64)> {
+    let mut out = vec![([0.0; 2], [0.0; 2], 0.0); n_epochs];
+    let mut start = 0usize;
+    let mut c_prev = Vecn::zeros();
+    for (k, b) in history.iter().enumerate() {
+        let c_end = smoothed[k].minus(&b.prior);
+        let len = (b.end_epoch + 1).saturating_sub(start).max(1);
+        let end = b.end_epoch.min(n_epochs - 1);
+        for (j, o) in out.iter_mut().enumerate().take(end + 1).skip(start) {
+            let w = (j + 1 - start) as f64 / len as f64;
+            let c = c_prev * (1.0 - w) + c_end * w;
+            *o = ([c[IP], c[IP + 1]], [c[IV], c[IV + 1]], c[IPSI]);
+        }
+        c_prev = smoothed[k].minus(&b.post);
+        start = b.end_epoch + 1;
+    }
+    for o in out.iter_mut().take(n_epochs).skip(start) {
+        *o = (
+            [c_prev[IP], c_prev[IP + 1]],
+            [c_prev[IV], c_prev[IV + 1]],
+            c_prev[IPSI],
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Standing still with a gyro bias and a platform-rate sensitivity during a spin-up:
+    /// ZARU recovers both, ZUPT the accelerometer leakage.
+    #[test]
+    fn stationary_filter_recovers_biases() {
+        let dt = 0.01;
+        let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0);
+        let (b, c, la) = (8e-4, 5e-5, [0.004, -0.002]);
+        for k in 0..4000 {
+            let wrot = (k as f64 / 1000.0).min(1.0) * std::f64::consts::TAU;
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: b + c * wrot,
+                omega_rot_rad_s: wrot,
+                accel_trolley_m_s2: la,
+                encoder_m: None,
+                stationary: true,
+            });
+        }
+        let s = f.state;
+        assert!((s.gyro_bias_rad_s - b).abs() < 1e-6, "{s:?}");
+        assert!((s.rate_coeff - c).abs() < 1e-6, "{s:?}");
+        assert!((s.accel_bias_m_s2[0] - la[0]).abs() < 1e-4, "{s:?}");
+        assert!((s.accel_bias_m_s2[1] - la[1]).abs() < 1e-4, "{s:?}");
+        assert!(s.p_m[0].abs() < 1e-3 && s.v_m_s[0].abs() < 1e-3);
+    }
+
+    /// Driving straight with an encoder that reads 1 % long: the filter with ZUPT at both
+    /// ends and RTS smoothing estimates the scale error.
+    #[test]
+    fn encoder_scale_is_estimated_and_smoothed() {
+        let dt = 0.01;
+        let n = 6000;
+        let mut f = FusedFilter::new(
+            KalmanConfig::default(),
+            [0.0; 2],
+            0.0,
+            dt,
+            1e-3,
+            1e-4,
+            n / 10 + 2,
+        );
+        let mut x = 0.0;
+        let mut v: f64 = 0.0;
+        for k in 0..n {
+            let t = k as f64 * dt;
+            // still 0–10 s, accelerate/cruise/brake 10–50 s, still 50–60 s
+            let a = if (10.0..12.0).contains(&t) {
+                0.15
+            } else if (48.0..50.0).contains(&t) {
+                -0.15
+            } else {
+                0.0
+            };
+            let v_prev = v;
+            v += a * dt;
+            x += 0.5 * (v_prev + v) * dt;
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: 0.0,
+                omega_rot_rad_s: std::f64::consts::TAU,
+                accel_trolley_m_s2: [a, 0.0],
+                encoder_m: Some(1.01 * x),
+                stationary: !(10.0..50.0).contains(&t),
+            });
+        }
+        let sm = rts_smooth(f.history());
+        let last = sm.last().unwrap();
+        assert!(
+            (f.state.p_m[0] - x).abs() < 0.05,
+            "{} vs {x}",
+            f.state.p_m[0]
+        );
+        assert!((last.encoder_scale - 0.01).abs() < 2e-3, "{last:?}");
+        let corr = epoch_corrections(f.history(), &sm, n);
+        assert_eq!(corr.len(), n);
+    }
+}

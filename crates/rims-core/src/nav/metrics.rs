@@ -1,0 +1,300 @@
+//! Metrics (issue definitions).
+//!
+//! * At each control-point mark: position error `Δp` against the surveyed coordinates and
+//!   the relative position difference `δ = Δp / d_TT` (paper eq. 6), `d_TT` the length
+//!   travelled since the start (encoder when present, else the `rims_pair` path). The mean
+//!   `δ` is taken over CP2…CPn (every mark after the first).
+//! * Distance error between consecutive control points: estimated minus surveyed chord.
+//! * Heading drift (°/s): for each straight part (consecutive marks between which the
+//!   estimated heading changes by less than 10°), the mean estimated heading while moving
+//!   minus the direction between the two surveyed points; the drift is the absolute slope of
+//!   the least-squares line through those errors against time since the start of motion.
+
+use crate::frames::wrap_pi;
+use crate::setup::ControlPoint;
+use crate::time::TimestampNs;
+use serde::Serialize;
+
+/// One control point reached.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ControlPointMetric {
+    /// Control point id.
+    pub id: u32,
+    /// Time of the mark.
+    pub t: TimestampNs,
+    /// Estimated position, east/north, m.
+    pub estimated_m: [f64; 2],
+    /// Surveyed position, m.
+    pub surveyed_m: [f64; 2],
+    /// `|Δp|`, m.
+    pub error_m: f64,
+    /// Travelled length since the start, m.
+    pub travelled_m: f64,
+    /// `δ = Δp / d_TT` (`None` at the start, where `d_TT = 0`).
+    pub relative_position_difference: Option<f64>,
+}
+
+/// Distance error between two consecutive marks.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct DistanceError {
+    /// From control point id.
+    pub from_id: u32,
+    /// To control point id.
+    pub to_id: u32,
+    /// Estimated chord, m.
+    pub estimated_m: f64,
+    /// Surveyed chord, m.
+    pub surveyed_m: f64,
+    /// Estimated minus surveyed, m.
+    pub error_m: f64,
+}
+
+/// Heading error on one straight part.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct StraightHeadingError {
+    /// From control point id.
+    pub from_id: u32,
+    /// To control point id.
+    pub to_id: u32,
+    /// Mean time of the moving samples since the start of motion, s.
+    pub t_since_motion_s: f64,
+    /// Mean estimated heading minus surveyed direction, degrees.
+    pub error_deg: f64,
+}
+
+/// Every metric of one method.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MethodMetrics {
+    /// Per mark.
+    pub control_points: Vec<ControlPointMetric>,
+    /// Mean δ over CP2…CPn.
+    pub mean_relative_position_difference: Option<f64>,
+    /// Largest `|Δp|`, m.
+    pub max_error_m: Option<f64>,
+    /// Between consecutive marks.
+    pub distance_errors: Vec<DistanceError>,
+    /// Per straight part.
+    pub heading_errors: Vec<StraightHeadingError>,
+    /// Heading drift, °/s.
+    pub heading_drift_deg_s: Option<f64>,
+    /// Why some metric is missing.
+    pub notes: Vec<String>,
+}
+
+/// A trajectory as the metrics need it (parallel slices, one entry per epoch).
+#[derive(Clone, Copy, Debug)]
+pub struct TrackView<'a> {
+    /// Epoch times.
+    pub t: &'a [TimestampNs],
+    /// East, m.
+    pub x_m: &'a [f64],
+    /// North, m.
+    pub y_m: &'a [f64],
+    /// Heading, rad (unwrapped).
+    pub heading_rad: &'a [f64],
+    /// Whether the trolley moves (not a detected stop).
+    pub moving: &'a [bool],
+    /// Travelled length since the start, m.
+    pub travelled_m: &'a [f64],
+}
+
+fn index_at(t: &[TimestampNs], at: TimestampNs) -> Option<usize> {
+    if t.is_empty() {
+        return None;
+    }
+    let i = t.partition_point(|&x| x < at);
+    if i == 0 {
+        return Some(0);
+    }
+    if i >= t.len() {
+        return Some(t.len() - 1);
+    }
+    Some(if at.ns_since(t[i - 1]) <= t[i].ns_since(at) {
+        i - 1
+    } else {
+        i
+    })
+}
+
+/// Compute all metrics of one trajectory. `marks` are `(time, id)` in time order;
+/// `motion_start` the end of the initial static period.
+pub fn compute(
+    track: &TrackView<'_>,
+    marks: &[(TimestampNs, u32)],
+    control_points: &[ControlPoint],
+    motion_start: TimestampNs,
+) -> MethodMetrics {
+    let mut m = MethodMetrics::default();
+    if control_points.is_empty() {
+        m.notes
+            .push("no surveyed control points in the setup: metrics need a [course]".into());
+        return m;
+    }
+    if marks.is_empty() {
+        m.notes
+            .push("no control-point marks in the recording".into());
+        return m;
+    }
+    let mut used: Vec<(usize, ControlPoint, TimestampNs)> = Vec::new();
+    for &(t, id) in marks {
+        let Some(cp) = control_points.iter().find(|c| c.id == id) else {
+            m.notes.push(format!(
+                "mark for control point {id}, which the setup does not survey"
+            ));
+            continue;
+        };
+        let Some(i) = index_at(track.t, t) else {
+            continue;
+        };
+        used.push((i, *cp, t));
+    }
+    for (k, &(i, cp, t)) in used.iter().enumerate() {
+        let est = [track.x_m[i], track.y_m[i]];
+        let err = ((est[0] - cp.x).powi(2) + (est[1] - cp.y).powi(2)).sqrt();
+        let d = track.travelled_m[i];
+        m.control_points.push(ControlPointMetric {
+            id: cp.id,
+            t,
+            estimated_m: est,
+            surveyed_m: [cp.x, cp.y],
+            error_m: err,
+            travelled_m: d,
+            relative_position_difference: (k > 0 && d > 1e-6).then(|| err / d),
+        });
+    }
+    let deltas: Vec<f64> = m
+        .control_points
+        .iter()
+        .filter_map(|c| c.relative_position_difference)
+        .collect();
+    if deltas.is_empty() {
+        m.notes
+            .push("no control point after the first: mean δ undefined".into());
+    } else {
+        m.mean_relative_position_difference =
+            Some(deltas.iter().sum::<f64>() / deltas.len() as f64);
+    }
+    m.max_error_m = m
+        .control_points
+        .iter()
+        .map(|c| c.error_m)
+        .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
+    // distances and straights
+    let mut pts = Vec::new();
+    for w in used.windows(2) {
+        let (i0, c0, _) = w[0];
+        let (i1, c1, _) = w[1];
+        let est = ((track.x_m[i1] - track.x_m[i0]).powi(2)
+            + (track.y_m[i1] - track.y_m[i0]).powi(2))
+        .sqrt();
+        let sur = ((c1.x - c0.x).powi(2) + (c1.y - c0.y).powi(2)).sqrt();
+        m.distance_errors.push(DistanceError {
+            from_id: c0.id,
+            to_id: c1.id,
+            estimated_m: est,
+            surveyed_m: sur,
+            error_m: est - sur,
+        });
+        if sur < 1e-6 || i1 <= i0 {
+            continue;
+        }
+        let turn = (track.heading_rad[i1] - track.heading_rad[i0]).abs();
+        if turn >= 10f64.to_radians() {
+            continue;
+        }
+        let dir = (c1.y - c0.y).atan2(c1.x - c0.x);
+        let (mut sum_e, mut sum_t, mut n) = (0.0, 0.0, 0.0);
+        for j in i0..=i1 {
+            if track.moving[j] {
+                sum_e += wrap_pi(track.heading_rad[j] - dir);
+                sum_t += track.t[j].seconds_since(motion_start);
+                n += 1.0;
+            }
+        }
+        if n > 0.0 {
+            let e = StraightHeadingError {
+                from_id: c0.id,
+                to_id: c1.id,
+                t_since_motion_s: sum_t / n,
+                error_deg: (sum_e / n).to_degrees(),
+            };
+            pts.push((e.t_since_motion_s, e.error_deg));
+            m.heading_errors.push(e);
+        }
+    }
+    if pts.len() >= 2 {
+        let n = pts.len() as f64;
+        let mt = pts.iter().map(|p| p.0).sum::<f64>() / n;
+        let me = pts.iter().map(|p| p.1).sum::<f64>() / n;
+        let stt: f64 = pts.iter().map(|p| (p.0 - mt).powi(2)).sum();
+        let ste: f64 = pts.iter().map(|p| (p.0 - mt) * (p.1 - me)).sum();
+        if stt > 0.0 {
+            m.heading_drift_deg_s = Some((ste / stt).abs());
+        }
+    } else {
+        m.notes
+            .push("fewer than two straight parts between marks: heading drift undefined".into());
+    }
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_form_metrics_on_a_synthetic_square() {
+        // Straight east 20 m, scale error 1 %, heading error growing at 0.01 °/s.
+        let n = 2001;
+        let t: Vec<TimestampNs> = (0..n)
+            .map(|k| TimestampNs(k as u64 * 100_000_000))
+            .collect();
+        let (mut x, mut y, mut h, mut d) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for k in 0..n {
+            let s = k as f64 * 0.01; // 0..20 m
+            let ts = k as f64 * 0.1;
+            x.push(s * 1.01);
+            y.push(0.0);
+            h.push((0.01 * ts).to_radians());
+            d.push(s);
+        }
+        let moving = vec![true; n];
+        let cps = [
+            ControlPoint {
+                id: 1,
+                x: 0.0,
+                y: 0.0,
+            },
+            ControlPoint {
+                id: 2,
+                x: 10.0,
+                y: 0.0,
+            },
+            ControlPoint {
+                id: 3,
+                x: 20.0,
+                y: 0.0,
+            },
+        ];
+        let marks = [(t[0], 1), (t[1000], 2), (t[2000], 3)];
+        let view = TrackView {
+            t: &t,
+            x_m: &x,
+            y_m: &y,
+            heading_rad: &h,
+            moving: &moving,
+            travelled_m: &d,
+        };
+        let m = compute(&view, &marks, &cps, t[0]);
+        assert_eq!(m.control_points.len(), 3);
+        assert!((m.control_points[1].error_m - 0.1).abs() < 1e-9);
+        assert!((m.control_points[2].relative_position_difference.unwrap() - 0.01).abs() < 1e-9);
+        assert!((m.mean_relative_position_difference.unwrap() - 0.01).abs() < 1e-9);
+        assert!((m.distance_errors[1].error_m - 0.1).abs() < 1e-9);
+        assert!((m.max_error_m.unwrap() - 0.2).abs() < 1e-9);
+        assert_eq!(m.heading_errors.len(), 2);
+        assert!((m.heading_errors[0].error_deg - 0.5).abs() < 1e-9);
+        let drift = m.heading_drift_deg_s.unwrap();
+        assert!((drift - 0.01).abs() < 1e-12, "{drift}");
+    }
+}

@@ -1,0 +1,1565 @@
+//! The pipeline: stages 1–10 wired together, live ([`LivePipeline`]) and offline
+//! ([`Pipeline`]), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
+
+use crate::frames::TAU;
+use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
+use crate::nav::alignment::{BiasModel, BiasTrack, BiasTracker, Leveling, RateRegression};
+use crate::nav::fusion::{
+    origin_accel_from_point, pair_mean, split_counter_rotation, OnePole, RateSteadiness,
+};
+use crate::nav::kalman::{epoch_corrections, rts_smooth, FusedFilter, FusedInput, KalmanConfig};
+use crate::nav::mechanize::{trolley_to_nav, Mechanizer};
+use crate::nav::metrics::{self, MethodMetrics, TrackView};
+use crate::nav::platform::{body_xy_to_trolley, AngleSource, PlatformTracker};
+use crate::nav::rotation_removal::{zero_phase_accels, RotationFilterConfig, RotationRemover};
+use crate::nav::spse::SpseCorrector;
+use crate::nav::zupt::{linear_velocity_correction, QuietDetector, SegmentAccumulator, StopConfig};
+use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
+use crate::setup::{ControlPoint, Setup};
+use crate::time::TimestampNs;
+use serde::{Deserialize, Serialize};
+
+/// Why the pipeline cannot run.
+#[derive(Debug, thiserror::Error)]
+pub enum NavError {
+    /// The setup's error models are unusable.
+    #[error(transparent)]
+    Setup(#[from] crate::setup::SetupError),
+    /// The configuration is unusable.
+    #[error("navigation config: {0}")]
+    Config(String),
+    /// The rotation filter could not be built.
+    #[error("rotation filter: {0}")]
+    Filter(#[from] crate::filter::FilterError),
+}
+
+/// The five methods (names as used by `rims-cli analyze` and its JSON).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Stages 1–3, 5–8 without the rotation filter (the paper's ZUPT baseline).
+    Zupt,
+    /// With the filter, heading from IMU1 alone (static alignment only, like the paper's
+    /// single RIMS; see [`NavConfig::zaru_single`]).
+    RimsSingle,
+    /// With the filter and the counter-rotating pair.
+    RimsPair,
+    /// Encoder distance with the pair's heading.
+    Encoder,
+    /// Error-state Kalman filter (+ RTS smoother offline).
+    Fused,
+}
+
+impl Method {
+    /// All methods in report order.
+    pub const ALL: [Method; 5] = [
+        Method::Zupt,
+        Method::RimsSingle,
+        Method::RimsPair,
+        Method::Encoder,
+        Method::Fused,
+    ];
+
+    /// The method's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Zupt => "zupt",
+            Method::RimsSingle => "rims_single",
+            Method::RimsPair => "rims_pair",
+            Method::Encoder => "encoder",
+            Method::Fused => "fused",
+        }
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// Configuration of the whole pipeline. Every field has a documented default.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NavConfig {
+    /// Offline only: run exactly the live (causal) code instead of zero-phase filtering and
+    /// smoothing; the result then equals what the live pipeline produced, bit for bit.
+    pub causal: bool,
+    /// IMU sample rate, Hz (`None`: from IMU1's first two samples).
+    pub imu_rate_hz: Option<f64>,
+    /// The rotation filter.
+    pub filter: RotationFilterConfig,
+    /// Time constant of the `ω_rot` smoother that drives the retune, s.
+    pub omega_rot_smoothing_s: f64,
+    /// Stop detection.
+    pub stop: StopConfig,
+    /// At rest, samples count for alignment only after the platform rate has been steady
+    /// this long, s …
+    pub settle_s: f64,
+    /// … and at least this many rotation periods.
+    pub settle_periods: f64,
+    /// Turn-rate error model between stops (bias random walk, rad/s/√s; drift-rate random
+    /// walk, rad/s²/√s).
+    pub gyro_bias: BiasModel,
+    /// Level (trolley-frame leakage) model between stops, m/s²/√s.
+    pub level: BiasModel,
+    /// Also apply zero angular-rate updates at stops to `rims_single` (default false: the
+    /// paper's single RIMS, aligned once in the initial static period).
+    pub zaru_single: bool,
+    /// The fused filter.
+    pub kalman: KalmanConfig,
+    /// Capacity of each alignment buffer, samples.
+    pub align_capacity: usize,
+    /// How long IMU1 may run ahead of a late stream before it is held, ms.
+    pub max_wait_ms: f64,
+}
+
+impl Default for NavConfig {
+    fn default() -> Self {
+        Self {
+            causal: false,
+            imu_rate_hz: None,
+            filter: RotationFilterConfig::default(),
+            omega_rot_smoothing_s: 0.05,
+            stop: StopConfig::default(),
+            settle_s: 2.0,
+            settle_periods: 3.0,
+            gyro_bias: BiasModel {
+                random_walk: 3e-6,
+                rate_random_walk: 5e-8,
+            },
+            level: BiasModel {
+                random_walk: 2e-5,
+                rate_random_walk: 0.0,
+            },
+            zaru_single: false,
+            kalman: KalmanConfig::default(),
+            align_capacity: 512,
+            max_wait_ms: 50.0,
+        }
+    }
+}
+
+/// Stages 1–5 output for one epoch (before the rotation filter).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrontEpoch {
+    /// Epoch time (IMU1's sample time).
+    pub t: TimestampNs,
+    /// Seconds since the previous epoch (0 for the first).
+    pub dt_s: f64,
+    /// Calibrated z rates of IMU1 and IMU2, rad/s.
+    pub omega_z_rad_s: [f64; 2],
+    /// `ω_rot = (ω_z,1 − ω_z,2)/2`, rad/s.
+    pub omega_rot_rad_s: f64,
+    /// Smoothed `ω_rot` (drives the filter), rad/s.
+    pub omega_rot_smoothed_rad_s: f64,
+    /// `ω_motion = ω_z,1 − ω_rot`, rad/s.
+    pub omega_motion_rad_s: f64,
+    /// `ω_z,1 − θ̇_1` (steps), rad/s, when step counts exist.
+    pub omega_single_rad_s: Option<f64>,
+    /// Trolley-frame horizontal specific force of IMU1 and IMU2, m/s², unfiltered.
+    pub accel_trolley_m_s2: [[f64; 2]; 2],
+    /// Encoder distance since the first epoch, m (signed, forward positive).
+    pub encoder_m: Option<f64>,
+    /// Encoder count (interpolated).
+    pub encoder_count: Option<f64>,
+    /// How long the platform rate has been steady, s.
+    pub rate_steady_s: f64,
+    /// Where the platform angles came from.
+    pub angle_source: AngleSource,
+}
+
+struct Frontend {
+    spse: SpseCorrector,
+    platform: PlatformTracker,
+    cpm: f64,
+    smooth: OnePole,
+    steady: RateSteadiness,
+    last_t: Option<TimestampNs>,
+    enc0: Option<f64>,
+}
+
+impl Frontend {
+    fn new(setup: &Setup, cfg: &NavConfig) -> Result<Self, NavError> {
+        Ok(Self {
+            spse: SpseCorrector::from_setup(setup)?,
+            platform: PlatformTracker::new(setup.platforms.steps_per_revolution),
+            cpm: setup.trolley.encoder_counts_per_metre,
+            smooth: OnePole::new(cfg.omega_rot_smoothing_s),
+            steady: RateSteadiness::new(cfg.omega_rot_smoothing_s, 1.0),
+            last_t: None,
+            enc0: None,
+        })
+    }
+
+    fn process(&mut self, e: &AlignedEpoch) -> FrontEpoch {
+        let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
+        self.last_t = Some(e.t);
+        let c1 = self.spse.correct(0, &e.imu[0]);
+        let c2 = if e.imu2_present {
+            self.spse.correct(1, &e.imu[1])
+        } else {
+            c1
+        };
+        let w1 = c1.gyro_body_rad_s.z;
+        let (w2, omega_rot, omega_motion) = if e.imu2_present {
+            let w2 = c2.gyro_body_rad_s.z;
+            let (r, m) = split_counter_rotation(w1, w2);
+            (w2, r, m)
+        } else {
+            (f64::NAN, f64::NAN, f64::NAN)
+        };
+        let angles = self.platform.update(
+            e.steps,
+            if omega_rot.is_finite() {
+                omega_rot
+            } else {
+                0.0
+            },
+            dt,
+        );
+        let step_rate = angles
+            .dtheta_steps_rad
+            .filter(|_| dt > 0.0)
+            .map(|d| d[0] / dt);
+        // Without IMU2 the platform rate comes from the steps (or the command).
+        let omega_rot = if omega_rot.is_finite() {
+            omega_rot
+        } else {
+            step_rate
+                .or(e.commanded_rate_rad_s.map(|c| c[0]))
+                .unwrap_or(0.0)
+        };
+        let omega_motion = if omega_motion.is_finite() {
+            omega_motion
+        } else {
+            w1 - omega_rot
+        };
+        let smoothed = self.smooth.update(omega_rot, dt);
+        let steady = self.steady.update(omega_rot, dt);
+        let mut accel = [[0.0; 2]; 2];
+        for (i, c) in [c1, c2].iter().enumerate() {
+            let (s, co) = angles.theta_rad[i].sin_cos();
+            accel[i] = body_xy_to_trolley(c.accel_body_m_s2.x, c.accel_body_m_s2.y, co, s);
+        }
+        if !e.imu2_present {
+            accel[1] = accel[0];
+        }
+        let single = step_rate.map(|r| w1 - r);
+        if self.enc0.is_none() {
+            self.enc0 = e.encoder_count;
+        }
+        let encoder_m = match (e.encoder_count, self.enc0) {
+            (Some(c), Some(c0)) => Some((c - c0) / self.cpm),
+            _ => None,
+        };
+        FrontEpoch {
+            t: e.t,
+            dt_s: dt,
+            omega_z_rad_s: [w1, w2],
+            omega_rot_rad_s: omega_rot,
+            omega_rot_smoothed_rad_s: smoothed,
+            omega_motion_rad_s: omega_motion,
+            omega_single_rad_s: single,
+            accel_trolley_m_s2: accel,
+            encoder_m,
+            encoder_count: e.encoder_count,
+            rate_steady_s: steady,
+            angle_source: angles.source,
+        }
+    }
+}
+
+/// Stage 1–5 output plus the rotation-filtered accelerations (the navigators' input).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NavInput {
+    /// Stages 1–5.
+    pub front: FrontEpoch,
+    /// Trolley-frame horizontal specific force of IMU1 and IMU2 with the rotation component
+    /// removed, m/s².
+    pub accel_filtered_m_s2: [[f64; 2]; 2],
+    /// The frequency the filter was tuned to, Hz.
+    pub f_rot_hz: f64,
+}
+
+/// Pose estimate of one method at one epoch.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+pub struct Pose {
+    /// East, m.
+    pub x_m: f64,
+    /// North, m.
+    pub y_m: f64,
+    /// Heading, rad, counter-clockwise from east (unwrapped).
+    pub heading_rad: f64,
+    /// Velocity east, m/s.
+    pub vx_m_s: f64,
+    /// Velocity north, m/s.
+    pub vy_m_s: f64,
+}
+
+/// What the live pipeline emits per epoch (latency: the stop detector's look-ahead).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LiveEstimate {
+    /// Epoch time.
+    pub t: TimestampNs,
+    /// Whether the trolley is detected standing.
+    pub stationary: bool,
+    /// Pose per method ([`Method::ALL`] order); `None` when the method cannot run.
+    pub poses: [Option<Pose>; 5],
+    /// The stages' inputs at this epoch.
+    pub input: NavInput,
+}
+
+/// A ZUPT correction applied at the start of a stop.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ZuptCorrection {
+    /// Start of the stop.
+    pub t: TimestampNs,
+    /// Velocity error found and removed (east/north), m/s.
+    pub velocity_error_m_s: [f64; 2],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Kind {
+    Zupt,
+    Single,
+    Pair,
+}
+
+/// Gyro + level error model of one inertial method.
+#[derive(Clone, Debug)]
+struct ErrorState {
+    slope: f64,
+    gyro: BiasTracker,
+    level: [BiasTracker; 2],
+}
+
+struct StopAcc {
+    reg: RateRegression,
+    level: Leveling,
+    t_sum: f64,
+    n: f64,
+}
+
+impl StopAcc {
+    fn new() -> Self {
+        Self {
+            reg: RateRegression::default(),
+            level: Leveling::default(),
+            t_sum: 0.0,
+            n: 0.0,
+        }
+    }
+}
+
+const RATE_SIGMA0: f64 = 1e-5;
+
+fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
+    if acc.n < 1.0 {
+        return;
+    }
+    let t = acc.t_sum / acc.n;
+    if first {
+        if let Some(fit) = acc.reg.fit(0.5) {
+            err.slope = fit.slope;
+            let r = (fit.residual_std.powi(2) / fit.count).max(1e-16);
+            err.gyro.update(t, fit.bias, r, RATE_SIGMA0);
+        }
+    } else if zaru {
+        if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
+            let r = (s * s / acc.reg.count()).max(1e-16);
+            err.gyro.update(t, m, r, RATE_SIGMA0);
+        }
+    }
+    if let Some((m, s)) = acc.level.mean() {
+        for i in 0..2 {
+            // samples after the rotation filter are correlated: inflate
+            let r = (4.0 * s[i] * s[i] / acc.level.count()).max(1e-12);
+            err.level[i].update(t, m[i], r, 0.0);
+        }
+    }
+}
+
+struct InertialNav {
+    kind: Kind,
+    mech: Mechanizer,
+    err: ErrorState,
+    zaru: bool,
+    in_stop: bool,
+    stops_done: usize,
+    seg: SegmentAccumulator,
+    acc: StopAcc,
+    prev_rate: Option<f64>,
+    point_m: [f64; 2],
+    settle_s: f64,
+    settle_periods: f64,
+    last_correction: Option<ZuptCorrection>,
+}
+
+fn method_rate(kind: Kind, f: &FrontEpoch) -> Option<f64> {
+    match kind {
+        Kind::Single => f.omega_single_rad_s,
+        _ => Some(f.omega_motion_rad_s),
+    }
+}
+
+fn method_accel(kind: Kind, x: &NavInput) -> [f64; 2] {
+    match kind {
+        Kind::Zupt => pair_mean(x.front.accel_trolley_m_s2[0], x.front.accel_trolley_m_s2[1]),
+        Kind::Pair => pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]),
+        Kind::Single => x.accel_filtered_m_s2[0],
+    }
+}
+
+fn settled(x: &NavInput, settle_s: f64, settle_periods: f64) -> bool {
+    let f = x.front.omega_rot_smoothed_rad_s.abs() / TAU;
+    let need = if f > 1e-3 {
+        settle_s.max(settle_periods / f)
+    } else {
+        settle_s
+    };
+    x.front.rate_steady_s >= need
+}
+
+impl InertialNav {
+    fn new(
+        kind: Kind,
+        p0: [f64; 2],
+        psi0: f64,
+        point_m: [f64; 2],
+        cfg: &NavConfig,
+        history: bool,
+    ) -> Self {
+        let zaru = match kind {
+            Kind::Single => cfg.zaru_single,
+            _ => true,
+        };
+        Self {
+            kind,
+            mech: Mechanizer::new(p0, psi0),
+            err: ErrorState {
+                slope: 0.0,
+                gyro: BiasTracker::new(cfg.gyro_bias, history),
+                level: [
+                    BiasTracker::new(cfg.level, history),
+                    BiasTracker::new(cfg.level, history),
+                ],
+            },
+            zaru,
+            in_stop: false,
+            stops_done: 0,
+            seg: SegmentAccumulator::default(),
+            acc: StopAcc::new(),
+            prev_rate: None,
+            point_m,
+            settle_s: cfg.settle_s,
+            settle_periods: cfg.settle_periods,
+            last_correction: None,
+        }
+    }
+
+    fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
+        self.err.gyro.bias_at(t_s).unwrap_or(0.0) + self.err.slope * omega_rot
+    }
+
+    fn level(&self, t_s: f64) -> [f64; 2] {
+        [
+            self.err.level[0].bias_at(t_s).unwrap_or(0.0),
+            self.err.level[1].bias_at(t_s).unwrap_or(0.0),
+        ]
+    }
+
+    fn step(&mut self, x: &NavInput, t_s: f64, stationary: bool) -> Option<Pose> {
+        let rate_raw = method_rate(self.kind, &x.front)?;
+        let a_raw = method_accel(self.kind, x);
+        let dt = x.front.dt_s;
+        let wrot = x.front.omega_rot_smoothed_rad_s;
+        self.last_correction = None;
+        if stationary {
+            if !self.in_stop {
+                let e = self.mech.state.v_m_s;
+                let c = self.seg.position_correction(e);
+                if self.stops_done > 0 || self.seg.duration_s() > 0.0 {
+                    self.mech.state.p_m[0] -= c[0];
+                    self.mech.state.p_m[1] -= c[1];
+                    self.last_correction = Some(ZuptCorrection {
+                        t: x.front.t,
+                        velocity_error_m_s: e,
+                    });
+                }
+                self.in_stop = true;
+                self.acc = StopAcc::new();
+            }
+            if settled(x, self.settle_s, self.settle_periods) {
+                self.acc.reg.add(wrot, rate_raw);
+                self.acc.level.add(a_raw);
+                self.acc.t_sum += t_s;
+                self.acc.n += 1.0;
+            }
+            let hold = self.zaru || self.stops_done == 0;
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, hold);
+            self.prev_rate = Some(0.0);
+            self.mech.hold_still([0.0; 2]);
+        } else {
+            if self.in_stop {
+                let first = self.stops_done == 0;
+                stop_update(&mut self.err, &self.acc, first, self.zaru);
+                self.stops_done += 1;
+                self.in_stop = false;
+                self.seg.start();
+            }
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, false);
+            let lv = self.level(t_s);
+            let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
+            if self.point_m != [0.0, 0.0] {
+                let prev = self.prev_rate.unwrap_or(rate);
+                let wd = if dt > 0.0 { (rate - prev) / dt } else { 0.0 };
+                a = origin_accel_from_point(a, self.point_m, rate, wd);
+            }
+            self.prev_rate = Some(rate);
+            self.mech.accel_step(a, dt);
+            self.seg.step(dt);
+        }
+        let s = self.mech.state;
+        Some(Pose {
+            x_m: s.p_m[0],
+            y_m: s.p_m[1],
+            heading_rad: s.heading_rad,
+            vx_m_s: s.v_m_s[0],
+            vy_m_s: s.v_m_s[1],
+        })
+    }
+}
+
+/// The causal navigators behind the stop detector's delay line.
+struct NavBank {
+    detector: Option<QuietDetector>,
+    delay: Ring<NavInput>,
+    flag_seen: bool,
+    navs: [InertialNav; 3],
+    enc_pos: [f64; 2],
+    enc_last: Option<f64>,
+    fused: Option<FusedFilter>,
+    fused_cfg: (KalmanConfig, [f64; 2], f64, f64, f64, usize),
+    t0: Option<TimestampNs>,
+    cfg_stop: StopConfig,
+    has_pair: bool,
+}
+
+impl NavBank {
+    fn new(
+        setup: &Setup,
+        cfg: &NavConfig,
+        p0: [f64; 2],
+        psi0: f64,
+        history: bool,
+        history_blocks: usize,
+    ) -> Self {
+        let p1 = setup.platform_position_m(0);
+        let p2 = setup.platform_position_m(1);
+        let mid = [0.5 * (p1.x + p2.x), 0.5 * (p1.y + p2.y)];
+        let accel_noise = cfg.kalman.accel_noise_m_s2_sqrt_hz.unwrap_or_else(|| {
+            let n = [
+                setup.imu1.accel_noise_density_m_s2_sqrt_hz,
+                setup.imu2.accel_noise_density_m_s2_sqrt_hz,
+            ];
+            match n {
+                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
+                _ => 1e-3,
+            }
+        });
+        let gyro_noise = cfg.kalman.gyro_noise_rad_s_sqrt_hz.unwrap_or_else(|| {
+            let n = [
+                setup.imu1.gyro_noise_density_rad_s_sqrt_hz,
+                setup.imu2.gyro_noise_density_rad_s_sqrt_hz,
+            ];
+            match n {
+                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
+                _ => 1e-4,
+            }
+        });
+        Self {
+            detector: None,
+            delay: Ring::with_capacity(2),
+            flag_seen: false,
+            navs: [
+                InertialNav::new(Kind::Zupt, p0, psi0, mid, cfg, history),
+                InertialNav::new(Kind::Single, p0, psi0, [p1.x, p1.y], cfg, history),
+                InertialNav::new(Kind::Pair, p0, psi0, mid, cfg, history),
+            ],
+            enc_pos: p0,
+            enc_last: None,
+            fused: None,
+            fused_cfg: (
+                cfg.kalman,
+                p0,
+                psi0,
+                accel_noise,
+                gyro_noise,
+                history_blocks,
+            ),
+            t0: None,
+            cfg_stop: cfg.stop,
+            has_pair: true,
+        }
+    }
+
+    fn init(&mut self, dt_s: f64) {
+        let d = QuietDetector::new(self.cfg_stop, dt_s);
+        self.delay = Ring::with_capacity(d.lag() + 2);
+        self.detector = Some(d);
+        let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
+        self.fused = Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb));
+    }
+
+    /// Push one input; emits zero or more delayed outputs through `out`.
+    fn push(
+        &mut self,
+        x: NavInput,
+        out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3]),
+    ) {
+        let Some(det) = &mut self.detector else {
+            return;
+        };
+        let pair = &self.navs[2];
+        let t_s = self.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
+        let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+        let flag = det.push(
+            a,
+            x.front.omega_motion_rad_s,
+            x.front.encoder_count,
+            pair.level(t_s),
+            pair.gyro_error(t_s, x.front.omega_rot_smoothed_rad_s),
+        );
+        self.delay.push(x);
+        if let Some(f) = flag {
+            if !self.flag_seen {
+                self.flag_seen = true;
+                let lag = self.detector.as_ref().map_or(0, |d| d.lag());
+                while self.delay.len() > lag + 1 {
+                    if let Some(y) = self.delay.pop() {
+                        self.emit(y, f, out);
+                    }
+                }
+            }
+            if let Some(y) = self.delay.pop() {
+                self.emit(y, f, out);
+            }
+        }
+    }
+
+    fn flush(&mut self, out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3])) {
+        let last = self.navs[2].in_stop;
+        while let Some(y) = self.delay.pop() {
+            self.emit(y, last, out);
+        }
+    }
+
+    fn emit(
+        &mut self,
+        x: NavInput,
+        quiet: bool,
+        out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3]),
+    ) {
+        let t0 = *self.t0.get_or_insert(x.front.t);
+        let t_s = x.front.t.seconds_since(t0);
+        let speed = {
+            let v = self.navs[2].mech.state.v_m_s;
+            let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+            let lv = self.navs[2].level(t_s);
+            let an = trolley_to_nav(
+                [a[0] - lv[0], a[1] - lv[1]],
+                self.navs[2].mech.state.heading_rad,
+            );
+            let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
+            (v1[0] * v1[0] + v1[1] * v1[1]).sqrt()
+        };
+        let stationary =
+            quiet && (self.navs[2].in_stop || speed < self.cfg_stop.speed_threshold_m_s);
+        let mut poses = [None; 5];
+        let mut corr = [None; 3];
+        for (i, nav) in self.navs.iter_mut().enumerate() {
+            poses[i] = nav.step(&x, t_s, stationary);
+            corr[i] = nav.last_correction;
+        }
+        if !self.has_pair {
+            poses[0] = None;
+            poses[2] = None;
+        }
+        // encoder: distance increments along the pair's heading
+        if let Some(e) = x.front.encoder_m {
+            let d = e - self.enc_last.unwrap_or(e);
+            self.enc_last = Some(e);
+            let psi = self.navs[2].mech.state.heading_rad;
+            let dn = trolley_to_nav([d, 0.0], psi);
+            self.enc_pos[0] += dn[0];
+            self.enc_pos[1] += dn[1];
+            let v = if x.front.dt_s > 0.0 {
+                [dn[0] / x.front.dt_s, dn[1] / x.front.dt_s]
+            } else {
+                [0.0; 2]
+            };
+            if self.has_pair {
+                poses[3] = Some(Pose {
+                    x_m: self.enc_pos[0],
+                    y_m: self.enc_pos[1],
+                    heading_rad: psi,
+                    vx_m_s: v[0],
+                    vy_m_s: v[1],
+                });
+            }
+        }
+        if let (Some(f), true) = (&mut self.fused, self.has_pair) {
+            let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+            f.step(&FusedInput {
+                dt_s: x.front.dt_s,
+                omega_motion_rad_s: x.front.omega_motion_rad_s,
+                omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
+                accel_trolley_m_s2: a,
+                encoder_m: x.front.encoder_m,
+                stationary,
+            });
+            let s = f.state;
+            poses[4] = Some(Pose {
+                x_m: s.p_m[0],
+                y_m: s.p_m[1],
+                heading_rad: s.heading_rad,
+                vx_m_s: s.v_m_s[0],
+                vy_m_s: s.v_m_s[1],
+            });
+        }
+        out(
+            LiveEstimate {
+                t: x.front.t,
+                stationary,
+                poses,
+                input: x,
+            },
+            corr,
+        );
+    }
+}
+
+fn initial_pose(setup: &Setup, first_mark: Option<u32>) -> ([f64; 2], f64) {
+    let Some(course) = &setup.course else {
+        return ([0.0; 2], 0.0);
+    };
+    let psi0 = course.initial_heading_deg.to_radians();
+    let cp = first_mark
+        .and_then(|id| course.control_points.iter().find(|c| c.id == id))
+        .or(course.control_points.first());
+    (cp.map_or([0.0; 2], |c| [c.x, c.y]), psi0)
+}
+
+/// The live (causal) pipeline: push samples in arrival order, poll estimates. Nothing
+/// allocates per sample after the first two IMU1 samples (which fix the sample rate).
+pub struct LivePipeline {
+    cfg: NavConfig,
+    setup: Setup,
+    aligner: TimeAligner,
+    front: Frontend,
+    remover: Option<RotationRemover>,
+    bank: Option<NavBank>,
+    first_t: Option<TimestampNs>,
+    pending: Ring<LiveEstimate>,
+    pending_first: Option<AlignedEpoch>,
+    start_pose: Option<([f64; 2], f64)>,
+    first_mark: Option<u32>,
+    zupt_log: Option<[Vec<ZuptCorrection>; 3]>,
+}
+
+impl LivePipeline {
+    /// A live pipeline for this rig.
+    pub fn new(setup: &Setup, cfg: &NavConfig) -> Result<Self, NavError> {
+        if cfg.align_capacity < 4 {
+            return Err(NavError::Config("align_capacity must be at least 4".into()));
+        }
+        Ok(Self {
+            cfg: cfg.clone(),
+            setup: setup.clone(),
+            aligner: TimeAligner::new(cfg.align_capacity, (cfg.max_wait_ms * 1e6) as i64),
+            front: Frontend::new(setup, cfg)?,
+            remover: None,
+            bank: None,
+            first_t: None,
+            pending: Ring::with_capacity(cfg.align_capacity),
+            pending_first: None,
+            start_pose: None,
+            first_mark: None,
+            zupt_log: None,
+        })
+    }
+
+    /// Start from this position and heading instead of CP1 and `initial_heading_deg`.
+    pub fn set_start_pose(&mut self, p_m: [f64; 2], heading_rad: f64) {
+        self.start_pose = Some((p_m, heading_rad));
+    }
+
+    /// Push an IMU sample.
+    pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
+        self.aligner.push_imu(imu, *s);
+        self.drain(false);
+    }
+
+    /// Push an encoder sample.
+    pub fn push_encoder(&mut self, s: &EncoderSample) {
+        self.aligner.push_encoder(*s);
+        self.drain(false);
+    }
+
+    /// Push a platform sample.
+    pub fn push_platforms(&mut self, s: &PlatformSample) {
+        self.aligner.push_platforms(*s);
+        self.drain(false);
+    }
+
+    /// A control-point mark (the first one fixes the start position when it comes before
+    /// the first estimate).
+    pub fn push_control_point(&mut self, s: &ControlPointMark) {
+        if self.first_mark.is_none() {
+            self.first_mark = Some(s.id);
+        }
+    }
+
+    /// The next estimate, if any.
+    pub fn poll(&mut self) -> Option<LiveEstimate> {
+        self.pending.pop()
+    }
+
+    /// End of input: release everything still buffered.
+    pub fn flush(&mut self) {
+        self.drain(true);
+        let pending = &mut self.pending;
+        let log = &mut self.zupt_log;
+        if let Some(b) = &mut self.bank {
+            b.flush(&mut |e, c| {
+                Self::record(log, &c);
+                pending.push(e);
+            });
+        }
+    }
+
+    /// Alignment counters.
+    pub fn align_stats(&self) -> AlignStats {
+        self.aligner.stats()
+    }
+
+    fn record(log: &mut Option<[Vec<ZuptCorrection>; 3]>, c: &[Option<ZuptCorrection>; 3]) {
+        if let Some(l) = log {
+            for i in 0..3 {
+                if let Some(z) = c[i] {
+                    l[i].push(z);
+                }
+            }
+        }
+    }
+
+    fn fs_hz(&self, second: TimestampNs) -> f64 {
+        self.cfg.imu_rate_hz.unwrap_or_else(|| {
+            let dt = self.first_t.map_or(0.01, |f| second.seconds_since(f));
+            if dt > 0.0 {
+                1.0 / dt
+            } else {
+                100.0
+            }
+        })
+    }
+
+    fn drain(&mut self, flush: bool) {
+        while let Some(e) = self.aligner.pop(flush) {
+            if self.bank.is_none() {
+                match self.pending_first {
+                    None => {
+                        self.first_t = Some(e.t);
+                        self.pending_first = Some(e);
+                        continue;
+                    }
+                    Some(_) => {
+                        let fs = self.fs_hz(e.t);
+                        let (p0, psi0) = self
+                            .start_pose
+                            .unwrap_or_else(|| initial_pose(&self.setup, self.first_mark));
+                        let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
+                        bank.has_pair = e.imu2_present;
+                        bank.init(1.0 / fs);
+                        self.bank = Some(bank);
+                        self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
+                        if let Some(first) = self.pending_first {
+                            self.process(&first);
+                        }
+                    }
+                }
+            }
+            self.process(&e);
+        }
+    }
+
+    fn process(&mut self, e: &AlignedEpoch) {
+        let f = self.front.process(e);
+        let mut fr = [
+            f.accel_trolley_m_s2[0][0],
+            f.accel_trolley_m_s2[0][1],
+            f.accel_trolley_m_s2[1][0],
+            f.accel_trolley_m_s2[1][1],
+        ];
+        let mut f_rot = 0.0;
+        if let Some(r) = &mut self.remover {
+            r.process(f.omega_rot_smoothed_rad_s, &mut fr);
+            f_rot = r.f_rot_hz();
+        }
+        let x = NavInput {
+            front: f,
+            accel_filtered_m_s2: [[fr[0], fr[1]], [fr[2], fr[3]]],
+            f_rot_hz: f_rot,
+        };
+        let pending = &mut self.pending;
+        let log = &mut self.zupt_log;
+        if let Some(b) = &mut self.bank {
+            b.push(x, &mut |e, c| {
+                Self::record(log, &c);
+                pending.push(e);
+            });
+        }
+    }
+}
+
+/// One trajectory point.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TrajectoryPoint {
+    /// Epoch time.
+    pub t: TimestampNs,
+    /// The pose.
+    #[serde(flatten)]
+    pub pose: Pose,
+}
+
+/// A method's result.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct MethodResult {
+    /// Which method.
+    pub method: Method,
+    /// Why the method was skipped (then `trajectory` is empty).
+    pub skipped: Option<String>,
+    /// One point per epoch.
+    pub trajectory: Vec<TrajectoryPoint>,
+    /// ZUPT corrections (inertial methods).
+    pub zupt_corrections: Vec<ZuptCorrection>,
+    /// Metrics.
+    pub metrics: MethodMetrics,
+}
+
+/// Per-epoch signals of the stages (for plots: PSD, rate split, stops).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Signals {
+    /// Epoch times.
+    pub t: Vec<TimestampNs>,
+    /// Calibrated z rates of IMU1 and IMU2, rad/s.
+    pub omega_z_rad_s: Vec<[f64; 2]>,
+    /// `ω_rot` (eq. 4), rad/s.
+    pub omega_rot_rad_s: Vec<f64>,
+    /// Smoothed `ω_rot`, rad/s.
+    pub omega_rot_smoothed_rad_s: Vec<f64>,
+    /// `ω_motion` (eq. 5), rad/s.
+    pub omega_motion_rad_s: Vec<f64>,
+    /// IMU1 minus step-derived platform rate, rad/s (NaN without steps).
+    pub omega_single_rad_s: Vec<f64>,
+    /// Filter tuning, Hz.
+    pub f_rot_hz: Vec<f64>,
+    /// Trolley-frame horizontal specific force per IMU, unfiltered, m/s².
+    pub accel_trolley_m_s2: Vec<[[f64; 2]; 2]>,
+    /// Same after the rotation filter, m/s².
+    pub accel_filtered_m_s2: Vec<[[f64; 2]; 2]>,
+    /// Stop detector output.
+    pub stationary: Vec<bool>,
+    /// Travelled length since the start (encoder, else `rims_pair` path), m.
+    pub travelled_m: Vec<f64>,
+}
+
+/// Everything the offline pipeline produces.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct NavOutput {
+    /// Whether this is the causal (live-equivalent) result.
+    pub causal: bool,
+    /// Per method, in [`Method::ALL`] order.
+    pub methods: Vec<MethodResult>,
+    /// Stage signals.
+    pub signals: Signals,
+    /// Detected stops `(start, end)`.
+    pub stops: Vec<(TimestampNs, TimestampNs)>,
+    /// Control-point marks `(time, id)`.
+    pub marks: Vec<(TimestampNs, u32)>,
+    /// Warnings (missing streams, held samples, …).
+    pub warnings: Vec<String>,
+}
+
+impl NavOutput {
+    /// The result of one method.
+    pub fn method(&self, m: Method) -> &MethodResult {
+        &self.methods[m.index()]
+    }
+}
+
+/// The offline pipeline: push everything in arrival order, then [`Pipeline::finish`].
+pub struct Pipeline {
+    cfg: NavConfig,
+    setup: Setup,
+    live: LivePipeline,
+    estimates: Vec<LiveEstimate>,
+    marks: Vec<(TimestampNs, u32)>,
+    saw_encoder: bool,
+    saw_platforms: bool,
+    saw_imu2: bool,
+}
+
+impl Pipeline {
+    /// A pipeline for this rig.
+    pub fn new(setup: &Setup, cfg: &NavConfig) -> Result<Self, NavError> {
+        let mut live = LivePipeline::new(setup, cfg)?;
+        if !cfg.causal {
+            // the causal pass here only detects stops; keep its filter state cheap
+        }
+        live.zupt_log = Some([Vec::new(), Vec::new(), Vec::new()]);
+        Ok(Self {
+            cfg: cfg.clone(),
+            setup: setup.clone(),
+            live,
+            estimates: Vec::new(),
+            marks: Vec::new(),
+            saw_encoder: false,
+            saw_platforms: false,
+            saw_imu2: false,
+        })
+    }
+
+    fn collect(&mut self) {
+        while let Some(e) = self.live.poll() {
+            self.estimates.push(e);
+        }
+    }
+
+    /// Push an IMU sample.
+    pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
+        self.saw_imu2 |= imu == ImuId::Imu2;
+        self.live.push_imu(imu, s);
+        self.collect();
+    }
+
+    /// Push an encoder sample.
+    pub fn push_encoder(&mut self, s: &EncoderSample) {
+        self.saw_encoder = true;
+        self.live.push_encoder(s);
+        self.collect();
+    }
+
+    /// Push a platform sample.
+    pub fn push_platforms(&mut self, s: &PlatformSample) {
+        self.saw_platforms = true;
+        self.live.push_platforms(s);
+        self.collect();
+    }
+
+    /// Push a control-point mark.
+    pub fn push_control_point(&mut self, s: &ControlPointMark) {
+        self.marks.push((s.t, s.id));
+        self.live.push_control_point(s);
+    }
+
+    /// Run the offline stages and compute the metrics.
+    pub fn finish(mut self) -> Result<NavOutput, NavError> {
+        self.live.flush();
+        self.collect();
+        let mut warnings = Vec::new();
+        let st = self.live.align_stats();
+        if st.out_of_order > 0 {
+            warnings.push(format!(
+                "{} samples dropped: time went backwards",
+                st.out_of_order
+            ));
+        }
+        if st.overflow > 0 {
+            warnings.push(format!(
+                "{} samples dropped: alignment buffer overflow",
+                st.overflow
+            ));
+        }
+        if st.held > 0 {
+            warnings.push(format!(
+                "{} epochs with a stream held at its last value",
+                st.held
+            ));
+        }
+        if !self.saw_imu2 {
+            warnings.push("no IMU2 samples: only rims_single can run".into());
+        }
+        if !self.saw_platforms {
+            warnings.push("no platform samples: platform angles integrated from ω_rot".into());
+        }
+        self.marks.sort_by_key(|m| m.0);
+        let n = self.estimates.len();
+        let cps: Vec<ControlPoint> = self
+            .setup
+            .course
+            .as_ref()
+            .map(|c| c.control_points.clone())
+            .unwrap_or_default();
+        let zlog = self.live.zupt_log.take().unwrap_or_default();
+        let mut signals = Signals::default();
+        for e in &self.estimates {
+            let f = &e.input.front;
+            signals.t.push(f.t);
+            signals.omega_z_rad_s.push(f.omega_z_rad_s);
+            signals.omega_rot_rad_s.push(f.omega_rot_rad_s);
+            signals
+                .omega_rot_smoothed_rad_s
+                .push(f.omega_rot_smoothed_rad_s);
+            signals.omega_motion_rad_s.push(f.omega_motion_rad_s);
+            signals
+                .omega_single_rad_s
+                .push(f.omega_single_rad_s.unwrap_or(f64::NAN));
+            signals.f_rot_hz.push(e.input.f_rot_hz);
+            signals.accel_trolley_m_s2.push(f.accel_trolley_m_s2);
+            signals.stationary.push(e.stationary);
+        }
+        let mut trajectories: Vec<Vec<TrajectoryPoint>> = vec![Vec::new(); 5];
+        let mut zupts: Vec<Vec<ZuptCorrection>> = vec![Vec::new(); 5];
+        if self.cfg.causal || n < 4 {
+            signals.accel_filtered_m_s2 = self
+                .estimates
+                .iter()
+                .map(|e| e.input.accel_filtered_m_s2)
+                .collect();
+            for (mi, traj) in trajectories.iter_mut().enumerate() {
+                for e in &self.estimates {
+                    if let Some(p) = e.poses[mi] {
+                        traj.push(TrajectoryPoint { t: e.t, pose: p });
+                    }
+                }
+            }
+            zupts[..3].clone_from_slice(&zlog);
+        } else {
+            let off = self.offline(&mut signals)?;
+            trajectories = off.0;
+            zupts = off.1;
+        }
+        // travelled distance
+        let mut travelled = vec![0.0; n];
+        let enc: Vec<Option<f64>> = self
+            .estimates
+            .iter()
+            .map(|e| e.input.front.encoder_m)
+            .collect();
+        let use_enc = enc.iter().all(|e| e.is_some()) && n > 0;
+        let pair_traj = &trajectories[Method::RimsPair.index()];
+        for k in 1..n {
+            let d = if use_enc {
+                (enc[k].unwrap_or(0.0) - enc[k - 1].unwrap_or(0.0)).abs()
+            } else if pair_traj.len() == n {
+                let a = &pair_traj[k - 1].pose;
+                let b = &pair_traj[k].pose;
+                ((b.x_m - a.x_m).powi(2) + (b.y_m - a.y_m).powi(2)).sqrt()
+            } else {
+                0.0
+            };
+            travelled[k] = travelled[k - 1] + d;
+        }
+        signals.travelled_m = travelled.clone();
+        let stops = stop_intervals(&signals.t, &signals.stationary);
+        let motion_start = stops
+            .first()
+            .filter(|s| s.0 == signals.t.first().copied().unwrap_or_default())
+            .map_or(signals.t.first().copied().unwrap_or_default(), |s| s.1);
+        let moving: Vec<bool> = signals.stationary.iter().map(|s| !s).collect();
+        let mut methods = Vec::new();
+        for m in Method::ALL {
+            let traj = std::mem::take(&mut trajectories[m.index()]);
+            let skipped = if !traj.is_empty() {
+                None
+            } else {
+                Some(match m {
+                    Method::Encoder if !self.saw_encoder => "no encoder samples in the recording".to_string(),
+                    Method::RimsSingle if !self.saw_platforms => {
+                        "no platform step counts: the single-IMU heading needs the step-derived platform rate".to_string()
+                    }
+                    _ if !self.saw_imu2 => "no IMU2 samples: the pair is missing".to_string(),
+                    _ => "not enough samples".to_string(),
+                })
+            };
+            let metrics = if traj.len() == n && n > 0 {
+                let x: Vec<f64> = traj.iter().map(|p| p.pose.x_m).collect();
+                let y: Vec<f64> = traj.iter().map(|p| p.pose.y_m).collect();
+                let h: Vec<f64> = traj.iter().map(|p| p.pose.heading_rad).collect();
+                let view = TrackView {
+                    t: &signals.t,
+                    x_m: &x,
+                    y_m: &y,
+                    heading_rad: &h,
+                    moving: &moving,
+                    travelled_m: &travelled,
+                };
+                metrics::compute(&view, &self.marks, &cps, motion_start)
+            } else {
+                MethodMetrics {
+                    notes: vec![skipped.clone().unwrap_or_default()],
+                    ..MethodMetrics::default()
+                }
+            };
+            methods.push(MethodResult {
+                method: m,
+                skipped,
+                trajectory: traj,
+                zupt_corrections: std::mem::take(&mut zupts[m.index()]),
+                metrics,
+            });
+        }
+        Ok(NavOutput {
+            causal: self.cfg.causal,
+            methods,
+            signals,
+            stops,
+            marks: self.marks,
+            warnings,
+        })
+    }
+
+    /// Offline stages: zero-phase filter, smoothed error tracks, exact ZUPT re-integration,
+    /// Kalman filter + RTS smoother.
+    #[allow(clippy::type_complexity)]
+    fn offline(
+        &self,
+        signals: &mut Signals,
+    ) -> Result<(Vec<Vec<TrajectoryPoint>>, Vec<Vec<ZuptCorrection>>), NavError> {
+        let n = self.estimates.len();
+        let fs = self.cfg.imu_rate_hz.unwrap_or_else(|| {
+            let span = self.estimates[n - 1].t.seconds_since(self.estimates[0].t);
+            (n - 1) as f64 / span.max(1e-9)
+        });
+        let mut frames = Vec::with_capacity(4 * n);
+        for e in &self.estimates {
+            let a = e.input.front.accel_trolley_m_s2;
+            frames.extend_from_slice(&[a[0][0], a[0][1], a[1][0], a[1][1]]);
+        }
+        zero_phase_accels(
+            &self.cfg.filter,
+            fs,
+            &signals.omega_rot_smoothed_rad_s,
+            &mut frames,
+        )?;
+        let inputs: Vec<NavInput> = self
+            .estimates
+            .iter()
+            .enumerate()
+            .map(|(k, e)| NavInput {
+                front: e.input.front,
+                accel_filtered_m_s2: [
+                    [frames[4 * k], frames[4 * k + 1]],
+                    [frames[4 * k + 2], frames[4 * k + 3]],
+                ],
+                f_rot_hz: self
+                    .cfg
+                    .filter
+                    .f_rot_for(e.input.front.omega_rot_smoothed_rad_s),
+            })
+            .collect();
+        signals.accel_filtered_m_s2 = inputs.iter().map(|x| x.accel_filtered_m_s2).collect();
+        signals.f_rot_hz = inputs.iter().map(|x| x.f_rot_hz).collect();
+        // Causal pass over the zero-phase inputs: stop flags.
+        let (p0, psi0) = initial_pose(&self.setup, self.marks.first().map(|m| m.1));
+        let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
+        bank.has_pair = self.saw_imu2;
+        bank.init(1.0 / fs);
+        let mut flags = Vec::with_capacity(n);
+        for x in &inputs {
+            bank.push(*x, &mut |e, _| flags.push(e.stationary));
+        }
+        bank.flush(&mut |e, _| flags.push(e.stationary));
+        signals.stationary = flags.clone();
+        let t0 = inputs[0].front.t;
+        let ts: Vec<f64> = inputs.iter().map(|x| x.front.t.seconds_since(t0)).collect();
+        let mut trajs = vec![Vec::new(); 5];
+        let mut zupts = vec![Vec::new(); 5];
+        let p1 = self.setup.platform_position_m(0);
+        let p2 = self.setup.platform_position_m(1);
+        let mid = [0.5 * (p1.x + p2.x), 0.5 * (p1.y + p2.y)];
+        let mut pair_heading = Vec::new();
+        for (kind, mi, point) in [
+            (Kind::Zupt, Method::Zupt, mid),
+            (Kind::Single, Method::RimsSingle, [p1.x, p1.y]),
+            (Kind::Pair, Method::RimsPair, mid),
+        ] {
+            if kind != Kind::Single && !self.saw_imu2 {
+                continue;
+            }
+            if kind == Kind::Single && inputs.iter().any(|x| x.front.omega_single_rad_s.is_none()) {
+                continue;
+            }
+            let (traj, z) = reintegrate(kind, &inputs, &ts, &flags, p0, psi0, point, &self.cfg);
+            if kind == Kind::Pair {
+                pair_heading = traj.iter().map(|p| p.pose.heading_rad).collect();
+            }
+            trajs[mi.index()] = traj;
+            zupts[mi.index()] = z;
+        }
+        // encoder with the pair's (smoothed) heading
+        if self.saw_encoder
+            && pair_heading.len() == n
+            && inputs.iter().all(|x| x.front.encoder_m.is_some())
+        {
+            let mut p = p0;
+            let mut traj = Vec::with_capacity(n);
+            for k in 0..n {
+                let (d, psi) = if k == 0 {
+                    (0.0, pair_heading[0])
+                } else {
+                    (
+                        inputs[k].front.encoder_m.unwrap_or(0.0)
+                            - inputs[k - 1].front.encoder_m.unwrap_or(0.0),
+                        0.5 * (pair_heading[k] + pair_heading[k - 1]),
+                    )
+                };
+                let dn = trolley_to_nav([d, 0.0], psi);
+                p[0] += dn[0];
+                p[1] += dn[1];
+                let dt = inputs[k].front.dt_s;
+                let v = if dt > 0.0 {
+                    [dn[0] / dt, dn[1] / dt]
+                } else {
+                    [0.0; 2]
+                };
+                traj.push(TrajectoryPoint {
+                    t: inputs[k].front.t,
+                    pose: Pose {
+                        x_m: p[0],
+                        y_m: p[1],
+                        heading_rad: pair_heading[k],
+                        vx_m_s: v[0],
+                        vy_m_s: v[1],
+                    },
+                });
+            }
+            trajs[Method::Encoder.index()] = traj;
+        }
+        // fused: forward filter with history, RTS smoother
+        if self.saw_imu2 {
+            let (k, _, _, an, gn, _) = bank.fused_cfg;
+            let blocks = n / ((k.block_s * fs).round() as usize).max(1) + 2;
+            let mut f = FusedFilter::new(k, p0, psi0, 1.0 / fs, an, gn, blocks);
+            let mut fwd = Vec::with_capacity(n);
+            for (x, &st) in inputs.iter().zip(&flags) {
+                let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+                f.step(&FusedInput {
+                    dt_s: x.front.dt_s,
+                    omega_motion_rad_s: x.front.omega_motion_rad_s,
+                    omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
+                    accel_trolley_m_s2: a,
+                    encoder_m: x.front.encoder_m,
+                    stationary: st,
+                });
+                fwd.push(f.state);
+            }
+            let sm = rts_smooth(f.history());
+            let corr = epoch_corrections(f.history(), &sm, n);
+            trajs[Method::Fused.index()] = fwd
+                .iter()
+                .zip(&corr)
+                .zip(&inputs)
+                .map(|((s, c), x)| TrajectoryPoint {
+                    t: x.front.t,
+                    pose: Pose {
+                        x_m: s.p_m[0] + c.0[0],
+                        y_m: s.p_m[1] + c.0[1],
+                        heading_rad: s.heading_rad + c.2,
+                        vx_m_s: s.v_m_s[0] + c.1[0],
+                        vy_m_s: s.v_m_s[1] + c.1[1],
+                    },
+                })
+                .collect();
+        }
+        Ok((trajs, zupts))
+    }
+}
+
+/// Maximal runs of `stationary` as `(start, end)` times.
+fn stop_intervals(t: &[TimestampNs], stationary: &[bool]) -> Vec<(TimestampNs, TimestampNs)> {
+    let mut out = Vec::new();
+    let mut start = None;
+    for (k, &s) in stationary.iter().enumerate() {
+        match (s, start) {
+            (true, None) => start = Some(k),
+            (false, Some(b)) => {
+                out.push((t[b], t[k - 1]));
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(b) = start {
+        out.push((t[b], t[t.len() - 1]));
+    }
+    out
+}
+
+/// Offline re-integration of one inertial method: smoothed error tracks from every stop,
+/// heading held at stops (ZARU, where enabled), velocity from zero after each stop, the
+/// paper's linear velocity-error correction over each segment, position re-integrated.
+#[allow(clippy::too_many_arguments)]
+fn reintegrate(
+    kind: Kind,
+    x: &[NavInput],
+    ts: &[f64],
+    flags: &[bool],
+    p0: [f64; 2],
+    psi0: f64,
+    point: [f64; 2],
+    cfg: &NavConfig,
+) -> (Vec<TrajectoryPoint>, Vec<ZuptCorrection>) {
+    let n = x.len();
+    let zaru = kind != Kind::Single || cfg.zaru_single;
+    let mut err = ErrorState {
+        slope: 0.0,
+        gyro: BiasTracker::new(cfg.gyro_bias, true),
+        level: [
+            BiasTracker::new(cfg.level, true),
+            BiasTracker::new(cfg.level, true),
+        ],
+    };
+    // stop measurements
+    let mut k = 0;
+    let mut stop_no = 0;
+    while k < n {
+        if !flags[k] {
+            k += 1;
+            continue;
+        }
+        let mut acc = StopAcc::new();
+        while k < n && flags[k] {
+            if settled(&x[k], cfg.settle_s, cfg.settle_periods) {
+                if let Some(r) = method_rate(kind, &x[k].front) {
+                    acc.reg.add(x[k].front.omega_rot_smoothed_rad_s, r);
+                }
+                acc.level.add(method_accel(kind, &x[k]));
+                acc.t_sum += ts[k];
+                acc.n += 1.0;
+            }
+            k += 1;
+        }
+        stop_update(&mut err, &acc, stop_no == 0, zaru);
+        stop_no += 1;
+    }
+    let gyro_track = BiasTrack::new(
+        err.gyro
+            .smooth()
+            .into_iter()
+            .map(|(t, b, _)| (t, b))
+            .collect(),
+    );
+    let level_tracks = [
+        BiasTrack::new(
+            err.level[0]
+                .smooth()
+                .into_iter()
+                .map(|(t, b, _)| (t, b))
+                .collect(),
+        ),
+        BiasTrack::new(
+            err.level[1]
+                .smooth()
+                .into_iter()
+                .map(|(t, b, _)| (t, b))
+                .collect(),
+        ),
+    ];
+    // heading
+    let mut heading = vec![psi0; n];
+    let mut rate = vec![0.0; n];
+    let (mut gi, mut li0, mut li1) = (0usize, 0usize, 0usize);
+    let mut stops_seen = 0usize;
+    let mut prev_r: Option<f64> = None;
+    for k in 0..n {
+        let r = method_rate(kind, &x[k].front).unwrap_or(0.0)
+            - gyro_track.at(ts[k], &mut gi)
+            - err.slope * x[k].front.omega_rot_smoothed_rad_s;
+        if k > 0 && !flags[k] && flags[k - 1] {
+            stops_seen += 1;
+        }
+        let hold = flags[k] && (zaru || stops_seen == 0);
+        let psi_prev = if k > 0 { heading[k - 1] } else { psi0 };
+        let pr = prev_r.unwrap_or(r);
+        heading[k] = if hold || k == 0 {
+            psi_prev
+        } else {
+            psi_prev + 0.5 * (pr + r) * x[k].front.dt_s
+        };
+        rate[k] = if flags[k] { 0.0 } else { r };
+        prev_r = Some(if flags[k] { 0.0 } else { r });
+    }
+    // velocity per segment, corrected, position
+    let mut v = vec![[0.0; 2]; n];
+    let mut p = vec![p0; n];
+    let mut zupts = Vec::new();
+    let mut a_prev: Option<[f64; 2]> = None;
+    let mut seg_start: Option<usize> = None;
+    for k in 0..n {
+        if !flags[k] && seg_start.is_none() {
+            seg_start = Some(k.saturating_sub(1));
+            if k > 0 {
+                v[k - 1] = [0.0; 2];
+            }
+            a_prev = None;
+        }
+        if seg_start.is_some() && k > 0 {
+            let lv = [
+                level_tracks[0].at(ts[k], &mut li0),
+                level_tracks[1].at(ts[k], &mut li1),
+            ];
+            let a_raw = method_accel(kind, &x[k]);
+            let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
+            let dt = x[k].front.dt_s;
+            if point != [0.0, 0.0] {
+                let wd = if dt > 0.0 {
+                    (rate[k] - rate[k - 1]) / dt
+                } else {
+                    0.0
+                };
+                a = origin_accel_from_point(a, point, rate[k], wd);
+            }
+            let an = trolley_to_nav(a, heading[k]);
+            let ap = a_prev.unwrap_or(an);
+            v[k] = [
+                v[k - 1][0] + 0.5 * (ap[0] + an[0]) * dt,
+                v[k - 1][1] + 0.5 * (ap[1] + an[1]) * dt,
+            ];
+            p[k] = [
+                p[k - 1][0] + 0.5 * (v[k - 1][0] + v[k][0]) * dt,
+                p[k - 1][1] + 0.5 * (v[k - 1][1] + v[k][1]) * dt,
+            ];
+            a_prev = Some(an);
+        }
+        if flags[k] {
+            if let Some(s) = seg_start.take() {
+                // segment s..=k: k is the first stationary sample, where v must be zero
+                let start = p[s];
+                let e = linear_velocity_correction(&ts[s..=k], &mut v[s..=k], &mut p[s..=k], start);
+                zupts.push(ZuptCorrection {
+                    t: x[k].front.t,
+                    velocity_error_m_s: e,
+                });
+            } else if k > 0 {
+                p[k] = p[k - 1];
+            }
+            v[k] = [0.0; 2];
+        }
+    }
+    let traj = (0..n)
+        .map(|k| TrajectoryPoint {
+            t: x[k].front.t,
+            pose: Pose {
+                x_m: p[k][0],
+                y_m: p[k][1],
+                heading_rad: heading[k],
+                vx_m_s: v[k][0],
+                vy_m_s: v[k][1],
+            },
+        })
+        .collect();
+    (traj, zupts)
+}

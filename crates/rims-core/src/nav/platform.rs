@@ -1,0 +1,175 @@
+//! Stage 3 — platform angle and the rotation of body-frame measurements into the trolley frame.
+//!
+//! The angle comes from the step counts, `θ_i = 2π · steps_i / steps_per_revolution`
+//! ([`crate::frames::platform_angle_from_steps`], here with fractional interpolated steps),
+//! and `trolley_from_body = Rz(θ_i)` ([`crate::frames::trolley_from_body`]). When no step
+//! counts arrive, the angle is integrated from the measured rotation rate instead:
+//! `θ̇_1 = +ω_rot`, `θ̇_2 = −ω_rot` (counter-rotation, see [`crate::frames`]).
+
+use crate::frames::{rotate_xy, TAU};
+use nalgebra::Vector2;
+
+/// Platform angle from fractional (interpolated) cumulative steps, reduced to `[0, 2π)`.
+#[inline]
+pub fn angle_from_fractional_steps(steps: f64, steps_per_revolution: u32) -> f64 {
+    let per_rev = steps_per_revolution as f64;
+    TAU * steps.rem_euclid(per_rev) / per_rev
+}
+
+/// Rotate the horizontal part of a body-frame vector into the trolley frame:
+/// `(trolley_from_body · v_body).xy` for `trolley_from_body = Rz(θ)` (exact, since `Rz`
+/// leaves z alone).
+#[inline]
+pub fn body_xy_to_trolley(
+    v_body_x: f64,
+    v_body_y: f64,
+    cos_theta: f64,
+    sin_theta: f64,
+) -> [f64; 2] {
+    let v = rotate_xy(Vector2::new(v_body_x, v_body_y), cos_theta, sin_theta);
+    [v.x, v.y]
+}
+
+/// Where the platform angles come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AngleSource {
+    /// From step counts.
+    Steps,
+    /// Integrated from the measured rotation rate (no step counts).
+    IntegratedRate,
+}
+
+/// Tracks both platform angles and the step-derived angle increments.
+#[derive(Clone, Copy, Debug)]
+pub struct PlatformTracker {
+    steps_per_revolution: u32,
+    last_steps: Option<[f64; 2]>,
+    integrated_rad: [f64; 2],
+}
+
+/// Platform angles for one epoch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlatformAngles {
+    /// `θ_1`, `θ_2` in `[0, 2π)`, rad.
+    pub theta_rad: [f64; 2],
+    /// Step-derived angle increments since the previous epoch (unwrapped), rad; `None`
+    /// without step counts.
+    pub dtheta_steps_rad: Option<[f64; 2]>,
+    /// Where the angles came from.
+    pub source: AngleSource,
+}
+
+impl PlatformTracker {
+    /// A tracker for platforms with `steps_per_revolution` microsteps per turn.
+    pub fn new(steps_per_revolution: u32) -> Self {
+        Self {
+            steps_per_revolution: steps_per_revolution.max(1),
+            last_steps: None,
+            integrated_rad: [0.0; 2],
+        }
+    }
+
+    /// Angles at this epoch from its step counts, or (without steps) by integrating
+    /// `omega_rot_rad_s` over `dt_s`.
+    pub fn update(
+        &mut self,
+        steps: Option<[f64; 2]>,
+        omega_rot_rad_s: f64,
+        dt_s: f64,
+    ) -> PlatformAngles {
+        match steps {
+            Some(s) => {
+                let per_rev = self.steps_per_revolution as f64;
+                let d = self
+                    .last_steps
+                    .map(|l| [TAU * (s[0] - l[0]) / per_rev, TAU * (s[1] - l[1]) / per_rev]);
+                self.last_steps = Some(s);
+                let theta = [
+                    angle_from_fractional_steps(s[0], self.steps_per_revolution),
+                    angle_from_fractional_steps(s[1], self.steps_per_revolution),
+                ];
+                self.integrated_rad = theta;
+                PlatformAngles {
+                    theta_rad: theta,
+                    dtheta_steps_rad: Some(d.unwrap_or([0.0; 2])),
+                    source: AngleSource::Steps,
+                }
+            }
+            None => {
+                self.last_steps = None;
+                let d = omega_rot_rad_s * dt_s;
+                self.integrated_rad[0] = (self.integrated_rad[0] + d).rem_euclid(TAU);
+                self.integrated_rad[1] = (self.integrated_rad[1] - d).rem_euclid(TAU);
+                PlatformAngles {
+                    theta_rad: self.integrated_rad,
+                    dtheta_steps_rad: None,
+                    source: AngleSource::IntegratedRate,
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frames::{platform_angle_from_steps, trolley_from_body};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn fractional_steps_match_integer_conversion() {
+        for s in [-4000i64, -1, 0, 1, 800, 3199, 3200, 123_456_789] {
+            let a = angle_from_fractional_steps(s as f64, 3200);
+            assert!(
+                (a - platform_angle_from_steps(s, 3200)).abs() < 1e-12,
+                "{s}"
+            );
+        }
+    }
+
+    #[test]
+    fn rotation_matches_nalgebra() {
+        let th = 1.234_f64;
+        let v = Vector3::new(0.3, -0.7, 9.8);
+        let full = trolley_from_body(th) * v;
+        let xy = body_xy_to_trolley(v.x, v.y, th.cos(), th.sin());
+        assert!((xy[0] - full.x).abs() < 1e-15 && (xy[1] - full.y).abs() < 1e-15);
+    }
+
+    /// A constant body-frame vector on a platform turning at ω becomes a sinusoid at ω/2π in
+    /// the trolley frame: x = |v| cos(ωt + φ), y = |v| sin(ωt + φ).
+    #[test]
+    fn constant_body_vector_becomes_sinusoid_at_rotation_frequency() {
+        let (omega, fs) = (2.0 * std::f64::consts::PI * 1.3, 200.0);
+        let spr = 3200u32;
+        let (bx, by): (f64, f64) = (0.05, -0.02);
+        let mut tr = PlatformTracker::new(spr);
+        let phi = by.atan2(bx);
+        let amp = (bx * bx + by * by).sqrt();
+        for k in 0..2000 {
+            let t = k as f64 / fs;
+            let steps = omega * t / TAU * spr as f64;
+            let a = tr.update(Some([steps, -steps]), 0.0, 1.0 / fs);
+            let (s, c) = a.theta_rad[0].sin_cos();
+            let v = body_xy_to_trolley(bx, by, c, s);
+            assert!((v[0] - amp * (omega * t + phi).cos()).abs() < 1e-12);
+            assert!((v[1] - amp * (omega * t + phi).sin()).abs() < 1e-12);
+            // IMU2 turns the other way: its trolley-frame vector turns clockwise.
+            let (s2, c2) = a.theta_rad[1].sin_cos();
+            let w = body_xy_to_trolley(bx, by, c2, s2);
+            assert!((w[1] - amp * (-omega * t + phi).sin()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn integrates_rate_without_steps() {
+        let mut tr = PlatformTracker::new(3200);
+        let mut a = tr.update(None, 1.0, 0.0);
+        for _ in 0..100 {
+            a = tr.update(None, 1.0, 0.01);
+        }
+        assert!((a.theta_rad[0] - 1.0).abs() < 1e-12);
+        assert!((a.theta_rad[1] - (TAU - 1.0)).abs() < 1e-12);
+        assert_eq!(a.source, AngleSource::IntegratedRate);
+    }
+}

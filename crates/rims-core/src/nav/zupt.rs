@@ -1,0 +1,287 @@
+//! Stage 8 — stop detection and the zero-velocity update (ZUPT).
+//!
+//! **Detection.** A sample is *quiet* when, over a window centred on it, the mean
+//! trolley-frame acceleration (minus the level correction) and the mean turn rate (minus the
+//! gyro error) are below thresholds and the encoder (when present) did not move. A sample is
+//! *stationary* when every sample within `±margin` of it is quiet and the mechanised speed is
+//! low (a trolley cruising at constant speed is as quiet as one standing). The detector is
+//! streaming with a fixed look-ahead of `half_window + margin` samples, so the live pipeline
+//! runs it with that latency and reprocessing uses the very same code.
+//!
+//! **Correction (paper, section 1).** Between the end of one stop (`t₀`) and the start of the
+//! next (`t₁`) the velocity error is modelled as linear, `δv(t) = e·(t − t₀)/(t₁ − t₀)`,
+//! where `e` is the velocity computed at `t₁` (which must be zero). Subtracting it and
+//! re-integrating position removes any constant accelerometer error exactly.
+//! [`linear_velocity_correction`] does the offline re-integration; [`SegmentAccumulator`] the
+//! causal closed form (the position correction `e·Σ τ̄_k dt_k / T`).
+
+use crate::nav::align::Ring;
+
+/// Stop-detector thresholds.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct StopConfig {
+    /// Half the centred averaging window, s.
+    pub half_window_s: f64,
+    /// Erosion margin: a stationary sample needs quiet neighbours this far on both sides, s.
+    pub margin_s: f64,
+    /// Threshold on the window-mean horizontal acceleration, m/s².
+    pub accel_threshold_m_s2: f64,
+    /// Threshold on the window-mean turn rate, rad/s.
+    pub gyro_threshold_rad_s: f64,
+    /// Threshold on the mechanised speed when entering a stop, m/s.
+    pub speed_threshold_m_s: f64,
+    /// Encoder movement over the window that still counts as standing, ticks.
+    pub encoder_threshold_ticks: f64,
+}
+
+impl Default for StopConfig {
+    fn default() -> Self {
+        Self {
+            half_window_s: 0.25,
+            margin_s: 0.1,
+            accel_threshold_m_s2: 0.03,
+            gyro_threshold_rad_s: 0.01,
+            speed_threshold_m_s: 0.1,
+            encoder_threshold_ticks: 0.5,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct WinSample {
+    a: [f64; 2],
+    w: f64,
+    enc: Option<f64>,
+}
+
+/// Streaming quietness detector with a centred window (see the module docs).
+#[derive(Clone, Debug)]
+pub struct QuietDetector {
+    cfg: StopConfig,
+    half: usize,
+    margin: usize,
+    win: Ring<WinSample>,
+    sum_a: [f64; 2],
+    sum_w: f64,
+    run: usize,
+}
+
+impl QuietDetector {
+    /// A detector for samples `dt_s` apart.
+    pub fn new(cfg: StopConfig, dt_s: f64) -> Self {
+        let half = ((cfg.half_window_s / dt_s).round() as usize).max(1);
+        let margin = (cfg.margin_s / dt_s).round() as usize;
+        Self {
+            cfg,
+            half,
+            margin,
+            win: Ring::with_capacity(2 * half + 1),
+            sum_a: [0.0; 2],
+            sum_w: 0.0,
+            run: 0,
+        }
+    }
+
+    /// The look-ahead (latency) in samples: the flag for sample `j − lag()` is known once
+    /// sample `j` was pushed.
+    pub fn lag(&self) -> usize {
+        self.half + self.margin
+    }
+
+    /// Push sample `j`; returns whether sample `j − lag()` is stationary (`None` while the
+    /// window is still filling). `level` and `gyro_error` are the current corrections.
+    pub fn push(
+        &mut self,
+        accel_trolley_m_s2: [f64; 2],
+        turn_rate_rad_s: f64,
+        encoder_count: Option<f64>,
+        level_m_s2: [f64; 2],
+        gyro_error_rad_s: f64,
+    ) -> Option<bool> {
+        let s = WinSample {
+            a: accel_trolley_m_s2,
+            w: turn_rate_rad_s,
+            enc: encoder_count,
+        };
+        if let Some(old) = self.win.push(s) {
+            self.sum_a[0] -= old.a[0];
+            self.sum_a[1] -= old.a[1];
+            self.sum_w -= old.w;
+        }
+        self.sum_a[0] += s.a[0];
+        self.sum_a[1] += s.a[1];
+        self.sum_w += s.w;
+        if !self.win.is_full() {
+            return None;
+        }
+        let n = self.win.len() as f64;
+        let ax = self.sum_a[0] / n - level_m_s2[0];
+        let ay = self.sum_a[1] / n - level_m_s2[1];
+        let w = self.sum_w / n - gyro_error_rad_s;
+        let mut quiet = (ax * ax + ay * ay).sqrt() < self.cfg.accel_threshold_m_s2
+            && w.abs() < self.cfg.gyro_threshold_rad_s;
+        if let (Some(first), Some(last)) = (
+            self.win.get(0).and_then(|s| s.enc),
+            self.win.last().and_then(|s| s.enc),
+        ) {
+            quiet &= (last - first).abs() <= self.cfg.encoder_threshold_ticks;
+        }
+        self.run = if quiet { self.run + 1 } else { 0 };
+        Some(self.run > 2 * self.margin)
+    }
+}
+
+/// Causal ZUPT bookkeeping over one motion segment: accumulates `Σ τ̄_k dt_k` with
+/// `τ = t − t₀`, so that at the next stop the linear-model position correction is
+/// `e · Σ τ̄ dt / T`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SegmentAccumulator {
+    tau_s: f64,
+    sum_tau_dt: f64,
+}
+
+impl SegmentAccumulator {
+    /// Start a segment (at the end of a stop).
+    pub fn start(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Advance by `dt_s`.
+    #[inline]
+    pub fn step(&mut self, dt_s: f64) {
+        let tau0 = self.tau_s;
+        self.tau_s += dt_s;
+        self.sum_tau_dt += 0.5 * (tau0 + self.tau_s) * dt_s;
+    }
+
+    /// The position correction (to subtract) for the velocity error `e_m_s` found at the
+    /// segment's end.
+    pub fn position_correction(&self, e_m_s: [f64; 2]) -> [f64; 2] {
+        if self.tau_s <= 0.0 {
+            return [0.0; 2];
+        }
+        let k = self.sum_tau_dt / self.tau_s;
+        [e_m_s[0] * k, e_m_s[1] * k]
+    }
+
+    /// Segment duration so far, s.
+    pub fn duration_s(&self) -> f64 {
+        self.tau_s
+    }
+}
+
+/// Offline ZUPT: remove the linear velocity-error model from `v` over one segment
+/// (`v[0]` at the previous stop's end, `v[n−1]` the velocity found at the next stop), then
+/// re-integrate position from `p0` with the trapezoidal rule. `t_s` are the sample times.
+/// Returns the velocity error `e` that was removed.
+pub fn linear_velocity_correction(
+    t_s: &[f64],
+    v: &mut [[f64; 2]],
+    p: &mut [[f64; 2]],
+    p0: [f64; 2],
+) -> [f64; 2] {
+    let n = v.len();
+    if n == 0 {
+        return [0.0; 2];
+    }
+    let v0 = v[0];
+    let e = [v[n - 1][0] - v0[0], v[n - 1][1] - v0[1]];
+    let t0 = t_s[0];
+    let span = t_s[n - 1] - t0;
+    for k in 0..n {
+        let f = if span > 0.0 {
+            (t_s[k] - t0) / span
+        } else {
+            1.0
+        };
+        v[k][0] -= v0[0] + e[0] * f;
+        v[k][1] -= v0[1] + e[1] * f;
+    }
+    p[0] = p0;
+    for k in 1..n {
+        let dt = t_s[k] - t_s[k - 1];
+        p[k][0] = p[k - 1][0] + 0.5 * (v[k - 1][0] + v[k][0]) * dt;
+        p[k][1] = p[k - 1][1] + 0.5 * (v[k - 1][1] + v[k][1]) * dt;
+    }
+    e
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A true velocity profile plus a linear drift: the correction returns the truth exactly.
+    #[test]
+    fn zupt_removes_a_linear_velocity_drift_exactly() {
+        let n = 1001;
+        let t: Vec<f64> = (0..n).map(|k| k as f64 * 0.01).collect();
+        let span = t[n - 1];
+        let truth = |x: f64| 0.4 * (std::f64::consts::PI * x / span).sin().powi(2);
+        let drift = [0.013, -0.007];
+        let mut v: Vec<[f64; 2]> = t
+            .iter()
+            .map(|&x| {
+                [
+                    truth(x) + drift[0] * x / span,
+                    0.5 * truth(x) + drift[1] * x / span,
+                ]
+            })
+            .collect();
+        let mut p = vec![[0.0; 2]; n];
+        let e = linear_velocity_correction(&t, &mut v, &mut p, [3.0, 4.0]);
+        assert!((e[0] - drift[0]).abs() < 1e-15 && (e[1] - drift[1]).abs() < 1e-15);
+        let mut p_true = [3.0, 4.0];
+        for k in 0..n {
+            assert!((v[k][0] - truth(t[k])).abs() < 1e-15);
+            assert!((v[k][1] - 0.5 * truth(t[k])).abs() < 1e-15);
+            if k > 0 {
+                let dt = t[k] - t[k - 1];
+                p_true[0] += 0.5 * (truth(t[k - 1]) + truth(t[k])) * dt;
+                p_true[1] += 0.25 * (truth(t[k - 1]) + truth(t[k])) * dt;
+            }
+            assert!((p[k][0] - p_true[0]).abs() < 1e-12);
+            assert!((p[k][1] - p_true[1]).abs() < 1e-12);
+        }
+        // the causal closed form gives the same end position
+        let mut acc = SegmentAccumulator::default();
+        let mut p_uncorr = [3.0, 4.0];
+        let mut v_prev = [drift[0] * 0.0, 0.0];
+        for k in 1..n {
+            let dt = t[k] - t[k - 1];
+            acc.step(dt);
+            let vk = [
+                truth(t[k]) + drift[0] * t[k] / span,
+                0.5 * truth(t[k]) + drift[1] * t[k] / span,
+            ];
+            p_uncorr[0] += 0.5 * (v_prev[0] + vk[0]) * dt;
+            p_uncorr[1] += 0.5 * (v_prev[1] + vk[1]) * dt;
+            v_prev = vk;
+        }
+        let c = acc.position_correction(drift);
+        assert!((p_uncorr[0] - c[0] - p[n - 1][0]).abs() < 1e-12);
+        assert!((p_uncorr[1] - c[1] - p[n - 1][1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn detector_flags_a_stop_with_lag() {
+        let dt = 0.01;
+        let mut d = QuietDetector::new(StopConfig::default(), dt);
+        let lag = d.lag();
+        let mut flags = Vec::new();
+        for k in 0..600 {
+            // moving (accelerating) for 2 s, still for 2 s, moving for 2 s
+            let a = if (200..400).contains(&k) { 0.0 } else { 0.2 };
+            if let Some(f) = d.push([a, 0.0], 0.0, None, [0.0; 2], 0.0) {
+                flags.push((k - lag, f));
+            }
+        }
+        let still: Vec<usize> = flags.iter().filter(|f| f.1).map(|f| f.0).collect();
+        assert!(!still.is_empty());
+        assert!(
+            *still.first().unwrap() >= 200 && *still.last().unwrap() < 400,
+            "{still:?}"
+        );
+        assert!(still.len() > 100);
+    }
+}
