@@ -50,6 +50,45 @@ fn bench(c: &mut Criterion) {
             std::hint::black_box(total)
         })
     });
+    // What `rims-cli allan` does on a 2-core machine: axes split over two threads, one
+    // workspace each.
+    let mut pair = [
+        AllanWorkspace::with_capacity(N),
+        AllanWorkspace::with_capacity(N),
+    ];
+    group.bench_function("oadev_6h_1khz_6axes_10_per_decade_2_threads", |b| {
+        b.iter(|| {
+            let sizes = &sizes;
+            let axes = &axes;
+            let totals: Vec<f64> = std::thread::scope(|s| {
+                let handles: Vec<_> = pair
+                    .iter_mut()
+                    .enumerate()
+                    .map(|(t, ws)| {
+                        s.spawn(move || {
+                            let mut curve = Vec::with_capacity(sizes.len());
+                            let mut total = 0.0;
+                            for axis in (t..6).step_by(2) {
+                                let offset = axis as f64;
+                                let y = &axes[axis % 2];
+                                ws.overlapping_adev(
+                                    y.iter().map(|v| v + offset),
+                                    RATE_HZ,
+                                    sizes,
+                                    &mut curve,
+                                )
+                                .unwrap();
+                                total += curve.iter().map(|p| p.adev).sum::<f64>();
+                            }
+                            total
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap()).collect()
+            });
+            std::hint::black_box(totals)
+        })
+    });
     group.finish();
 }
 

@@ -18,7 +18,9 @@
 //! # Cost
 //!
 //! One pass builds the phase (cumulative sum) into a buffer that an [`AllanWorkspace`] keeps
-//! between axes; each cluster time is then one O(N) pass over that buffer with no allocation.
+//! between axes; each cluster time then costs O(N) with no allocation. The cluster times
+//! are served together block by block, so the buffer streams from memory once for all the
+//! short cluster times (see `benches/allan.rs`).
 //!
 //! # Noise terms (slope method)
 //!
@@ -159,21 +161,33 @@ impl AllanWorkspace {
         self.load_phase(samples, tau0)?;
         let n = self.phase.len() - 1;
         let max = max_cluster_size(n);
-        out.reserve(cluster_sizes.len());
-        for &m in cluster_sizes {
-            if m == 0 || m > max {
-                out.clear();
-                return Err(AllanError::BadClusterSize { m, n, max });
+        if let Some(&m) = cluster_sizes.iter().find(|&&m| m == 0 || m > max) {
+            return Err(AllanError::BadClusterSize { m, n, max });
+        }
+        // Sweep the phase in cache-sized blocks and, per block, serve every cluster size:
+        // the block (and, for short clusters, its neighbours) is read from memory once for
+        // all cluster times instead of once per cluster time. `out` holds the running sums
+        // in `adev` until the end (no other buffer).
+        let x = &self.phase[..];
+        let len = x.len();
+        out.extend(cluster_sizes.iter().map(|&m| AllanPoint {
+            tau_s: m as f64 * tau0,
+            cluster_size: m,
+            adev: 0.0,
+            terms: len - 2 * m,
+        }));
+        let mut k0 = 0;
+        while k0 < len {
+            for p in out.iter_mut() {
+                if k0 < p.terms {
+                    let k1 = (k0 + BLOCK).min(p.terms);
+                    p.adev += second_difference_energy(x, p.cluster_size, k0, k1);
+                }
             }
-            let (sum, terms) = second_difference_energy(&self.phase, m);
-            let tau = m as f64 * tau0;
-            let avar = sum / (2.0 * tau * tau * terms as f64);
-            out.push(AllanPoint {
-                tau_s: tau,
-                cluster_size: m,
-                adev: avar.sqrt(),
-                terms,
-            });
+            k0 += BLOCK;
+        }
+        for p in out.iter_mut() {
+            p.adev = (p.adev / (2.0 * p.tau_s * p.tau_s * p.terms as f64)).sqrt();
         }
         Ok(())
     }
@@ -221,16 +235,20 @@ pub fn overlapping_adev(
     Ok(out)
 }
 
-/// Σ (x[k+2m] − 2x[k+m] + x[k])² over all k, and the number of terms. Eight independent
-/// accumulators let the compiler vectorise the loop.
-fn second_difference_energy(x: &[f64], m: usize) -> (f64, usize) {
-    let terms = x.len() - 2 * m;
-    let a = &x[..terms];
-    let b = &x[m..m + terms];
-    let c = &x[2 * m..2 * m + terms];
+/// Phase samples per block of the sweep (128 KiB of `f64`: a block and its neighbours at
+/// short cluster sizes stay in the L2 cache).
+const BLOCK: usize = 16 * 1024;
+
+/// Σ (x[k+2m] − 2x[k+m] + x[k])² over `k0 ≤ k < k1`. Eight independent accumulators let the
+/// compiler vectorise the loop.
+fn second_difference_energy(x: &[f64], m: usize, k0: usize, k1: usize) -> f64 {
+    let a = &x[k0..k1];
+    let b = &x[k0 + m..k1 + m];
+    let c = &x[k0 + 2 * m..k1 + 2 * m];
+    let len = k1 - k0;
     const L: usize = 8;
     let mut acc = [0.0f64; L];
-    let (ac, ar) = a.split_at(terms - terms % L);
+    let (ac, ar) = a.split_at(len - len % L);
     let (bc, br) = b.split_at(ac.len());
     let (cc, cr) = c.split_at(ac.len());
     for ((a8, b8), c8) in ac
@@ -248,8 +266,7 @@ fn second_difference_energy(x: &[f64], m: usize) -> (f64, usize) {
         let d = c1 - 2.0 * b1 + a1;
         tail += d * d;
     }
-    let sum = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    (sum + tail, terms)
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// Pairwise summation (error O(log N · ε)), for the mean of long recordings.
