@@ -5,6 +5,7 @@
 mod commands;
 #[allow(dead_code)] // TODO(integration): remove once every failure category is used
 mod exit;
+mod report;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -21,12 +22,18 @@ struct Cli {
 enum Command {
     /// Design a Butterworth filter and print its sections and response.
     Filter(commands::filter::Args),
+    /// Reprocess a recording with every method and compare them at the control points.
+    Analyze(commands::analyze::Args),
+    /// Simulate the paper's experiment, analyse it and write a report (start here).
+    Demo(commands::demo::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Filter(args) => commands::filter::run(args),
+        Command::Analyze(args) => commands::analyze::run(args),
+        Command::Demo(args) => commands::demo::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

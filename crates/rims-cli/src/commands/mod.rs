@@ -1,3 +1,5 @@
 //! One module per subcommand; each has `Args` (clap) and `run(args) -> anyhow::Result<()>`.
 
 pub mod filter;
+pub mod analyze;
+pub mod demo;

@@ -1,0 +1,278 @@
+//! `rims-cli analyze`: reprocess one run (one or more recordings) with every navigation method
+//! and report how good each was against the surveyed control points.
+//!
+//! Outputs: the terminal table (default), `--json` on stdout (`docs/analysis-json.md`),
+//! `--trajectory` CSV and `--report` HTML (`docs/report.md`). The same input always gives
+//! byte-identical outputs.
+
+use crate::exit::{fail, Failure};
+use crate::report::adapt::{NavRequest, Navigator};
+use crate::report::collect::Collector;
+use crate::report::input::{resolve_setup, JoinedInput};
+use crate::report::{self, Analysis, METHOD_ORDER};
+use anyhow::Result;
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+
+/// Input size from which a progress bar is shown (when stderr is a terminal).
+const PROGRESS_MIN_BYTES: u64 = 32 << 20;
+
+/// Arguments of `rims-cli analyze`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Recording(s) of one run; parts of a split run are joined in time order.
+    #[arg(required = true, value_name = "RUN.mcap")]
+    pub inputs: Vec<PathBuf>,
+    /// Rig description to use instead of the one embedded in the recording.
+    #[arg(long, value_name = "SETUP.toml")]
+    pub setup: Option<PathBuf>,
+    /// Surveyed control points (CSV `id,x,y`, metres, x east, y north) replacing the setup's.
+    #[arg(long, value_name = "CPS.csv")]
+    pub control_points: Option<PathBuf>,
+    /// Methods to run, comma-separated: zupt, rims_single, rims_pair, encoder, fused.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "zupt,rims_single,rims_pair,encoder,fused"
+    )]
+    pub methods: Vec<String>,
+    /// Print the results as JSON on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the self-contained HTML report here.
+    #[arg(long, value_name = "REPORT.html")]
+    pub report: Option<PathBuf>,
+    /// Write the trajectories of all methods here (CSV `method,t_ns,x_m,y_m,heading_rad`).
+    #[arg(long, value_name = "TRAJ.csv")]
+    pub trajectory: Option<PathBuf>,
+    /// Rate of the trajectory CSV, Hz (at least 10; the IMU rate when higher than it).
+    #[arg(long, value_name = "HZ", default_value_t = 100.0)]
+    pub trajectory_rate_hz: f64,
+    /// Keep every stage causal (no zero-phase filtering, no smoother): the results equal what
+    /// the daemon computes live.
+    #[arg(long)]
+    pub causal: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Check `--methods` and return them in the canonical order.
+pub fn parse_methods(list: &[String]) -> Result<Vec<String>> {
+    let mut wanted = Vec::new();
+    for m in list.iter().map(|m| m.trim()).filter(|m| !m.is_empty()) {
+        if !METHOD_ORDER.contains(&m) {
+            return Err(fail(
+                Failure::Usage,
+                format!(
+                    "unknown method `{m}` in --methods (known: {})",
+                    METHOD_ORDER.join(", ")
+                ),
+            ));
+        }
+        wanted.push(m.to_string());
+    }
+    if wanted.is_empty() {
+        return Err(fail(Failure::Usage, "--methods lists no method"));
+    }
+    Ok(METHOD_ORDER
+        .iter()
+        .filter(|m| wanted.iter().any(|w| w == *m))
+        .map(|m| m.to_string())
+        .collect())
+}
+
+/// Run the whole analysis and return its result (no output is written).
+pub fn analyze(args: &Args) -> Result<Analysis> {
+    let methods = parse_methods(&args.methods)?;
+    if !(args.trajectory_rate_hz.is_finite() && args.trajectory_rate_hz >= 10.0) {
+        return Err(fail(
+            Failure::Usage,
+            format!(
+                "--trajectory-rate-hz must be at least 10 (got {})",
+                args.trajectory_rate_hz
+            ),
+        ));
+    }
+    let mut input = JoinedInput::open(&args.inputs)?;
+    let resolved = resolve_setup(
+        args.setup.as_deref(),
+        args.control_points.as_deref(),
+        &input.setup_texts(),
+    )?;
+    let setup = resolved.setup;
+    let request = NavRequest {
+        setup: &setup,
+        methods: &methods,
+        causal: args.causal,
+        trajectory_rate_hz: args.trajectory_rate_hz,
+    };
+    let mut nav = Navigator::new(&request)?;
+    let mut collector = Collector::new(&setup);
+
+    let progress = progress_bar(args, &input);
+    let mut n: u64 = 0;
+    while let Some(record) = input.next_record()? {
+        collector.record(&record);
+        nav.push(&record);
+        n += 1;
+        if n & 0xffff == 0 {
+            if let Some(p) = &progress {
+                p.set_position(n);
+            }
+        }
+    }
+    if let Some(p) = progress {
+        p.finish_and_clear();
+    }
+
+    let mut warnings = input.warnings();
+    warnings.extend(resolved.warnings);
+    let summary = &collector.summary;
+    if summary.imu_messages[0] == 0 {
+        return Err(fail(
+            Failure::Input,
+            format!(
+                "{}: no messages on /imu1/data_raw: no method can run without IMU1",
+                input
+                    .paths()
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        ));
+    }
+    warnings.extend(collector.gap_warnings());
+
+    let mut analysis = nav.finish(&collector)?;
+    analysis.warnings.splice(0..0, warnings);
+    let mut summary = collector.summary.clone();
+    summary.files = input
+        .paths()
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    summary.imu_rate_hz = collector.imu_rate_hz();
+    summary.processing = if args.causal {
+        "causal".into()
+    } else {
+        "zero-phase+smoother".into()
+    };
+    summary.setup_source = resolved.source;
+    summary.control_points_source = resolved.control_points_source;
+    analysis.recording = summary;
+    analysis.control_points = setup
+        .course
+        .as_ref()
+        .map(|c| c.control_points.clone())
+        .unwrap_or_default();
+    Ok(analysis)
+}
+
+fn progress_bar(args: &Args, input: &JoinedInput) -> Option<indicatif::ProgressBar> {
+    if args.quiet || !std::io::stderr().is_terminal() || input.total_bytes < PROGRESS_MIN_BYTES {
+        return None;
+    }
+    let bar = match input.total_messages {
+        Some(total) => {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{spinner} reading [{bar:40}] {percent}% {pos}/{len} messages, ETA {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            b
+        }
+        None => {
+            let b = indicatif::ProgressBar::new_spinner();
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{spinner} reading {pos} messages")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+            );
+            b
+        }
+    };
+    bar.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
+    Some(bar)
+}
+
+/// Write `bytes` to `path` through a temporary file in the same directory, so a failed run
+/// never leaves a half-written output.
+pub fn write_output(path: &Path, bytes: &[u8]) -> Result<()> {
+    let err = |e: std::io::Error| {
+        fail(
+            Failure::Internal,
+            format!("{}: cannot write: {e}", path.display()),
+        )
+    };
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(fail(
+            Failure::Internal,
+            format!(
+                "{}: cannot write: directory {} does not exist",
+                path.display(),
+                dir.display()
+            ),
+        ));
+    }
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "output".into());
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(err)
+}
+
+/// Write the file outputs requested by `args`.
+pub fn write_files(args: &Args, analysis: &Analysis) -> Result<()> {
+    if let Some(path) = &args.trajectory {
+        let mut buf = Vec::new();
+        report::csv::write(analysis, &mut buf)
+            .map_err(|e| fail(Failure::Internal, format!("trajectory CSV: {e}")))?;
+        write_output(path, &buf)?;
+    }
+    if let Some(path) = &args.report {
+        let html = report::html::render(analysis)?;
+        write_output(path, html.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Run the command.
+pub fn run(args: Args) -> Result<()> {
+    let analysis = analyze(&args)?;
+    write_files(&args, &analysis)?;
+    let mut out = std::io::stdout().lock();
+    let text = if args.json {
+        report::json::render(&analysis)
+    } else {
+        report::table::render(&analysis)
+    };
+    if args.json {
+        for w in &analysis.warnings {
+            eprintln!("rims-cli: warning: {w}");
+        }
+    }
+    // A closed pipe (e.g. `| head`) is not an error worth a message.
+    match out.write_all(text.as_bytes()).and_then(|_| out.flush()) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(fail(Failure::Internal, format!("stdout: {e}"))),
+    }
+}
