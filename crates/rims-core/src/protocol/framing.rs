@@ -219,7 +219,7 @@ pub struct FramerStats {
     pub crc_errors: u64,
     /// Frames that were not valid COBS.
     pub cobs_errors: u64,
-    /// Frames longer than [`MAX_WIRE_LEN`].
+    /// Frames longer than [`MAX_WIRE_LEN`] (delimiter included).
     pub oversize: u64,
     /// Frames with a bad version, kind, length or value (CRC was right).
     pub invalid: u64,
@@ -237,7 +237,7 @@ impl FramerStats {
 /// Streaming receiver for the project's protocol: bytes in, messages out.
 #[derive(Clone, Debug, Default)]
 pub struct RimsFramer {
-    rx: CobsReceiver<{ MAX_WIRE_LEN }>,
+    rx: CobsReceiver<{ cobs::max_encoded_len(MAX_PACKET_LEN) }>,
     stats: FramerStats,
 }
 
