@@ -739,6 +739,26 @@ mod tests {
     }
 
     #[test]
+    fn shipped_scenarios_parse_and_paper_is_the_default() {
+        let paper = include_str!("../../../scenarios/paper.toml");
+        assert_eq!(Scenario::from_toml_str(paper).unwrap(), Scenario::default());
+        let ideal = Scenario::from_toml_str(include_str!("../../../scenarios/ideal.toml")).unwrap();
+        assert!(ideal.ideal);
+        let rc =
+            Scenario::from_toml_str(include_str!("../../../scenarios/rate-change.toml")).unwrap();
+        let f: Vec<f64> = rc
+            .platforms
+            .rate_changes
+            .iter()
+            .map(|c| c.f_rot_hz)
+            .collect();
+        assert_eq!(f, [1.35, 0.65, 1.35, 1.0]);
+        let wp =
+            Scenario::from_toml_str(include_str!("../../../scenarios/waypoints.toml")).unwrap();
+        assert_eq!(wp.course.kind, CourseKind::Waypoints);
+    }
+
+    #[test]
     fn round_trips() {
         let s = Scenario::default();
         assert_eq!(Scenario::from_toml_str(&s.to_toml_string()).unwrap(), s);

@@ -604,6 +604,30 @@ mod tests {
     }
 
     #[test]
+    fn shipped_scenarios_behave_as_their_comments_say() {
+        let rc =
+            Scenario::from_toml_str(include_str!("../../../scenarios/rate-change.toml")).unwrap();
+        let sim = Simulator::new(&rc, 1).unwrap();
+        assert!(sim.duration_s() > sim.course().initial_static_s() + 2.0 * sim.course().lap_s());
+        for c in &rc.platforms.rate_changes {
+            assert!(
+                sim.trolley_state(c.t_s).speed_m_s > 0.0,
+                "change at {}",
+                c.t_s
+            );
+            let after = sim.platform(1).state_at(c.t_s + c.ramp_s).rate_rad_s;
+            assert!((after + TAU * c.f_rot_hz).abs() < 1e-12);
+        }
+        let wp =
+            Scenario::from_toml_str(include_str!("../../../scenarios/waypoints.toml")).unwrap();
+        let sim = Simulator::new(&wp, 1).unwrap();
+        let marks = sim
+            .filter(|e| matches!(e, SimEvent::ControlPoint(_)))
+            .count();
+        assert_eq!(marks, 6);
+    }
+
+    #[test]
     fn external_control_follows_commands() {
         let mut s = short(10.0);
         s.platforms.external_control = true;
