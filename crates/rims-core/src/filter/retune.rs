@@ -1,0 +1,636 @@
+//! The retunable rotation filter bank: Butterworth band stops that follow the rotation
+//! frequency `f_rot = |ω_rot| / 2π` (paper eq. 3, conventions in [`crate::frames`]), retuned
+//! as often as every sample without transients.
+//!
+//! # Topology
+//!
+//! Every second-order section is a TPT state-variable filter (Zavalishin, *The Art of VA
+//! Filter Design*; Simper, *SvfLinearTrapOptimised2*): two trapezoidal integrators whose gain
+//! `g = tan(π f/fs)` is the only thing retuning changes. Each section is scaled to unity DC
+//! gain (the band stop's zeros sit exactly on the centre, its poles at `α_i·f`; the gains of
+//! all sections multiply to one), and its output is formed so that a constant input leaves
+//! the integrator states exactly at `(0, x)`. Consequences:
+//!
+//! * a constant input passes **bit-exactly** whatever the coefficients do, retuned or not;
+//! * the integrator states are physical quantities (band and low outputs), so when `g` moves
+//!   nothing is mis-stated; in continuous time the section is `dx/dt = ω(t)·(A x + B u)`, a
+//!   filter that is time-invariant in the **rotation phase** `φ = ∫ω dt`. A disturbance locked
+//!   to the platform angle (a body-frame bias rotated into the trolley frame) therefore stays
+//!   in the notch while the rate changes, instead of ringing as it would through a DF2T whose
+//!   coefficients jump.
+//!
+//! # Band placement
+//!
+//! Edges are given relative to `f_rot` and are applied in the prewarped domain, symmetric
+//! about the centre: with `W = tan(π f_rot/fs)` and relative edges `[r_lo, r_hi]`,
+//! `tan(π f_edge/fs) = W · r / √(r_lo·r_hi)`. The notch centre (the geometric centre in the
+//! prewarped domain, where scipy puts it) is then exactly `f_rot`, and the filter equals
+//! `scipy.signal.butter(order, [f_lo, f_hi], 'bandstop', fs=fs)` for those prewarped edges
+//! ([`RotationFilter::equivalent_designs`]). The optional second band does the same about
+//! `2·f_rot` (`tan` of the double angle, no second `tan`), the optional lowpass puts its
+//! cutoff at `ratio·W` in the same domain.
+//!
+//! # Cost
+//!
+//! A retune evaluates one `tan` (a rational approximation accurate to about one ulp on the
+//! range in use, [`tan_pade`]) and one division per section; then each sample of each channel
+//! costs twelve additions and multiplications per section. State is laid out
+//! `[section][channel]`, so the inner loop runs across channels and vectorises, and one
+//! retune is shared by every channel.
+
+use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
+use super::FilterError;
+use nalgebra::Complex;
+use std::f64::consts::PI;
+
+/// A band stop relative to a base frequency: prototype order and relative edges.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RelativeBand {
+    /// Prototype order 1..=8 (total order `2·order`, `order` sections).
+    pub order: usize,
+    /// Relative edges `[low, high]`, `0 < low < 1 < high` not required but `low < high`; the
+    /// centre is placed on the base frequency (see the module docs).
+    pub edges: [f64; 2],
+}
+
+/// A Butterworth lowpass whose cutoff is `ratio · f_rot` (prewarped domain).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RelativeLowpass {
+    /// Order 1..=8.
+    pub order: usize,
+    /// Cutoff relative to `f_rot` (for "below f_rot", e.g. 0.5).
+    pub ratio: f64,
+}
+
+/// What the rotation filter removes, all relative to `f_rot`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RotationFilterSpec {
+    /// Band stop about `f_rot` (e.g. order 4, edges `[0.8, 1.25]`).
+    pub band: RelativeBand,
+    /// Optional band stop about `2·f_rot` (edges relative to `2·f_rot`).
+    pub second_harmonic: Option<RelativeBand>,
+    /// Optional lowpass below `f_rot`.
+    pub lowpass: Option<RelativeLowpass>,
+    /// Rates below this are clamped up to it (a stopped platform gives `f_rot = 0`, where a
+    /// band stop degenerates). Default 0.05 Hz.
+    pub min_f_rot_hz: f64,
+}
+
+impl RotationFilterSpec {
+    /// A single band stop of prototype `order` with relative `edges` about `f_rot`.
+    pub fn bandstop(order: usize, edges: [f64; 2]) -> Self {
+        Self {
+            band: RelativeBand { order, edges },
+            second_harmonic: None,
+            lowpass: None,
+            min_f_rot_hz: 0.05,
+        }
+    }
+
+    /// Add a band stop about `2·f_rot`.
+    pub fn with_second_harmonic(mut self, order: usize, edges: [f64; 2]) -> Self {
+        self.second_harmonic = Some(RelativeBand { order, edges });
+        self
+    }
+
+    /// Add a lowpass with cutoff `ratio·f_rot`.
+    pub fn with_lowpass(mut self, order: usize, ratio: f64) -> Self {
+        self.lowpass = Some(RelativeLowpass { order, ratio });
+        self
+    }
+
+    fn validate(&self) -> Result<(), FilterError> {
+        let check_band = |b: &RelativeBand| -> Result<(), FilterError> {
+            if b.order == 0 || b.order > MAX_ORDER {
+                return Err(FilterError::Order { order: b.order });
+            }
+            let [lo, hi] = b.edges;
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0) {
+                return Err(FilterError::RelativeEdge { value: lo.min(hi) });
+            }
+            if lo >= hi {
+                return Err(FilterError::BandOrder {
+                    low_hz: lo,
+                    high_hz: hi,
+                });
+            }
+            Ok(())
+        };
+        check_band(&self.band)?;
+        if let Some(b) = &self.second_harmonic {
+            check_band(b)?;
+        }
+        if let Some(l) = &self.lowpass {
+            if l.order == 0 || l.order > MAX_ORDER {
+                return Err(FilterError::Order { order: l.order });
+            }
+            if !(l.ratio.is_finite() && l.ratio > 0.0) {
+                return Err(FilterError::RelativeEdge { value: l.ratio });
+            }
+        }
+        if !(self.min_f_rot_hz.is_finite() && self.min_f_rot_hz > 0.0) {
+            return Err(FilterError::Rate {
+                f_rot_hz: self.min_f_rot_hz,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Which prewarped base frequency a section scales.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Base {
+    Rot,
+    Harmonic,
+}
+
+/// Constants of one state-variable section, normalised to its base frequency.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Proto {
+    base: Base,
+    /// Section cutoff relative to the base, prewarped domain.
+    alpha: f64,
+    /// Damping `1/Q`.
+    k: f64,
+    /// Gain of the highpass output in the mix (`α²` for a unity-DC band-stop section, 0 for a
+    /// lowpass section).
+    m0: f64,
+}
+
+/// A one-pole TPT lowpass (odd lowpass orders).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct OnePole {
+    alpha: f64,
+}
+
+/// Coefficients of a retunable rotation filter, shared by all channels ([`BankState`]).
+///
+/// Retuning ([`RotationFilter::retune`]) rewrites them in place and never allocates.
+#[derive(Clone, Debug)]
+pub struct RotationFilter {
+    spec: RotationFilterSpec,
+    fs_hz: f64,
+    f_rot_hz: f64,
+    max_f_rot_hz: f64,
+    protos: Vec<Proto>,
+    one_poles: Vec<OnePole>,
+    // Per-section coefficients, struct of arrays.
+    g: Vec<f64>,
+    a1: Vec<f64>,
+    a2: Vec<f64>,
+    d: Vec<f64>,
+    c: Vec<f64>,
+    // One-pole coefficients G = g/(1+g).
+    op_g: Vec<f64>,
+}
+
+/// Per-channel state of a [`RotationFilter`] bank, laid out `[section][channel]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BankState {
+    n_channels: usize,
+    s1: Vec<f64>,
+    s2: Vec<f64>,
+    p: Vec<f64>,
+}
+
+impl BankState {
+    /// Number of channels.
+    pub fn n_channels(&self) -> usize {
+        self.n_channels
+    }
+
+    /// Reset every channel to rest at the constant values in `frame` (one per channel): the
+    /// state a filter reaches after a long constant input, like `sosfilt_zi(sos) * x0`. The
+    /// first output then equals the first input. Independent of the current tuning.
+    ///
+    /// # Panics
+    /// If `frame.len()` differs from [`BankState::n_channels`].
+    pub fn init_steady(&mut self, frame: &[f64]) {
+        assert_eq!(frame.len(), self.n_channels, "one value per channel");
+        for s in self.s1.iter_mut() {
+            *s = 0.0;
+        }
+        for chunk in self.s2.chunks_exact_mut(self.n_channels) {
+            chunk.copy_from_slice(frame);
+        }
+        for chunk in self.p.chunks_exact_mut(self.n_channels) {
+            chunk.copy_from_slice(frame);
+        }
+    }
+
+    /// Reset every channel to zero.
+    pub fn reset(&mut self) {
+        self.s1.iter_mut().for_each(|s| *s = 0.0);
+        self.s2.iter_mut().for_each(|s| *s = 0.0);
+        self.p.iter_mut().for_each(|s| *s = 0.0);
+    }
+}
+
+/// Poles of the analog Butterworth band stop with centre 1 and bandwidth `bw`, grouped into
+/// quadratic factors `s² + k·α·s + α²`, returned as `(α, k)`.
+fn bandstop_quadratics(order: usize, bw: f64) -> Vec<(f64, f64)> {
+    let proto = buttap(order);
+    let half = Complex::new(bw / 2.0, 0.0);
+    let one = Complex::new(1.0, 0.0);
+    let mut out = Vec::with_capacity(order);
+    let mut reals = Vec::new();
+    for p in &proto.poles {
+        let hp = half / *p;
+        let r = (hp * hp - one).sqrt();
+        for q in [hp + r, hp - r] {
+            if q.im.abs() <= 1e-12 * q.norm() {
+                reals.push(q.re);
+            } else if q.im > 0.0 {
+                // With its conjugate: s² − 2Re(q)s + |q|².
+                let a = q.norm();
+                out.push((a, -2.0 * q.re / a));
+            }
+        }
+    }
+    reals.sort_by(f64::total_cmp);
+    for pair in reals.chunks(2) {
+        // Two real poles (odd order, very wide band): (s − q1)(s − q2).
+        let (q1, q2) = (pair[0], pair[pair.len() - 1]);
+        let a = (q1 * q2).sqrt();
+        out.push((a, -(q1 + q2) / a));
+    }
+    out
+}
+
+/// Butterworth lowpass prototype: quadratic factors `(α=1, k)` and the number of real poles.
+fn lowpass_quadratics(order: usize) -> (Vec<f64>, bool) {
+    let ks = (0..order / 2)
+        .map(|i| {
+            let theta = PI * (2 * i + 1) as f64 / (2.0 * order as f64);
+            2.0 * theta.sin()
+        })
+        .collect();
+    (ks, order % 2 == 1)
+}
+
+impl RotationFilter {
+    /// Build the filter for sample rate `fs_hz`, tuned to `f_rot_hz` (allocates; do it once).
+    pub fn new(spec: &RotationFilterSpec, fs_hz: f64, f_rot_hz: f64) -> Result<Self, FilterError> {
+        spec.validate()?;
+        if !(fs_hz.is_finite() && fs_hz > 0.0) {
+            return Err(FilterError::SampleRate { fs_hz });
+        }
+        let max_f_rot_hz = if spec.second_harmonic.is_some() {
+            0.24 * fs_hz
+        } else {
+            0.45 * fs_hz
+        };
+        if spec.min_f_rot_hz >= max_f_rot_hz {
+            return Err(FilterError::Rate {
+                f_rot_hz: spec.min_f_rot_hz,
+            });
+        }
+        let mut protos = Vec::new();
+        let mut add_band = |b: &RelativeBand, base: Base| {
+            let c = 1.0 / (b.edges[0] * b.edges[1]).sqrt();
+            let bw = (b.edges[1] - b.edges[0]) * c;
+            for (alpha, k) in bandstop_quadratics(b.order, bw) {
+                protos.push(Proto {
+                    base,
+                    alpha,
+                    k,
+                    m0: alpha * alpha,
+                });
+            }
+        };
+        add_band(&spec.band, Base::Rot);
+        if let Some(b) = &spec.second_harmonic {
+            add_band(b, Base::Harmonic);
+        }
+        let mut one_poles = Vec::new();
+        if let Some(l) = &spec.lowpass {
+            let (ks, odd) = lowpass_quadratics(l.order);
+            for k in ks {
+                protos.push(Proto {
+                    base: Base::Rot,
+                    alpha: l.ratio,
+                    k,
+                    m0: 0.0,
+                });
+            }
+            if odd {
+                one_poles.push(OnePole { alpha: l.ratio });
+            }
+        }
+        let n = protos.len();
+        let mut f = Self {
+            spec: *spec,
+            fs_hz,
+            f_rot_hz: f64::NAN,
+            max_f_rot_hz,
+            protos,
+            g: vec![0.0; n],
+            a1: vec![0.0; n],
+            a2: vec![0.0; n],
+            d: vec![0.0; n],
+            c: vec![0.0; n],
+            op_g: vec![0.0; one_poles.len()],
+            one_poles,
+        };
+        if !f_rot_hz.is_finite() {
+            return Err(FilterError::Rate { f_rot_hz });
+        }
+        f.retune(f_rot_hz);
+        Ok(f)
+    }
+
+    /// The specification.
+    pub fn spec(&self) -> &RotationFilterSpec {
+        &self.spec
+    }
+
+    /// Sample rate in Hz.
+    pub fn fs_hz(&self) -> f64 {
+        self.fs_hz
+    }
+
+    /// The rotation frequency the coefficients are tuned to (after clamping).
+    pub fn f_rot_hz(&self) -> f64 {
+        self.f_rot_hz
+    }
+
+    /// Number of second-order sections per channel.
+    pub fn n_sections(&self) -> usize {
+        self.protos.len() + self.one_poles.len()
+    }
+
+    /// A zeroed state for `n_channels` channels (allocates; do it once).
+    pub fn new_state(&self, n_channels: usize) -> BankState {
+        BankState {
+            n_channels,
+            s1: vec![0.0; self.protos.len() * n_channels],
+            s2: vec![0.0; self.protos.len() * n_channels],
+            p: vec![0.0; self.one_poles.len() * n_channels],
+        }
+    }
+
+    /// Retune to the rotation frequency `f_rot_hz`. Values below the spec's `min_f_rot_hz`
+    /// are raised to it, values above `0.45·fs` (`0.24·fs` with a second-harmonic band) are
+    /// lowered to that; a non-finite value keeps the current tuning. Never allocates.
+    #[inline]
+    pub fn retune(&mut self, f_rot_hz: f64) {
+        if !f_rot_hz.is_finite() {
+            return;
+        }
+        let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
+        self.f_rot_hz = f;
+        let w = tan_pade(PI * f / self.fs_hz);
+        let w2 = 2.0 * w / (1.0 - w * w);
+        for (i, p) in self.protos.iter().enumerate() {
+            let base = match p.base {
+                Base::Rot => w,
+                Base::Harmonic => w2,
+            };
+            let g = p.alpha * base;
+            let gk = g + p.k;
+            let a1 = 1.0 / (1.0 + g * gk);
+            self.g[i] = g;
+            self.a1[i] = a1;
+            self.a2[i] = g * a1;
+            self.d[i] = 2.0 * g;
+            self.c[i] = g - p.m0 * gk;
+        }
+        for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
+            let g = op.alpha * w;
+            *gg = g / (1.0 + g);
+        }
+    }
+
+    /// Retune from the measured platform rate `ω_rot` in rad/s: `f_rot = |ω_rot| / 2π`.
+    #[inline]
+    pub fn retune_from_rate(&mut self, omega_rot_rad_s: f64) {
+        self.retune(omega_rot_rad_s.abs() / (2.0 * PI));
+    }
+
+    /// Filter one frame in place: one sample of every channel of `state`.
+    ///
+    /// # Panics
+    /// If `frame.len()` differs from the state's channel count.
+    #[inline]
+    pub fn process(&self, state: &mut BankState, frame: &mut [f64]) {
+        let nch = state.n_channels;
+        assert_eq!(frame.len(), nch, "one value per channel");
+        for i in 0..self.protos.len() {
+            let (a1, a2, d, m0, c) = (
+                self.a1[i],
+                self.a2[i],
+                self.d[i],
+                self.protos[i].m0,
+                self.c[i],
+            );
+            let s1 = &mut state.s1[i * nch..(i + 1) * nch];
+            let s2 = &mut state.s2[i * nch..(i + 1) * nch];
+            for ((x, s1), s2) in frame.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()) {
+                let v3 = *x - *s2;
+                let v1 = a1 * *s1 + a2 * v3;
+                let y = *s2 + m0 * v3 + c * v1;
+                *s1 = 2.0 * v1 - *s1;
+                *s2 += d * v1;
+                *x = y;
+            }
+        }
+        for (i, &gg) in self.op_g.iter().enumerate() {
+            let p = &mut state.p[i * nch..(i + 1) * nch];
+            for (x, s) in frame.iter_mut().zip(p.iter_mut()) {
+                let v = (*x - *s) * gg;
+                let y = v + *s;
+                *s = y + v;
+                *x = y;
+            }
+        }
+    }
+
+    /// Filter a block of interleaved frames in place (`data.len()` a multiple of the channel
+    /// count) with the current coefficients.
+    ///
+    /// # Panics
+    /// If `data.len()` is not a multiple of the state's channel count.
+    pub fn process_block(&self, state: &mut BankState, data: &mut [f64]) {
+        let nch = state.n_channels;
+        assert!(
+            nch > 0 && data.chunks_exact(nch).remainder().is_empty(),
+            "whole frames only"
+        );
+        for frame in data.chunks_exact_mut(nch) {
+            self.process(state, frame);
+        }
+    }
+
+    /// Filter a block of interleaved frames in place, retuning before each frame to the
+    /// matching entry of `f_rot_hz` (one rate per frame).
+    ///
+    /// # Panics
+    /// If `data.len() != f_rot_hz.len() · n_channels`.
+    pub fn process_block_retuned(
+        &mut self,
+        state: &mut BankState,
+        data: &mut [f64],
+        f_rot_hz: &[f64],
+    ) {
+        let nch = state.n_channels;
+        assert_eq!(data.len(), f_rot_hz.len() * nch, "one rate per frame");
+        for (frame, &f) in data.chunks_exact_mut(nch.max(1)).zip(f_rot_hz) {
+            self.retune(f);
+            self.process(state, frame);
+        }
+    }
+
+    /// The fixed Butterworth designs (scipy's `butter` arguments) whose cascade equals this
+    /// filter at its current tuning: `(kind, order, edges_hz)`.
+    pub fn equivalent_designs(&self) -> Vec<(FilterKind, usize, Vec<f64>)> {
+        let w = (PI * self.f_rot_hz / self.fs_hz).tan();
+        let w2 = 2.0 * w / (1.0 - w * w);
+        let to_hz = |wp: f64| self.fs_hz / PI * wp.atan();
+        let band = |b: &RelativeBand, base: f64| {
+            let c = 1.0 / (b.edges[0] * b.edges[1]).sqrt();
+            (
+                FilterKind::Bandstop,
+                b.order,
+                vec![to_hz(base * b.edges[0] * c), to_hz(base * b.edges[1] * c)],
+            )
+        };
+        let mut out = vec![band(&self.spec.band, w)];
+        if let Some(b) = &self.spec.second_harmonic {
+            out.push(band(b, w2));
+        }
+        if let Some(l) = &self.spec.lowpass {
+            out.push((FilterKind::Lowpass, l.order, vec![to_hz(w * l.ratio)]));
+        }
+        out
+    }
+
+    /// The equivalent fixed cascade (scipy layout) at the current tuning, e.g. for its
+    /// frequency response or as the DF2T reference. Allocates.
+    pub fn equivalent_sos(&self) -> Result<Sos, FilterError> {
+        let mut sections = Vec::new();
+        for (kind, order, edges) in self.equivalent_designs() {
+            sections.extend(butter_sos(order, kind, &edges, self.fs_hz)?.sections);
+        }
+        Ok(Sos { sections })
+    }
+}
+
+const TAN_LEVELS: usize = 10;
+
+/// Coefficients (in `z = x²`, ascending) of the numerator and denominator of the
+/// `TAN_LEVELS`-level truncation of Lambert's continued fraction
+/// `tan x = x / (1 − z/(3 − z/(5 − …)))`: integers, exact in `f64`.
+const fn tan_pade_coeffs() -> ([f64; 6], [f64; 6]) {
+    // T_k = N_k / D_k, T_n = 2n−1, T_k = (2k−1) − z/T_{k+1}:
+    // N_k = (2k−1)·N_{k+1} − z·D_{k+1}, D_k = N_{k+1}. tan x = x·D_1/N_1.
+    let mut n = [0i64; 6];
+    let mut d = [0i64; 6];
+    n[0] = 2 * TAN_LEVELS as i64 - 1;
+    d[0] = 1;
+    let mut k = TAN_LEVELS - 1;
+    while k >= 1 {
+        let mut nn = [0i64; 6];
+        let mut j = 0;
+        while j < 6 {
+            nn[j] = (2 * k as i64 - 1) * n[j];
+            if j > 0 {
+                nn[j] -= d[j - 1];
+            }
+            j += 1;
+        }
+        d = n;
+        n = nn;
+        k -= 1;
+    }
+    let mut nf = [0.0; 6];
+    let mut df = [0.0; 6];
+    let mut j = 0;
+    while j < 6 {
+        nf[j] = n[j] as f64;
+        df[j] = d[j] as f64;
+        j += 1;
+    }
+    (df, nf)
+}
+
+const TAN_PQ: ([f64; 6], [f64; 6]) = tan_pade_coeffs();
+
+/// `tan(x)` for `0 ≤ x < π/2`: a rational approximation (continued fraction, error below
+/// 1e-20 from truncation, a few ulp from rounding) for `x ≤ π/4`, the library `tan` above.
+/// About three times cheaper than the library call, which matters when retuning every
+/// sample.
+#[inline]
+pub fn tan_pade(x: f64) -> f64 {
+    if x.abs() > PI / 4.0 {
+        return x.tan();
+    }
+    let (p, q) = TAN_PQ;
+    let z = x * x;
+    let num = p[0] + z * (p[1] + z * (p[2] + z * (p[3] + z * (p[4] + z * p[5]))));
+    let den = q[0] + z * (q[1] + z * (q[2] + z * (q[3] + z * (q[4] + z * q[5]))));
+    x * num / den
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tan_pade_matches_libm() {
+        let mut worst: f64 = 0.0;
+        for i in 0..=100_000 {
+            let x = PI / 2.0 * 0.999 * i as f64 / 100_000.0;
+            let (a, b) = (tan_pade(x), x.tan());
+            if b != 0.0 {
+                worst = worst.max(((a - b) / b).abs());
+            }
+        }
+        assert!(worst < 1e-15, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn constant_passes_bit_exactly_while_retuned() {
+        let spec = RotationFilterSpec::bandstop(4, [0.8, 1.25])
+            .with_second_harmonic(2, [0.9, 1.1])
+            .with_lowpass(3, 0.5);
+        let mut f = RotationFilter::new(&spec, 100.0, 1.0).unwrap();
+        let mut st = f.new_state(2);
+        st.init_steady(&[9.81, -1.5]);
+        for n in 0..5000 {
+            f.retune(0.2 + 4.8 * (n as f64 / 5000.0));
+            let mut fr = [9.81, -1.5];
+            f.process(&mut st, &mut fr);
+            assert_eq!(fr, [9.81, -1.5]);
+        }
+    }
+
+    #[test]
+    fn sections_cover_the_order() {
+        for order in 1..=8 {
+            for edges in [[0.8, 1.25], [0.2, 5.0], [0.05, 20.0]] {
+                let spec = RotationFilterSpec::bandstop(order, edges);
+                let f = RotationFilter::new(&spec, 100.0, 1.0).unwrap();
+                assert_eq!(f.n_sections(), order, "order {order} edges {edges:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_specs_are_errors() {
+        assert!(
+            RotationFilter::new(&RotationFilterSpec::bandstop(0, [0.8, 1.25]), 100.0, 1.0).is_err()
+        );
+        assert!(
+            RotationFilter::new(&RotationFilterSpec::bandstop(2, [1.25, 0.8]), 100.0, 1.0).is_err()
+        );
+        assert!(
+            RotationFilter::new(&RotationFilterSpec::bandstop(2, [0.8, 1.25]), 0.0, 1.0).is_err()
+        );
+        assert!(RotationFilter::new(
+            &RotationFilterSpec::bandstop(2, [0.8, 1.25]),
+            100.0,
+            f64::NAN
+        )
+        .is_err());
+    }
+}
