@@ -98,7 +98,7 @@ impl McuLink {
         let seq = self.seq.fetch_add(1, Ordering::Relaxed).wrapping_add(1);
         let n = framing::encode_command(&cmd, seq, self.steps_per_revolution, &mut buf);
         match guard.as_mut() {
-            Some(port) => match port.write_all(&buf[..n]).and_then(|_| port.flush()) {
+            Some(port) => match port.write_all(&buf[..n]) {
                 Ok(()) => true,
                 Err(e) => {
                     tracing::debug!("mcu: command {cmd:?} not sent: {e}");

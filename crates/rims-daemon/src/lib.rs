@@ -15,9 +15,11 @@
 //! * [`writer`] / [`recorder`] — the recording; [`status`] — health counters and `/status`;
 //! * [`platform`] — home, ramp, hold, heartbeat, stall detection, ramp down;
 //! * [`systemd`] — `Type=notify` and the watchdog; [`run`] ties it together;
+//! * [`emulator`] — the rig on pseudo-terminals for tests and benchmarks.
 
 pub mod acquisition;
 pub mod config;
+pub mod emulator;
 pub mod framing;
 pub mod hostclock;
 pub mod platform;

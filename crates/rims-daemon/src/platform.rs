@@ -176,11 +176,14 @@ impl Controller {
         // Homing.
         if cfg.rotation.home {
             tracing::info!("homing platforms");
+            // Homing needs the drivers enabled.
+            self.link.send(McuCommand::Enable(true));
             self.link.send(McuCommand::Home);
             let deadline = Instant::now() + Duration::from_secs_f64(cfg.rotation.home_timeout_s);
             while !self.measured.homed.load(Ordering::Relaxed) {
                 if self.stop.load(Ordering::Relaxed) {
                     self.link.send(McuCommand::Enable(false));
+                    self.health.set_commanded_rate(0.0);
                     self.started.store(true, Ordering::Relaxed);
                     return;
                 }
@@ -210,7 +213,7 @@ impl Controller {
             ramp_s,
         };
         let mut ramp_start = Instant::now();
-        let mut enabled = false;
+        let mut enabled = cfg.rotation.home;
         let mut mcu_lost = false;
         let ready_deadline = Instant::now() + Duration::from_secs_f64(ramp_s + 3.0);
         while !self.stop.load(Ordering::Relaxed) {
