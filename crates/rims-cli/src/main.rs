@@ -22,6 +22,10 @@ struct Cli {
 enum Command {
     /// Design a Butterworth filter and print its sections and response.
     Filter(commands::filter::Args),
+    /// Show what a recording holds: channels, counts, rates, gaps, duration, setup.
+    Info(commands::info::Args),
+    /// Export one topic's decoded messages as CSV, JSON or JSON Lines.
+    Export(commands::export::Args),
     /// Reprocess a recording with every method and compare them at the control points.
     Analyze(commands::analyze::Args),
     /// Simulate the paper's experiment, analyse it and write a report (start here).
@@ -32,6 +36,8 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Filter(args) => commands::filter::run(args),
+        Command::Info(args) => commands::info::run(args),
+        Command::Export(args) => commands::export::run(args),
         Command::Analyze(args) => commands::analyze::run(args),
         Command::Demo(args) => commands::demo::run(args),
     };

@@ -124,6 +124,8 @@ pub struct ChannelInfo {
 pub struct RawMessage<'a> {
     /// The channel.
     pub channel: &'a ChannelInfo,
+    /// Position of the channel in [`RecordingReader::channels`].
+    pub channel_index: usize,
     /// MCAP log time.
     pub log_time: TimestampNs,
     /// MCAP publish time.
@@ -373,6 +375,7 @@ impl RecordingReader {
                 let idx = self.by_id[channel_id as usize].expect("advance checks the channel");
                 Some(Ok(RawMessage {
                     channel: &self.channels[idx],
+                    channel_index: idx,
                     log_time: TimestampNs(log_time),
                     publish_time: TimestampNs(publish_time),
                     sequence,

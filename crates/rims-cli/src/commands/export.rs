@@ -1,0 +1,292 @@
+//! `rims-cli export`: the decoded messages of one topic, one row each, as CSV, JSON or JSON
+//! Lines, for users' own tools.
+
+use crate::exit::{fail, Failure, WithFailure};
+use anyhow::Context;
+use rims_record::msg;
+use rims_record::reader::{ChannelKind, RawMessage};
+use rims_record::{ReadOptions, RecordingReader};
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+
+/// Output format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Comma-separated values with a header row.
+    Csv,
+    /// One JSON array; one object per message, one per line.
+    Json,
+    /// JSON Lines: one object per line, nothing else.
+    Jsonl,
+}
+
+/// Arguments of `rims-cli export`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The recording (`.mcap`).
+    pub recording: PathBuf,
+    /// Topic to export, e.g. `/imu1/data_raw` (see `rims-cli info`).
+    #[arg(long, short = 't')]
+    pub topic: String,
+    /// Output file (default: standard output).
+    #[arg(long, short = 'o')]
+    pub output: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, short = 'f', value_enum, default_value = "csv")]
+    pub format: Format,
+}
+
+/// A cell of a row.
+enum Cell<'a> {
+    U(u64),
+    I(i64),
+    F(f64),
+    S(&'a str),
+}
+
+fn columns(kind: ChannelKind) -> &'static [&'static str] {
+    match kind {
+        ChannelKind::Imu(_) => &[
+            "stamp_ns",
+            "log_time_ns",
+            "frame_id",
+            "gyro_x_rad_s",
+            "gyro_y_rad_s",
+            "gyro_z_rad_s",
+            "accel_x_m_s2",
+            "accel_y_m_s2",
+            "accel_z_m_s2",
+        ],
+        ChannelKind::Encoder => &["stamp_ns", "log_time_ns", "count"],
+        ChannelKind::Platforms => &[
+            "stamp_ns",
+            "log_time_ns",
+            "commanded_rate_1_rad_s",
+            "commanded_rate_2_rad_s",
+            "steps_1",
+            "steps_2",
+        ],
+        ChannelKind::ControlPoint => &["stamp_ns", "log_time_ns", "id"],
+        ChannelKind::NavPose => &[
+            "stamp_ns",
+            "log_time_ns",
+            "frame_id",
+            "x_m",
+            "y_m",
+            "z_m",
+            "qx",
+            "qy",
+            "qz",
+            "qw",
+            "heading_rad",
+        ],
+        ChannelKind::Other => &["log_time_ns", "publish_time_ns", "sequence", "cdr_hex"],
+    }
+}
+
+/// Decode one message into cells (in [`columns`] order), or why it cannot be decoded.
+fn cells<'a>(m: &RawMessage<'a>, hex: &'a mut String) -> Result<Vec<Cell<'a>>, String> {
+    let lt = Cell::U(m.log_time.0);
+    let bad = |e: rims_record::cdr::CdrError| {
+        format!(
+            "{}: message at log time {} ns cannot be decoded: {e}",
+            m.channel.topic, m.log_time.0
+        )
+    };
+    Ok(match m.channel.kind {
+        ChannelKind::Imu(_) => {
+            let (s, frame) = msg::decode_imu(m.data).map_err(bad)?;
+            let g = s.gyro_body_rad_s;
+            let a = s.accel_body_m_s2;
+            vec![
+                Cell::U(s.t.0),
+                lt,
+                Cell::S(frame),
+                Cell::F(g.x),
+                Cell::F(g.y),
+                Cell::F(g.z),
+                Cell::F(a.x),
+                Cell::F(a.y),
+                Cell::F(a.z),
+            ]
+        }
+        ChannelKind::Encoder => {
+            let s = msg::decode_encoder(m.data).map_err(bad)?;
+            vec![Cell::U(s.t.0), lt, Cell::I(s.count)]
+        }
+        ChannelKind::Platforms => {
+            let s = msg::decode_platforms(m.data).map_err(bad)?;
+            vec![
+                Cell::U(s.t.0),
+                lt,
+                Cell::F(s.commanded_rate_rad_s[0]),
+                Cell::F(s.commanded_rate_rad_s[1]),
+                Cell::I(s.steps[0]),
+                Cell::I(s.steps[1]),
+            ]
+        }
+        ChannelKind::ControlPoint => {
+            let s = msg::decode_control_point(m.data).map_err(bad)?;
+            vec![Cell::U(s.t.0), lt, Cell::U(s.id as u64)]
+        }
+        ChannelKind::NavPose => {
+            let (t, frame, p) = msg::decode_pose_stamped(m.data).map_err(bad)?;
+            let [x, y, z] = p.position_m;
+            let [qx, qy, qz, qw] = p.orientation_xyzw;
+            vec![
+                Cell::U(t.0),
+                lt,
+                Cell::S(frame),
+                Cell::F(x),
+                Cell::F(y),
+                Cell::F(z),
+                Cell::F(qx),
+                Cell::F(qy),
+                Cell::F(qz),
+                Cell::F(qw),
+                Cell::F(p.heading_rad()),
+            ]
+        }
+        ChannelKind::Other => {
+            hex.clear();
+            for b in m.data {
+                use std::fmt::Write as _;
+                let _ = write!(hex, "{b:02x}");
+            }
+            vec![
+                lt,
+                Cell::U(m.publish_time.0),
+                Cell::U(m.sequence as u64),
+                Cell::S(hex.as_str()),
+            ]
+        }
+    })
+}
+
+fn write_csv_cell(out: &mut impl Write, c: &Cell) -> std::io::Result<()> {
+    match c {
+        Cell::U(v) => write!(out, "{v}"),
+        Cell::I(v) => write!(out, "{v}"),
+        // `{:?}` is the shortest text that reads back to the same f64.
+        Cell::F(v) => write!(out, "{v:?}"),
+        Cell::S(s) => {
+            if s.contains([',', '"', '\n']) {
+                write!(out, "\"{}\"", s.replace('"', "\"\""))
+            } else {
+                out.write_all(s.as_bytes())
+            }
+        }
+    }
+}
+
+fn json_value(c: &Cell) -> serde_json::Value {
+    match c {
+        Cell::U(v) => (*v).into(),
+        Cell::I(v) => (*v).into(),
+        Cell::F(v) => serde_json::Number::from_f64(*v)
+            .map(serde_json::Value::Number)
+            .unwrap_or(serde_json::Value::Null),
+        Cell::S(s) => (*s).into(),
+    }
+}
+
+/// Run the command.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut reader = RecordingReader::open_with(&args.recording, ReadOptions::lenient())
+        .failure(Failure::Input)?;
+    // With a summary the channels are known now; otherwise read until the topic appears.
+    let mut out: Box<dyn Write> = match &args.output {
+        Some(p) => Box::new(BufWriter::new(
+            std::fs::File::create(p).with_context(|| format!("create {}", p.display()))?,
+        )),
+        None => Box::new(BufWriter::new(std::io::stdout().lock())),
+    };
+    let mut rows = 0u64;
+    let mut hex = String::new();
+    let mut header_done = false;
+    while let Some(m) = reader.next_raw() {
+        let m = m.failure(Failure::Input)?;
+        if m.channel.topic != args.topic {
+            continue;
+        }
+        let cols = columns(m.channel.kind);
+        if !header_done {
+            header_done = true;
+            match args.format {
+                Format::Csv => writeln!(out, "{}", cols.join(","))?,
+                Format::Json => out.write_all(b"[\n")?,
+                Format::Jsonl => {}
+            }
+        }
+        let row = cells(&m, &mut hex).map_err(|e| fail(Failure::Input, e))?;
+        match args.format {
+            Format::Csv => {
+                for (i, c) in row.iter().enumerate() {
+                    if i > 0 {
+                        out.write_all(b",")?;
+                    }
+                    write_csv_cell(&mut out, c)?;
+                }
+                out.write_all(b"\n")?;
+            }
+            Format::Json | Format::Jsonl => {
+                let obj: serde_json::Map<String, serde_json::Value> = cols
+                    .iter()
+                    .zip(&row)
+                    .map(|(k, c)| (k.to_string(), json_value(c)))
+                    .collect();
+                if args.format == Format::Json && rows > 0 {
+                    out.write_all(b",\n")?;
+                }
+                serde_json::to_writer(&mut out, &obj)?;
+                if args.format == Format::Jsonl {
+                    out.write_all(b"\n")?;
+                }
+            }
+        }
+        rows += 1;
+    }
+    for w in reader.warnings() {
+        eprintln!("rims-cli: warning: {w}");
+    }
+    if !reader.channels().iter().any(|c| c.topic == args.topic) {
+        // Nothing was written; remove an empty output file rather than leave it behind.
+        drop(out);
+        if let Some(p) = &args.output {
+            let _ = std::fs::remove_file(p);
+        }
+        let topics: Vec<&str> = reader.channels().iter().map(|c| c.topic.as_str()).collect();
+        return Err(fail(
+            Failure::Input,
+            format!(
+                "{}: no channel `{}` (channels: {})",
+                args.recording.display(),
+                args.topic,
+                if topics.is_empty() {
+                    "none".to_string()
+                } else {
+                    topics.join(", ")
+                }
+            ),
+        ));
+    }
+    if !header_done {
+        // The channel exists but has no messages: still a well-formed, empty table.
+        let kind = reader
+            .channels()
+            .iter()
+            .find(|c| c.topic == args.topic)
+            .map(|c| c.kind)
+            .unwrap_or(ChannelKind::Other);
+        match args.format {
+            Format::Csv => writeln!(out, "{}", columns(kind).join(","))?,
+            Format::Json => out.write_all(b"[")?,
+            Format::Jsonl => {}
+        }
+    }
+    if args.format == Format::Json {
+        out.write_all(b"\n]\n")?;
+    }
+    out.flush()?;
+    Ok(())
+}
