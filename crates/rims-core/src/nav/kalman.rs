@@ -166,6 +166,10 @@ pub struct FusedInput {
     pub encoder_m: Option<f64>,
     /// Whether the stop detector says the trolley stands.
     pub stationary: bool,
+    /// Whether the platform rate has settled. While it has not (spin-up), the filtered
+    /// accelerations carry transients and a standing platform's bias is not averaged out:
+    /// the accelerometer-bias states are then kept uninformed (reset to their prior).
+    pub rate_settled: bool,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -335,6 +339,15 @@ impl FusedFilter {
         self.p[(IBA + 1, IBA + 1)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
         if self.history.is_some() {
             self.phi = f * self.phi;
+        }
+        if !u.rate_settled {
+            for i in [IBA, IBA + 1] {
+                for j in 0..N {
+                    self.p[(i, j)] = 0.0;
+                    self.p[(j, i)] = 0.0;
+                }
+                self.p[(i, i)] = self.cfg.accel_bias_sigma0.powi(2);
+            }
         }
         // block statistics
         let u_t = nav_to_trolley(s.v_m_s, s.heading_rad);
@@ -517,6 +530,7 @@ mod tests {
                 accel_trolley_m_s2: la,
                 encoder_m: None,
                 stationary: true,
+                rate_settled: true,
             });
         }
         let s = f.state;
@@ -564,6 +578,7 @@ mod tests {
                 accel_trolley_m_s2: [a, 0.0],
                 encoder_m: Some(1.01 * x),
                 stationary: !(10.0..50.0).contains(&t),
+                rate_settled: true,
             });
         }
         let sm = rts_smooth(f.history());

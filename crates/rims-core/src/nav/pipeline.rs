@@ -216,10 +216,13 @@ impl Frontend {
             },
             dt,
         );
-        let step_rate = angles
-            .dtheta_steps_rad
-            .filter(|_| dt > 0.0)
-            .map(|d| d[0] / dt);
+        let step_rate = angles.dtheta_steps_rad.map(|d| {
+            if dt > 0.0 {
+                d[0] / dt
+            } else {
+                e.commanded_rate_rad_s.map_or(0.0, |c| c[0])
+            }
+        });
         // Without IMU2 the platform rate comes from the steps (or the command).
         let omega_rot = if omega_rot.is_finite() {
             omega_rot
@@ -340,6 +343,29 @@ struct StopAcc {
 }
 
 impl StopAcc {
+    /// Add one stationary sample. The gyro regression takes every settled sample (also
+    /// those before a spin-up, which fix the rate sensitivity); the level only the last
+    /// contiguous settled stretch, since a body-frame bias is constant in the trolley frame
+    /// while the platform stands and averages out only once it turns steadily.
+    fn add(
+        &mut self,
+        x: &NavInput,
+        t_s: f64,
+        rate: f64,
+        accel: [f64; 2],
+        settle_s: f64,
+        settle_periods: f64,
+    ) {
+        if settled(x, settle_s, settle_periods) {
+            self.reg.add(x.front.omega_rot_smoothed_rad_s, rate);
+            self.level.add(accel);
+            self.t_sum += t_s;
+            self.n += 1.0;
+        } else {
+            self.level = Leveling::default();
+        }
+    }
+
     fn new() -> Self {
         Self {
             reg: RateRegression::default(),
@@ -396,7 +422,10 @@ struct InertialNav {
 
 fn method_rate(kind: Kind, f: &FrontEpoch) -> Option<f64> {
     match kind {
-        Kind::Single => f.omega_single_rad_s,
+        // before the first platform sample, fall back on the measured rotation rate
+        Kind::Single => f
+            .omega_single_rad_s
+            .or(Some(f.omega_z_rad_s[0] - f.omega_rot_rad_s)),
         _ => Some(f.omega_motion_rad_s),
     }
 }
@@ -488,12 +517,8 @@ impl InertialNav {
                 self.in_stop = true;
                 self.acc = StopAcc::new();
             }
-            if settled(x, self.settle_s, self.settle_periods) {
-                self.acc.reg.add(wrot, rate_raw);
-                self.acc.level.add(a_raw);
-                self.acc.t_sum += t_s;
-                self.acc.n += 1.0;
-            }
+            self.acc
+                .add(x, t_s, rate_raw, a_raw, self.settle_s, self.settle_periods);
             let hold = self.zaru || self.stops_done == 0;
             let rate = rate_raw - self.gyro_error(t_s, wrot);
             self.mech.heading_step(rate, dt, hold);
@@ -606,7 +631,7 @@ impl NavBank {
 
     fn init(&mut self, dt_s: f64) {
         let d = QuietDetector::new(self.cfg_stop, dt_s);
-        self.delay = Ring::with_capacity(d.lag() + 2);
+        self.delay = Ring::with_capacity(2 * d.lag() + 4);
         self.detector = Some(d);
         let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
         self.fused = Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb));
@@ -624,11 +649,14 @@ impl NavBank {
         let pair = &self.navs[2];
         let t_s = self.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
         let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+        let level = (pair.stops_done > 0).then(|| pair.level(t_s));
+        let check_accel = settled(&x, pair.settle_s, pair.settle_periods);
         let flag = det.push(
             a,
             x.front.omega_motion_rad_s,
             x.front.encoder_count,
-            pair.level(t_s),
+            level,
+            check_accel,
             pair.gyro_error(t_s, x.front.omega_rot_smoothed_rad_s),
         );
         self.delay.push(x);
@@ -674,8 +702,12 @@ impl NavBank {
             let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
             (v1[0] * v1[0] + v1[1] * v1[1]).sqrt()
         };
-        let stationary =
-            quiet && (self.navs[2].in_stop || speed < self.cfg_stop.speed_threshold_m_s);
+        let before_first_stop = self.navs[2].stops_done == 0;
+        let stationary = quiet
+            && (self.navs[2].in_stop
+                || before_first_stop
+                || x.front.encoder_count.is_some()
+                || speed < self.cfg_stop.speed_threshold_m_s);
         let mut poses = [None; 5];
         let mut corr = [None; 3];
         for (i, nav) in self.navs.iter_mut().enumerate() {
@@ -685,6 +717,9 @@ impl NavBank {
         if !self.has_pair {
             poses[0] = None;
             poses[2] = None;
+        }
+        if x.front.angle_source != AngleSource::Steps {
+            poses[1] = None;
         }
         // encoder: distance increments along the pair's heading
         if let Some(e) = x.front.encoder_m {
@@ -718,6 +753,7 @@ impl NavBank {
                 accel_trolley_m_s2: a,
                 encoder_m: x.front.encoder_m,
                 stationary,
+                rate_settled: settled(&x, self.navs[2].settle_s, self.navs[2].settle_periods),
             });
             let s = f.state;
             poses[4] = Some(Pose {
@@ -1148,11 +1184,14 @@ impl Pipeline {
             .iter()
             .map(|e| e.input.front.encoder_m)
             .collect();
-        let use_enc = enc.iter().all(|e| e.is_some()) && n > 0;
+        let use_enc = enc.iter().any(|e| e.is_some());
         let pair_traj = &trajectories[Method::RimsPair.index()];
         for k in 1..n {
             let d = if use_enc {
-                (enc[k].unwrap_or(0.0) - enc[k - 1].unwrap_or(0.0)).abs()
+                match (enc[k], enc[k - 1]) {
+                    (Some(a), Some(b)) => (a - b).abs(),
+                    _ => 0.0,
+                }
             } else if pair_traj.len() == n {
                 let a = &pair_traj[k - 1].pose;
                 let b = &pair_traj[k].pose;
@@ -1289,7 +1328,7 @@ impl Pipeline {
             if kind != Kind::Single && !self.saw_imu2 {
                 continue;
             }
-            if kind == Kind::Single && inputs.iter().any(|x| x.front.omega_single_rad_s.is_none()) {
+            if kind == Kind::Single && !self.saw_platforms {
                 continue;
             }
             let (traj, z) = reintegrate(kind, &inputs, &ts, &flags, p0, psi0, point, &self.cfg);
@@ -1300,21 +1339,18 @@ impl Pipeline {
             zupts[mi.index()] = z;
         }
         // encoder with the pair's (smoothed) heading
-        if self.saw_encoder
-            && pair_heading.len() == n
-            && inputs.iter().all(|x| x.front.encoder_m.is_some())
-        {
+        if self.saw_encoder && pair_heading.len() == n {
             let mut p = p0;
             let mut traj = Vec::with_capacity(n);
             for k in 0..n {
                 let (d, psi) = if k == 0 {
                     (0.0, pair_heading[0])
                 } else {
-                    (
-                        inputs[k].front.encoder_m.unwrap_or(0.0)
-                            - inputs[k - 1].front.encoder_m.unwrap_or(0.0),
-                        0.5 * (pair_heading[k] + pair_heading[k - 1]),
-                    )
+                    let d = match (inputs[k].front.encoder_m, inputs[k - 1].front.encoder_m) {
+                        (Some(a), Some(b)) => a - b,
+                        _ => 0.0,
+                    };
+                    (d, 0.5 * (pair_heading[k] + pair_heading[k - 1]))
                 };
                 let dn = trolley_to_nav([d, 0.0], psi);
                 p[0] += dn[0];
@@ -1353,6 +1389,7 @@ impl Pipeline {
                     accel_trolley_m_s2: a,
                     encoder_m: x.front.encoder_m,
                     stationary: st,
+                    rate_settled: settled(x, self.cfg.settle_s, self.cfg.settle_periods),
                 });
                 fwd.push(f.state);
             }
@@ -1432,13 +1469,9 @@ fn reintegrate(
         }
         let mut acc = StopAcc::new();
         while k < n && flags[k] {
-            if settled(&x[k], cfg.settle_s, cfg.settle_periods) {
-                if let Some(r) = method_rate(kind, &x[k].front) {
-                    acc.reg.add(x[k].front.omega_rot_smoothed_rad_s, r);
-                }
-                acc.level.add(method_accel(kind, &x[k]));
-                acc.t_sum += ts[k];
-                acc.n += 1.0;
+            if let Some(r) = method_rate(kind, &x[k].front) {
+                let a = method_accel(kind, &x[k]);
+                acc.add(&x[k], ts[k], r, a, cfg.settle_s, cfg.settle_periods);
             }
             k += 1;
         }

@@ -29,7 +29,11 @@ pub struct StopConfig {
     pub accel_threshold_m_s2: f64,
     /// Threshold on the window-mean turn rate, rad/s.
     pub gyro_threshold_rad_s: f64,
-    /// Threshold on the mechanised speed when entering a stop, m/s.
+    /// Threshold on the window's acceleration standard deviation before the level is
+    /// known (first stop), m/s².
+    pub accel_std_threshold_m_s2: f64,
+    /// Threshold on the mechanised speed when entering a stop, m/s (not applied before the
+    /// first stop — recordings start at rest — nor when an encoder decides).
     pub speed_threshold_m_s: f64,
     /// Encoder movement over the window that still counts as standing, ticks.
     pub encoder_threshold_ticks: f64,
@@ -41,6 +45,7 @@ impl Default for StopConfig {
             half_window_s: 0.25,
             margin_s: 0.1,
             accel_threshold_m_s2: 0.03,
+            accel_std_threshold_m_s2: 0.05,
             gyro_threshold_rad_s: 0.01,
             speed_threshold_m_s: 0.1,
             encoder_threshold_ticks: 0.5,
@@ -53,6 +58,7 @@ struct WinSample {
     a: [f64; 2],
     w: f64,
     enc: Option<f64>,
+    check_accel: bool,
 }
 
 /// Streaming quietness detector with a centred window (see the module docs).
@@ -63,7 +69,9 @@ pub struct QuietDetector {
     margin: usize,
     win: Ring<WinSample>,
     sum_a: [f64; 2],
+    sum_aa: [f64; 2],
     sum_w: f64,
+    unchecked: usize,
     run: usize,
 }
 
@@ -78,8 +86,11 @@ impl QuietDetector {
             margin,
             win: Ring::with_capacity(2 * half + 1),
             sum_a: [0.0; 2],
+            sum_aa: [0.0; 2],
             sum_w: 0.0,
-            run: 0,
+            unchecked: 0,
+            // recordings start at rest: the first quiet window counts at once
+            run: 2 * margin,
         }
     }
 
@@ -90,37 +101,59 @@ impl QuietDetector {
     }
 
     /// Push sample `j`; returns whether sample `j − lag()` is stationary (`None` while the
-    /// window is still filling). `level` and `gyro_error` are the current corrections.
+    /// window is still filling). `level` is the current level correction (`None` before the
+    /// first stop: then the window's standard deviation is tested instead of its mean);
+    /// `check_accel` is false while the platform rate is changing (spin-up), when the
+    /// filtered acceleration carries transients; `gyro_error` is the current turn-rate error.
     pub fn push(
         &mut self,
         accel_trolley_m_s2: [f64; 2],
         turn_rate_rad_s: f64,
         encoder_count: Option<f64>,
-        level_m_s2: [f64; 2],
+        level_m_s2: Option<[f64; 2]>,
+        check_accel: bool,
         gyro_error_rad_s: f64,
     ) -> Option<bool> {
         let s = WinSample {
             a: accel_trolley_m_s2,
             w: turn_rate_rad_s,
             enc: encoder_count,
+            check_accel,
         };
         if let Some(old) = self.win.push(s) {
-            self.sum_a[0] -= old.a[0];
-            self.sum_a[1] -= old.a[1];
+            for i in 0..2 {
+                self.sum_a[i] -= old.a[i];
+                self.sum_aa[i] -= old.a[i] * old.a[i];
+            }
             self.sum_w -= old.w;
+            self.unchecked -= usize::from(!old.check_accel);
         }
-        self.sum_a[0] += s.a[0];
-        self.sum_a[1] += s.a[1];
+        for i in 0..2 {
+            self.sum_a[i] += s.a[i];
+            self.sum_aa[i] += s.a[i] * s.a[i];
+        }
         self.sum_w += s.w;
+        self.unchecked += usize::from(!s.check_accel);
         if !self.win.is_full() {
             return None;
         }
         let n = self.win.len() as f64;
-        let ax = self.sum_a[0] / n - level_m_s2[0];
-        let ay = self.sum_a[1] / n - level_m_s2[1];
         let w = self.sum_w / n - gyro_error_rad_s;
-        let mut quiet = (ax * ax + ay * ay).sqrt() < self.cfg.accel_threshold_m_s2
-            && w.abs() < self.cfg.gyro_threshold_rad_s;
+        let mut quiet = w.abs() < self.cfg.gyro_threshold_rad_s;
+        if self.unchecked == 0 {
+            let m = [self.sum_a[0] / n, self.sum_a[1] / n];
+            quiet &= match level_m_s2 {
+                Some(l) => {
+                    let (ax, ay) = (m[0] - l[0], m[1] - l[1]);
+                    (ax * ax + ay * ay).sqrt() < self.cfg.accel_threshold_m_s2
+                }
+                None => {
+                    let var = (self.sum_aa[0] / n - m[0] * m[0]).max(0.0)
+                        + (self.sum_aa[1] / n - m[1] * m[1]).max(0.0);
+                    var.sqrt() < self.cfg.accel_std_threshold_m_s2
+                }
+            };
+        }
         if let (Some(first), Some(last)) = (
             self.win.get(0).and_then(|s| s.enc),
             self.win.last().and_then(|s| s.enc),
@@ -272,7 +305,7 @@ mod tests {
         for k in 0..600 {
             // moving (accelerating) for 2 s, still for 2 s, moving for 2 s
             let a = if (200..400).contains(&k) { 0.0 } else { 0.2 };
-            if let Some(f) = d.push([a, 0.0], 0.0, None, [0.0; 2], 0.0) {
+            if let Some(f) = d.push([a, 0.0], 0.0, None, Some([0.0; 2]), true, 0.0) {
                 flags.push((k - lag, f));
             }
         }
