@@ -29,8 +29,10 @@ fn cli() -> PathBuf {
     .clone()
 }
 
+/// `rims-cli analyze ARGS...`
 fn run(args: &[&str]) -> Output {
     Command::new(cli())
+        .arg("analyze")
         .args(args)
         .output()
         .expect("run rims-cli")

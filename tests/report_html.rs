@@ -19,6 +19,16 @@ fn cli() -> PathBuf {
     profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
 }
 
+/// The text inside an element, trimmed.
+fn text_of(n: roxmltree::Node) -> String {
+    n.descendants()
+        .filter(|d| d.is_text())
+        .filter_map(|d| d.text())
+        .collect::<String>()
+        .trim()
+        .to_string()
+}
+
 /// Number of plotted points in an SVG subtree: polyline vertices, circles and rectangles
 /// other than the background and the legend box.
 fn plotted_points(node: roxmltree::Node) -> usize {
@@ -74,7 +84,7 @@ fn report_has_every_figure_with_data() {
         let heading: String = fig
             .descendants()
             .find(|n| n.tag_name().name() == "h2")
-            .map(|h| h.descendants().filter_map(|t| t.text()).collect())
+            .map(text_of)
             .unwrap_or_default();
         assert!(heading.contains(titles[k]), "figure {}: {heading}", k + 1);
         let svg = fig
@@ -90,7 +100,7 @@ fn report_has_every_figure_with_data() {
         let labels: Vec<String> = svg
             .descendants()
             .filter(|n| n.tag_name().name() == "text")
-            .map(|n| n.descendants().filter_map(|t| t.text()).collect())
+            .map(text_of)
             .collect();
         // Axis labels carry units in parentheses; a legend names the curves.
         assert!(

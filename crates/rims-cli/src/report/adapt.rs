@@ -146,7 +146,7 @@ fn method_result(m: &nav::MethodResult, stride: usize) -> MethodResult {
         })
         .collect();
     if let Some(last) = traj.last() {
-        if (traj.len() - 1) % stride != 0 {
+        if !(traj.len() - 1).is_multiple_of(stride) {
             trajectory.push(TrajectoryPoint {
                 t_ns: last.t.0,
                 x_m: last.pose.x_m,
@@ -350,7 +350,11 @@ fn zupt_velocity(out: &NavOutput, start_ns: u64) -> Option<ZuptData> {
         })
         .collect();
     let mut dec = Decimator::new(
-        &["before the ZUPT correction", "after the ZUPT correction"],
+        &[
+            "before the ZUPT correction",
+            "after the ZUPT correction",
+            "velocity error removed",
+        ],
         PLOT_BUCKETS,
         0.01,
     );
@@ -368,7 +372,7 @@ fn zupt_velocity(out: &NavOutput, start_ns: u64) -> Option<ZuptData> {
             }
             _ => 0.0,
         };
-        dec.push(rel_s(p.t, start_ns), &[v + ramp, v]);
+        dec.push(rel_s(p.t, start_ns), &[v + ramp, v, ramp]);
     }
     let stops = out
         .stops

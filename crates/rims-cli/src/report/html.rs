@@ -163,7 +163,7 @@ fn heading_series(m: &MethodResult) -> Vec<Series> {
 fn fig_heading_and_rates(a: &Analysis) -> (Figure, Option<String>) {
     let mut head = Panel::new(
         "(a) Heading error on the straight parts: single vs pair",
-        "time since start (s)",
+        "time since the start of motion (s)",
         "heading error (°)",
     );
     for name in ["rims_single", "rims_pair"] {
@@ -310,9 +310,14 @@ fn fig_psd(a: &Analysis) -> (Figure, Option<String>) {
 
 fn fig_zupt(a: &Analysis) -> (Figure, Option<String>) {
     let mut p = Panel::new(
-        "Along-track velocity of the ZUPT method",
+        "(a) Along-track velocity of the ZUPT method",
         "time since start (s)",
         "velocity (m/s)",
+    );
+    let mut err = Panel::new(
+        "(b) Velocity error removed by the ZUPT correction",
+        "time since start (s)",
+        "velocity error (m/s)",
     );
     if let Some(z) = &a.diagnostics.zupt {
         for (k, (name, values)) in z.velocity.curves.iter().enumerate() {
@@ -323,26 +328,29 @@ fn fig_zupt(a: &Analysis) -> (Figure, Option<String>) {
                 .copied()
                 .zip(values.iter().copied())
                 .collect();
-            let (color, style) = if k == 0 {
-                (PALETTE[1], Style::Line)
-            } else {
-                (method_color("zupt"), Style::Line)
-            };
-            p.series.push(line(name, color, style, pts));
+            match k {
+                0 => p.series.push(line(name, PALETTE[0], Style::Line, pts)),
+                1 => p
+                    .series
+                    .push(line(name, method_color("zupt"), Style::Line, pts)),
+                _ => err.series.push(line(name, PALETTE[3], Style::Line, pts)),
+            }
         }
-        p.spans = z.stops.clone();
-        p.span_label = "detected stops (zero-velocity updates)".into();
+        for panel in [&mut p, &mut err] {
+            panel.spans = z.stops.clone();
+            panel.span_label = "detected stops (zero-velocity updates)".into();
+        }
     }
     (
         Figure {
             id: "fig-5".into(),
             title: "Figure 5. Velocity with the ZUPT corrections".into(),
-            caption: "Velocity integrated from the acceleration before and after the ZUPT \
-                      correction, which models the velocity error as linear between two stops \
-                      (shaded) (paper Fig. 3)."
+            caption: "(a) Along-track velocity integrated from the acceleration before and \
+                      after the ZUPT correction; (b) the velocity error it removed, modelled as \
+                      linear between two stops (shaded) (paper Fig. 3)."
                 .into(),
-            panels: vec![p],
-            stacked: false,
+            panels: vec![p, err],
+            stacked: true,
         },
         missing(a, 5),
     )
@@ -497,27 +505,43 @@ pub fn render(a: &Analysis) -> Result<String> {
     }
     h.push_str("</tbody>\n</table>\n</section>\n");
 
-    if a.methods.iter().any(|m| !m.control_points.is_empty()) {
+    let with_cps: Vec<&MethodResult> = a
+        .methods
+        .iter()
+        .filter(|m| !m.control_points.is_empty())
+        .collect();
+    if let Some(first) = with_cps.first() {
         h.push_str(
-            "<section id=\"control-points\">\n<h2>Errors at each control point</h2>\n<table>\n",
+            "<section id=\"control-points\">\n<h2>Errors at each control point</h2>\n\
+             <p class=\"meta\">Per method: position error Δp (m), relative position difference \
+             δ (mm/m) and the distance error from the previous control point Δd (m).</p>\n<table>\n",
         );
-        h.push_str(
-            "<thead><tr><th class=\"name\">method</th><th>CP</th><th>travelled d_TT (m)</th>\
-             <th>Δp (m)</th><th>δ (m/m)</th><th>distance error from previous CP (m)</th></tr></thead>\n<tbody>\n",
-        );
-        for m in &a.methods {
-            for p in &m.control_points {
-                let _ = writeln!(
-                    h,
-                    "<tr><td class=\"name\">{}</td><td>{}</td><td>{:.3}</td><td>{:.3}</td><td>{}</td><td>{}</td></tr>",
-                    esc(&m.name),
-                    p.id,
-                    p.travelled_m,
-                    p.error_m,
-                    num(p.relative_position_difference, 4),
-                    num(p.distance_error_m, 3)
-                );
+        h.push_str("<thead><tr><th rowspan=\"2\">CP</th><th rowspan=\"2\">d_TT (m)</th>");
+        for m in &with_cps {
+            let _ = write!(h, "<th colspan=\"3\">{}</th>", esc(&m.name));
+        }
+        h.push_str("</tr>\n<tr>");
+        for _ in &with_cps {
+            h.push_str("<th>Δp</th><th>δ</th><th>Δd</th>");
+        }
+        h.push_str("</tr></thead>\n<tbody>\n");
+        for (i, p) in first.control_points.iter().enumerate() {
+            let _ = write!(h, "<tr><td>{}</td><td>{:.2}</td>", p.id, p.travelled_m);
+            for m in &with_cps {
+                match m.control_points.get(i) {
+                    Some(q) => {
+                        let _ = write!(
+                            h,
+                            "<td>{:.3}</td><td>{}</td><td>{}</td>",
+                            q.error_m,
+                            num(q.relative_position_difference.map(|d| d * 1e3), 1),
+                            num(q.distance_error_m, 3)
+                        );
+                    }
+                    None => h.push_str("<td>—</td><td>—</td><td>—</td>"),
+                }
             }
+            h.push_str("</tr>\n");
         }
         h.push_str("</tbody>\n</table>\n</section>\n");
     }

@@ -147,6 +147,30 @@ fn finite(p: (f64, f64)) -> bool {
     p.0.is_finite() && p.1.is_finite()
 }
 
+/// A tick label: plain decimals without trailing zeros for ordinary magnitudes, scientific
+/// notation (`1e-5`, `2.5e4`) for very small or large ones.
+pub fn tick(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return "0".into();
+    }
+    let a = v.abs();
+    if !(1e-3..1e5).contains(&a) {
+        let s = format!("{v:.1e}");
+        return s.replace(".0e", "e");
+    }
+    let digits = if a >= 100.0 {
+        0
+    } else {
+        (3.0 - a.log10().floor()).clamp(0.0, 6.0) as usize
+    };
+    let s = format!("{v:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// Render a figure to an SVG document.
 pub fn render_svg(fig: &Figure) -> Result<String> {
     let n = fig.panels.len().max(1) as u32;
@@ -207,9 +231,18 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
         let pad = 0.05 * span;
         (r.0 - pad, r.1 + pad + room * span)
     };
+    // Each legend entry takes about 7 % of a panel's height.
+    let entries = panel.series.iter().filter(|s| !s.name.is_empty()).count()
+        + usize::from(!panel.span_label.is_empty())
+        + usize::from(!panel.annotation_label.is_empty());
+    let room_y = if panel.legend_room_y > 0.0 {
+        panel.legend_room_y.max(0.09 * entries as f64)
+    } else {
+        0.0
+    };
     (
         fix(xs, panel.x_log, panel.legend_room_x),
-        fix(ys, panel.y_log, panel.legend_room_y),
+        fix(ys, panel.y_log, room_y),
     )
 }
 
@@ -277,6 +310,8 @@ where
         .bold_line_style(RGBColor(205, 205, 205))
         .x_labels(8)
         .y_labels(8)
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
         .draw()
         .map_err(|x| e(&x))?;
 

@@ -124,7 +124,7 @@ pub fn thin<T: Copy>(points: &[T], max_points: usize) -> Vec<T> {
     }
     let step = points.len().div_ceil(max_points - 1);
     let mut out: Vec<T> = points.iter().step_by(step).copied().collect();
-    if (points.len() - 1) % step != 0 {
+    if !(points.len() - 1).is_multiple_of(step) {
         out.push(points[points.len() - 1]);
     }
     out
