@@ -30,6 +30,8 @@ enum Command {
     Analyze(commands::analyze::Args),
     /// Simulate the paper's experiment, analyse it and write a report (start here).
     Demo(commands::demo::Args),
+    /// Simulate the rig into a recording (and the ground truth into a CSV).
+    Simulate(commands::simulate::Args),
 }
 
 fn main() -> ExitCode {
@@ -40,6 +42,7 @@ fn main() -> ExitCode {
         Command::Export(args) => commands::export::run(args),
         Command::Analyze(args) => commands::analyze::run(args),
         Command::Demo(args) => commands::demo::run(args),
+        Command::Simulate(args) => commands::simulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

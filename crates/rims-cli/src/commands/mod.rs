@@ -5,3 +5,4 @@ pub mod info;
 pub mod export;
 pub mod analyze;
 pub mod demo;
+pub mod simulate;

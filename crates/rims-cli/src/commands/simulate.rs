@@ -1,0 +1,246 @@
+//! `rims-cli simulate`: run the rig simulator and write a recording in the RIMS format
+//! (exactly what the daemon would record) and, separately, the ground truth as CSV.
+//!
+//! The truth never goes into the recording. Its columns are [`TRUTH_HEADER`]: time on the
+//! recording's clock (ns since the UNIX epoch), the trolley reference point (east, north, m),
+//! the heading (rad, counter-clockwise from east, continuous: laps add 2π), the distance
+//! travelled along the path (m) and the forward speed (m/s).
+
+use crate::exit::{fail, Failure, WithFailure};
+use anyhow::Result;
+use rims_record::{Compression, RecordingWriter, WriterOptions};
+use rims_sim::{Scenario, SimEvent, Simulator, TruthSample};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Arguments of `rims-cli simulate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// Scenario TOML (every key optional; defaults = the paper's experiment, see
+    /// scenarios/paper.toml). Unknown keys are an error.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Random seed (default: the scenario's `seed`). Same seed, same recording.
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Run length in seconds (default: one lap after the initial static period). Longer runs
+    /// drive further laps, stopping and marking at every control point.
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// IMU sample rate in Hz, both IMUs (default: the scenario's, 100 Hz).
+    #[arg(long, value_name = "HZ")]
+    pub rate: Option<f64>,
+    /// Ideal sensors: exact calibration, no dynamic errors, noise and quantisation only.
+    #[arg(long)]
+    pub ideal: bool,
+    /// The recording to write (MCAP).
+    #[arg(
+        short = 'o',
+        long = "output",
+        value_name = "run.mcap",
+        required_unless_present = "print_scenario"
+    )]
+    pub output: Option<PathBuf>,
+    /// Also write the ground truth to this CSV file.
+    #[arg(long, value_name = "truth.csv")]
+    pub truth: Option<PathBuf>,
+    /// Chunk compression of the recording.
+    #[arg(long, value_enum, default_value = "lz4")]
+    pub compression: CompressionArg,
+    /// Print the effective scenario (after --scenario, --duration, --rate, --ideal) as TOML
+    /// with every key, and exit.
+    #[arg(long)]
+    pub print_scenario: bool,
+}
+
+/// Compression choice on the command line.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CompressionArg {
+    /// LZ4 (fast).
+    Lz4,
+    /// Zstandard (smaller).
+    Zstd,
+    /// None.
+    None,
+}
+
+/// Header of the truth CSV (`--truth`): the five contract columns, then the speed.
+pub const TRUTH_HEADER: &str = "t_ns,x_m,y_m,heading_rad,distance_m,speed_m_s";
+
+/// One truth CSV row (without the newline), matching [`TRUTH_HEADER`].
+pub fn write_truth_row(out: &mut impl Write, t: &TruthSample) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "{},{},{},{},{},{}",
+        t.t.0, t.x_m, t.y_m, t.heading_rad, t.distance_m, t.speed_m_s
+    )
+}
+
+/// Message counts of a simulated recording.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// IMU messages (both IMUs).
+    pub imu: u64,
+    /// Encoder messages.
+    pub encoder: u64,
+    /// Platform messages.
+    pub platforms: u64,
+    /// Control-point marks.
+    pub control_points: u64,
+    /// Truth rows written.
+    pub truth: u64,
+}
+
+/// Read a scenario file (exit code 3 if unreadable, 4 if invalid).
+pub fn load_scenario(path: &Path) -> Result<Scenario> {
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        fail(
+            Failure::Input,
+            format!("{}: cannot read the scenario: {e}", path.display()),
+        )
+    })?;
+    Scenario::from_toml_str(&text)
+        .map_err(|e| fail(Failure::Setup, format!("{}: {e}", path.display())))
+}
+
+/// Simulate `sim` into the recording `run` and, when given, the truth CSV `truth`.
+pub fn simulate_into(
+    mut sim: Simulator,
+    run: &Path,
+    truth: Option<&Path>,
+    compression: Compression,
+) -> Result<Counts> {
+    let setup = sim.setup().to_toml_string();
+    let options = WriterOptions {
+        compression,
+        // deterministic input, byte-identical output: flush by log time only, and rarely (an
+        // offline file needs no fsync every second; the writer still fsyncs at the end)
+        flush_on_wall_clock: false,
+        flush_interval: std::time::Duration::from_secs(600),
+        ..WriterOptions::default()
+    };
+    let rec =
+        |e: rims_record::RecordError| fail(Failure::Internal, format!("{}: {e}", run.display()));
+    let mut writer = RecordingWriter::create(run, &setup, options).map_err(rec)?;
+    let mut truth_out = match truth {
+        Some(path) => {
+            let file = std::fs::File::create(path).map_err(|e| {
+                fail(
+                    Failure::Internal,
+                    format!("{}: cannot create the truth file: {e}", path.display()),
+                )
+            })?;
+            Some((std::io::BufWriter::with_capacity(1 << 20, file), path))
+        }
+        None => None,
+    };
+    let werr = |path: &Path, e: std::io::Error| {
+        fail(Failure::Internal, format!("{}: {e}", path.display()))
+    };
+    if let Some((out, path)) = truth_out.as_mut() {
+        writeln!(out, "{TRUTH_HEADER}").map_err(|e| werr(path, e))?;
+    }
+    let mut counts = Counts::default();
+    for event in sim.by_ref() {
+        match event {
+            SimEvent::Imu(imu, s) => {
+                writer.write_imu(imu, &s, s.t).map_err(rec)?;
+                counts.imu += 1;
+            }
+            SimEvent::Encoder(s) => {
+                writer.write_encoder(&s, s.t).map_err(rec)?;
+                counts.encoder += 1;
+            }
+            SimEvent::Platforms(s) => {
+                writer.write_platforms(&s, s.t).map_err(rec)?;
+                counts.platforms += 1;
+            }
+            SimEvent::ControlPoint(s) => {
+                writer.write_control_point(&s, s.t).map_err(rec)?;
+                counts.control_points += 1;
+            }
+            SimEvent::Truth(t) => {
+                if let Some((out, path)) = truth_out.as_mut() {
+                    write_truth_row(out, &t).map_err(|e| werr(path, e))?;
+                    counts.truth += 1;
+                }
+            }
+        }
+    }
+    writer.finish().map_err(rec)?;
+    if let Some((mut out, path)) = truth_out {
+        out.flush().map_err(|e| werr(path, e))?;
+    }
+    Ok(counts)
+}
+
+/// Run the command.
+pub fn run(args: Args) -> Result<()> {
+    let mut scenario = match &args.scenario {
+        Some(path) => load_scenario(path)?,
+        None => Scenario::default(),
+    };
+    if let Some(d) = args.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(fail(
+                Failure::Usage,
+                format!("--duration {d}: must be a positive number of seconds"),
+            ));
+        }
+        scenario.duration_s = Some(d);
+    }
+    if let Some(r) = args.rate {
+        if !(r.is_finite() && r > 0.0 && r <= 100_000.0) {
+            return Err(fail(
+                Failure::Usage,
+                format!("--rate {r}: must be a sample rate in Hz, above 0 and at most 100000"),
+            ));
+        }
+        scenario.sampling.imu_rate_hz = r;
+    }
+    if args.ideal {
+        scenario.ideal = true;
+    }
+    scenario.validate().failure(Failure::Setup)?;
+    if args.print_scenario {
+        print!("{}", scenario.to_toml_string());
+        return Ok(());
+    }
+    let run = args
+        .output
+        .as_deref()
+        .ok_or_else(|| fail(Failure::Usage, "-o/--output is required"))?;
+    let seed = args.seed.unwrap_or(scenario.seed);
+    let sim = Simulator::new(&scenario, seed).failure(Failure::Setup)?;
+    let duration_s = sim.duration_s();
+    let compression = match args.compression {
+        CompressionArg::Lz4 => Compression::Lz4,
+        CompressionArg::Zstd => Compression::Zstd,
+        CompressionArg::None => Compression::None,
+    };
+    let started = Instant::now();
+    let counts = simulate_into(sim, run, args.truth.as_deref(), compression)?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let size = std::fs::metadata(run).map(|m| m.len()).unwrap_or(0);
+    eprintln!(
+        "rims-cli simulate: scenario `{}`, seed {seed}, {duration_s:.1} s at {} Hz: {} IMU, {} encoder, \
+         {} platform, {} control-point messages -> {} ({:.1} MB) in {elapsed:.2} s",
+        scenario.name,
+        scenario.sampling.imu_rate_hz,
+        counts.imu,
+        counts.encoder,
+        counts.platforms,
+        counts.control_points,
+        run.display(),
+        size as f64 / 1e6,
+    );
+    if let Some(path) = &args.truth {
+        eprintln!(
+            "rims-cli simulate: ground truth ({} rows, not in the recording) -> {}",
+            counts.truth,
+            path.display()
+        );
+    }
+    Ok(())
+}
