@@ -32,6 +32,10 @@ enum Command {
     Demo(commands::demo::Args),
     /// Simulate the rig into a recording (and the ground truth into a CSV).
     Simulate(commands::simulate::Args),
+    /// Estimate an IMU's error model from a calibration recording (static poses, turns).
+    Calibrate(commands::calibrate::Args),
+    /// Allan deviation and noise terms of every IMU axis in a static recording.
+    Allan(commands::allan::Args),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +47,8 @@ fn main() -> ExitCode {
         Command::Analyze(args) => commands::analyze::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),
+        Command::Calibrate(args) => commands::calibrate::run(args),
+        Command::Allan(args) => commands::allan::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

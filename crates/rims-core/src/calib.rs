@@ -1111,8 +1111,11 @@ impl Default for CalibrationOptions {
 pub struct CalibrationReport {
     /// Static detection.
     pub detection: StaticDetection,
-    /// Accelerometer fit.
-    pub accel: AccelCalibration,
+    /// Accelerometer fit; `None` when the recording cannot support one but the platform
+    /// regression succeeded (a rotating-platform recording rests in one orientation only).
+    pub accel: Option<AccelCalibration>,
+    /// Why there is no accelerometer fit.
+    pub accel_note: Option<String>,
     /// Gyro bias from the static intervals.
     pub gyro_bias: GyroBias,
     /// Turns about the vertical (Ferraris-style), if any.
@@ -1160,9 +1163,14 @@ pub fn calibrate(
         intervals,
         ..detection
     };
-    let accel = calibrate_accel(&detection.intervals, &opts.accel)?;
-    let accel_model = accel.model()?;
+    let accel_fit = calibrate_accel(&detection.intervals, &opts.accel);
     let gyro_bias = gyro_bias_from_static(&detection.intervals)?;
+    // Turns about the vertical need the calibrated vertical; without an accelerometer fit
+    // the raw one serves (only to find the axis).
+    let accel_model = match &accel_fit {
+        Ok(a) => a.model()?,
+        Err(_) => ErrorModel::identity(),
+    };
     let rotations = gyro_matrix_from_rotations(
         samples,
         &detection.intervals,
@@ -1192,9 +1200,16 @@ pub fn calibrate(
         }
         None => (None, None),
     };
+    let (accel, accel_note) = match accel_fit {
+        Ok(a) => (Some(a), None),
+        // Without a platform fit there is nothing to report: the accelerometer is the point.
+        Err(e) if platform_fit.is_none() => return Err(e),
+        Err(e) => (None, Some(e.to_string())),
+    };
     Ok(CalibrationReport {
         detection,
         accel,
+        accel_note,
         gyro_bias,
         rotations,
         platform: platform_fit,

@@ -53,7 +53,7 @@ fn ferraris_session_calibrates() {
             "pose {name} ({a}..{b}) not detected: {best} samples overlap"
         );
     }
-    let acc = &rep.accel;
+    let acc = rep.accel.as_ref().unwrap();
     assert_eq!(acc.method, AccelMethod::SixPosition, "{acc:?}");
     eprintln!(
         "accel matrix {:?}\naccel bias {:?} ± {:?}",

@@ -6,3 +6,5 @@ pub mod export;
 pub mod analyze;
 pub mod demo;
 pub mod simulate;
+pub mod calibrate;
+pub mod allan;

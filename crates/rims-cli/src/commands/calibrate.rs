@@ -1,0 +1,375 @@
+//! `rims-cli calibrate`: estimate one IMU's error model (SPSE) from a calibration recording
+//! and write it in the setup's format (`[imuN]` with `accel_bias_m_s2`, `accel_matrix`,
+//! `gyro_bias_rad_s`, `gyro_matrix`; `raw = matrix · true + bias`).
+//!
+//! The recording holds the IMU resting in at least six orientations (for example the
+//! simulator's `six-position` scenario, or a cube turned by hand), optionally turns about the
+//! vertical between rests (full gyro matrix, Ferraris-style) and, on the rig, platform turns
+//! at two or more rates (z gyro scale from the stepper counts). See `rims_core::calib`.
+
+use crate::exit::{fail, Failure, WithFailure};
+use anyhow::Result;
+use rims_core::calib::{calibrate, AccelMethod, CalibrationOptions, CalibrationReport};
+use rims_core::sample::{ImuId, ImuSample, PlatformSample};
+use rims_core::setup::{ImuSetup, Setup};
+use rims_record::schema::{TOPIC_IMU1, TOPIC_IMU2};
+use rims_record::{ReadOptions, Record, RecordingReader};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Accelerometer fit method (see `rims_core::calib::AccelMethod`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// Magnitude fit with ≥ 9 orientations, else six-position when the poses are ± each axis.
+    Auto,
+    /// Orientation-free fit on the gravity magnitude.
+    Magnitude,
+    /// Each axis up and down (cube); gives the full matrix in the cube's frame.
+    SixPosition,
+}
+
+/// Arguments of `rims-cli calibrate`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The calibration recording (`.mcap`).
+    pub recording: PathBuf,
+    /// Which IMU to calibrate.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub imu: u8,
+    /// Write the `[imuN]` setup table here (TOML); without it, it goes to stdout.
+    #[arg(short, long, value_name = "IMU.toml")]
+    pub output: Option<PathBuf>,
+    /// Accelerometer fit method.
+    #[arg(long, value_enum, default_value_t = Method::Auto)]
+    pub method: Method,
+    /// Local gravity magnitude, m/s².
+    #[arg(long, default_value_t = rims_core::calib::STANDARD_GRAVITY)]
+    pub gravity: f64,
+    /// Static-detection window, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    pub window: f64,
+    /// Shortest static interval used, seconds.
+    #[arg(long, default_value_t = 2.0)]
+    pub min_static: f64,
+    /// Print the full report as JSON on stdout (the TOML then needs `-o`).
+    #[arg(long)]
+    pub json: bool,
+    /// Ignore the platform step counts (no z-scale regression).
+    #[arg(long)]
+    pub no_platform: bool,
+}
+
+/// What the command read from the recording.
+struct Input {
+    samples: Vec<ImuSample>,
+    platforms: Vec<PlatformSample>,
+    setup: Option<Setup>,
+    warnings: Vec<String>,
+}
+
+fn read(path: &Path, imu: ImuId) -> Result<Input> {
+    let topic = if imu == ImuId::Imu1 {
+        TOPIC_IMU1
+    } else {
+        TOPIC_IMU2
+    };
+    let options = ReadOptions {
+        required_topics: vec![topic.to_string()],
+    };
+    let reader = RecordingReader::open_with(path, options)
+        .map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
+    let setup = match reader.setup_toml() {
+        Some(text) => Some(
+            Setup::from_toml_str(text)
+                .map_err(|e| {
+                    fail(
+                        Failure::Setup,
+                        format!("{}: embedded setup: {e}", path.display()),
+                    )
+                })?
+                .setup,
+        ),
+        None => None,
+    };
+    let mut reader = reader;
+    let mut samples = Vec::new();
+    let mut platforms = Vec::new();
+    for rec in reader.by_ref() {
+        match rec.map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))? {
+            Record::Imu {
+                imu: id, sample, ..
+            } if id == imu => samples.push(sample),
+            Record::Platforms { sample, .. } => platforms.push(sample),
+            _ => {}
+        }
+    }
+    let warnings = reader.warnings();
+    // File order is time order per channel for our writer; sort anyway (stable) so a merged
+    // or re-muxed file works too.
+    samples.sort_by_key(|s| s.t);
+    platforms.sort_by_key(|s| s.t);
+    Ok(Input {
+        samples,
+        platforms,
+        setup,
+        warnings,
+    })
+}
+
+/// Run `rims-cli calibrate`.
+pub fn run(args: Args) -> Result<()> {
+    if !(args.gravity.is_finite() && (9.0..10.5).contains(&args.gravity)) {
+        return Err(fail(
+            Failure::Usage,
+            format!(
+                "--gravity {} m/s² is not a plausible gravity magnitude",
+                args.gravity
+            ),
+        ));
+    }
+    if !(args.window > 0.0 && args.min_static > 0.0) {
+        return Err(fail(
+            Failure::Usage,
+            "--window and --min-static must be positive",
+        ));
+    }
+    let imu = if args.imu == 1 {
+        ImuId::Imu1
+    } else {
+        ImuId::Imu2
+    };
+    let input = read(&args.recording, imu)?;
+    for w in &input.warnings {
+        eprintln!("rims-cli: warning: {w}");
+    }
+    if input.samples.is_empty() {
+        return Err(fail(
+            Failure::Data,
+            format!("{}: no {} samples", args.recording.display(), imu.name()),
+        ));
+    }
+    let mut opts = CalibrationOptions::default();
+    opts.accel.gravity_m_s2 = args.gravity;
+    opts.accel.method = match args.method {
+        Method::Auto => AccelMethod::Auto,
+        Method::Magnitude => AccelMethod::Magnitude,
+        Method::SixPosition => AccelMethod::SixPosition,
+    };
+    opts.detector.window_s = args.window;
+    opts.detector.min_duration_s = args.min_static;
+    let platform = match (&input.setup, args.no_platform || input.platforms.len() < 2) {
+        (Some(setup), false) => Some((
+            input.platforms.as_slice(),
+            imu.index(),
+            setup.platforms.steps_per_revolution,
+        )),
+        _ => None,
+    };
+    let report = calibrate(&input.samples, platform, &opts).failure(Failure::Data)?;
+
+    let lever_arm = input
+        .setup
+        .as_ref()
+        .map_or([0.0; 3], |s| s.imu(imu.index()).lever_arm_m);
+    let mut imu_setup = match &input.setup {
+        Some(s) => s.imu(imu.index()).clone(),
+        None => ImuSetup::ideal(lever_arm),
+    };
+    if let Some(a) = &report.accel {
+        imu_setup.accel_bias_m_s2 = a.bias_m_s2;
+        imu_setup.accel_matrix = a.matrix;
+    }
+    imu_setup.gyro_bias_rad_s = report.gyro_bias_rad_s;
+    imu_setup.gyro_matrix = report.gyro_matrix;
+    let toml_text = setup_toml(&args.recording, imu, &imu_setup, &report)?;
+
+    match &args.output {
+        Some(path) => std::fs::write(path, &toml_text).map_err(|e| {
+            fail(
+                Failure::Internal,
+                format!("{}: cannot write: {e}", path.display()),
+            )
+        })?,
+        None if !args.json => print!("{toml_text}"),
+        None => {}
+    }
+    if args.json {
+        let json = serde_json::to_string_pretty(&report).failure(Failure::Internal)?;
+        println!("{json}");
+    } else {
+        eprint!("{}", summary(&report));
+    }
+    Ok(())
+}
+
+/// The `[imuN]` table with a comment header saying where it came from.
+fn setup_toml(
+    recording: &Path,
+    imu: ImuId,
+    imu_setup: &ImuSetup,
+    report: &CalibrationReport,
+) -> Result<String> {
+    let mut table = toml::Table::new();
+    table.insert(
+        imu.name().to_string(),
+        toml::Value::try_from(imu_setup).failure(Failure::Internal)?,
+    );
+    let body = toml::to_string(&table).failure(Failure::Internal)?;
+    let mut out = String::new();
+    let file = recording.file_name().map_or_else(
+        || recording.display().to_string(),
+        |f| f.to_string_lossy().into_owned(),
+    );
+    let _ = writeln!(
+        out,
+        "# {} error model from `rims-cli calibrate {file} --imu {}`",
+        imu.name(),
+        imu.index() + 1
+    );
+    match &report.accel {
+        Some(a) => {
+            let _ = writeln!(
+                out,
+                "# accel: {:?} fit on {} static intervals ({} orientations), rms |g| residual {:.2e} m/s²",
+                a.method,
+                a.intervals_used.len(),
+                a.orientations,
+                a.rms_residual_m_s2
+            );
+        }
+        None => {
+            let _ = writeln!(
+                out,
+                "# accel: not estimated, kept from the recording's setup ({})",
+                report.accel_note.as_deref().unwrap_or("no fit")
+            );
+        }
+    }
+    let estimated: Vec<String> = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .filter(|&(i, j)| report.gyro_matrix_estimated[i][j])
+        .map(|(i, j)| format!("[{i}][{j}]"))
+        .collect();
+    let _ = writeln!(
+        out,
+        "# gyro matrix entries estimated: {} (the rest nominal)",
+        if estimated.is_empty() {
+            "none".to_string()
+        } else {
+            estimated.join(" ")
+        }
+    );
+    out.push_str(&body);
+    Ok(out)
+}
+
+/// Human-readable report (stderr).
+fn summary(r: &CalibrationReport) -> String {
+    let mut s = String::new();
+    let d = &r.detection;
+    let _ = writeln!(
+        s,
+        "static intervals: {} (window spread thresholds {:.4} m/s², {:.5} rad/s; {:.1} Hz)",
+        d.intervals.len(),
+        d.accel_threshold_m_s2,
+        d.gyro_threshold_rad_s,
+        d.sample_rate_hz
+    );
+    let _ = writeln!(
+        s,
+        "  #  start s  dur s   mean accel m/s²               |a| − g m/s²"
+    );
+    for (k, iv) in d.intervals.iter().enumerate() {
+        let res = r
+            .accel
+            .as_ref()
+            .and_then(|a| {
+                let p = a.intervals_used.iter().position(|&u| u == k)?;
+                Some(format!("{:+.2e}", a.residuals_m_s2[p]))
+            })
+            .unwrap_or_else(|| "   (unused)".to_string());
+        let m = iv.mean_accel_m_s2;
+        let _ = writeln!(
+            s,
+            "{k:>3} {:>8.2} {:>6.2}  [{:>7.3}, {:>7.3}, {:>7.3}]  {res}",
+            iv.t_start_s, iv.duration_s, m[0], m[1], m[2]
+        );
+    }
+    if let Some(n) = &r.accel_note {
+        let _ = writeln!(s, "accelerometer: not estimated: {n}");
+    }
+    if let Some(a) = &r.accel {
+        accel_summary(&mut s, a);
+    }
+    gyro_summary(&mut s, r);
+    s
+}
+
+fn accel_summary(s: &mut String, a: &rims_core::calib::AccelCalibration) {
+    let _ = writeln!(
+        s,
+        "accelerometer: {:?} fit, {} orientations, rms residual {:.2e} m/s², reduced χ² {:.2}{}",
+        a.method,
+        a.orientations,
+        a.rms_residual_m_s2,
+        a.reduced_chi2,
+        if a.misalignment_estimated {
+            ""
+        } else {
+            " (bias and scale only: misalignment needs ≥ 9 orientations)"
+        }
+    );
+    for i in 0..3 {
+        let _ = writeln!(
+            s,
+            "  bias {:+.5} ± {:.5} m/s²   matrix [{:+.6} {:+.6} {:+.6}]",
+            a.bias_m_s2[i], a.bias_std_m_s2[i], a.matrix[i][0], a.matrix[i][1], a.matrix[i][2]
+        );
+    }
+}
+
+fn gyro_summary(s: &mut String, r: &CalibrationReport) {
+    let g = &r.gyro_bias;
+    let _ = writeln!(
+        s,
+        "gyro bias (static): [{:+.6}, {:+.6}, {:+.6}] rad/s ± [{:.1e}, {:.1e}, {:.1e}]",
+        g.bias_rad_s[0],
+        g.bias_rad_s[1],
+        g.bias_rad_s[2],
+        g.std_rad_s[0],
+        g.std_rad_s[1],
+        g.std_rad_s[2]
+    );
+    for t in &r.rotations.rotations {
+        let _ = writeln!(
+            s,
+            "turn samples {}..{} about [{:+.3}, {:+.3}, {:+.3}] {:+.0}°: {}",
+            t.samples[0],
+            t.samples[1],
+            t.axis[0],
+            t.axis[1],
+            t.axis[2],
+            t.reference_angle_rad.to_degrees(),
+            t.rejected.as_deref().unwrap_or("used")
+        );
+    }
+    if let Some(p) = &r.platform {
+        let _ = writeln!(
+            s,
+            "platform {}: z column [{:+.6}, {:+.6}, {:+.6}] ± [{:.1e}, {:.1e}, {:.1e}] from {} windows, rates {:+.2}..{:+.2} rad/s",
+            p.platform + 1,
+            p.z_column[0],
+            p.z_column[1],
+            p.z_column[2],
+            p.z_column_std[0],
+            p.z_column_std[1],
+            p.z_column_std[2],
+            p.windows,
+            p.rate_range_rad_s[0],
+            p.rate_range_rad_s[1]
+        );
+    }
+    if let Some(n) = &r.platform_note {
+        let _ = writeln!(s, "platform: not used: {n}");
+    }
+}
