@@ -46,6 +46,7 @@ fn text(b: &[u8]) -> String {
 #[derive(Clone, Copy, Default)]
 struct Mods {
     no_encoder: bool,
+    no_imu1: bool,
     no_imu2: bool,
     no_course: bool,
     /// Drop IMU2 samples between these times (s since the start).
@@ -83,6 +84,9 @@ fn simulate(dir: &Path, name: &str, mods: Mods) -> Vec<PathBuf> {
         };
         match ev {
             SimEvent::Imu(imu, s) => {
+                if imu == rims_core::sample::ImuId::Imu1 && mods.no_imu1 {
+                    continue;
+                }
                 if imu == rims_core::sample::ImuId::Imu2 {
                     if mods.no_imu2 {
                         continue;
@@ -371,6 +375,35 @@ fn missing_channels_skip_the_methods_that_need_them() {
         .collect();
     assert!(skipped.contains(&"rims_pair"), "{skipped:?}");
     assert!(method(&v, "rims_single").is_some(), "{}", v["methods"]);
+
+    // Without IMU1 nothing can run: a clear input error.
+    let p = simulate(
+        dir.path(),
+        "noimu1",
+        Mods {
+            no_imu1: true,
+            ..Mods::default()
+        },
+    )
+    .remove(0);
+    let out = run(&[p.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("/imu1/data_raw"),
+        "{}",
+        text(&out.stderr)
+    );
+}
+
+#[test]
+fn causal_processing_is_labelled_and_differs_from_reprocessing() {
+    let (_d, whole) = plain();
+    let causal = json_of(&run(&[whole.to_str().unwrap(), "--json", "--causal"]));
+    let offline = json_of(&run(&[whole.to_str().unwrap(), "--json"]));
+    assert_eq!(causal["recording"]["processing"], "causal");
+    assert_eq!(offline["recording"]["processing"], "zero-phase+smoother");
+    assert!(method(&causal, "rims_pair").is_some());
+    assert_ne!(causal["methods"], offline["methods"]);
 }
 
 #[test]
