@@ -18,10 +18,17 @@ fuzz_target!(|data: &[u8]| {
     }
     let st = framer.stats();
     assert_eq!(st.frames, frames);
-    assert_eq!(st.frames * 11 + st.skipped_bytes + framer.pending() as u64, data.len() as u64);
+    assert_eq!(
+        st.frames * 11 + st.skipped_bytes + framer.pending() as u64,
+        data.len() as u64
+    );
     let mut dec = WitmotionDecoder::default();
     dec.feed(data, |s| {
-        assert!(s.accel_body_m_s2.iter().chain(s.gyro_body_rad_s.iter()).all(|v| v.is_finite()));
+        assert!(s
+            .accel_body_m_s2
+            .iter()
+            .chain(s.gyro_body_rad_s.iter())
+            .all(|v| v.is_finite()));
         if let Some(t) = s.device_time {
             let _ = t.unix_ms();
         }

@@ -233,7 +233,9 @@ impl ClockMapper {
         let (_, h0) = self.reference?;
         Some(ClockEstimate {
             skew_ppm: self.b * 1e6,
-            host_at_reference: TimestampNs((h0 as i64 + self.a.round() as i64).max(0) as u64),
+            host_at_reference: TimestampNs(
+                (h0 as i64).saturating_add(self.a.round() as i64).max(0) as u64,
+            ),
             bins: self.len,
         })
     }
@@ -244,7 +246,7 @@ impl ClockMapper {
         self.stats.samples += 1;
         if let Some((d0, h0)) = self.reference {
             let dx = device_ns.wrapping_sub(d0) as i64;
-            let r = host_rx.0 as i64 - h0 as i64 - dx;
+            let r = host_rx.0 as i128 - h0 as i128 - dx as i128;
             let latency = r as f64 - self.line(dx as f64);
             if dx < 0
                 || latency < -(self.cfg.reset_threshold_ns as f64)
@@ -258,7 +260,7 @@ impl ClockMapper {
         let dx = device_ns.wrapping_sub(d0) as i64;
         let p = Point {
             x: dx as f64,
-            r: (host_rx.0 as i64 - h0 as i64 - dx) as f64,
+            r: (host_rx.0 as i128 - h0 as i128 - dx as i128) as f64,
         };
         let bin = dx as u64 / self.cfg.bin_ns;
         match self.cur_min {
@@ -390,7 +392,7 @@ impl ReceiveTimeSmoother {
     /// Declare `n` samples lost before the next one (e.g. a corrupted frame).
     pub fn skip(&mut self, n: u64) {
         if self.started {
-            self.index += n;
+            self.index = self.index.saturating_add(n);
         }
     }
 
@@ -416,16 +418,16 @@ impl ReceiveTimeSmoother {
     /// A sample received at `host_rx`; returns its smoothed stamp.
     pub fn push(&mut self, host_rx: TimestampNs) -> TimestampNs {
         if self.started {
-            self.index += 1;
+            self.index = self.index.saturating_add(1);
             if let Some(pred) = self.mapper.to_host(self.device_ns(self.index)) {
-                let late = (host_rx.0 as i64 - pred) as f64;
+                let late = (host_rx.0 as i128 - pred as i128) as f64;
                 self.window_min_late_ns = self.window_min_late_ns.min(late);
                 self.window_count += 1;
                 if self.window_count >= self.window {
                     if self.window_min_late_ns > 0.5 * self.period_ns {
                         let lost = (self.window_min_late_ns / self.period_ns).round() as u64;
-                        self.index += lost;
-                        self.detected_losses += lost;
+                        self.index = self.index.saturating_add(lost);
+                        self.detected_losses = self.detected_losses.saturating_add(lost);
                     }
                     self.window_count = 0;
                     self.window_min_late_ns = f64::INFINITY;
@@ -435,5 +437,35 @@ impl ReceiveTimeSmoother {
         self.started = true;
         let d = self.device_ns(self.index);
         self.mapper.push_ns(d, host_rx)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression for a fuzzer find (i64 overflow in the residual with far-apart host times).
+    #[test]
+    fn extreme_inputs_do_not_panic() {
+        let pts = [
+            (0x3f5du32, 0u64),
+            (0, 0xFFFF_FFFF_FF00_0000 >> 1),
+            (0x0a00_0000, 0),
+            (u32::MAX, u64::MAX),
+            (0, u64::MAX),
+            (1, 0),
+            (u32::MAX / 2, 1 << 63),
+        ];
+        let mut m = ClockMapper::default();
+        let mut s = ReceiveTimeSmoother::new(1e6);
+        for _ in 0..3 {
+            for &(d, h) in &pts {
+                assert!(m.push_us32(d, TimestampNs(h)).0 <= h);
+                assert!(s.push(TimestampNs(h)).0 <= h);
+                s.skip(u64::MAX);
+                let _ = m.estimate();
+                let _ = m.map_us32(d);
+            }
+        }
     }
 }

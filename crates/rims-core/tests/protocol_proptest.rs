@@ -254,7 +254,7 @@ proptest! {
 
     #[test]
     fn clock_never_panics_and_never_stamps_after_receipt(
-        pts in prop::collection::vec((any::<u32>(), 0u64..u64::MAX / 2), 1..500),
+        pts in prop::collection::vec((any::<u32>(), prop_oneof![any::<u64>(), 0u64..1000, Just(u64::MAX)]), 1..500),
         rate in prop_oneof![Just(f64::NAN), Just(0.0), Just(-5.0), 1.0f64..2000.0, Just(f64::INFINITY)]
     ) {
         let mut m = ClockMapper::default();

@@ -397,7 +397,7 @@ impl CounterUnwrapper {
     pub fn unwrap(&mut self, raw: i32) -> i64 {
         self.value = match self.last {
             None => raw as i64,
-            Some(last) => self.value + raw.wrapping_sub(last) as i64,
+            Some(last) => self.value.wrapping_add(raw.wrapping_sub(last) as i64),
         };
         self.last = Some(raw);
         self.value

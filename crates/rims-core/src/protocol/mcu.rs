@@ -274,7 +274,8 @@ impl HeartbeatWatchdog {
     pub fn expired(&self, now: TimestampNs) -> bool {
         match self.last_command {
             None => true,
-            Some(t) => now.ns_since(t) >= (HEARTBEAT_TIMEOUT_MS * 1_000_000) as i64,
+            // A clock that went backwards counts as no time elapsed.
+            Some(t) => now.0.saturating_sub(t.0) >= HEARTBEAT_TIMEOUT_MS * 1_000_000,
         }
     }
 }
