@@ -5,8 +5,10 @@ use rims_sim::{Scenario, SimEvent, Simulator};
 use std::time::Instant;
 
 fn main() {
-    let mut scenario = Scenario::default();
-    scenario.duration_s = Some(3600.0);
+    let mut scenario = Scenario {
+        duration_s: Some(3600.0),
+        ..Scenario::default()
+    };
     scenario.sampling.imu_rate_hz = 1000.0;
     let start = Instant::now();
     let sim = Simulator::new(&scenario, 1).expect("default scenario is valid");

@@ -474,7 +474,8 @@ fn fillet_polyline(
         }
         corners.push(Corner {
             turn,
-            tangent: radius_m * (0.5 * turn.abs()).tan(),
+            // r·tan(|Δ|/2), in the form that gives exactly r for a right angle
+            tangent: radius_m * turn.abs().sin() / (1.0 + turn.abs().cos()),
         });
     }
     let mut segments = Vec::new();

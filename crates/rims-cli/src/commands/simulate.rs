@@ -26,10 +26,10 @@ pub struct Args {
     pub seed: Option<u64>,
     /// Run length in seconds (default: one lap after the initial static period). Longer runs
     /// drive further laps, stopping and marking at every control point.
-    #[arg(long, value_name = "S")]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// IMU sample rate in Hz, both IMUs (default: the scenario's, 100 Hz).
-    #[arg(long, value_name = "HZ")]
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
     pub rate: Option<f64>,
     /// Ideal sensors: exact calibration, no dynamic errors, noise and quantisation only.
     #[arg(long)]
