@@ -34,10 +34,11 @@
 //! # Accuracy (tests in `crates/rims-core/tests/protocol_clock.rs`)
 //! With 0–5 ms uniform random latency and a ±50 ppm skew:
 //! * 1 kHz device clock: within 0.5 ms of the truth after at most 0.1 s (once one frame came
-//!   through with < 0.5 ms latency; measured 1–7 ms), and within 30 µs from 2 s on (two
-//!   complete bins; measured max 28 µs over 120 s, across a counter wrap);
-//! * 100 Hz device clock: within 0.5 ms after 1 s (measured max 0.28 ms), 20 µs after 10 s;
-//! * 300 ms USB stalls every 10 s: max error 50 µs;
+//!   through with < 0.5 ms latency; measured 1–7 ms), and from 2 s on (two complete bins)
+//!   measured max 28 µs over 120 s across a counter wrap (test bound 0.1 ms);
+//! * 100 Hz device clock: within 0.5 ms after 1 s (measured max 0.28 ms); after 10 s measured
+//!   max 17 µs (test bound 0.2 ms);
+//! * 300 ms USB stalls every 10 s: measured max error 50 µs (test bound 0.5 ms);
 //! * 100 Hz without a device clock ([`ReceiveTimeSmoother`]): within 0.5 ms after 1 s, except
 //!   during the ≈ 1 s it takes to detect an undeclared loss.
 //!
