@@ -11,6 +11,7 @@ use crate::report::collect::Collector;
 use crate::report::input::{resolve_setup, JoinedInput};
 use crate::report::{self, Analysis, METHOD_ORDER};
 use anyhow::Result;
+use rims_record::Record;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
@@ -111,17 +112,7 @@ pub fn analyze(args: &Args) -> Result<Analysis> {
     let mut collector = Collector::new(&setup);
 
     let progress = progress_bar(args, &input);
-    let mut n: u64 = 0;
-    while let Some(record) = input.next_record()? {
-        collector.record(&record);
-        nav.push(&record);
-        n += 1;
-        if n & 0xffff == 0 {
-            if let Some(p) = &progress {
-                p.set_position(n);
-            }
-        }
-    }
+    stream(&mut input, &mut collector, &mut nav, progress.as_ref())?;
     if let Some(p) = progress {
         p.finish_and_clear();
     }
@@ -168,6 +159,65 @@ pub fn analyze(args: &Args) -> Result<Analysis> {
         .map(|c| c.control_points.clone())
         .unwrap_or_default();
     Ok(analysis)
+}
+
+/// Records per batch handed from the reading thread to the navigation thread.
+const BATCH: usize = 4096;
+/// Batches in flight (bounds the memory between the two threads).
+const BATCHES_IN_FLIGHT: usize = 4;
+
+/// Stream every record through the collector and the pipeline. Reading (decompression, CDR
+/// decoding) and the collector run on one thread, the navigation pipeline on the caller's;
+/// batches of [`BATCH`] records pass through a bounded channel, so memory stays bounded and
+/// the two halves overlap on a two-core machine. Record order is preserved.
+fn stream(
+    input: &mut JoinedInput,
+    collector: &mut Collector,
+    nav: &mut Navigator,
+    progress: Option<&indicatif::ProgressBar>,
+) -> Result<()> {
+    let (full_tx, full_rx) = std::sync::mpsc::sync_channel::<Vec<Record>>(BATCHES_IN_FLIGHT);
+    let (empty_tx, empty_rx) = std::sync::mpsc::channel::<Vec<Record>>();
+    std::thread::scope(|scope| {
+        let reader = scope.spawn(move || -> Result<()> {
+            let mut n: u64 = 0;
+            loop {
+                let mut batch = empty_rx
+                    .try_recv()
+                    .unwrap_or_else(|_| Vec::with_capacity(BATCH));
+                batch.clear();
+                while batch.len() < BATCH {
+                    match input.next_record()? {
+                        Some(r) => {
+                            collector.record(&r);
+                            batch.push(r);
+                        }
+                        None => break,
+                    }
+                }
+                let done = batch.len() < BATCH;
+                n += batch.len() as u64;
+                if let Some(p) = progress {
+                    p.set_position(n);
+                }
+                if !batch.is_empty() && full_tx.send(batch).is_err() {
+                    return Ok(());
+                }
+                if done {
+                    return Ok(());
+                }
+            }
+        });
+        for batch in full_rx.iter() {
+            for r in &batch {
+                nav.push(r);
+            }
+            let _ = empty_tx.send(batch);
+        }
+        reader
+            .join()
+            .unwrap_or_else(|_| Err(fail(Failure::Internal, "the reading thread panicked")))
+    })
 }
 
 fn progress_bar(args: &Args, input: &JoinedInput) -> Option<indicatif::ProgressBar> {
