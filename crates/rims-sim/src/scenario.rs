@@ -420,8 +420,8 @@ impl Default for GyroErrors {
             scale_random_walk_sqrt_s: 2e-7,
             rotation_scale_z: 6e-5,
             rotation_scale_mismatch: 0.05,
-            lsb_deg_s: 1.0 / 65.5,
-            full_scale_deg_s: 500.0,
+            lsb_deg_s: 1.0 / 32.8,
+            full_scale_deg_s: 1000.0,
         }
     }
 }

@@ -448,8 +448,8 @@ mod tests {
             accel_body_m_s2: Vector3::zeros(),
         };
         let (g, _) = m.measure(0.0, &big, 0.0);
-        assert_eq!(g.z, 500f64.to_radians());
-        let lsb = (1.0f64 / 65.5).to_radians();
+        assert_eq!(g.z, 1000f64.to_radians());
+        let lsb = (1.0f64 / 32.8).to_radians();
         assert!(((g.x / lsb) - (g.x / lsb).round()).abs() < 1e-9);
     }
 }

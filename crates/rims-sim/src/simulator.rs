@@ -627,6 +627,100 @@ mod tests {
         assert_eq!(marks, 6);
     }
 
+    /// Independent check of the exact kinematics: place the sensor in the navigation frame
+    /// from the truth alone (`p = P + Rz(ψ)·R_tilt·(c + Rz(θ')·r)`, orientation
+    /// `Rz(ψ)·R_tilt·Rz(θ')`), differentiate numerically, and compare with what the
+    /// noiseless ideal-calibrated IMUs report, with tilt and mounting yaw switched on.
+    #[test]
+    fn imu_readings_match_numerical_differentiation_of_the_pose() {
+        use nalgebra::{Matrix3, Rotation3};
+        let mut s = noiseless(short(400.0));
+        s.ideal = false; // keep tilt and mounting yaw ...
+        let e = &mut s.errors;
+        for v in [
+            &mut e.gyro.residual_bias_deg_s,
+            &mut e.gyro.residual_scale,
+            &mut e.gyro.residual_misalignment_rad,
+            &mut e.gyro.bias_random_walk_deg_s_sqrt_s,
+            &mut e.gyro.warmup_bias_deg_s,
+            &mut e.gyro.scale_random_walk_sqrt_s,
+            &mut e.gyro.rotation_scale_z,
+            &mut e.accel.residual_bias_mg,
+            &mut e.accel.residual_scale,
+            &mut e.accel.residual_misalignment_rad,
+            &mut e.accel.bias_random_walk_ug_sqrt_s,
+            &mut e.accel.warmup_bias_mg,
+            &mut e.accel.scale_random_walk_sqrt_s,
+        ] {
+            *v = 0.0; // ... but no sensor errors beyond the calibrated static model
+        }
+        s.trolley.tilt_roll_deg = 0.5;
+        s.trolley.tilt_pitch_deg = -0.3;
+        s.imu1.lever_arm_m = [0.03, -0.01, 0.005];
+        s.platforms.rate_changes = vec![crate::scenario::RateChange {
+            t_s: 70.0,
+            f_rot_hz: 1.35,
+            ramp_s: 3.0,
+        }];
+        let sim = Simulator::new(&s, 8).unwrap();
+        let level_from_trolley: Matrix3<f64> =
+            (Rotation3::from_axis_angle(&Vector3::x_axis(), 0.5f64.to_radians())
+                * Rotation3::from_axis_angle(&Vector3::y_axis(), -0.3f64.to_radians()))
+            .into_inner();
+        let rz = |a: f64| Rotation3::from_axis_angle(&Vector3::z_axis(), a).into_inner();
+        let mut checked = 0;
+        for i in 0..2 {
+            let imu = s.imu(i);
+            let c = s.trolley.platform_positions_m[i];
+            let c = Vector3::new(c[0], c[1], 0.0);
+            let r = Vector3::from(imu.lever_arm_m);
+            let yaw = imu.mounting_yaw_deg.to_radians();
+            let pose = |t: f64| {
+                let tr = sim.trolley_state(t);
+                let th = sim.platform(i).state_at(t).angle_rad + yaw;
+                let nav_from_trolley = rz(tr.heading_rad) * level_from_trolley;
+                let p = Vector3::new(tr.position_nav_m.x, tr.position_nav_m.y, 0.0)
+                    + nav_from_trolley * (c + rz(th) * r);
+                (p, nav_from_trolley * rz(th))
+            };
+            let model = sim.imu_error_model(i);
+            let (gcal, acal) = (model.gyro.calibrated_model, model.accel.calibrated_model);
+            let mut run = sim.clone();
+            // sample during the spin-up, the initial stop, the first straight, arcs and the
+            // rate ramp (t = 70 … 73 s is on the first arc)
+            for t in [
+                7.3, 8.9, 41.1, 43.5, 55.0, 67.8, 70.5, 71.9, 72.4, 75.0, 98.7, 101.0,
+            ] {
+                let rel_ns = (t * 1e9) as u64;
+                let m = run.imu_sample(i, rel_ns);
+                let t = rel_ns as f64 * 1e-9;
+                let h = 1e-4;
+                let (p0, r0) = pose(t);
+                let (pp, rp) = pose(t + h);
+                let (pm, rm) = pose(t - h);
+                let a_nav = (pp - 2.0 * p0 + pm) / (h * h);
+                let f_body = r0.transpose() * (a_nav + Vector3::z() * 9.81);
+                // body rate: rotation vector of the body's turn from t − h to t + h
+                let w_body =
+                    Rotation3::from_matrix_unchecked(rm.transpose() * rp).scaled_axis() / (2.0 * h);
+                let f = acal.correct(&m.accel_body_m_s2);
+                let g = gcal.correct(&m.gyro_body_rad_s);
+                assert!(
+                    (f - f_body).norm() < 2e-5,
+                    "imu{} t={t}: {f} vs {f_body}",
+                    i + 1
+                );
+                assert!(
+                    (g - w_body).norm() < 1e-6,
+                    "imu{} t={t}: {g} vs {w_body}",
+                    i + 1
+                );
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 24);
+    }
+
     #[test]
     fn external_control_follows_commands() {
         let mut s = short(10.0);
