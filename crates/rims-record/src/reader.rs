@@ -183,6 +183,72 @@ pub struct SummaryStats {
     pub per_topic: Vec<(String, u64)>,
 }
 
+enum Dispatch<T> {
+    Out(T),
+    Skip,
+    Err(RecordError),
+}
+
+/// Largest uncompressed chunk accepted.
+const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// Decompress a chunk record's content into `buf` (reused), checking its CRC. Returns the
+/// content length, or why the chunk cannot be used.
+fn load_chunk(
+    record: &[u8],
+    buf: &mut Vec<u8>,
+    zstd_ctx: &mut Option<zstd::bulk::Decompressor<'static>>,
+) -> Result<usize, String> {
+    let Ok(mcap::records::Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, record)
+    else {
+        return Err("malformed chunk header".into());
+    };
+    if header.uncompressed_size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "uncompressed size {} is implausible",
+            header.uncompressed_size
+        ));
+    }
+    let size = header.uncompressed_size as usize;
+    buf.clear();
+    buf.resize(size, 0);
+    match header.compression.as_str() {
+        "" => {
+            if data.len() != size {
+                return Err("size mismatch".into());
+            }
+            buf.copy_from_slice(&data);
+        }
+        "lz4" => {
+            let mut dec = lz4::Decoder::new(&data[..]).map_err(|e| e.to_string())?;
+            dec.read_exact(buf).map_err(|e| format!("lz4: {e}"))?;
+        }
+        "zstd" => {
+            if zstd_ctx.is_none() {
+                *zstd_ctx = Some(zstd::bulk::Decompressor::new().map_err(|e| e.to_string())?);
+            }
+            let ctx = zstd_ctx.as_mut().expect("just created");
+            let n = ctx
+                .decompress_to_buffer(&data[..], &mut buf[..])
+                .map_err(|e| format!("zstd: {e}"))?;
+            if n != size {
+                return Err(format!("zstd: {n} bytes instead of {size}"));
+            }
+        }
+        other => return Err(format!("unsupported compression `{other}`")),
+    }
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(buf);
+        if crc != header.uncompressed_crc {
+            return Err(format!(
+                "CRC mismatch (stored {:08x}, computed {crc:08x})",
+                header.uncompressed_crc
+            ));
+        }
+    }
+    Ok(size)
+}
+
 struct Pending {
     channel_id: u16,
     log_time: u64,
@@ -222,8 +288,15 @@ pub struct RecordingReader {
     warnings: Vec<String>,
     pending: Option<Pending>,
     raw_buf: Vec<u8>,
+    chunk_buf: Vec<u8>,
+    chunk_pos: usize,
+    chunk_len: usize,
+    chunks_read: u64,
+    zstd: Option<zstd::bulk::Decompressor<'static>>,
     messages_read: u64,
     last_log_time: Option<u64>,
+    first_log_time: Option<u64>,
+    dispatched: u64,
     done: bool,
     final_check_done: bool,
 }
@@ -271,7 +344,7 @@ impl RecordingReader {
             file_len,
             linear: LinearReader::new_with_options(
                 LinearReaderOptions::default()
-                    .with_validate_chunk_crcs(true)
+                    .with_emit_chunks(true)
                     .with_record_length_limit(MAX_RECORD_BYTES),
             ),
             schemas: Vec::new(),
@@ -283,8 +356,15 @@ impl RecordingReader {
             warnings: Vec::new(),
             pending: None,
             raw_buf: Vec::new(),
+            chunk_buf: Vec::new(),
+            chunk_pos: 0,
+            chunk_len: 0,
+            chunks_read: 0,
+            zstd: None,
             messages_read: 0,
             last_log_time: None,
+            first_log_time: None,
+            dispatched: 0,
             done: false,
             final_check_done: false,
         };
@@ -410,15 +490,65 @@ impl RecordingReader {
         Ok(())
     }
 
-    /// Drive the linear reader to the next message and hand it to `f`.
+    /// Drive the linear reader to the next message and hand it to `f`. Chunks are
+    /// decompressed whole into a reused buffer and their records parsed in place.
     fn advance<T>(
         &mut self,
         mut f: impl FnMut(&ChannelInfo, &mcap::records::MessageHeader, &[u8]) -> Option<T>,
     ) -> Option<Result<T, RecordError>> {
-        if self.done {
-            return None;
-        }
         loop {
+            // Records inside the current chunk first.
+            if self.chunk_pos < self.chunk_len {
+                let rest = &self.chunk_buf[self.chunk_pos..self.chunk_len];
+                let len = if rest.len() >= 9 {
+                    u64::from_le_bytes(rest[1..9].try_into().unwrap())
+                } else {
+                    u64::MAX
+                };
+                if len > (rest.len() - rest.len().min(9)) as u64 {
+                    self.warnings.push(format!(
+                        "a chunk's content is malformed (record at byte {} of {}); rest of \
+                         the chunk skipped",
+                        self.chunk_pos, self.chunk_len
+                    ));
+                    self.chunk_pos = self.chunk_len;
+                    continue;
+                }
+                let opcode = rest[0];
+                let start = self.chunk_pos + 9;
+                let end = start + len as usize;
+                self.chunk_pos = end;
+                match opcode {
+                    op::MESSAGE => match self.dispatch(start, end, &mut f) {
+                        Dispatch::Out(out) => return Some(Ok(out)),
+                        Dispatch::Skip => {}
+                        Dispatch::Err(e) => {
+                            self.done = true;
+                            return Some(Err(e));
+                        }
+                    },
+                    op::SCHEMA | op::CHANNEL | op::METADATA => {
+                        let parsed = mcap::parse_record(opcode, &self.chunk_buf[start..end])
+                            .map(|r| r.into_owned());
+                        match parsed {
+                            Ok(r) => {
+                                if let Err(e) = self.handle_record(r) {
+                                    self.done = true;
+                                    return Some(Err(e));
+                                }
+                            }
+                            Err(e) => self
+                                .warnings
+                                .push(format!("a damaged record inside a chunk was skipped: {e}")),
+                        }
+                    }
+                    _ => {}
+                }
+                continue;
+            }
+            if self.done {
+                return None;
+            }
             let event = match self.linear.next_event() {
                 None => {
                     self.done = true;
@@ -447,30 +577,34 @@ impl RecordingReader {
                     }
                 }
                 LinearReadEvent::Record { opcode, data } => match opcode {
-                    op::MESSAGE => {
-                        if data.len() < 22 {
-                            continue;
+                    op::CHUNK => {
+                        let loaded = load_chunk(data, &mut self.chunk_buf, &mut self.zstd);
+                        self.chunks_read += 1;
+                        match loaded {
+                            Ok(n) => {
+                                self.chunk_len = n;
+                                self.chunk_pos = 0;
+                            }
+                            Err(why) => self.warnings.push(format!(
+                                "chunk {} is damaged and was skipped: {why}",
+                                self.chunks_read
+                            )),
                         }
-                        let header = mcap::records::MessageHeader {
-                            channel_id: u16::from_le_bytes([data[0], data[1]]),
-                            sequence: u32::from_le_bytes([data[2], data[3], data[4], data[5]]),
-                            log_time: u64::from_le_bytes(data[6..14].try_into().unwrap()),
-                            publish_time: u64::from_le_bytes(data[14..22].try_into().unwrap()),
-                        };
-                        let Some(Some(idx)) = self.by_id.get(header.channel_id as usize) else {
-                            self.done = true;
-                            return Some(Err(RecordError::Mcap {
-                                path: self.path.clone(),
-                                source: mcap::McapError::UnknownChannel(
-                                    header.sequence,
-                                    header.channel_id,
-                                ),
-                            }));
-                        };
-                        let channel = &self.channels[*idx];
-                        self.last_log_time = Some(header.log_time);
-                        if let Some(out) = f(channel, &header, &data[22..]) {
-                            return Some(Ok(out));
+                    }
+                    op::MESSAGE => {
+                        // A message outside any chunk (unchunked writers).
+                        self.chunk_buf.clear();
+                        self.chunk_buf.extend_from_slice(data);
+                        let n = self.chunk_buf.len();
+                        self.chunk_len = 0;
+                        self.chunk_pos = 0;
+                        match self.dispatch(0, n, &mut f) {
+                            Dispatch::Out(out) => return Some(Ok(out)),
+                            Dispatch::Skip => {}
+                            Dispatch::Err(e) => {
+                                self.done = true;
+                                return Some(Err(e));
+                            }
                         }
                     }
                     op::SCHEMA | op::CHANNEL | op::METADATA | op::HEADER => {
@@ -490,6 +624,39 @@ impl RecordingReader {
                     _ => {}
                 },
             }
+        }
+    }
+
+    /// Hand the message record in `chunk_buf[start..end]` to `f`.
+    #[inline]
+    fn dispatch<T>(
+        &mut self,
+        start: usize,
+        end: usize,
+        f: &mut impl FnMut(&ChannelInfo, &mcap::records::MessageHeader, &[u8]) -> Option<T>,
+    ) -> Dispatch<T> {
+        let data = &self.chunk_buf[start..end];
+        if data.len() < 22 {
+            return Dispatch::Skip;
+        }
+        let header = mcap::records::MessageHeader {
+            channel_id: u16::from_le_bytes([data[0], data[1]]),
+            sequence: u32::from_le_bytes([data[2], data[3], data[4], data[5]]),
+            log_time: u64::from_le_bytes(data[6..14].try_into().unwrap()),
+            publish_time: u64::from_le_bytes(data[14..22].try_into().unwrap()),
+        };
+        let Some(Some(idx)) = self.by_id.get(header.channel_id as usize) else {
+            return Dispatch::Err(RecordError::Mcap {
+                path: self.path.clone(),
+                source: mcap::McapError::UnknownChannel(header.sequence, header.channel_id),
+            });
+        };
+        self.last_log_time = Some(header.log_time);
+        self.first_log_time.get_or_insert(header.log_time);
+        self.dispatched += 1;
+        match f(&self.channels[*idx], &header, &data[22..]) {
+            Some(out) => Dispatch::Out(out),
+            None => Dispatch::Skip,
         }
     }
 
@@ -592,9 +759,9 @@ impl RecordingReader {
     fn note_damage(&mut self, err: mcap::McapError) {
         let upto = match self.last_log_time {
             Some(t) => format!(
-                "{} messages were read, up to log time {:.3} s",
-                self.messages_read + self.pending.is_some() as u64,
-                t as f64 * 1e-9
+                "{} messages were read, up to log time {:.3} s after the first message",
+                self.dispatched,
+                t.saturating_sub(self.first_log_time.unwrap_or(t)) as f64 * 1e-9
             ),
             None => "no messages could be read".to_string(),
         };

@@ -371,3 +371,52 @@ fn split_by_duration_makes_complete_parts() {
     assert!(!dir.path().join("run_004.mcap").exists());
     assert_eq!(got, expected);
 }
+
+#[test]
+fn power_cut_while_a_chunk_is_open_loses_at_most_the_flush_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("live.mcap");
+    let options = WriterOptions {
+        flush_interval: Duration::from_secs(1),
+        flush_on_wall_clock: false,
+        ..WriterOptions::default()
+    };
+    let mut w = RecordingWriter::create(&path, SETUP, options).unwrap();
+    // 5.5 s at 1 kHz, two IMUs: the last flush was at 5 s, a chunk is open after it.
+    let n = 5_500u64;
+    for i in 0..n {
+        let t = TimestampNs(T0 + i * 1_000_000);
+        let s = ImuSample {
+            t,
+            gyro_body_rad_s: [0.0, 0.0, i as f64].into(),
+            accel_body_m_s2: [0.0, 0.0, 9.81].into(),
+        };
+        w.write_imu(ImuId::Imu1, &s, t).unwrap();
+        w.write_imu(ImuId::Imu2, &s, t).unwrap();
+    }
+    w.write_platforms(
+        &PlatformSample {
+            t: TimestampNs(T0),
+            commanded_rate_rad_s: [1.0, -1.0],
+            steps: [0, 0],
+        },
+        TimestampNs(T0 + n * 1_000_000),
+    )
+    .unwrap();
+    // What is on disk now is what a power cut leaves (the open chunk has a placeholder
+    // header and part of its data, or nothing).
+    let on_disk = std::fs::read(&path).unwrap();
+    w.finish().unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &on_disk).unwrap();
+    let mut r = RecordingReader::open(&cut).unwrap();
+    let got: Vec<Record> = r.by_ref().map(|x| x.unwrap()).collect();
+    let last_t = got.iter().map(|r| r.log_time().0).max().unwrap();
+    let lost_s = (T0 + (n - 1) * 1_000_000 - last_t) as f64 * 1e-9;
+    assert!(lost_s <= 1.0, "lost {lost_s} s");
+    assert!(got.len() >= 2 * 4_500, "{}", got.len());
+    let warnings = r.warnings();
+    eprintln!("{}", warnings[0]);
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(warnings[0].contains("cut off"), "{warnings:?}");
+}
