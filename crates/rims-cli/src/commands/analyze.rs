@@ -136,7 +136,21 @@ pub fn analyze(args: &Args) -> Result<Analysis> {
     }
     warnings.extend(collector.gap_warnings());
 
+    let spinner = show_progress(args, &input).then(|| {
+        let s = indicatif::ProgressBar::new_spinner();
+        s.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
+        s.set_message(if args.causal {
+            "computing trajectories and metrics"
+        } else {
+            "reprocessing: zero-phase filtering, ZUPT re-integration, smoother"
+        });
+        s.enable_steady_tick(std::time::Duration::from_millis(150));
+        s
+    });
     let mut analysis = nav.finish(&collector)?;
+    if let Some(s) = spinner {
+        s.finish_and_clear();
+    }
     analysis.warnings.splice(0..0, warnings);
     let mut summary = collector.summary.clone();
     summary.files = input
@@ -220,8 +234,13 @@ fn stream(
     })
 }
 
+/// Progress is shown only to a person: stderr is a terminal, the input is large, no `--quiet`.
+fn show_progress(args: &Args, input: &JoinedInput) -> bool {
+    !args.quiet && std::io::stderr().is_terminal() && input.total_bytes >= PROGRESS_MIN_BYTES
+}
+
 fn progress_bar(args: &Args, input: &JoinedInput) -> Option<indicatif::ProgressBar> {
-    if args.quiet || !std::io::stderr().is_terminal() || input.total_bytes < PROGRESS_MIN_BYTES {
+    if !show_progress(args, input) {
         return None;
     }
     let bar = match input.total_messages {
@@ -229,7 +248,7 @@ fn progress_bar(args: &Args, input: &JoinedInput) -> Option<indicatif::ProgressB
             let b = indicatif::ProgressBar::new(total);
             b.set_style(
                 indicatif::ProgressStyle::with_template(
-                    "{spinner} reading [{bar:40}] {percent}% {pos}/{len} messages, ETA {eta}",
+                    "{spinner} reading {bar:30} {percent:>3}% {pos}/{len} messages, ETA {eta}",
                 )
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
                 .progress_chars("=> "),
