@@ -162,8 +162,7 @@ fn default_status_s() -> f64 {
 }
 
 /// The whole daemon configuration.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Config {
     /// Serial ports.
     pub ports: PortsConfig,
@@ -172,11 +171,35 @@ pub struct Config {
     /// Recording files.
     pub recording: RecordingConfig,
     /// Health thresholds.
-    #[serde(default)]
     pub health: HealthConfig,
-    /// The rig description embedded in every recording (`rims.setup`), the tables of
-    /// [`rims_core::setup::Setup`] under `[setup.*]`.
+    /// The rig description embedded in every recording (`rims.setup`): the `[setup.*]`
+    /// tables of [`rims_core::setup::Setup`], or the file named by `setup_file`.
     pub setup: Setup,
+    /// Where the setup came from, when it is a separate file (relative to the config file).
+    pub setup_file: Option<PathBuf>,
+    /// The control socket (`[control]`).
+    pub control: crate::control::ControlConfig,
+    /// Live navigation (`[live]`).
+    pub live: crate::live::LiveConfig,
+}
+
+/// The file as written.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    ports: PortsConfig,
+    rotation: RotationConfig,
+    recording: RecordingConfig,
+    #[serde(default)]
+    health: HealthConfig,
+    #[serde(default)]
+    setup: Option<Setup>,
+    #[serde(default)]
+    setup_file: Option<PathBuf>,
+    #[serde(default)]
+    control: crate::control::ControlConfig,
+    #[serde(default)]
+    live: crate::live::LiveConfig,
 }
 
 /// A configuration error: the key, its line when known, and what is wrong.
@@ -217,11 +240,16 @@ impl Config {
             line: None,
             reason: format!("cannot read: {e}"),
         })?;
-        Self::parse(&text, &file)
+        Self::parse_in(&text, &file, path.parent())
     }
 
-    /// Parse and validate configuration text; `file` names it in errors.
+    /// Parse and validate configuration text; `file` names it in errors. A `setup_file` is
+    /// taken relative to the current directory.
     pub fn parse(text: &str, file: &str) -> Result<Config, ConfigError> {
+        Self::parse_in(text, file, None)
+    }
+
+    fn parse_in(text: &str, file: &str, base: Option<&Path>) -> Result<Config, ConfigError> {
         let err = |key: String, line: Option<usize>, reason: String| ConfigError {
             file: file.to_string(),
             key,
@@ -236,9 +264,9 @@ impl Config {
             )
         })?;
         let mut unknown: Option<String> = None;
-        let parsed: Result<Config, toml::de::Error> = serde_ignored::deserialize(de, |path| {
+        let parsed: Result<RawConfig, toml::de::Error> = serde_ignored::deserialize(de, |path| {
             if unknown.is_none() {
-                unknown = Some(path.to_string());
+                unknown = Some(path.to_string().replace(".?", ""));
             }
         });
         let config = match parsed {
@@ -260,6 +288,56 @@ impl Config {
             let line = locate_key(text, &key);
             return Err(err(key, line, "unknown key".into()));
         }
+        let raw = config;
+        let setup = match (raw.setup, &raw.setup_file) {
+            (Some(setup), None) => setup,
+            (None, Some(f)) => {
+                let path = match base {
+                    Some(b) if f.is_relative() => b.join(f),
+                    _ => f.clone(),
+                };
+                let line = locate_key(text, "setup_file");
+                let setup_text = std::fs::read_to_string(&path).map_err(|e| {
+                    err(
+                        "setup_file".into(),
+                        line,
+                        format!("cannot read {}: {e}", path.display()),
+                    )
+                })?;
+                let parsed = Setup::from_toml_str(&setup_text).map_err(|e| {
+                    err(
+                        "setup_file".into(),
+                        line,
+                        format!("{}: {e}", path.display()),
+                    )
+                })?;
+                parsed.setup
+            }
+            (Some(_), Some(_)) => {
+                return Err(err(
+                    "setup_file".into(),
+                    locate_key(text, "setup_file"),
+                    "give either [setup] tables or setup_file, not both".into(),
+                ))
+            }
+            (None, None) => {
+                return Err(err(
+                    "setup".into(),
+                    None,
+                    "missing: give the [setup.*] tables or setup_file".into(),
+                ))
+            }
+        };
+        let config = Config {
+            ports: raw.ports,
+            rotation: raw.rotation,
+            recording: raw.recording,
+            health: raw.health,
+            setup,
+            setup_file: raw.setup_file,
+            control: raw.control,
+            live: raw.live,
+        };
         if let Err((key, reason)) = config.validate() {
             let line = locate_key(text, &key);
             return Err(err(key, line, reason));
@@ -336,6 +414,9 @@ impl Config {
             if !(m.is_finite() && m > 0.0) {
                 return bad("recording.split_megabytes", "must be positive");
             }
+        }
+        if let Err((k, r)) = self.control.validate().and(self.live.validate()) {
+            return bad(k, &r);
         }
         let h = &self.health;
         if !(h.silent_after_s.is_finite() && h.silent_after_s > 0.0) {
@@ -504,6 +585,26 @@ mod tests {
             .collect();
         let e = Config::parse(&text, "x.toml").unwrap_err();
         assert!(e.to_string().contains("output_dir"), "{e}");
+    }
+
+    #[test]
+    fn setup_from_a_separate_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let start = EXAMPLE.find("[setup.trolley]").unwrap();
+        let setup_text = EXAMPLE[start..].replace("[setup.", "[");
+        std::fs::write(dir.path().join("setup.toml"), setup_text).unwrap();
+        let text = format!("setup_file = \"setup.toml\"\n{}", &EXAMPLE[..start]);
+        let path = dir.path().join("rims.toml");
+        std::fs::write(&path, &text).unwrap();
+        let c = Config::load(&path).unwrap();
+        assert_eq!(c.setup.platforms.steps_per_revolution, 3200);
+        let both = format!("setup_file = \"setup.toml\"\n{EXAMPLE}");
+        std::fs::write(&path, both).unwrap();
+        let e = Config::load(&path).unwrap_err();
+        assert_eq!(e.key, "setup_file", "{e}");
+        std::fs::write(&path, &EXAMPLE[..start]).unwrap();
+        let e = Config::load(&path).unwrap_err();
+        assert!(e.to_string().contains("setup"), "{e}");
     }
 
     #[test]

@@ -19,8 +19,10 @@
 //! | `ignore-commands SECONDS` | the MCU ignores every command, heartbeats included |
 //! | `press` | the operator presses the MCU's marker button |
 //!
-//! `PORT` is `imu1`, `imu2`, `mcu` or `all`. The emulator's state (motors, rates, counters)
-//! is written to `DIR/state.json` every 100 ms for tests to read.
+//! `PORT` is `imu1`, `imu2`, `mcu` or `all`. The emulator's state (motors, rates, counters,
+//! the UNIX time of its start = simulation time 0) is written to `DIR/state.json` every
+//! 100 ms for tests to read, and the simulated rig's setup to `DIR/setup.toml` (to embed in
+//! the daemon's configuration).
 
 use anyhow::{bail, Context};
 use rand::{Rng, SeedableRng};
@@ -221,6 +223,9 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
     let steps_per_rev = scenario.platforms.steps_per_revolution;
     let mut sim = Simulator::new(&scenario, opts.seed).context("simulator")?;
     let sim_start = sim.start_time();
+    let setup_path = opts.dir.join("setup.toml");
+    std::fs::write(&setup_path, sim.setup().to_toml_string())
+        .with_context(|| format!("write {}", setup_path.display()))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5eed);
 
     let mut ports = [
@@ -259,6 +264,10 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         rx: RimsFramer::new(),
     };
     let start = Instant::now();
+    let start_unix_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
     let mut pending: Option<SimEvent> = None;
     let mut last_state = Instant::now() - Duration::from_secs(1);
     let mut cmd_buf = [0u8; 1024];
@@ -460,11 +469,40 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         }
         if now.duration_since(last_state) >= Duration::from_millis(100) {
             last_state = now;
-            write_state(&opts.dir, elapsed, &mcu, applied_rates, &ports);
+            write_state(
+                &opts.dir,
+                start_unix_ns,
+                elapsed,
+                &mcu,
+                applied_rates,
+                &ports,
+            );
         }
-        std::thread::sleep(Duration::from_micros(500));
+        // Sleep until the next sample or delivery is due (at most 2 ms, to keep reading
+        // commands and the control socket).
+        let mut wake = Instant::now() + Duration::from_millis(2);
+        if let Some(ev) = &pending {
+            let rel = Duration::from_nanos(ev.t().ns_since(sim_start).max(0) as u64);
+            wake = wake.min(start + rel);
+        }
+        for p in &ports {
+            if let Some((release, _, _)) = p.queue.front() {
+                wake = wake.min(*release);
+            }
+        }
+        let now = Instant::now();
+        if wake > now {
+            std::thread::sleep(wake - now);
+        }
     }
-    write_state(&opts.dir, start.elapsed(), &mcu, applied_rates, &ports);
+    write_state(
+        &opts.dir,
+        start_unix_ns,
+        start.elapsed(),
+        &mcu,
+        applied_rates,
+        &ports,
+    );
     Ok(())
 }
 
@@ -580,12 +618,14 @@ fn apply(line: &str, ports: &mut [EmuPort; 3], mcu: &mut McuModel, now: Instant)
 
 fn write_state(
     dir: &Path,
+    start_unix_ns: u64,
     elapsed: Duration,
     mcu: &McuModel,
     rates: [f64; 2],
     ports: &[EmuPort; 3],
 ) {
     let v = serde_json::json!({
+        "start_unix_ns": start_unix_ns,
         "t_s": elapsed.as_secs_f64(),
         "motors_enabled": mcu.enabled,
         "homed": mcu.homed,

@@ -15,13 +15,17 @@
 //! * [`writer`] / [`recorder`] — the recording; [`status`] — health counters and `/status`;
 //! * [`platform`] — home, ramp, hold, heartbeat, stall detection, ramp down;
 //! * [`systemd`] — `Type=notify` and the watchdog; [`run`] ties it together;
+//! * [`control`] — the control socket (`rims-cli status`, `rims-cli mark`); [`live`] — live
+//!   navigation recorded on `/nav/pose`;
 //! * [`emulator`] — the rig on pseudo-terminals for tests and benchmarks.
 
 pub mod acquisition;
 pub mod config;
+pub mod control;
 pub mod emulator;
 pub mod framing;
 pub mod hostclock;
+pub mod live;
 pub mod platform;
 pub mod recorder;
 pub mod run;

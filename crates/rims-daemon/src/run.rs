@@ -64,6 +64,22 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let health = Arc::new(Health::default());
     let measured = Arc::new(Measured::default());
     let link = Arc::new(McuLink::new(cfg.setup.platforms.steps_per_revolution));
+    let recording_info = Arc::new(crate::control::RecordingInfo::default());
+    let (marks_tx, marks_rx) = crossbeam_channel::bounded(crate::control::MARK_QUEUE_CAPACITY);
+    let (live_hub, live_thread) = crate::live::start(
+        &cfg.live,
+        &setup_toml,
+        Arc::clone(&health),
+        Arc::clone(&recording_info),
+        marks_rx,
+    );
+    let control = crate::control::start_logged(
+        &cfg,
+        Arc::clone(&health),
+        marks_tx,
+        recording_info,
+        live_hub.shared(),
+    );
     let (tx, rx) = crossbeam_channel::bounded(QUEUE_CAPACITY);
     let readers_stop = Arc::new(AtomicBool::new(false));
     let writer_finish = Arc::new(AtomicBool::new(false));
@@ -80,6 +96,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         health: Arc::clone(&health),
         measured: Arc::clone(&measured),
         finish: Arc::clone(&writer_finish),
+        live: live_hub,
     };
     let writer_thread = std::thread::Builder::new()
         .name("rims-writer".into())
@@ -148,6 +165,10 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let _ = controller_thread.join();
     writer_finish.store(true, Ordering::Relaxed);
     let result = writer_thread.join();
+    drop(control);
+    if let Some(t) = live_thread {
+        let _ = t.join();
+    }
     readers_stop.store(true, Ordering::Relaxed);
     for t in reader_threads {
         let _ = t.join();

@@ -47,6 +47,8 @@ pub struct Writer {
     pub measured: Arc<Measured>,
     /// Set once the platforms are stopped: drain the queue and close the file.
     pub finish: Arc<AtomicBool>,
+    /// Live navigation and the control socket's marks.
+    pub live: crate::live::Hub,
 }
 
 struct RateState {
@@ -128,7 +130,7 @@ impl Writer {
         let mut last_status = Instant::now();
         let mut status_buf = Vec::with_capacity(1024);
         let mut last_buttons: Option<u32> = None;
-        let mut next_mark_id: u32 = 1;
+        let mut next_mark_id: u32 = cfg.control.first_button_mark_id;
         let started = hostclock::monotonic_ns();
 
         let result: Result<(), RecordError> = (|| {
@@ -161,6 +163,7 @@ impl Writer {
                     Err(RecvTimeoutError::Timeout) => {}
                     Err(RecvTimeoutError::Disconnected) => break,
                 }
+                self.live.drain(&mut rec, &mut next_mark_id)?;
                 watchdog.tick();
                 rec.maybe_sync(flush)?;
                 if last_status.elapsed() >= status_every {
@@ -267,6 +270,7 @@ impl Writer {
         match msg {
             Msg::Imu { imu, sample } => {
                 rec.writer()?.write_imu(imu, &sample, sample.t)?;
+                self.live.imu(imu, &sample);
                 summary.samples[imu.index()] += 1;
                 let gz = rates.gyro_model[imu.index()]
                     .correct(&sample.gyro_body_rad_s)
@@ -306,21 +310,19 @@ impl Writer {
     ) -> Result<(), RecordError> {
         let w = rec.writer()?;
         let commanded = self.health.commanded_rate();
-        w.write_platforms(
-            &PlatformSample {
-                t,
-                commanded_rate_rad_s: [commanded, -commanded],
-                steps: m.steps,
-            },
+        let platforms = PlatformSample {
             t,
-        )?;
-        w.write_encoder(
-            &EncoderSample {
-                t,
-                count: m.encoder_count,
-            },
+            commanded_rate_rad_s: [commanded, -commanded],
+            steps: m.steps,
+        };
+        w.write_platforms(&platforms, t)?;
+        self.live.platforms(&platforms);
+        let encoder = EncoderSample {
             t,
-        )?;
+            count: m.encoder_count,
+        };
+        w.write_encoder(&encoder, t)?;
+        self.live.encoder(&encoder);
         if let Some(prev) = *last_buttons {
             let presses = m.button_presses.wrapping_sub(prev);
             for _ in 0..presses.min(16) {
@@ -329,6 +331,7 @@ impl Writer {
                     id: *next_mark_id,
                 };
                 w.write_control_point(&mark, t)?;
+                self.live.button_mark(&mark);
                 self.health
                     .event(format!("control point {} marked (button)", mark.id));
                 *next_mark_id += 1;

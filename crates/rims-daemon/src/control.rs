@@ -1,0 +1,793 @@
+//! The control socket: a Unix stream socket (`/run/rims/control.sock` by default, mode 0660,
+//! group configurable; there is no network listener) speaking line-delimited JSON, one
+//! request per line, one reply per line. The protocol is documented in
+//! `docs/control-protocol.md`; `rims-cli status` and `rims-cli mark` are its clients.
+//!
+//! ```text
+//! → {"cmd":"status"}
+//! ← {"ok":true,"status":{"state":"ok","streams":[…],"platforms":{…},"recording":{…},"live":{…},…}}
+//! → {"cmd":"mark","id":12}
+//! ← {"ok":true,"mark":{"id":12,"t_ns":1765700000123456789,"time":"2026-12-14T02:40:00.123456789Z"}}
+//! → {"cmd":"frobnicate"}
+//! ← {"ok":false,"error":"unknown command \"frobnicate\" (known: ping, status, mark)"}
+//! ```
+//!
+//! Acquisition never waits for a client: the socket is served by its own threads (an accept
+//! loop and one thread per client, at most [`ControlConfig::max_clients`]), every read and
+//! write has a deadline ([`ControlConfig::client_timeout_s`]), lines are bounded
+//! ([`MAX_LINE_BYTES`]), and marks reach the writer thread through a bounded queue with
+//! `try_send`. A client that stalls is dropped when its deadline passes.
+
+use crate::hostclock;
+use crate::live::LiveShared;
+use crate::status::{Health, PortId};
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use rims_core::sample::ControlPointMark;
+use rims_core::time::TimestampNs;
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::io::{self, Read, Write};
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Default path of the control socket.
+pub const DEFAULT_SOCKET_PATH: &str = "/run/rims/control.sock";
+/// Longest request line accepted, bytes (newline excluded). Longer lines get an error reply
+/// and the connection is closed.
+pub const MAX_LINE_BYTES: usize = 4096;
+/// Capacity of the queue of marks waiting for the writer thread.
+pub const MARK_QUEUE_CAPACITY: usize = 16;
+/// How long a `mark` request waits for the writer to confirm the mark is recorded.
+const MARK_REPLY_TIMEOUT: Duration = Duration::from_secs(2);
+/// Poll interval of the accept loop (also the stop latency).
+const ACCEPT_POLL: Duration = Duration::from_millis(25);
+/// Minimum window of the stream-rate estimate.
+const RATE_WINDOW: Duration = Duration::from_secs(1);
+
+/// `[control]` in the daemon configuration.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Serve the control socket (default true).
+    pub enabled: bool,
+    /// Socket path (default `/run/rims/control.sock`).
+    pub socket: PathBuf,
+    /// Group owning the socket (name or numeric id); members may connect (mode 0660).
+    /// Default: the daemon's own group.
+    pub group: Option<String>,
+    /// A client is dropped when it has not completed a request line for this long, s.
+    pub client_timeout_s: f64,
+    /// Clients served at once; more are refused with an error reply.
+    pub max_clients: usize,
+    /// Id of the first control point marked with the MCU's button; each press takes the
+    /// next id, and a mark requested over the socket with id `N` makes the next press `N+1`.
+    pub first_button_mark_id: u32,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            socket: PathBuf::from(DEFAULT_SOCKET_PATH),
+            group: None,
+            client_timeout_s: 5.0,
+            max_clients: 8,
+            first_button_mark_id: 1,
+        }
+    }
+}
+
+impl ControlConfig {
+    /// Check the values: `(dotted key, reason)` of the first problem.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if !(self.client_timeout_s.is_finite() && self.client_timeout_s > 0.0) {
+            return Err(("control.client_timeout_s", "must be positive".into()));
+        }
+        if self.max_clients == 0 {
+            return Err(("control.max_clients", "must be at least 1".into()));
+        }
+        if self.socket.as_os_str().is_empty() {
+            return Err(("control.socket", "must not be empty".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A mark requested over the socket, on its way to the writer thread.
+pub struct MarkRequest {
+    /// The mark (its time is when the request arrived).
+    pub mark: ControlPointMark,
+    /// The writer's answer: `Ok` once written to the recording.
+    pub reply: Sender<Result<(), String>>,
+}
+
+/// What the writer thread publishes about the current file (read by `status`).
+#[derive(Default)]
+pub struct RecordingInfo {
+    path: Mutex<PathBuf>,
+    bytes: AtomicU64,
+    /// Id the next button press will take.
+    pub next_button_id: AtomicU32,
+    last_mark: Mutex<Option<(u32, TimestampNs, &'static str)>>,
+}
+
+impl RecordingInfo {
+    /// Update the current file and its size (allocates only when the file changes).
+    pub fn set_file(&self, path: &Path, bytes: u64) {
+        self.bytes.store(bytes, Ordering::Relaxed);
+        let mut p = self.path.lock().unwrap_or_else(|e| e.into_inner());
+        if p.as_path() != path {
+            *p = path.to_path_buf();
+        }
+    }
+
+    /// Note a recorded mark (`source`: `"socket"` or `"button"`).
+    pub fn note_mark(&self, id: u32, t: TimestampNs, source: &'static str) {
+        *self.last_mark.lock().unwrap_or_else(|e| e.into_inner()) = Some((id, t, source));
+    }
+
+    fn snapshot(&self) -> (PathBuf, u64, Option<(u32, TimestampNs, &'static str)>) {
+        (
+            self.path.lock().unwrap_or_else(|e| e.into_inner()).clone(),
+            self.bytes.load(Ordering::Relaxed),
+            *self.last_mark.lock().unwrap_or_else(|e| e.into_inner()),
+        )
+    }
+}
+
+/// Everything a client thread may look at.
+pub struct Context {
+    /// Shared health counters.
+    pub health: Arc<Health>,
+    /// Queue of marks to the writer.
+    pub marks: Sender<MarkRequest>,
+    /// Current file, bytes, marks.
+    pub recording: Arc<RecordingInfo>,
+    /// Live navigation state.
+    pub live: Arc<LiveShared>,
+    /// Output folder (for the free-disk figure).
+    pub output_dir: PathBuf,
+    /// Configured platform rate, rad/s.
+    pub configured_rate_rad_s: f64,
+    started: Instant,
+    rates: Mutex<RateMeter>,
+}
+
+impl Context {
+    /// A context for a server.
+    pub fn new(
+        health: Arc<Health>,
+        marks: Sender<MarkRequest>,
+        recording: Arc<RecordingInfo>,
+        live: Arc<LiveShared>,
+        output_dir: PathBuf,
+        configured_rate_rad_s: f64,
+    ) -> Self {
+        Self {
+            health,
+            marks,
+            recording,
+            live,
+            output_dir,
+            configured_rate_rad_s,
+            started: Instant::now(),
+            rates: Mutex::new(RateMeter::default()),
+        }
+    }
+}
+
+/// Frame rates from two snapshots of the frame counters at least [`RATE_WINDOW`] apart.
+#[derive(Default)]
+struct RateMeter {
+    last: Option<(Instant, [u64; 3])>,
+    rates_hz: [f64; 3],
+}
+
+impl RateMeter {
+    fn update(&mut self, health: &Health) {
+        let now = Instant::now();
+        let frames = PortId::ALL.map(|p| health.port(p).frames.load(Ordering::Relaxed));
+        match self.last {
+            None => self.last = Some((now, frames)),
+            Some((t0, f0)) => {
+                let dt = now.duration_since(t0);
+                if dt >= RATE_WINDOW {
+                    let s = dt.as_secs_f64();
+                    for i in 0..3 {
+                        self.rates_hz[i] = frames[i].saturating_sub(f0[i]) as f64 / s;
+                    }
+                    self.last = Some((now, frames));
+                }
+            }
+        }
+    }
+}
+
+/// The running control socket.
+pub struct Server {
+    path: PathBuf,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Server {
+    /// Bind the socket (replacing a stale one; refusing when another daemon answers on it),
+    /// set its mode and group, and start serving.
+    pub fn start(cfg: &ControlConfig, ctx: Context) -> io::Result<Server> {
+        cfg.validate()
+            .map_err(|(k, r)| io::Error::new(io::ErrorKind::InvalidInput, format!("{k}: {r}")))?;
+        let path = cfg.socket.clone();
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)?;
+        }
+        if path.exists() {
+            if UnixStream::connect(&path).is_ok() {
+                return Err(io::Error::new(
+                    io::ErrorKind::AddrInUse,
+                    format!("{} is served by another process", path.display()),
+                ));
+            }
+            std::fs::remove_file(&path)?;
+        }
+        let listener = UnixListener::bind(&path)?;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o660))?;
+        if let Some(group) = &cfg.group {
+            let gid = resolve_group(group)?;
+            chown_group(&path, gid)?;
+        }
+        listener.set_nonblocking(true)?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let timeout = Duration::from_secs_f64(cfg.client_timeout_s);
+        let max_clients = cfg.max_clients;
+        let stop2 = Arc::clone(&stop);
+        let ctx = Arc::new(ctx);
+        let thread = std::thread::Builder::new()
+            .name("rims-control".into())
+            .spawn(move || accept_loop(listener, ctx, stop2, timeout, max_clients))?;
+        Ok(Server {
+            path,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// The socket path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Stop accepting and remove the socket file (clients still connected finish on their
+    /// own deadline).
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+fn resolve_group(group: &str) -> io::Result<libc::gid_t> {
+    if let Ok(gid) = group.parse::<libc::gid_t>() {
+        return Ok(gid);
+    }
+    let name = std::ffi::CString::new(group)
+        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "group name contains NUL"))?;
+    let mut grp: libc::group = unsafe { std::mem::zeroed() };
+    let mut buf = vec![0 as libc::c_char; 16 * 1024];
+    let mut result: *mut libc::group = std::ptr::null_mut();
+    // SAFETY: every pointer refers to a live, correctly sized buffer for the call's duration.
+    let rc = unsafe {
+        libc::getgrnam_r(
+            name.as_ptr(),
+            &mut grp,
+            buf.as_mut_ptr(),
+            buf.len(),
+            &mut result,
+        )
+    };
+    if rc != 0 || result.is_null() {
+        return Err(io::Error::new(
+            io::ErrorKind::NotFound,
+            format!("control.group: no group named {group:?}"),
+        ));
+    }
+    Ok(grp.gr_gid)
+}
+
+fn chown_group(path: &Path, gid: libc::gid_t) -> io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
+        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "path contains NUL"))?;
+    // SAFETY: `c` is a valid NUL-terminated path; uid −1 leaves the owner unchanged.
+    let rc = unsafe { libc::chown(c.as_ptr(), libc::uid_t::MAX, gid) };
+    if rc != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+fn accept_loop(
+    listener: UnixListener,
+    ctx: Arc<Context>,
+    stop: Arc<AtomicBool>,
+    timeout: Duration,
+    max_clients: usize,
+) {
+    let clients = Arc::new(AtomicUsize::new(0));
+    let mut next_client: u64 = 0;
+    while !stop.load(Ordering::Relaxed) {
+        ctx.rates
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .update(&ctx.health);
+        match listener.accept() {
+            Ok((stream, _)) => {
+                next_client += 1;
+                if clients.load(Ordering::Relaxed) >= max_clients {
+                    let _ = stream.set_nonblocking(true);
+                    let _ = (&stream).write_all(
+                        error_reply(&format!("busy: {max_clients} clients already connected"))
+                            .as_bytes(),
+                    );
+                    continue;
+                }
+                clients.fetch_add(1, Ordering::Relaxed);
+                let ctx = Arc::clone(&ctx);
+                let counter = Arc::clone(&clients);
+                let spawned = std::thread::Builder::new()
+                    .name(format!("rims-control-{next_client}"))
+                    .spawn(move || {
+                        if let Err(e) = serve_client(stream, &ctx, timeout) {
+                            tracing::debug!("control client {next_client}: {e}");
+                        }
+                        counter.fetch_sub(1, Ordering::Relaxed);
+                    });
+                if spawned.is_err() {
+                    clients.fetch_sub(1, Ordering::Relaxed);
+                    tracing::warn!("control: cannot start a client thread");
+                }
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::sleep(ACCEPT_POLL),
+            Err(e) => {
+                tracing::warn!("control: accept failed: {e}");
+                std::thread::sleep(ACCEPT_POLL);
+            }
+        }
+    }
+}
+
+/// Outcome of reading one line.
+enum Line {
+    /// A complete line (without the newline).
+    Complete(Vec<u8>),
+    /// The client closed the connection.
+    Closed,
+    /// Longer than [`MAX_LINE_BYTES`].
+    TooLong,
+    /// No complete line before the deadline.
+    TimedOut,
+}
+
+/// Reads lines with a deadline per line and a bounded buffer.
+struct LineReader {
+    buf: Vec<u8>,
+    start: usize,
+}
+
+impl LineReader {
+    fn next(&mut self, s: &mut UnixStream, timeout: Duration) -> io::Result<Line> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(i) = self.buf[self.start..].iter().position(|&b| b == b'\n') {
+                let line = self.buf[self.start..self.start + i].to_vec();
+                self.start += i + 1;
+                if self.start == self.buf.len() {
+                    self.buf.clear();
+                    self.start = 0;
+                }
+                return Ok(if line.len() > MAX_LINE_BYTES {
+                    Line::TooLong
+                } else {
+                    Line::Complete(line)
+                });
+            }
+            if self.buf.len() - self.start > MAX_LINE_BYTES {
+                return Ok(Line::TooLong);
+            }
+            if self.start > 0 {
+                self.buf.drain(..self.start);
+                self.start = 0;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(Line::TimedOut);
+            }
+            s.set_read_timeout(Some(deadline - now))?;
+            let mut chunk = [0u8; 1024];
+            match s.read(&mut chunk) {
+                Ok(0) => return Ok(Line::Closed),
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    return Ok(Line::TimedOut)
+                }
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+    }
+}
+
+fn serve_client(mut s: UnixStream, ctx: &Context, timeout: Duration) -> io::Result<()> {
+    s.set_nonblocking(false)?;
+    s.set_write_timeout(Some(timeout))?;
+    let mut reader = LineReader {
+        buf: Vec::with_capacity(256),
+        start: 0,
+    };
+    loop {
+        match reader.next(&mut s, timeout)? {
+            Line::Complete(line) => {
+                let reply = handle_line(&line, ctx);
+                s.write_all(reply.as_bytes())?;
+            }
+            Line::Closed => return Ok(()),
+            Line::TooLong => {
+                let _ = s.write_all(
+                    error_reply(&format!(
+                        "request line longer than {MAX_LINE_BYTES} bytes; closing"
+                    ))
+                    .as_bytes(),
+                );
+                return Ok(());
+            }
+            Line::TimedOut => {
+                let _ = s.write_all(
+                    error_reply(&format!(
+                        "no complete request within {:.1} s; closing",
+                        timeout.as_secs_f64()
+                    ))
+                    .as_bytes(),
+                );
+                return Ok(());
+            }
+        }
+    }
+}
+
+fn error_reply(message: &str) -> String {
+    let mut s = json!({"ok": false, "error": message}).to_string();
+    s.push('\n');
+    s
+}
+
+fn ok_reply(key: &str, value: Value) -> String {
+    let mut m = serde_json::Map::new();
+    m.insert("ok".into(), Value::Bool(true));
+    m.insert(key.into(), value);
+    let mut s = Value::Object(m).to_string();
+    s.push('\n');
+    s
+}
+
+/// Answer one request line (without its newline).
+pub fn handle_line(line: &[u8], ctx: &Context) -> String {
+    let text = match std::str::from_utf8(line) {
+        Ok(t) => t.trim(),
+        Err(_) => return error_reply("request is not UTF-8"),
+    };
+    if text.is_empty() {
+        return error_reply("empty request; send e.g. {\"cmd\":\"status\"}");
+    }
+    let v: Value = match serde_json::from_str(text) {
+        Ok(v) => v,
+        Err(e) => return error_reply(&format!("request is not JSON: {e}")),
+    };
+    let Some(obj) = v.as_object() else {
+        return error_reply("request must be a JSON object like {\"cmd\":\"status\"}");
+    };
+    let Some(cmd) = obj.get("cmd").and_then(Value::as_str) else {
+        return error_reply("request lacks a string \"cmd\"");
+    };
+    match cmd {
+        "ping" => ok_reply("pong", json!(hostclock::now().0)),
+        "status" => ok_reply("status", status_json(ctx)),
+        "mark" => match obj.get("id") {
+            None => error_reply("mark needs an \"id\" (a control-point number 0..=4294967295)"),
+            Some(id) => match id.as_u64().and_then(|i| u32::try_from(i).ok()) {
+                None => error_reply(&format!(
+                    "bad control-point id {id}: expected an integer 0..=4294967295"
+                )),
+                Some(id) => mark(ctx, id),
+            },
+        },
+        other => error_reply(&format!(
+            "unknown command {other:?} (known: ping, status, mark)"
+        )),
+    }
+}
+
+fn mark(ctx: &Context, id: u32) -> String {
+    let t = hostclock::now();
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    let req = MarkRequest {
+        mark: ControlPointMark { t, id },
+        reply: tx,
+    };
+    match ctx.marks.try_send(req) {
+        Ok(()) => {}
+        Err(TrySendError::Full(_)) => {
+            return error_reply("too many marks waiting for the writer; try again")
+        }
+        Err(TrySendError::Disconnected(_)) => {
+            return error_reply("not recording (the daemon is stopping)")
+        }
+    }
+    match rx.recv_timeout(MARK_REPLY_TIMEOUT) {
+        Ok(Ok(())) => ok_reply(
+            "mark",
+            json!({"id": id, "t_ns": t.0, "time": format_utc(t)}),
+        ),
+        Ok(Err(e)) => error_reply(&format!("mark {id} not recorded: {e}")),
+        Err(_) => error_reply(&format!(
+            "mark {id}: no confirmation from the writer within {} s",
+            MARK_REPLY_TIMEOUT.as_secs()
+        )),
+    }
+}
+
+/// `t` as RFC 3339 UTC with nanoseconds.
+pub fn format_utc(t: TimestampNs) -> String {
+    let secs = t.0 / 1_000_000_000;
+    let nanos = t.0 % 1_000_000_000;
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    // Civil from days (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{nanos:09}Z",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+fn free_disk_bytes(dir: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a valid path and `st` a properly sized out-parameter.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+}
+
+fn finite(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
+}
+
+/// The `status` reply body.
+pub fn status_json(ctx: &Context) -> Value {
+    let h = &ctx.health;
+    let mono = hostclock::monotonic_ns();
+    let rates = ctx.rates.lock().unwrap_or_else(|e| e.into_inner()).rates_hz;
+    let streams: Vec<Value> = PortId::ALL
+        .iter()
+        .map(|&p| {
+            let s = h.port(p);
+            let last = s.last_frame_mono_ns.load(Ordering::Relaxed);
+            json!({
+                "name": p.name(),
+                "connected": s.connected.load(Ordering::Relaxed),
+                "frames": s.frames.load(Ordering::Relaxed),
+                "rate_hz": rates[p.index()],
+                "checksum_errors": s.checksum_errors.load(Ordering::Relaxed),
+                "resyncs": s.resyncs.load(Ordering::Relaxed),
+                "sequence_gaps": s.sequence_gaps.load(Ordering::Relaxed),
+                "samples_lost": s.samples_lost.load(Ordering::Relaxed),
+                "queue_drops": s.queue_drops.load(Ordering::Relaxed),
+                "reconnects": s.reconnects.load(Ordering::Relaxed),
+                "last_frame_age_s": if last == 0 { Value::Null } else {
+                    json!(mono.saturating_sub(last) as f64 * 1e-9)
+                },
+                "latency_p99_ms": s.latency_quantile_ms(0.99),
+            })
+        })
+        .collect();
+    let (file, bytes, last_mark) = ctx.recording.snapshot();
+    let dir = file
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .map_or(ctx.output_dir.clone(), Path::to_path_buf);
+    json!({
+        "state": h.state().name(),
+        "time_ns": hostclock::now().0,
+        "uptime_s": ctx.started.elapsed().as_secs_f64(),
+        "streams": streams,
+        "platforms": {
+            "configured_rate_rad_s": ctx.configured_rate_rad_s,
+            "commanded_rate_rad_s": finite(h.commanded_rate()),
+            "measured_rate_rad_s": finite(h.measured_rate()),
+        },
+        "recording": {
+            "file": if file.as_os_str().is_empty() { Value::Null } else {
+                json!(file.display().to_string())
+            },
+            "bytes": bytes,
+            "free_disk_bytes": free_disk_bytes(&dir),
+        },
+        "marks": {
+            "next_button_id": ctx.recording.next_button_id.load(Ordering::Relaxed),
+            "last": last_mark.map(|(id, t, source)| json!({
+                "id": id, "t_ns": t.0, "time": format_utc(t), "source": source
+            })),
+        },
+        "live": ctx.live.status_json(),
+        "faults": h.faults(),
+    })
+}
+
+/// Start the control socket of a daemon run, unless `control.enabled = false`. A socket that
+/// cannot be served is logged and noted as an event, and the daemon records without it:
+/// the recording matters more than the remote control.
+pub fn start_logged(
+    cfg: &crate::config::Config,
+    health: Arc<Health>,
+    marks: Sender<MarkRequest>,
+    recording: Arc<RecordingInfo>,
+    live: Arc<LiveShared>,
+) -> Option<Server> {
+    if !cfg.control.enabled {
+        tracing::info!("control socket disabled (control.enabled = false)");
+        return None;
+    }
+    recording
+        .next_button_id
+        .store(cfg.control.first_button_mark_id, Ordering::Relaxed);
+    let ctx = Context::new(
+        Arc::clone(&health),
+        marks,
+        recording,
+        live,
+        cfg.recording.output_dir.clone(),
+        cfg.rotation.rate_deg_s.to_radians(),
+    );
+    match Server::start(&cfg.control, ctx) {
+        Ok(s) => {
+            tracing::info!("control socket at {}", s.path().display());
+            Some(s)
+        }
+        Err(e) => {
+            let m = format!(
+                "control socket {} unavailable: {e}; recording without it",
+                cfg.control.socket.display()
+            );
+            tracing::error!("{m}");
+            health.event(m);
+            None
+        }
+    }
+}
+
+/// A mark queue of the writer's capacity (`(sender for the socket, receiver for the writer)`).
+pub fn mark_queue() -> (Sender<MarkRequest>, Receiver<MarkRequest>) {
+    crossbeam_channel::bounded(MARK_QUEUE_CAPACITY)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_format() {
+        assert_eq!(format_utc(TimestampNs(0)), "1970-01-01T00:00:00.000000000Z");
+        assert_eq!(
+            format_utc(TimestampNs(1_765_679_400_123_456_789)),
+            "2025-12-14T02:30:00.123456789Z"
+        );
+        assert_eq!(
+            format_utc(TimestampNs(951_782_400_000_000_001)),
+            "2000-02-29T00:00:00.000000001Z"
+        );
+    }
+
+    fn ctx() -> (Context, Receiver<MarkRequest>) {
+        let (tx, rx) = mark_queue();
+        (
+            Context::new(
+                Arc::new(Health::default()),
+                tx,
+                Arc::new(RecordingInfo::default()),
+                Arc::new(LiveShared::default()),
+                PathBuf::from("/"),
+                1.0,
+            ),
+            rx,
+        )
+    }
+
+    fn reply(ctx: &Context, line: &str) -> Value {
+        serde_json::from_str(&handle_line(line.as_bytes(), ctx)).unwrap()
+    }
+
+    #[test]
+    fn bad_requests_get_errors() {
+        let (c, _rx) = ctx();
+        for bad in [
+            "",
+            "nonsense",
+            "[1,2]",
+            "{\"cmd\":7}",
+            "{\"cmd\":\"frobnicate\"}",
+            "{\"cmd\":\"mark\"}",
+            "{\"cmd\":\"mark\",\"id\":-1}",
+            "{\"cmd\":\"mark\",\"id\":1.5}",
+            "{\"cmd\":\"mark\",\"id\":\"CP3\"}",
+            "{\"cmd\":\"mark\",\"id\":4294967296}",
+        ] {
+            let v = reply(&c, bad);
+            assert_eq!(v["ok"], false, "{bad:?} → {v}");
+            assert!(v["error"].as_str().is_some_and(|e| !e.is_empty()));
+        }
+        assert!(handle_line(&[0xff, 0xfe], &c).contains("UTF-8"));
+    }
+
+    #[test]
+    fn status_and_mark_round_trip() {
+        let (c, rx) = ctx();
+        let v = reply(&c, "{\"cmd\":\"status\"}");
+        assert_eq!(v["ok"], true);
+        assert_eq!(v["status"]["state"], "starting");
+        assert_eq!(v["status"]["streams"].as_array().unwrap().len(), 3);
+        let writer = std::thread::spawn(move || {
+            let req = rx.recv().unwrap();
+            assert_eq!(req.mark.id, 42);
+            req.reply.send(Ok(())).unwrap();
+        });
+        let v = reply(&c, "{\"cmd\":\"mark\",\"id\":42}");
+        writer.join().unwrap();
+        assert_eq!(v["ok"], true, "{v}");
+        assert_eq!(v["mark"]["id"], 42);
+        assert!(v["mark"]["t_ns"].as_u64().unwrap() > 0);
+    }
+
+    #[test]
+    fn mark_without_writer_is_refused() {
+        let (c, rx) = ctx();
+        drop(rx);
+        let v = reply(&c, "{\"cmd\":\"mark\",\"id\":1}");
+        assert_eq!(v["ok"], false);
+        assert!(v["error"].as_str().unwrap().contains("not recording"));
+    }
+}
