@@ -154,10 +154,28 @@ fn heading_series(m: &MethodResult) -> Vec<Series> {
                 String::new()
             },
             color: c,
-            style: Style::Line,
+            style: Style::LinePoints,
             points: thin(part, MAX_POINTS),
         })
         .collect()
+}
+
+/// Least-squares line `y = a + b·x` through the points (at least two distinct x).
+fn least_squares(pts: &[(f64, f64)]) -> Option<(f64, f64)> {
+    let n = pts.len() as f64;
+    if pts.len() < 2 {
+        return None;
+    }
+    let (mx, my) = pts
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p.0 / n, y + p.1 / n));
+    let sxx: f64 = pts.iter().map(|p| (p.0 - mx).powi(2)).sum();
+    if sxx <= 0.0 {
+        return None;
+    }
+    let sxy: f64 = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum();
+    let b = sxy / sxx;
+    Some((my - b * mx, b))
 }
 
 fn fig_heading_and_rates(a: &Analysis) -> (Figure, Option<String>) {
@@ -169,6 +187,20 @@ fn fig_heading_and_rates(a: &Analysis) -> (Figure, Option<String>) {
     for name in ["rims_single", "rims_pair"] {
         if let Some(m) = a.method(name) {
             head.series.extend(heading_series(m));
+            let pts: Vec<(f64, f64)> = m.heading_errors.parts.iter().flatten().copied().collect();
+            if let Some((a0, b)) = least_squares(&pts) {
+                let (t0, t1) = pts
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                        (lo.min(p.0), hi.max(p.0))
+                    });
+                head.series.push(Series {
+                    name: format!("{name}: drift {b:+.5} °/s"),
+                    color: method_color(name),
+                    style: Style::Dashed,
+                    points: vec![(t0, a0 + b * t0), (t1, a0 + b * t1)],
+                });
+            }
         }
     }
     let mut measured = Panel::new(
@@ -203,8 +235,9 @@ fn fig_heading_and_rates(a: &Analysis) -> (Figure, Option<String>) {
         Figure {
             id: "fig-3".into(),
             title: "Figure 3. Heading error and the counter-rotating gyro pair".into(),
-            caption: "(a) estimated minus surveyed heading along each straight part for one \
-                      rotating IMU and for the pair; (b) calibrated z rates of IMU1 (+ω_r) and \
+            caption: "(a) mean estimated minus surveyed heading on each straight part for one \
+                      rotating IMU and for the pair, with the least-squares line whose slope is \
+                      the heading drift; (b) calibrated z rates of IMU1 (+ω_r) and \
                       IMU2 (−ω_r); (c) ω_rot = (ω1 − ω2)/2 and ω_motion = ω1 − ω_rot \
                       (paper Fig. 6). Rates are averaged over plotting intervals."
                 .into(),

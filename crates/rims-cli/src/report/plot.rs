@@ -236,7 +236,7 @@ fn bounds(panel: &Panel) -> ((f64, f64), (f64, f64)) {
         + usize::from(!panel.span_label.is_empty())
         + usize::from(!panel.annotation_label.is_empty());
     let room_y = if panel.legend_room_y > 0.0 {
-        panel.legend_room_y.max(0.09 * entries as f64)
+        panel.legend_room_y.max(0.13 * entries as f64)
     } else {
         0.0
     };
