@@ -6,13 +6,15 @@
 # Usage: benches/analyze_1h.sh [WORKDIR]      (default: target/bench-analyze-1h)
 # Needs:  cargo; for the Python side the venv that .ci/run creates (.venv with mcap and
 #         mcap-ros2-support) or RIMS_PYTHON pointing at such an interpreter.
-# Prints: wall time and peak memory of each side, and their ratio.
+# Prints: wall time, CPU time (user + system) and peak memory of each side, and their ratios.
+# The machine is shared: read the load average printed first; CPU time is the steadier number.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work="${1:-target/bench-analyze-1h}"
 mkdir -p "$work"
 python="${RIMS_PYTHON:-$PWD/.venv/bin/python}"
 
+echo "load average: $(cut -d' ' -f1-3 /proc/loadavg) on $(nproc) cores"
 cargo build --release --quiet -p rims-cli
 cli="$PWD/target/release/rims-cli"
 
@@ -37,11 +39,13 @@ measure() { # label, command...
   local label="$1"; shift
   local t0 t1
   t0=$(date +%s.%N)
-  /usr/bin/time -f "%M" -o "$work/$label.rss" "$@" > "$work/$label.out"
+  /usr/bin/time -f "%M %U %S" -o "$work/$label.time" "$@" > "$work/$label.out"
   t1=$(date +%s.%N)
   echo "$t1 - $t0" | bc > "$work/$label.wall"
-  printf '%-28s wall %6.2f s   peak RSS %6.0f MiB\n' "$label" "$(cat "$work/$label.wall")" \
-    "$(echo "$(cat "$work/$label.rss") / 1024" | bc -l)"
+  read -r rss user sys < "$work/$label.time"
+  echo "$user + $sys" | bc > "$work/$label.cpu"
+  printf '%-24s wall %7.2f s   cpu %7.2f s   peak RSS %6.0f MiB\n' "$label" \
+    "$(cat "$work/$label.wall")" "$(cat "$work/$label.cpu")" "$(echo "$rss / 1024" | bc -l)"
 }
 
 echo "== rims-cli analyze (all methods, zero-phase + smoother), JSON to a file"
@@ -63,7 +67,7 @@ print(counts, gyro_z_sum)
 PY
   echo "== Python: mcap-ros2-support decoding every message (no navigation)"
   measure python-mcap-ros2 "$python" "$work/read_mcap.py" "$work/sim/run.mcap"
-  echo "ratio python / rims-cli analyze: $(echo "$(cat "$work/python-mcap-ros2.wall") / $(cat "$work/rims-analyze.wall")" | bc -l | cut -c1-6)x"
+  echo "ratio python / rims-cli analyze: wall $(echo "$(cat "$work/python-mcap-ros2.wall") / $(cat "$work/rims-analyze.wall")" | bc -l | cut -c1-6)x, cpu $(echo "$(cat "$work/python-mcap-ros2.cpu") / $(cat "$work/rims-analyze.cpu")" | bc -l | cut -c1-6)x"
 else
   echo "Python side skipped: $python lacks mcap-ros2-support (run .ci/run once to create .venv)"
 fi
