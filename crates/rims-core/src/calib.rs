@@ -878,10 +878,11 @@ pub fn gyro_matrix_from_rotations(
     let mut rotations = Vec::new();
     for pair in intervals.windows(2) {
         let (before, after) = (&pair[0], &pair[1]);
-        // Integrate from the middle of one static interval to the middle of the next, so the
-        // whole motion is covered.
-        let a = (before.start + before.end) / 2;
-        let b = (after.start + after.end) / 2;
+        // Integrate from the last sample of one static interval to the first of the next:
+        // the detector trims half a window off each interval, so the motion lies inside, and
+        // no more rest noise than needed enters the integral.
+        let a = before.end - 1;
+        let b = after.start;
         let d = integrate_gyro(samples, a, b, &bias);
         if d.norm() < std::f64::consts::FRAC_PI_2 {
             continue;

@@ -1,0 +1,282 @@
+//! Process-level tests of `rims-cli calibrate` on simulated calibration recordings
+//! (`rims_sim::calibration`): the simulator's true error model must come back within the
+//! estimator's noise (bias within 3σ of the reported uncertainty, scale and misalignment
+//! within 1e-4), and bad recordings must be refused with a clear reason and exit code 5.
+
+use rims_core::setup::ErrorModel;
+use rims_record::{RecordingWriter, WriterOptions};
+use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan, CalibrationRun};
+use rims_sim::{Scenario, SimEvent};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// The `rims-cli` binary of this build (built once per test binary; a no-op when fresh).
+fn cli() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let exe = std::env::current_exe().expect("test executable path");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("target/<profile>");
+        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+        cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
+            .current_dir(env!("CARGO_MANIFEST_DIR"));
+        if profile_dir.ends_with("release") {
+            cmd.arg("--release");
+        }
+        let status = cmd.status().expect("run cargo build");
+        assert!(status.success(), "cargo build -p rims-cli failed");
+        profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
+    })
+    .clone()
+}
+
+fn calibrate(args: &[&str]) -> Output {
+    Command::new(cli())
+        .arg("calibrate")
+        .args(args)
+        .output()
+        .expect("run rims-cli")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+/// The default scenario with the slow sensor dynamics (bias random walk, warm-up drift,
+/// scale random walk, rotation-correlated z scale) switched off and no Earth rate: what is
+/// left is the static error model to recover, white noise and quantisation.
+fn static_errors_scenario() -> Scenario {
+    let mut s = Scenario::default();
+    s.earth.enabled = false;
+    let g = &mut s.errors.gyro;
+    g.bias_random_walk_deg_s_sqrt_s = 0.0;
+    g.warmup_bias_deg_s = 0.0;
+    g.scale_random_walk_sqrt_s = 0.0;
+    g.rotation_scale_z = 0.0;
+    let a = &mut s.errors.accel;
+    a.bias_random_walk_ug_sqrt_s = 0.0;
+    a.warmup_bias_mg = 0.0;
+    a.scale_random_walk_sqrt_s = 0.0;
+    s
+}
+
+fn write(run: &CalibrationRun, path: &Path) {
+    let mut w =
+        RecordingWriter::create(path, &run.setup.to_toml_string(), WriterOptions::default())
+            .unwrap();
+    for e in &run.events {
+        match e {
+            SimEvent::Imu(id, s) => w.write_imu(*id, s, s.t).unwrap(),
+            SimEvent::Platforms(p) => w.write_platforms(p, p.t).unwrap(),
+            _ => {}
+        }
+    }
+    w.finish().unwrap();
+}
+
+fn arr3(v: &serde_json::Value) -> [f64; 3] {
+    let a = v.as_array().unwrap();
+    [0, 1, 2].map(|i| a[i].as_f64().unwrap())
+}
+
+fn mat3(v: &serde_json::Value) -> [[f64; 3]; 3] {
+    let a = v.as_array().unwrap();
+    [0, 1, 2].map(|i| arr3(&a[i]))
+}
+
+fn check_bias(name: &str, est: [f64; 3], std: [f64; 3], truth: &ErrorModel) {
+    for i in 0..3 {
+        let e = est[i] - truth.bias[i];
+        eprintln!("{name} bias[{i}]: error {e:+.3e} (σ {:.3e})", std[i]);
+        assert!(
+            std[i] > 0.0 && e.abs() < 3.0 * std[i],
+            "{name} bias[{i}] off by {e:e}, σ {:e}",
+            std[i]
+        );
+    }
+}
+
+fn check_matrix(name: &str, est: [[f64; 3]; 3], truth: &ErrorModel, tol: f64) -> f64 {
+    let mut worst = 0.0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let e = est[i][j] - truth.matrix[(i, j)];
+            worst = worst.max(e.abs());
+            assert!(e.abs() < tol, "{name}[{i}][{j}] off by {e:e}");
+        }
+    }
+    eprintln!("{name}: worst element error {worst:.2e}");
+    worst
+}
+
+#[test]
+fn six_position_recovers_the_simulated_model() {
+    let scenario = static_errors_scenario();
+    let run = generate(
+        &scenario,
+        &CalibrationPlan::new(CalibrationKind::SixPosition),
+        11,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("six.mcap");
+    write(&run, &rec);
+    for imu in [1usize, 2] {
+        let toml_path = dir.path().join(format!("imu{imu}.toml"));
+        let out = calibrate(&[
+            rec.to_str().unwrap(),
+            "--imu",
+            &imu.to_string(),
+            "-o",
+            toml_path.to_str().unwrap(),
+            "--json",
+            "--gravity",
+            &scenario.gravity_m_s2.to_string(),
+        ]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let (gyro, accel) = &run.true_models[imu - 1];
+        let a = &rep["accel"];
+        assert_eq!(a["method"], "six-position");
+        check_bias(
+            "accel",
+            arr3(&a["bias_m_s2"]),
+            arr3(&a["bias_std_m_s2"]),
+            accel,
+        );
+        check_matrix("accel matrix", mat3(&a["matrix"]), accel, 1e-4);
+        let gb = &rep["gyro_bias"];
+        check_bias(
+            "gyro",
+            arr3(&gb["bias_rad_s"]),
+            arr3(&gb["std_rad_s"]),
+            gyro,
+        );
+        // Three whole turns about the vertical (x, y, z up) give the full gyro matrix.
+        let used = rep["rotations"]["rotations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["rejected"].is_null())
+            .count();
+        assert_eq!(used, 3, "{}", rep["rotations"]);
+        check_matrix("gyro matrix", mat3(&rep["gyro_matrix"]), gyro, 1e-4);
+        // The written table is the setup's format and parses as part of a setup.
+        let written = std::fs::read_to_string(&toml_path).unwrap();
+        assert!(written.contains(&format!("[imu{imu}]")), "{written}");
+        for key in [
+            "accel_bias_m_s2",
+            "accel_matrix",
+            "gyro_bias_rad_s",
+            "gyro_matrix",
+        ] {
+            assert!(written.contains(key), "{key} missing:\n{written}");
+        }
+        let mut setup = run.setup.clone();
+        let other = if imu == 1 { "[imu2]" } else { "[imu1]" };
+        let full = setup.to_toml_string();
+        let keep: String = full[full.find(other).unwrap()..]
+            .split("\n[")
+            .next()
+            .unwrap()
+            .to_string();
+        let head: String = full[..full.find("[imu1]").unwrap()].to_string();
+        let merged = format!("{head}\n{keep}\n{written}");
+        let parsed = rims_core::setup::Setup::from_toml_str(&merged)
+            .unwrap_or_else(|e| panic!("{e}\n{merged}"))
+            .setup;
+        setup = parsed;
+        let m = setup.imu(imu - 1).accel_model().unwrap();
+        assert!((m.matrix - accel.matrix).abs().max() < 1e-4);
+    }
+}
+
+#[test]
+fn rotating_platform_gives_the_z_gyro_scale() {
+    let scenario = static_errors_scenario();
+    let run = generate(
+        &scenario,
+        &CalibrationPlan::new(CalibrationKind::RotatingPlatform),
+        12,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("platform.mcap");
+    write(&run, &rec);
+    for imu in [1usize, 2] {
+        let out = calibrate(&[rec.to_str().unwrap(), "--imu", &imu.to_string(), "--json"]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        // One orientation only: no accelerometer fit, said so.
+        assert!(rep["accel"].is_null());
+        assert!(
+            rep["accel_note"].as_str().unwrap().contains("orientation"),
+            "{}",
+            rep["accel_note"]
+        );
+        let p = &rep["platform"];
+        assert_eq!(p["platform"].as_u64().unwrap() as usize, imu - 1);
+        let (gyro, _) = &run.true_models[imu - 1];
+        let col = arr3(&p["z_column"]);
+        let std = arr3(&p["z_column_std"]);
+        for i in 0..3 {
+            let e = col[i] - gyro.matrix[(i, 2)];
+            eprintln!("imu{imu} z column[{i}]: error {e:+.2e} (σ {:.2e})", std[i]);
+            assert!(e.abs() < 1e-4, "z column[{i}] off by {e:e}");
+            assert!(
+                e.abs() < 4.0 * std[i],
+                "z column[{i}] off by {e:e}, σ {:e}",
+                std[i]
+            );
+        }
+        check_bias(
+            "platform gyro",
+            arr3(&p["bias_rad_s"]),
+            arr3(&p["bias_std_rad_s"]),
+            gyro,
+        );
+        let est = rep["gyro_matrix_estimated"].as_array().unwrap();
+        assert_eq!(est[2][2], true);
+        assert_eq!(est[0][0], false);
+    }
+}
+
+#[test]
+fn refuses_recordings_that_cannot_calibrate() {
+    let dir = tempfile::tempdir().unwrap();
+    // Too few orientations: the platform recording without its platform channel is one
+    // static orientation; the refusal names the reason and exits with 5.
+    let scenario = static_errors_scenario();
+    let mut run = generate(
+        &scenario,
+        &CalibrationPlan::new(CalibrationKind::RotatingPlatform),
+        13,
+    )
+    .unwrap();
+    run.events.retain(|e| matches!(e, SimEvent::Imu(..)));
+    let rec = dir.path().join("one-pose.mcap");
+    write(&run, &rec);
+    let out = calibrate(&[rec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(5), "{}", text(&out.stderr));
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("distinct static orientation") && err.contains("at least 6"),
+        "{err}"
+    );
+
+    // Not a recording: exit 3.
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file").unwrap();
+    let out = calibrate(&[junk.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+
+    // Bad arguments: exit 2.
+    let out = calibrate(&[rec.to_str().unwrap(), "--imu", "3"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = calibrate(&[rec.to_str().unwrap(), "--gravity", "3.7"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("gravity"));
+}
