@@ -19,10 +19,11 @@ use std::time::{Duration, Instant};
 pub enum Compression {
     /// No compression.
     None,
-    /// LZ4 frames (fastest to decode; the default).
-    #[default]
+    /// LZ4 frames.
     Lz4,
-    /// Zstandard (smaller files, slower to decode).
+    /// Zstandard (the default: on IMU data it compresses as fast as LZ4, decodes about three
+    /// times faster with the reader's bulk decoder, and gives smaller files).
+    #[default]
     Zstd,
 }
 
@@ -68,7 +69,7 @@ pub struct WriterOptions {
 impl Default for WriterOptions {
     fn default() -> Self {
         Self {
-            compression: Compression::Lz4,
+            compression: Compression::Zstd,
             chunk_size_bytes: 1024 * 1024,
             flush_interval: Duration::from_secs(1),
             flush_on_wall_clock: true,
