@@ -413,3 +413,43 @@ fn witmotion_imus_are_recorded() {
     assert!(n > 600);
     let _ = last_status(&rig);
 }
+
+#[test]
+fn systemd_notify_ready_watchdog_and_stopping() {
+    let _g = serial();
+    let rig = Rig::start(&EMU_200HZ);
+    let sock_path = rig.path("notify.sock");
+    let sock = std::os::unix::net::UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let mut d = Daemon::start_with_env(
+        &rig,
+        &rig.config("rims", &[]),
+        &[
+            ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+            ("WATCHDOG_USEC", "400000"),
+        ],
+    );
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    let mut recv_until = |got: &mut Vec<String>, needle: &str, timeout: Duration| {
+        let start = Instant::now();
+        while !got.iter().any(|m: &String| m.contains(needle)) {
+            assert!(start.elapsed() < timeout, "no {needle:?} in {got:?}");
+            if let Ok(n) = sock.recv(&mut buf) {
+                got.push(String::from_utf8_lossy(&buf[..n]).to_string());
+            }
+        }
+    };
+    recv_until(&mut got, "READY=1", Duration::from_secs(10));
+    // READY comes once the platforms are at rate.
+    assert!(d.log().contains("platforms at rate"), "{}", d.log());
+    let pings_before = got.iter().filter(|m| m.contains("WATCHDOG=1")).count();
+    std::thread::sleep(Duration::from_millis(500));
+    recv_until(&mut got, "WATCHDOG=1", Duration::from_secs(2));
+    d.signal("TERM");
+    recv_until(&mut got, "STOPPING=1", Duration::from_secs(5));
+    assert!(d.wait(Duration::from_secs(10)).success());
+    let pings = got.iter().filter(|m| m.contains("WATCHDOG=1")).count();
+    assert!(pings > pings_before, "watchdog pinged: {got:?}");
+}

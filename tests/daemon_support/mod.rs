@@ -199,10 +199,16 @@ pub struct Daemon {
 impl Daemon {
     /// Start `rims-daemon run --config CONFIG` for `rig`.
     pub fn start(rig: &Rig, config: &Path) -> Daemon {
+        Self::start_with_env(rig, config, &[])
+    }
+
+    /// Start with extra environment variables.
+    pub fn start_with_env(rig: &Rig, config: &Path, env: &[(&str, &str)]) -> Daemon {
         let log = rig.path("daemon.log");
         let child = Command::new(&bins().0)
             .args(["run", "--config"])
             .arg(config)
+            .envs(env.iter().copied())
             .env("RIMS_LOG", "info")
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(&log).expect("log"))
