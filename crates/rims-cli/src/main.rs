@@ -36,6 +36,10 @@ enum Command {
     Calibrate(commands::calibrate::Args),
     /// Allan deviation and noise terms of every IMU axis in a static recording.
     Allan(commands::allan::Args),
+    /// Ask the running daemon for its health: streams, rates, file, disk, live position.
+    Status(commands::status::Args),
+    /// Record a control-point mark through the running daemon.
+    Mark(commands::mark::Args),
 }
 
 fn main() -> ExitCode {
@@ -49,6 +53,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => commands::simulate::run(args),
         Command::Calibrate(args) => commands::calibrate::run(args),
         Command::Allan(args) => commands::allan::run(args),
+        Command::Status(args) => commands::status::run(args),
+        Command::Mark(args) => commands::mark::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -282,6 +282,7 @@ impl Drop for Server {
     }
 }
 
+#[allow(unsafe_code)] // getgrnam_r: NSS lookup of a group name
 fn resolve_group(group: &str) -> io::Result<libc::gid_t> {
     if let Ok(gid) = group.parse::<libc::gid_t>() {
         return Ok(gid);
@@ -311,15 +312,7 @@ fn resolve_group(group: &str) -> io::Result<libc::gid_t> {
 }
 
 fn chown_group(path: &Path, gid: libc::gid_t) -> io::Result<()> {
-    use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(path.as_os_str().as_bytes())
-        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "path contains NUL"))?;
-    // SAFETY: `c` is a valid NUL-terminated path; uid −1 leaves the owner unchanged.
-    let rc = unsafe { libc::chown(c.as_ptr(), libc::uid_t::MAX, gid) };
-    if rc != 0 {
-        return Err(io::Error::last_os_error());
-    }
-    Ok(())
+    std::os::unix::fs::chown(path, None, Some(gid))
 }
 
 fn accept_loop(
@@ -580,6 +573,7 @@ pub fn format_utc(t: TimestampNs) -> String {
     )
 }
 
+#[allow(unsafe_code)] // statvfs: free space of the output file system
 fn free_disk_bytes(dir: &Path) -> Option<u64> {
     use std::os::unix::ffi::OsStrExt;
     let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;

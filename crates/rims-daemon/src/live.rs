@@ -400,9 +400,7 @@ impl Hub {
     pub fn drain(&self, rec: &mut Recording, next_mark_id: &mut u32) -> Result<(), RecordError> {
         while let Ok(req) = self.marks.try_recv() {
             let m = req.mark;
-            let written = rec
-                .writer()
-                .and_then(|w| w.write_control_point(&m, m.t));
+            let written = rec.writer().and_then(|w| w.write_control_point(&m, m.t));
             match written {
                 Ok(()) => {
                     let _ = req.reply.send(Ok(()));

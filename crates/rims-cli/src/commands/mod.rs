@@ -8,3 +8,5 @@ pub mod demo;
 pub mod simulate;
 pub mod calibrate;
 pub mod allan;
+pub mod status;
+pub mod mark;

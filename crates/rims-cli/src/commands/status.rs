@@ -1,0 +1,316 @@
+//! `rims-cli status`: ask the running daemon over its control socket (see
+//! `docs/control-protocol.md`) for its health, and print it as a table or JSON; `--watch`
+//! refreshes it.
+
+use crate::exit::{fail, Failure};
+use anyhow::Result;
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader, IsTerminal, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The daemon's default control socket.
+pub const DEFAULT_SOCKET: &str = "/run/rims/control.sock";
+/// How long a reply may take.
+const REPLY_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Arguments of `rims-cli status`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// The daemon's control socket.
+    #[arg(long, value_name = "PATH", default_value = DEFAULT_SOCKET)]
+    pub socket: PathBuf,
+    /// Print the daemon's status reply as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Refresh until interrupted (with --json: one JSON object per line).
+    #[arg(long)]
+    pub watch: bool,
+    /// Seconds between refreshes with --watch.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub interval: f64,
+    /// With --watch: stop after this many refreshes.
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
+}
+
+/// A connection to the daemon's control socket.
+pub struct Client {
+    path: PathBuf,
+    reader: BufReader<UnixStream>,
+}
+
+impl Client {
+    /// Connect; an unreachable daemon is a [`Failure::Daemon`].
+    pub fn connect(path: &Path) -> Result<Client> {
+        let s = UnixStream::connect(path).map_err(|e| {
+            fail(
+                Failure::Daemon,
+                format!(
+                    "cannot reach the daemon at {}: {e} (is rims-daemon running? \
+                     choose the socket with --socket)",
+                    path.display()
+                ),
+            )
+        })?;
+        let lost = |e: std::io::Error| fail(Failure::Daemon, format!("{}: {e}", path.display()));
+        s.set_read_timeout(Some(REPLY_TIMEOUT)).map_err(lost)?;
+        s.set_write_timeout(Some(REPLY_TIMEOUT)).map_err(lost)?;
+        Ok(Client {
+            path: path.to_path_buf(),
+            reader: BufReader::new(s),
+        })
+    }
+
+    /// Send one request and return the reply's payload under `key`; an error reply is a
+    /// [`Failure::Daemon`] carrying the daemon's message.
+    pub fn request(&mut self, request: &Value, key: &str) -> Result<Value> {
+        let p = self.path.display().to_string();
+        let lost = |e: std::io::Error| {
+            fail(
+                Failure::Daemon,
+                format!("{p}: connection to the daemon lost: {e}"),
+            )
+        };
+        let mut line = request.to_string();
+        line.push('\n');
+        self.reader
+            .get_mut()
+            .write_all(line.as_bytes())
+            .map_err(lost)?;
+        let mut reply = String::new();
+        let n = self.reader.read_line(&mut reply).map_err(lost)?;
+        if n == 0 {
+            return Err(fail(
+                Failure::Daemon,
+                format!("{p}: the daemon closed the connection without a reply"),
+            ));
+        }
+        let v: Value = serde_json::from_str(reply.trim()).map_err(|e| {
+            fail(
+                Failure::Daemon,
+                format!("{p}: the daemon's reply is not JSON: {e}"),
+            )
+        })?;
+        if v.get("ok") != Some(&Value::Bool(true)) {
+            let msg = v
+                .get("error")
+                .and_then(Value::as_str)
+                .unwrap_or("no reason given");
+            return Err(fail(Failure::Daemon, format!("the daemon refused: {msg}")));
+        }
+        Ok(v.get(key).cloned().unwrap_or(Value::Null))
+    }
+}
+
+/// Run `rims-cli status`.
+pub fn run(args: Args) -> Result<()> {
+    if !(args.interval.is_finite() && args.interval > 0.0) {
+        return Err(fail(
+            Failure::Usage,
+            format!("--interval must be positive (got {})", args.interval),
+        ));
+    }
+    let mut client = Client::connect(&args.socket)?;
+    let tty = std::io::stdout().is_terminal();
+    let mut shown: u64 = 0;
+    loop {
+        let status = client.request(&json!({"cmd": "status"}), "status")?;
+        let text = if args.json {
+            if args.watch {
+                status.to_string()
+            } else {
+                serde_json::to_string_pretty(&status)?
+            }
+        } else {
+            render(&status)
+        };
+        let mut out = std::io::stdout().lock();
+        if args.watch && tty && !args.json {
+            write!(out, "\x1b[H\x1b[2J")?;
+        }
+        writeln!(out, "{text}")?;
+        out.flush()?;
+        shown += 1;
+        if !args.watch || args.count.is_some_and(|n| shown >= n) {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_secs_f64(args.interval));
+    }
+}
+
+fn num(v: &Value) -> Option<f64> {
+    v.as_f64()
+}
+
+fn fmt_bytes(b: f64) -> String {
+    const UNITS: [&str; 5] = ["B", "kB", "MB", "GB", "TB"];
+    let mut x = b;
+    let mut i = 0;
+    while x >= 1000.0 && i + 1 < UNITS.len() {
+        x /= 1000.0;
+        i += 1;
+    }
+    if i == 0 {
+        format!("{x:.0} {}", UNITS[i])
+    } else {
+        format!("{x:.1} {}", UNITS[i])
+    }
+}
+
+fn rate_deg_s(v: &Value) -> String {
+    num(v).map_or("–".into(), |r| format!("{:.1} °/s", r.to_degrees()))
+}
+
+fn pose_text(v: &Value) -> Option<String> {
+    Some(format!(
+        "x {:.3} m, y {:.3} m, heading {:.2}°",
+        num(&v["x_m"])?,
+        num(&v["y_m"])?,
+        num(&v["heading_deg"])?
+    ))
+}
+
+/// The human-readable status.
+pub fn render(s: &Value) -> String {
+    let mut o = String::new();
+    let state = s["state"].as_str().unwrap_or("?");
+    o.push_str(&format!(
+        "rims-daemon: {state} (up {:.1} s)\n",
+        num(&s["uptime_s"]).unwrap_or(0.0)
+    ));
+    o.push_str(&format!(
+        "{:<6} {:>4} {:>8} {:>10} {:>6} {:>6} {:>5} {:>6} {:>6} {:>6} {:>7} {:>7}\n",
+        "stream",
+        "conn",
+        "rate Hz",
+        "frames",
+        "cksum",
+        "resync",
+        "gaps",
+        "lost",
+        "drops",
+        "reconn",
+        "age s",
+        "p99 ms"
+    ));
+    for st in s["streams"].as_array().map(Vec::as_slice).unwrap_or(&[]) {
+        let u = |k: &str| st[k].as_u64().unwrap_or(0);
+        o.push_str(&format!(
+            "{:<6} {:>4} {:>8.1} {:>10} {:>6} {:>6} {:>5} {:>6} {:>6} {:>6} {:>7} {:>7.2}\n",
+            st["name"].as_str().unwrap_or("?"),
+            if st["connected"].as_bool() == Some(true) {
+                "yes"
+            } else {
+                "no"
+            },
+            num(&st["rate_hz"]).unwrap_or(0.0),
+            u("frames"),
+            u("checksum_errors"),
+            u("resyncs"),
+            u("sequence_gaps"),
+            u("samples_lost"),
+            u("queue_drops"),
+            u("reconnects"),
+            num(&st["last_frame_age_s"]).map_or("never".into(), |a| format!("{a:.3}")),
+            num(&st["latency_p99_ms"]).unwrap_or(0.0),
+        ));
+    }
+    let p = &s["platforms"];
+    o.push_str(&format!(
+        "platforms: commanded {}, measured ω_rot {} (configured {})\n",
+        rate_deg_s(&p["commanded_rate_rad_s"]),
+        rate_deg_s(&p["measured_rate_rad_s"]),
+        rate_deg_s(&p["configured_rate_rad_s"]),
+    ));
+    let r = &s["recording"];
+    o.push_str(&format!(
+        "recording: {}, {}; free disk {}\n",
+        r["file"].as_str().unwrap_or("(no file yet)"),
+        fmt_bytes(num(&r["bytes"]).unwrap_or(0.0)),
+        num(&r["free_disk_bytes"]).map_or("unknown".into(), fmt_bytes),
+    ));
+    let l = &s["live"];
+    if let Some(e) = l["error"].as_str() {
+        o.push_str(&format!("live: off ({e})\n"));
+    } else {
+        let last = &l["last"];
+        let pos = pose_text(&last["fused"])
+            .map(|t| format!("fused {t}"))
+            .or_else(|| pose_text(&last["rims_pair"]).map(|t| format!("rims_pair {t}")))
+            .unwrap_or_else(|| "no estimate yet".into());
+        o.push_str(&format!("live: {pos}"));
+        if let Some(f) = num(&last["f_rot_hz"]) {
+            o.push_str(&format!(
+                "; ω_rot {}, filter at {f:.3} Hz",
+                rate_deg_s(&last["omega_rot_rad_s"])
+            ));
+        }
+        if last["stationary"].as_bool() == Some(true) {
+            o.push_str("; standing");
+        }
+        let skipped = l["samples_skipped"].as_u64().unwrap_or(0);
+        if skipped > 0 {
+            o.push_str(&format!(
+                "; {skipped} samples skipped (fell behind{})",
+                if l["behind"].as_bool() == Some(true) {
+                    ", still behind"
+                } else {
+                    ""
+                }
+            ));
+        }
+        o.push('\n');
+    }
+    let m = &s["marks"];
+    match m["last"].as_object() {
+        Some(last) => o.push_str(&format!(
+            "marks: last {} ({}) at {}; next button id {}\n",
+            last.get("id").and_then(Value::as_u64).unwrap_or(0),
+            last.get("source").and_then(Value::as_str).unwrap_or("?"),
+            last.get("time").and_then(Value::as_str).unwrap_or("?"),
+            m["next_button_id"].as_u64().unwrap_or(0),
+        )),
+        None => o.push_str(&format!(
+            "marks: none yet; next button id {}\n",
+            m["next_button_id"].as_u64().unwrap_or(0)
+        )),
+    }
+    let faults: Vec<&str> = s["faults"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    if faults.is_empty() {
+        o.push_str("faults: none");
+    } else {
+        o.push_str("faults:");
+        for f in faults {
+            o.push_str(&format!("\n  {f}"));
+        }
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn renders_a_sparse_status() {
+        let t = render(&json!({"state": "starting", "streams": [], "live": {"last": null}}));
+        assert!(t.starts_with("rims-daemon: starting"));
+        assert!(t.contains("no estimate yet"));
+        assert!(t.contains("faults: none"));
+    }
+
+    #[test]
+    fn unreachable_daemon_is_a_daemon_failure() {
+        let err = match Client::connect(Path::new("/nonexistent/rims/control.sock")) {
+            Err(e) => e,
+            Ok(_) => panic!("connected to a socket that does not exist"),
+        };
+        let tagged = err.downcast_ref::<crate::exit::Tagged>().unwrap();
+        assert_eq!(tagged.failure, Failure::Daemon);
+    }
+}

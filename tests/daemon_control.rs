@@ -1,0 +1,289 @@
+//! The daemon's control socket (issue 7) against a daemon on the emulator: `rims-cli status`
+//! and `rims-cli mark`, MCU button marks, exit codes, and clients that misbehave (unknown
+//! command, bad id, oversized line, stalling, too many) without ever holding up acquisition.
+
+mod daemon_support;
+
+use daemon_support::*;
+use rims_record::Record;
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::fs::PermissionsExt;
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+const EMU_200HZ: [&str; 4] = ["--imu-rate-hz", "200", "--mcu-rate-hz", "200"];
+
+/// A config for `rig` with the daemon's control socket in the rig's folder.
+fn config_with_socket(rig: &Rig, control: &str) -> (PathBuf, PathBuf) {
+    let path = rig.config("rims", &[]);
+    let sock = rig.path("rims-daemon.sock");
+    let mut text = std::fs::read_to_string(&path).unwrap();
+    text.push_str(&format!(
+        "[control]\nsocket = \"{}\"\n{control}\n",
+        sock.display()
+    ));
+    std::fs::write(&path, text).unwrap();
+    (path, sock)
+}
+
+fn cli(args: &[&str], sock: &Path) -> Output {
+    Command::new(&bins().2)
+        .args(args)
+        .arg("--socket")
+        .arg(sock)
+        .output()
+        .expect("run rims-cli")
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn status_json(sock: &Path) -> Value {
+    let o = cli(&["status", "--json"], sock);
+    assert!(o.status.success(), "status failed: {}", stderr(&o));
+    serde_json::from_str(&stdout(&o)).expect("status --json is JSON")
+}
+
+fn marks(path: &Path) -> Vec<(u32, u64)> {
+    read_all(path)
+        .0
+        .iter()
+        .filter_map(|r| match r {
+            Record::ControlPoint { sample, .. } => Some((sample.id, sample.t.0)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn status_and_mark_against_the_emulator() {
+    let _g = serial();
+    let rig = Rig::start(&EMU_200HZ);
+    let (cfg, sock) = config_with_socket(&rig, "first_button_mark_id = 100");
+    let mut d = Daemon::start(&rig, &cfg);
+    d.wait_ready();
+    d.wait_log("control socket at", Duration::from_secs(5));
+    let mode = std::fs::metadata(&sock).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o660, "socket mode {mode:o}");
+    std::thread::sleep(Duration::from_millis(1200));
+
+    // status: JSON with every section, and the table.
+    let s = status_json(&sock);
+    assert_eq!(s["state"], "ok", "{s}");
+    let streams = s["streams"].as_array().unwrap();
+    assert_eq!(streams.len(), 3);
+    for st in streams {
+        assert_eq!(st["connected"], true, "{st}");
+        assert!(st["frames"].as_u64().unwrap() > 100, "{st}");
+        let rate = st["rate_hz"].as_f64().unwrap();
+        assert!(
+            (150.0..250.0).contains(&rate),
+            "200 Hz stream at {rate} Hz: {st}"
+        );
+        assert!(st["last_frame_age_s"].as_f64().unwrap() < 0.5, "{st}");
+    }
+    let file = s["recording"]["file"].as_str().unwrap().to_string();
+    assert_eq!(Path::new(&file), rig.recordings()[0].as_path());
+    assert!(s["recording"]["bytes"].as_u64().unwrap() > 0);
+    assert!(s["recording"]["free_disk_bytes"].as_u64().unwrap() > 0);
+    let measured = s["platforms"]["measured_rate_rad_s"].as_f64().unwrap();
+    assert!((measured.to_degrees() - 180.0).abs() < 10.0, "{s}");
+    assert_eq!(s["marks"]["next_button_id"], 100);
+    let table = cli(&["status"], &sock);
+    assert!(table.status.success(), "{}", stderr(&table));
+    let t = stdout(&table);
+    for needle in [
+        "rims-daemon: ok",
+        "imu1",
+        "imu2",
+        "mcu",
+        "platforms:",
+        "recording:",
+        "free disk",
+        "live:",
+    ] {
+        assert!(t.contains(needle), "status table lacks {needle:?}:\n{t}");
+    }
+
+    // A mark: acknowledged with its timestamp; the button then continues after it.
+    let before = s["time_ns"].as_u64().unwrap();
+    let m = cli(&["mark", "7", "--json"], &sock);
+    assert!(m.status.success(), "{}", stderr(&m));
+    let ack: Value = serde_json::from_str(&stdout(&m)).unwrap();
+    assert_eq!(ack["id"], 7);
+    let t7 = ack["t_ns"].as_u64().unwrap();
+    assert!(t7 > before, "mark time {t7} after status time {before}");
+    let m = cli(&["mark", "9"], &sock);
+    assert!(
+        stdout(&m).starts_with("control point 9 marked at 20"),
+        "{}",
+        stdout(&m)
+    );
+    rig.fault("press");
+    wait_for(Duration::from_secs(3), || {
+        status_json(&sock)["marks"]["next_button_id"] == 11
+    });
+    let s = status_json(&sock);
+    assert_eq!(s["marks"]["last"]["id"], 10, "{s}");
+    assert_eq!(s["marks"]["last"]["source"], "button", "{s}");
+
+    // --watch refreshes (bounded here by --count).
+    let w = cli(
+        &[
+            "status",
+            "--watch",
+            "--json",
+            "--count",
+            "3",
+            "--interval",
+            "0.1",
+        ],
+        &sock,
+    );
+    assert!(w.status.success(), "{}", stderr(&w));
+    let lines: Vec<Value> = stdout(&w)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    assert!(lines[2]["streams"][0]["frames"].as_u64() > lines[0]["streams"][0]["frames"].as_u64());
+
+    // Usage errors exit 2; an unreachable daemon exits 6.
+    let bad = cli(&["mark", "CP3"], &sock);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+    let nowhere = rig.path("nobody.sock");
+    for args in [&["status"][..], &["mark", "1"][..]] {
+        let o = cli(args, &nowhere);
+        assert_eq!(o.status.code(), Some(6), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains("cannot reach the daemon"),
+            "{}",
+            stderr(&o)
+        );
+    }
+
+    assert!(d.stop().success(), "{}", d.log());
+    assert!(!sock.exists(), "the socket is removed on stop");
+    let got = marks(&rig.recordings()[0]);
+    assert_eq!(
+        got.iter().map(|m| m.0).collect::<Vec<_>>(),
+        vec![7, 9, 10],
+        "{got:?}"
+    );
+    assert_eq!(
+        got[0].1, t7,
+        "the recorded mark carries the acknowledged time"
+    );
+    // Marked via the CLI after the daemon stopped: exit 6.
+    let late = cli(&["mark", "11"], &sock);
+    assert_eq!(late.status.code(), Some(6));
+}
+
+fn connect(sock: &Path) -> UnixStream {
+    let s = UnixStream::connect(sock).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    s
+}
+
+fn ask(sock: &Path, line: &[u8]) -> Value {
+    let mut s = connect(sock);
+    s.write_all(line).unwrap();
+    let mut reply = String::new();
+    BufReader::new(&s).read_line(&mut reply).unwrap();
+    serde_json::from_str(reply.trim()).unwrap_or_else(|e| panic!("{reply:?}: {e}"))
+}
+
+#[test]
+fn misbehaving_clients_never_block_acquisition() {
+    let _g = serial();
+    let rig = Rig::start(&EMU_200HZ);
+    let (cfg, sock) = config_with_socket(&rig, "client_timeout_s = 1.0\nmax_clients = 4");
+    let mut d = Daemon::start(&rig, &cfg);
+    d.wait_ready();
+    d.wait_log("control socket at", Duration::from_secs(5));
+
+    // Clients that connect and stall, one of them mid-line, fill every slot.
+    let mut stalled: Vec<UnixStream> = (0..3).map(|_| connect(&sock)).collect();
+    let mut partial = connect(&sock);
+    partial.write_all(b"{\"cmd\":\"sta").unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    // A fifth is refused, not queued.
+    let busy = ask(&sock, b"{\"cmd\":\"status\"}\n");
+    assert_eq!(busy["ok"], false);
+    assert!(busy["error"].as_str().unwrap().contains("busy"), "{busy}");
+    // The stalled clients are told and dropped after the timeout.
+    let t0 = Instant::now();
+    let mut reply = String::new();
+    BufReader::new(&partial).read_line(&mut reply).unwrap();
+    assert!(reply.contains("no complete request within"), "{reply}");
+    assert!(t0.elapsed() < Duration::from_secs(3));
+    let mut rest = Vec::new();
+    assert_eq!(
+        partial.read_to_end(&mut rest).unwrap_or(0),
+        0,
+        "closed after the reply"
+    );
+    for s in &mut stalled {
+        let mut reply = String::new();
+        BufReader::new(&*s).read_line(&mut reply).unwrap();
+        assert!(reply.contains("\"ok\":false"), "{reply}");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+
+    // Bad requests get error replies naming the problem.
+    for (req, says) in [
+        (&b"{\"cmd\":\"frobnicate\"}\n"[..], "unknown command"),
+        (b"{\"cmd\":\"mark\",\"id\":-3}\n", "bad control-point id"),
+        (
+            b"{\"cmd\":\"mark\",\"id\":\"CP3\"}\n",
+            "bad control-point id",
+        ),
+        (b"{\"cmd\":\"mark\"}\n", "needs an \\\"id\\\""),
+        (b"this is not json\n", "not JSON"),
+        (b"\xff\xfe\n", "not UTF-8"),
+    ] {
+        let mut s = connect(&sock);
+        s.write_all(req).unwrap();
+        let mut reply = String::new();
+        BufReader::new(&s).read_line(&mut reply).unwrap();
+        assert!(
+            reply.contains("\"ok\":false") && reply.contains(says),
+            "{req:?} → {reply}"
+        );
+    }
+    // An oversized line: an error reply, then the connection is closed.
+    let mut s = connect(&sock);
+    let big = vec![b'x'; 64 * 1024];
+    let _ = s.write_all(&big);
+    let mut reply = String::new();
+    BufReader::new(&s).read_line(&mut reply).unwrap();
+    assert!(reply.contains("longer than 4096 bytes"), "{reply}");
+
+    // Several requests on one connection still work, and the daemon is healthy.
+    let mut s = connect(&sock);
+    let mut r = BufReader::new(s.try_clone().unwrap());
+    for _ in 0..3 {
+        s.write_all(b"{\"cmd\":\"ping\"}\n").unwrap();
+        let mut reply = String::new();
+        r.read_line(&mut reply).unwrap();
+        assert!(reply.contains("\"ok\":true"), "{reply}");
+    }
+    let st = status_json(&sock);
+    assert_eq!(st["state"], "ok", "{st}");
+
+    assert!(d.stop().success(), "{}", d.log());
+    let rec = &rig.recordings()[0];
+    let (records, _) = read_all(rec);
+    let gap = max_gap_s(&imu_times(&records, rims_core::sample::ImuId::Imu1));
+    assert!(gap < 0.1, "IMU1 gap of {gap} s while clients misbehaved");
+    let last = statuses(rec).pop().unwrap();
+    assert_eq!(last.queue_drops, vec![0, 0, 0], "{last:?}");
+}
