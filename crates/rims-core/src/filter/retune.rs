@@ -180,14 +180,22 @@ pub struct RotationFilter {
     a2: Vec<f64>,
     d: Vec<f64>,
     c: Vec<f64>,
+    m0: Vec<f64>,
     // One-pole coefficients G = g/(1+g).
     op_g: Vec<f64>,
 }
 
-/// Per-channel state of a [`RotationFilter`] bank, laid out `[section][channel]`.
+/// Channels are processed in groups of up to [`LANES`]; each group's state is padded to
+/// `LANES` values so the arithmetic runs on fixed-width arrays the compiler turns into SIMD.
+pub const LANES: usize = 8;
+
+/// Per-channel state of a [`RotationFilter`] bank: for each group of up to [`LANES`]
+/// channels, `[section][lane]` (padded lanes stay zero).
 #[derive(Clone, Debug, PartialEq)]
 pub struct BankState {
     n_channels: usize,
+    n_sections: usize,
+    n_one_poles: usize,
     s1: Vec<f64>,
     s2: Vec<f64>,
     p: Vec<f64>,
@@ -207,14 +215,16 @@ impl BankState {
     /// If `frame.len()` differs from [`BankState::n_channels`].
     pub fn init_steady(&mut self, frame: &[f64]) {
         assert_eq!(frame.len(), self.n_channels, "one value per channel");
-        for s in self.s1.iter_mut() {
-            *s = 0.0;
-        }
-        for chunk in self.s2.chunks_exact_mut(self.n_channels) {
-            chunk.copy_from_slice(frame);
-        }
-        for chunk in self.p.chunks_exact_mut(self.n_channels) {
-            chunk.copy_from_slice(frame);
+        self.reset();
+        for (g, chunk) in frame.chunks(LANES).enumerate() {
+            for i in 0..self.n_sections {
+                let o = (g * self.n_sections + i) * LANES;
+                self.s2[o..o + chunk.len()].copy_from_slice(chunk);
+            }
+            for i in 0..self.n_one_poles {
+                let o = (g * self.n_one_poles + i) * LANES;
+                self.p[o..o + chunk.len()].copy_from_slice(chunk);
+            }
         }
     }
 
@@ -329,9 +339,11 @@ impl RotationFilter {
             a2: vec![0.0; n],
             d: vec![0.0; n],
             c: vec![0.0; n],
+            m0: Vec::new(),
             op_g: vec![0.0; one_poles.len()],
             one_poles,
         };
+        f.m0 = f.protos.iter().map(|p| p.m0).collect();
         if !f_rot_hz.is_finite() {
             return Err(FilterError::Rate { f_rot_hz });
         }
@@ -361,18 +373,21 @@ impl RotationFilter {
 
     /// A zeroed state for `n_channels` channels (allocates; do it once).
     pub fn new_state(&self, n_channels: usize) -> BankState {
+        let groups = n_channels.div_ceil(LANES);
         BankState {
             n_channels,
-            s1: vec![0.0; self.protos.len() * n_channels],
-            s2: vec![0.0; self.protos.len() * n_channels],
-            p: vec![0.0; self.one_poles.len() * n_channels],
+            n_sections: self.protos.len(),
+            n_one_poles: self.one_poles.len(),
+            s1: vec![0.0; groups * self.protos.len() * LANES],
+            s2: vec![0.0; groups * self.protos.len() * LANES],
+            p: vec![0.0; groups * self.one_poles.len() * LANES],
         }
     }
 
     /// Retune to the rotation frequency `f_rot_hz`. Values below the spec's `min_f_rot_hz`
     /// are raised to it, values above `0.45·fs` (`0.24·fs` with a second-harmonic band) are
     /// lowered to that; a non-finite value keeps the current tuning. Never allocates.
-    #[inline]
+    #[inline(always)]
     pub fn retune(&mut self, f_rot_hz: f64) {
         if !f_rot_hz.is_finite() {
             return;
@@ -410,39 +425,12 @@ impl RotationFilter {
     /// Filter one frame in place: one sample of every channel of `state`.
     ///
     /// # Panics
-    /// If `frame.len()` differs from the state's channel count.
+    /// If `frame.len()` differs from the state's channel count, or the state was made by a
+    /// filter of another spec.
     #[inline]
     pub fn process(&self, state: &mut BankState, frame: &mut [f64]) {
-        let nch = state.n_channels;
-        assert_eq!(frame.len(), nch, "one value per channel");
-        for i in 0..self.protos.len() {
-            let (a1, a2, d, m0, c) = (
-                self.a1[i],
-                self.a2[i],
-                self.d[i],
-                self.protos[i].m0,
-                self.c[i],
-            );
-            let s1 = &mut state.s1[i * nch..(i + 1) * nch];
-            let s2 = &mut state.s2[i * nch..(i + 1) * nch];
-            for ((x, s1), s2) in frame.iter_mut().zip(s1.iter_mut()).zip(s2.iter_mut()) {
-                let v3 = *x - *s2;
-                let v1 = a1 * *s1 + a2 * v3;
-                let y = *s2 + m0 * v3 + c * v1;
-                *s1 = 2.0 * v1 - *s1;
-                *s2 += d * v1;
-                *x = y;
-            }
-        }
-        for (i, &gg) in self.op_g.iter().enumerate() {
-            let p = &mut state.p[i * nch..(i + 1) * nch];
-            for (x, s) in frame.iter_mut().zip(p.iter_mut()) {
-                let v = (*x - *s) * gg;
-                let y = v + *s;
-                *s = y + v;
-                *x = y;
-            }
-        }
+        self.check(state, frame.len());
+        self.frames_fixed(state, frame)
     }
 
     /// Filter a block of interleaved frames in place (`data.len()` a multiple of the channel
@@ -456,9 +444,8 @@ impl RotationFilter {
             nch > 0 && data.chunks_exact(nch).remainder().is_empty(),
             "whole frames only"
         );
-        for frame in data.chunks_exact_mut(nch) {
-            self.process(state, frame);
-        }
+        self.check(state, nch);
+        self.frames_fixed(state, data)
     }
 
     /// Filter a block of interleaved frames in place, retuning before each frame to the
@@ -474,10 +461,145 @@ impl RotationFilter {
     ) {
         let nch = state.n_channels;
         assert_eq!(data.len(), f_rot_hz.len() * nch, "one rate per frame");
-        for (frame, &f) in data.chunks_exact_mut(nch.max(1)).zip(f_rot_hz) {
-            self.retune(f);
-            self.process(state, frame);
+        self.check(state, nch);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked on the line above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::frames_retuned_avx512(self, state, data, f_rot_hz);
+                }
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked on the line above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::frames_retuned_avx2(self, state, data, f_rot_hz);
+                }
+            }
         }
+        self.frames_retuned_portable(state, data, f_rot_hz)
+    }
+
+    fn check(&self, state: &BankState, n: usize) {
+        assert_eq!(n, state.n_channels, "one value per channel");
+        assert!(
+            state.n_sections == self.protos.len() && state.n_one_poles == self.one_poles.len(),
+            "state made for another filter"
+        );
+    }
+
+    /// Frames with fixed coefficients, on the widest SIMD the CPU has. Every path performs
+    /// the same IEEE operations in the same order (no FMA), so results are bit-identical.
+    #[inline]
+    fn frames_fixed(&self, state: &mut BankState, data: &mut [f64]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU supports AVX-512F (checked on the line above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::frames_fixed_avx512(self, state, data);
+                }
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2 (checked on the line above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::frames_fixed_avx2(self, state, data);
+                }
+            }
+        }
+        self.frames_fixed_portable(state, data)
+    }
+
+    /// Frames with fixed coefficients, portable code.
+    #[inline(always)]
+    fn frames_fixed_portable(&self, state: &mut BankState, data: &mut [f64]) {
+        let nch = state.n_channels.max(1);
+        for frame in data.chunks_exact_mut(nch) {
+            self.frame_kernel(state, frame);
+        }
+    }
+
+    /// Frames, retuning before each one, portable code.
+    #[inline(always)]
+    fn frames_retuned_portable(&mut self, state: &mut BankState, data: &mut [f64], rates: &[f64]) {
+        let nch = state.n_channels.max(1);
+        for (frame, &f) in data.chunks_exact_mut(nch).zip(rates) {
+            self.retune(f);
+            self.frame_kernel(state, frame);
+        }
+    }
+
+    /// One frame through every section, channel groups of [`LANES`] as fixed-width arrays.
+    #[inline(always)]
+    fn frame_kernel(&self, state: &mut BankState, frame: &mut [f64]) {
+        let ns = self.protos.len();
+        let np = self.one_poles.len();
+        let nch = frame.len();
+        let mut start = 0;
+        let mut g = 0;
+        while start < nch {
+            let len = (nch - start).min(LANES);
+            if len <= LANES / 2 {
+                self.group_kernel::<{ LANES / 2 }>(state, frame, start, len, g, ns, np);
+            } else {
+                self.group_kernel::<LANES>(state, frame, start, len, g, ns, np);
+            }
+            start += LANES;
+            g += 1;
+        }
+    }
+
+    /// One group of up to `W ≤ LANES` channels (state stride stays `LANES`).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn group_kernel<const W: usize>(
+        &self,
+        state: &mut BankState,
+        frame: &mut [f64],
+        start: usize,
+        len: usize,
+        g: usize,
+        ns: usize,
+        np: usize,
+    ) {
+        let mut x = [0.0; W];
+        x[..len].copy_from_slice(&frame[start..start + len]);
+        let base = g * ns * LANES;
+        for i in 0..ns {
+            let (a1, a2, d, m0, c) = (self.a1[i], self.a2[i], self.d[i], self.m0[i], self.c[i]);
+            let o = base + i * LANES;
+            let mut t1 = [0.0; W];
+            let mut t2 = [0.0; W];
+            t1.copy_from_slice(&state.s1[o..o + W]);
+            t2.copy_from_slice(&state.s2[o..o + W]);
+            for l in 0..W {
+                let v3 = x[l] - t2[l];
+                let v1 = a1 * t1[l] + a2 * v3;
+                x[l] = t2[l] + m0 * v3 + c * v1;
+                t1[l] = 2.0 * v1 - t1[l];
+                t2[l] += d * v1;
+            }
+            state.s1[o..o + W].copy_from_slice(&t1);
+            state.s2[o..o + W].copy_from_slice(&t2);
+        }
+        let pbase = g * np * LANES;
+        for (i, &gg) in self.op_g.iter().enumerate() {
+            let o = pbase + i * LANES;
+            let mut t = [0.0; W];
+            t.copy_from_slice(&state.p[o..o + W]);
+            for l in 0..W {
+                let v = (x[l] - t[l]) * gg;
+                let y = v + t[l];
+                t[l] = y + v;
+                x[l] = y;
+            }
+            state.p[o..o + W].copy_from_slice(&t);
+        }
+        frame[start..start + len].copy_from_slice(&x[..len]);
     }
 
     /// The fixed Butterworth designs (scipy's `butter` arguments) whose cascade equals this
@@ -512,6 +634,44 @@ impl RotationFilter {
             sections.extend(butter_sos(order, kind, &edges, self.fs_hz)?.sections);
         }
         Ok(Sos { sections })
+    }
+}
+
+/// The same kernels compiled for wider vector units, chosen at run time. `#[target_feature]`
+/// functions are `unsafe` to call: the callers check the CPU first.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod simd {
+    use super::{BankState, RotationFilter};
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn frames_fixed_avx512(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
+        f.frames_fixed_portable(s, d)
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn frames_fixed_avx2(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
+        f.frames_fixed_portable(s, d)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn frames_retuned_avx512(
+        f: &mut RotationFilter,
+        s: &mut BankState,
+        d: &mut [f64],
+        r: &[f64],
+    ) {
+        f.frames_retuned_portable(s, d, r)
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn frames_retuned_avx2(
+        f: &mut RotationFilter,
+        s: &mut BankState,
+        d: &mut [f64],
+        r: &[f64],
+    ) {
+        f.frames_retuned_portable(s, d, r)
     }
 }
 
@@ -601,6 +761,35 @@ mod tests {
             let mut fr = [9.81, -1.5];
             f.process(&mut st, &mut fr);
             assert_eq!(fr, [9.81, -1.5]);
+        }
+    }
+
+    #[test]
+    fn simd_paths_are_bit_identical_to_portable_code() {
+        let spec = RotationFilterSpec::bandstop(4, [0.8, 1.25])
+            .with_second_harmonic(2, [0.9, 1.1])
+            .with_lowpass(3, 0.5);
+        for nch in [1, 4, 6, 9, 17] {
+            let frames = 500;
+            let data: Vec<f64> = (0..frames * nch)
+                .map(|i| (i as f64 * 0.731).sin() + (i % 7) as f64)
+                .collect();
+            let rates: Vec<f64> = (0..frames)
+                .map(|i| 0.3 + (i as f64 * 0.01).sin().abs())
+                .collect();
+            let mut fa = RotationFilter::new(&spec, 200.0, 1.0).unwrap();
+            let mut fb = fa.clone();
+            let (mut sa, mut sb) = (fa.new_state(nch), fb.new_state(nch));
+            sa.init_steady(&data[..nch]);
+            sb.init_steady(&data[..nch]);
+            let (mut a, mut b) = (data.clone(), data.clone());
+            fa.process_block_retuned(&mut sa, &mut a, &rates);
+            fb.frames_retuned_portable(&mut sb, &mut b, &rates);
+            assert_eq!(a, b, "retuned, {nch} channels");
+            fa.process_block(&mut sa, &mut a);
+            fb.frames_fixed_portable(&mut sb, &mut b);
+            assert_eq!(a, b, "fixed, {nch} channels");
+            assert_eq!(sa, sb);
         }
     }
 
