@@ -278,4 +278,24 @@ fn bad_input_gets_a_clear_message_and_exit_code() {
     ]);
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     assert!(stderr(&out).contains("no/such/dir"), "{}", stderr(&out));
+
+    // a failure leaves neither the recording nor a partial file behind
+    let good = dir.path().join("good.mcap");
+    let out = run(&[
+        "simulate",
+        "--duration",
+        "1",
+        "-o",
+        path_str(&good),
+        "--truth",
+        path_str(&dir.path().join("missing/truth.csv")),
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("truth"), "{}", stderr(&out));
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("good"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }

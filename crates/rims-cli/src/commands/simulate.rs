@@ -10,7 +10,7 @@ use crate::exit::{fail, Failure, WithFailure};
 use anyhow::Result;
 use rims_record::{Compression, RecordingWriter, WriterOptions};
 use rims_sim::{Scenario, SimEvent, Simulator, TruthSample};
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -52,6 +52,9 @@ pub struct Args {
     /// with every key, and exit.
     #[arg(long)]
     pub print_scenario: bool,
+    /// No progress bar.
+    #[arg(short, long)]
+    pub quiet: bool,
 }
 
 /// Compression choice on the command line.
@@ -104,13 +107,57 @@ pub fn load_scenario(path: &Path) -> Result<Scenario> {
         .map_err(|e| fail(Failure::Setup, format!("{}: {e}", path.display())))
 }
 
-/// Simulate `sim` into the recording `run` and, when given, the truth CSV `truth`.
+/// Simulate `sim` into the recording `run` and, when given, the truth CSV `truth`. Both are
+/// written under a temporary name in their folder and renamed when complete, so a failed run
+/// never leaves a half-written file under the requested name.
 pub fn simulate_into(
+    sim: Simulator,
+    run: &Path,
+    truth: Option<&Path>,
+    compression: Compression,
+    progress: Option<&indicatif::ProgressBar>,
+) -> Result<Counts> {
+    let partial = |p: &Path| {
+        let mut name = p.file_name().unwrap_or_default().to_os_string();
+        name.push(".partial");
+        p.with_file_name(name)
+    };
+    let run_tmp = partial(run);
+    let truth_tmp = truth.map(partial);
+    let result = write_partial(sim, &run_tmp, truth_tmp.as_deref(), compression, progress);
+    let rename = |from: &Path, to: &Path| {
+        std::fs::rename(from, to).map_err(|e| {
+            fail(
+                Failure::Internal,
+                format!("{}: cannot rename to {}: {e}", from.display(), to.display()),
+            )
+        })
+    };
+    let result = result.and_then(|counts| {
+        rename(&run_tmp, run)?;
+        if let (Some(from), Some(to)) = (&truth_tmp, truth) {
+            rename(from, to)?;
+        }
+        Ok(counts)
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_file(&run_tmp);
+        if let Some(t) = &truth_tmp {
+            let _ = std::fs::remove_file(t);
+        }
+    }
+    result
+}
+
+fn write_partial(
     mut sim: Simulator,
     run: &Path,
     truth: Option<&Path>,
     compression: Compression,
+    progress: Option<&indicatif::ProgressBar>,
 ) -> Result<Counts> {
+    let start = sim.start_time();
+    let mut next_tick_s = 1_u64;
     let setup = sim.setup().to_toml_string();
     let options = WriterOptions {
         compression,
@@ -147,6 +194,13 @@ pub fn simulate_into(
             SimEvent::Imu(imu, s) => {
                 writer.write_imu(imu, &s, s.t).map_err(rec)?;
                 counts.imu += 1;
+                if let Some(bar) = progress {
+                    let elapsed_ns = s.t.ns_since(start).max(0) as u64;
+                    if elapsed_ns >= next_tick_s * 1_000_000_000 {
+                        next_tick_s = elapsed_ns / 1_000_000_000 + 1;
+                        bar.set_position(elapsed_ns / 1_000_000_000);
+                    }
+                }
             }
             SimEvent::Encoder(s) => {
                 writer.write_encoder(&s, s.t).map_err(rec)?;
@@ -219,8 +273,31 @@ pub fn run(args: Args) -> Result<()> {
         CompressionArg::Zstd => Compression::Zstd,
         CompressionArg::None => Compression::None,
     };
+    let progress =
+        (!args.quiet && std::io::stderr().is_terminal() && duration_s >= 60.0).then(|| {
+            let bar = indicatif::ProgressBar::new(duration_s.ceil() as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{spinner} simulating {bar:30} {pos}/{len} s, ETA {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
+            bar
+        });
     let started = Instant::now();
-    let counts = simulate_into(sim, run, args.truth.as_deref(), compression)?;
+    let counts = simulate_into(
+        sim,
+        run,
+        args.truth.as_deref(),
+        compression,
+        progress.as_ref(),
+    );
+    if let Some(bar) = &progress {
+        bar.finish_and_clear();
+    }
+    let counts = counts?;
     let elapsed = started.elapsed().as_secs_f64();
     let size = std::fs::metadata(run).map(|m| m.len()).unwrap_or(0);
     eprintln!(
