@@ -1,11 +1,12 @@
 //! The tolerant streaming reader.
 //!
-//! It reads the file front to back through the mcap crate's sans-IO
-//! [`LinearReader`](mcap::sans_io::LinearReader), holding at most one chunk in memory. The
-//! summary section, when present, is used only for an early check of the channels; a file
-//! without footer or summary (the recorder lost power) is read the same way, and a file whose
-//! last chunk is cut off yields every message that could still be decompressed, then a warning
-//! ([`RecordingReader::warnings`]) says how many bytes at the end could not be read.
+//! It reads the file front to back, using the mcap crate's sans-IO
+//! [`mcap::sans_io::LinearReader`] for record framing and decompressing each chunk whole into
+//! a reused buffer, so at most one chunk is in memory. The summary section, when present, is
+//! used only for an early check of the channels; a file without footer or summary (the
+//! recorder lost power) is read the same way, and a file whose last chunk is cut off yields
+//! every message of the complete chunks, then a warning ([`RecordingReader::warnings`]) says
+//! how many bytes at the end could not be read.
 
 use crate::error::RecordError;
 use crate::msg;
