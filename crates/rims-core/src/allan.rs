@@ -323,7 +323,7 @@ pub const MIN_INDEPENDENT_CLUSTERS: usize = 8;
 /// Fit the noise terms of one axis from its curve (points in increasing τ).
 ///
 /// White noise: a line of fixed slope −½ fitted (in log space, weighted by the number of
-/// averaged terms) through the points left of the minimum whose local slope is within
+/// independent clusters, the precision of each point) through the points left of the minimum whose local slope is within
 /// [`SLOPE_TOLERANCE`] of −½; `N` is that line at τ = 1 s. Rate random walk: the same with
 /// slope +½ right of the minimum; `K` is the line's value at τ = 3 s. Bias instability: the
 /// minimum divided by [`BIAS_INSTABILITY_FACTOR`].
@@ -364,7 +364,8 @@ pub fn fit_noise(curve: &[AllanPoint]) -> NoiseFit {
         let mut tau_range = [f64::INFINITY, 0.0f64];
         for i in range {
             if (slope(i) - target).abs() <= SLOPE_TOLERANCE {
-                let w = pts[i].terms as f64;
+                // Weight ∝ the precision of log σ, i.e. the number of independent clusters.
+                let w = pts[i].terms as f64 / pts[i].cluster_size as f64;
                 // log σ = c + target·log τ  ⇒  c = log σ − target·log τ.
                 acc += w * (ls[i] - target * lt[i]);
                 wsum += w;

@@ -192,10 +192,15 @@ pub fn run(args: Args) -> Result<()> {
         counts.push((imu.name(), c.t_ns.len()));
     }
     if present.is_empty() {
-        return Err(fail(
-            Failure::Data,
-            format!("{}: no IMU samples", args.recording.display()),
-        ));
+        let mut msg = format!(
+            "{}: no IMU samples (no {TOPIC_IMU1} or {TOPIC_IMU2} messages)",
+            args.recording.display()
+        );
+        for w in &warnings {
+            msg.push_str("; ");
+            msg.push_str(w);
+        }
+        return Err(fail(Failure::Input, msg));
     }
     for w in &warnings {
         eprintln!("rims-cli: warning: {w}");
