@@ -137,6 +137,7 @@ pub struct TimeAligner {
     max_wait_ns: i64,
     stats: AlignStats,
     last_t: [Option<TimestampNs>; 4],
+    first_imu1: Option<TimestampNs>,
 }
 
 fn lerp(a: f64, b: f64, w: f64) -> f64 {
@@ -155,6 +156,7 @@ impl TimeAligner {
             max_wait_ns,
             stats: AlignStats::default(),
             last_t: [None; 4],
+            first_imu1: None,
         }
     }
 
@@ -178,6 +180,9 @@ impl TimeAligner {
     pub fn push_imu(&mut self, imu: ImuId, s: ImuSample) {
         if !self.accept(imu.index(), s.t) {
             return;
+        }
+        if imu == ImuId::Imu1 && self.first_imu1.is_none() {
+            self.first_imu1 = Some(s.t);
         }
         let ring = match imu {
             ImuId::Imu1 => &mut self.imu1,
@@ -220,7 +225,11 @@ impl TimeAligner {
 
     fn stream_ready(&self, stream: usize, t: TimestampNs, newest_imu1: TimestampNs) -> bool {
         match self.last_t[stream] {
-            None => true,
+            // A stream not seen yet is waited for during the first `max_wait_ns` of IMU1
+            // data only; after that it is taken to be absent (until it shows up).
+            None => self
+                .first_imu1
+                .is_some_and(|f| newest_imu1.ns_since(f) > self.max_wait_ns),
             Some(last) => last >= t || newest_imu1.ns_since(t) > self.max_wait_ns,
         }
     }
@@ -330,7 +339,8 @@ mod tests {
 
     #[test]
     fn interpolates_offset_imu2_and_steps() {
-        let mut a = TimeAligner::new(16, 50_000_000);
+        // no encoder: it is waited for during the first 25 ms of IMU1 data only
+        let mut a = TimeAligner::new(16, 25_000_000);
         // IMU1 at 0, 10, 20 ms; IMU2 offset by 3 ms with value = time in ms.
         for k in 0..4u64 {
             a.push_imu(ImuId::Imu1, imu(k * 10_000_000, 0.0));

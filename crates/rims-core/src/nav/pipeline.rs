@@ -378,6 +378,9 @@ impl StopAcc {
 
 const RATE_SIGMA0: f64 = 1e-5;
 
+/// Smoothing of the turn rate used for the turning terms of an off-centre point, s.
+const TURN_RATE_SMOOTHING_S: f64 = 0.1;
+
 fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
     if acc.n < 1.0 {
         return;
@@ -414,6 +417,7 @@ struct InertialNav {
     seg: SegmentAccumulator,
     acc: StopAcc,
     prev_rate: Option<f64>,
+    turn_smooth: OnePole,
     point_m: [f64; 2],
     settle_s: f64,
     settle_periods: f64,
@@ -478,6 +482,7 @@ impl InertialNav {
             seg: SegmentAccumulator::default(),
             acc: StopAcc::new(),
             prev_rate: None,
+            turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             point_m,
             settle_s: cfg.settle_s,
             settle_periods: cfg.settle_periods,
@@ -522,7 +527,7 @@ impl InertialNav {
             let hold = self.zaru || self.stops_done == 0;
             let rate = rate_raw - self.gyro_error(t_s, wrot);
             self.mech.heading_step(rate, dt, hold);
-            self.prev_rate = Some(0.0);
+            self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
             self.mech.hold_still([0.0; 2]);
         } else {
             if self.in_stop {
@@ -536,12 +541,15 @@ impl InertialNav {
             self.mech.heading_step(rate, dt, false);
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
+            // turning terms from a smoothed rate: a step-derived platform rate is quantised
+            // (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would rectify that noise
+            let rs = self.turn_smooth.update(rate, dt);
             if self.point_m != [0.0, 0.0] {
-                let prev = self.prev_rate.unwrap_or(rate);
-                let wd = if dt > 0.0 { (rate - prev) / dt } else { 0.0 };
-                a = origin_accel_from_point(a, self.point_m, rate, wd);
+                let prev = self.prev_rate.unwrap_or(rs);
+                let wd = if dt > 0.0 { (rs - prev) / dt } else { 0.0 };
+                a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
-            self.prev_rate = Some(rate);
+            self.prev_rate = Some(rs);
             self.mech.accel_step(a, dt);
             self.seg.step(dt);
         }
@@ -649,6 +657,8 @@ impl NavBank {
         let pair = &self.navs[2];
         let t_s = self.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
         let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+        // the level is known after the first stop; before, the detector tests the window's
+        // spread instead of its mean
         let level = (pair.stops_done > 0).then(|| pair.level(t_s));
         let check_accel = settled(&x, pair.settle_s, pair.settle_periods);
         let flag = det.push(
@@ -1525,6 +1535,17 @@ fn reintegrate(
         rate[k] = if flags[k] { 0.0 } else { r };
         prev_r = Some(if flags[k] { 0.0 } else { r });
     }
+    // zero-phase smoothed rate for the turning terms (forward and backward one-pole)
+    let mut rate_s = rate.clone();
+    let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
+    for k in 0..n {
+        rate_s[k] = f.update(rate_s[k], x[k].front.dt_s);
+    }
+    let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
+    for k in (0..n).rev() {
+        let dt = x[(k + 1).min(n - 1)].front.dt_s;
+        rate_s[k] = f.update(rate_s[k], dt);
+    }
     // velocity per segment, corrected, position
     let mut v = vec![[0.0; 2]; n];
     let mut p = vec![p0; n];
@@ -1549,11 +1570,11 @@ fn reintegrate(
             let dt = x[k].front.dt_s;
             if point != [0.0, 0.0] {
                 let wd = if dt > 0.0 {
-                    (rate[k] - rate[k - 1]) / dt
+                    (rate_s[k] - rate_s[k - 1]) / dt
                 } else {
                     0.0
                 };
-                a = origin_accel_from_point(a, point, rate[k], wd);
+                a = origin_accel_from_point(a, point, rate_s[k], wd);
             }
             let an = trolley_to_nav(a, heading[k]);
             let ap = a_prev.unwrap_or(an);
