@@ -34,9 +34,11 @@
 //!
 //! A retune evaluates one `tan` (a rational approximation accurate to about one ulp on the
 //! range in use, [`tan_pade`]) and one division per section; then each sample of each channel
-//! costs twelve additions and multiplications per section. State is laid out
-//! `[section][channel]`, so the inner loop runs across channels and vectorises, and one
-//! retune is shared by every channel.
+//! costs twelve additions and multiplications per section (no FMA, so every machine gives
+//! the same bits). State is laid out in groups of [`LANES`] channels, `[section][lane]`, so
+//! the inner loop runs across channels on fixed-width arrays, compiled for AVX-512 or AVX2
+//! when the CPU has them (chosen at run time, bit-identical to the portable code); one
+//! retune is shared by every channel. Numbers: `benches/filter_loop.rs`.
 
 use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
 use super::FilterError;
@@ -790,6 +792,40 @@ mod tests {
             fb.frames_fixed_portable(&mut sb, &mut b);
             assert_eq!(a, b, "fixed, {nch} channels");
             assert_eq!(sa, sb);
+        }
+    }
+
+    #[test]
+    fn block_equals_frame_by_frame_retuning() {
+        let spec = RotationFilterSpec::bandstop(3, [0.8, 1.25])
+            .with_second_harmonic(2, [0.9, 1.1])
+            .with_lowpass(3, 0.5);
+        for nch in [1, 4, 6, 9] {
+            for frames in [1, 31, 32, 33, 100] {
+                let data: Vec<f64> = (0..frames * nch)
+                    .map(|i| (i as f64 * 0.731).sin() + (i % 5) as f64)
+                    .collect();
+                let mut rates: Vec<f64> = (0..frames)
+                    .map(|i| 0.01 + 30.0 * (i as f64 * 0.1).sin().abs())
+                    .collect();
+                if frames > 3 {
+                    rates[2] = f64::NAN;
+                }
+                let mut fa = RotationFilter::new(&spec, 200.0, 1.0).unwrap();
+                let mut fb = fa.clone();
+                let (mut sa, mut sb) = (fa.new_state(nch), fb.new_state(nch));
+                sa.init_steady(&data[..nch]);
+                sb.init_steady(&data[..nch]);
+                let (mut a, mut b) = (data.clone(), data.clone());
+                fa.process_block_retuned(&mut sa, &mut a, &rates);
+                for (frame, &r) in b.chunks_exact_mut(nch).zip(&rates) {
+                    fb.retune(r);
+                    fb.process(&mut sb, frame);
+                }
+                assert_eq!(a, b, "{nch} channels, {frames} frames");
+                assert_eq!(sa, sb);
+                assert_eq!(fa.f_rot_hz(), fb.f_rot_hz());
+            }
         }
     }
 
