@@ -440,7 +440,7 @@ pub fn esc(s: &str) -> String {
 
 fn num(v: Option<f64>, digits: usize) -> String {
     match v {
-        Some(x) if x.is_finite() => format!("{x:.digits$}"),
+        Some(x) if x.is_finite() => super::table::fixed(x, digits),
         _ => "—".into(),
     }
 }

@@ -7,8 +7,17 @@ use std::fmt::Write as _;
 
 fn cell(v: Option<f64>, digits: usize) -> String {
     match v {
-        Some(x) if x.is_finite() => format!("{x:.digits$}"),
+        Some(x) if x.is_finite() => fixed(x, digits),
         _ => "-".into(),
+    }
+}
+
+/// `x` with `digits` decimals, without the sign of a value that rounds to zero ("-0.000").
+pub fn fixed(x: f64, digits: usize) -> String {
+    let s = format!("{x:.digits$}");
+    match s.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => s,
     }
 }
 
@@ -83,8 +92,8 @@ pub fn render(a: &Analysis) -> String {
             for m in &with_cps {
                 let c = match m.control_points.get(i) {
                     Some(q) => format!(
-                        "{:.3} [{}] ; {}",
-                        q.error_m,
+                        "{} [{}] ; {}",
+                        fixed(q.error_m, 3),
                         cell(q.relative_position_difference.map(|d| d * 1e3), 1),
                         cell(q.distance_error_m, 3)
                     ),
@@ -112,6 +121,13 @@ pub fn render(a: &Analysis) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn negative_zero_loses_its_sign() {
+        assert_eq!(super::fixed(-0.0001, 3), "0.000");
+        assert_eq!(super::fixed(-0.0016, 3), "-0.002");
+        assert_eq!(super::fixed(2.5, 1), "2.5");
+    }
+
     #[test]
     fn table_lists_methods_skips_and_control_points() {
         let a = crate::report::html::tests::sample_analysis();
