@@ -171,6 +171,10 @@ fn live_poses_are_recorded_and_equal_analyze_causal() {
             .max(wrap_pi(h - oh).abs());
         moved = moved.max(x.hypot(*y));
     }
+    eprintln!(
+        "{} live poses matched offline epochs; worst difference {worst:e}",
+        poses.len()
+    );
     assert!(
         worst <= 1e-9,
         "live vs analyze --causal differ by {worst:e}"
