@@ -35,8 +35,11 @@
 //! let rate_hz = 100.0;
 //! let samples: Vec<f64> = (0..20_000u64)
 //!     .map(|k| {
-//!         // A cheap deterministic pseudo-random sequence, uniform in ±√3 (unit variance).
-//!         let h = k.wrapping_mul(0x9E37_79B9_7F4A_7C15).rotate_left(17) as f64 / u64::MAX as f64;
+//!         // SplitMix64: a deterministic pseudo-random sequence, uniform with variance 1.
+//!         let mut z = k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+//!         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+//!         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+//!         let h = (z ^ (z >> 31)) as f64 / u64::MAX as f64;
 //!         (h - 0.5) * 2.0 * 3f64.sqrt() * 0.1
 //!     })
 //!     .collect();
