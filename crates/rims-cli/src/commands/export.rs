@@ -179,19 +179,43 @@ fn write_csv_cell(out: &mut impl Write, c: &Cell) -> std::io::Result<()> {
     }
 }
 
-fn json_value(c: &Cell) -> serde_json::Value {
-    match c {
-        Cell::U(v) => (*v).into(),
-        Cell::I(v) => (*v).into(),
-        Cell::F(v) => serde_json::Number::from_f64(*v)
-            .map(serde_json::Value::Number)
-            .unwrap_or(serde_json::Value::Null),
-        Cell::S(s) => (*s).into(),
+/// One row as a JSON object, keys in column order.
+fn write_json_row(out: &mut impl Write, cols: &[&str], row: &[Cell]) -> std::io::Result<()> {
+    out.write_all(b"{")?;
+    for (i, (k, c)) in cols.iter().zip(row).enumerate() {
+        if i > 0 {
+            out.write_all(b",")?;
+        }
+        write!(out, "\"{k}\":")?;
+        match c {
+            Cell::U(v) => write!(out, "{v}")?,
+            Cell::I(v) => write!(out, "{v}")?,
+            // `{:?}` is the shortest text that reads back to the same f64, and valid JSON.
+            Cell::F(v) if v.is_finite() => write!(out, "{v:?}")?,
+            Cell::F(_) => out.write_all(b"null")?,
+            Cell::S(s) => out.write_all(serde_json::Value::from(*s).to_string().as_bytes())?,
+        }
+    }
+    out.write_all(b"}")
+}
+
+/// Run the command. A closed pipe on standard output (`rims-cli export … | head`) ends the
+/// export quietly.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match export(args) {
+        Err(e)
+            if e.chain().any(|c| {
+                c.downcast_ref::<std::io::Error>()
+                    .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+            }) =>
+        {
+            Ok(())
+        }
+        other => other,
     }
 }
 
-/// Run the command.
-pub fn run(args: Args) -> anyhow::Result<()> {
+fn export(args: Args) -> anyhow::Result<()> {
     let mut reader = RecordingReader::open_with(&args.recording, ReadOptions::lenient())
         .failure(Failure::Input)?;
     // With a summary the channels are known now; otherwise read until the topic appears.
@@ -230,15 +254,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 out.write_all(b"\n")?;
             }
             Format::Json | Format::Jsonl => {
-                let obj: serde_json::Map<String, serde_json::Value> = cols
-                    .iter()
-                    .zip(&row)
-                    .map(|(k, c)| (k.to_string(), json_value(c)))
-                    .collect();
                 if args.format == Format::Json && rows > 0 {
                     out.write_all(b",\n")?;
                 }
-                serde_json::to_writer(&mut out, &obj)?;
+                write_json_row(&mut out, cols, &row)?;
                 if args.format == Format::Jsonl {
                     out.write_all(b"\n")?;
                 }
