@@ -25,6 +25,8 @@ use std::time::Duration;
 pub const RECONNECT_PERIOD: Duration = Duration::from_millis(100);
 /// Read timeout of a port (bounds how quickly a reader notices a stop request).
 pub const READ_TIMEOUT: Duration = Duration::from_millis(20);
+/// Pause after a short read, so that one wake-up collects a few frames.
+pub const READ_BATCH_PAUSE: Duration = Duration::from_millis(2);
 /// Capacity of the queue from the readers to the writer (about 1.3 s of all three streams
 /// at 1 kHz).
 pub const QUEUE_CAPACITY: usize = 4096;
@@ -180,6 +182,12 @@ impl Reader {
                     stats
                         .resyncs
                         .fetch_add(after.resyncs - before.resyncs, Ordering::Relaxed);
+                    // A short read means the port is idle between frames: wait for a few
+                    // more to arrive instead of waking up for every one. Bytes wait in the
+                    // kernel's buffer meanwhile (read returns them all at once).
+                    if n < buf.len() / 4 {
+                        std::thread::sleep(READ_BATCH_PAUSE);
+                    }
                 }
                 Err(e) if e.kind() == ErrorKind::TimedOut || e.kind() == ErrorKind::Interrupted => {
                 }

@@ -21,6 +21,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Pause after each batch of messages (bounds the writer's wake-ups to about 500 per second).
+const BATCH_PAUSE: Duration = Duration::from_millis(2);
+
 /// Smoothing time constant of the measured rotation rate, seconds.
 const RATE_TAU_S: f64 = 0.2;
 
@@ -159,6 +162,9 @@ impl Writer {
                                 Err(_) => break,
                             }
                         }
+                        // Let a few messages gather before the next wake-up: one wake-up per
+                        // batch instead of per sample (the queue holds > 1 s of data).
+                        std::thread::sleep(BATCH_PAUSE);
                     }
                     Err(RecvTimeoutError::Timeout) => {}
                     Err(RecvTimeoutError::Disconnected) => break,
