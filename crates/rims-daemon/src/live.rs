@@ -461,3 +461,66 @@ impl Hub {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn sample(k: u64) -> ImuSample {
+        ImuSample {
+            t: TimestampNs(1_000_000_000 + k * 5_000_000),
+            gyro_body_rad_s: Vector3::new(0.0, 0.0, 1.0),
+            accel_body_m_s2: Vector3::new(0.0, 0.0, 9.81),
+        }
+    }
+
+    #[test]
+    fn a_full_queue_skips_counts_and_says_so_without_blocking() {
+        let health = Arc::new(Health::default());
+        let (tx, rx) = crossbeam_channel::bounded(2);
+        let (_out_tx, out_rx) = crossbeam_channel::bounded(1);
+        let (_marks_tx, marks_rx) = crate::control::mark_queue();
+        let hub = Hub {
+            tx: Some(tx),
+            out: out_rx,
+            marks: marks_rx,
+            shared: Arc::new(LiveShared::default()),
+            recording: Arc::new(RecordingInfo::default()),
+            health: Arc::clone(&health),
+            buf: RefCell::new(Vec::new()),
+        };
+        for k in 0..5 {
+            hub.imu(ImuId::Imu1, &sample(k));
+        }
+        let s = hub.shared();
+        assert_eq!(s.samples_in.load(Ordering::Relaxed), 2);
+        assert_eq!(s.samples_skipped.load(Ordering::Relaxed), 3);
+        assert!(s.behind.load(Ordering::Relaxed));
+        let events = health.take_events();
+        assert_eq!(events.len(), 1, "{events:?}");
+        assert!(events[0].contains("fell behind"));
+        // The live thread catches up: the next sample goes through and that is said too.
+        while rx.try_recv().is_ok() {}
+        hub.imu(ImuId::Imu1, &sample(5));
+        assert!(!s.behind.load(Ordering::Relaxed));
+        assert_eq!(s.samples_in.load(Ordering::Relaxed), 3);
+        let events = health.take_events();
+        assert!(
+            events[0].contains("caught up (3 samples skipped"),
+            "{events:?}"
+        );
+        let v = s.status_json();
+        assert_eq!(v["samples_skipped"], 3);
+    }
+
+    #[test]
+    fn config_checks_name_the_key() {
+        assert!(LiveConfig::default().validate().is_ok());
+        let slow = LiveConfig {
+            pose_rate_hz: 5.0,
+            ..LiveConfig::default()
+        };
+        assert_eq!(slow.validate().unwrap_err().0, "live.pose_rate_hz");
+    }
+}
