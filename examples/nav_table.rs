@@ -141,6 +141,8 @@ fn main() {
     for f in [0.25, 0.5, 1.0, 2.0, 4.0] {
         let mut sc = paper.clone();
         sc.platforms.f_rot_hz = f;
+        // ω_r = 2π·4 Hz is 1440 °/s: use the ±2000 °/s range (BMI088/ICM-42688 offer it)
+        sc.errors.gyro.full_scale_deg_s = 2000.0;
         let r = mean_over_seeds(&sc, &seeds, &cfg);
         println!(
             "| {f:>8.2} | {:>8.5} | {:>10.6} | {:>8.5} | {:>12.6} | {:>8.5} |",

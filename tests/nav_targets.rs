@@ -84,8 +84,10 @@ fn default_paper_scenario_meets_the_targets_over_five_seeds() {
 /// bit-identical output twice.
 #[test]
 fn causal_offline_equals_live_and_runs_are_deterministic() {
-    let mut scenario = Scenario::default();
-    scenario.duration_s = Some(90.0);
+    let scenario = Scenario {
+        duration_s: Some(90.0),
+        ..Scenario::default()
+    };
     let cfg = NavConfig {
         causal: true,
         ..NavConfig::default()

@@ -87,8 +87,13 @@ pub struct NavConfig {
     pub imu_rate_hz: Option<f64>,
     /// The rotation filter.
     pub filter: RotationFilterConfig,
-    /// Time constant of the `ω_rot` smoother that drives the retune, s.
+    /// Time constant of the `ω_rot` smoother that drives the retune, s (offline the
+    /// smoother runs forward and backward, without lag).
     pub omega_rot_smoothing_s: f64,
+    /// Remove the centripetal and tangential specific force of each sensor about its
+    /// platform axis (`−ω_z²·r + ω̇_z·ẑ×r`, lever arm `r` from the setup) before the rotation
+    /// filter, which then only has the bias and residuals left to remove.
+    pub lever_arm_compensation: bool,
     /// Stop detection.
     pub stop: StopConfig,
     /// At rest, samples count for alignment only after the platform rate has been steady
@@ -119,6 +124,7 @@ impl Default for NavConfig {
             imu_rate_hz: None,
             filter: RotationFilterConfig::default(),
             omega_rot_smoothing_s: 0.05,
+            lever_arm_compensation: true,
             stop: StopConfig::default(),
             settle_s: 2.0,
             settle_periods: 3.0,
@@ -175,6 +181,15 @@ struct Frontend {
     steady: RateSteadiness,
     last_t: Option<TimestampNs>,
     enc0: Option<f64>,
+    lever_m: Option<[[f64; 2]; 2]>,
+    last_wz: [Option<f64>; 2],
+}
+
+/// Specific force of a sensor at body-frame lever arm `r` (xy) on a body turning about z at
+/// `w` (rad/s) with angular acceleration `wd`: `−w²·r + wd·ẑ×r`, body frame.
+#[inline]
+fn lever_arm_accel_body(r: [f64; 2], w: f64, wd: f64) -> [f64; 2] {
+    [-w * w * r[0] - wd * r[1], -w * w * r[1] + wd * r[0]]
 }
 
 impl Frontend {
@@ -187,6 +202,11 @@ impl Frontend {
             steady: RateSteadiness::new(cfg.omega_rot_smoothing_s, 1.0),
             last_t: None,
             enc0: None,
+            lever_m: cfg.lever_arm_compensation.then(|| {
+                let l = |i: usize| [setup.imu(i).lever_arm_m[0], setup.imu(i).lever_arm_m[1]];
+                [l(0), l(1)]
+            }),
+            last_wz: [None; 2],
         })
     }
 
@@ -241,7 +261,20 @@ impl Frontend {
         let mut accel = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
             let (s, co) = angles.theta_rad[i].sin_cos();
-            accel[i] = body_xy_to_trolley(c.accel_body_m_s2.x, c.accel_body_m_s2.y, co, s);
+            let mut f = [c.accel_body_m_s2.x, c.accel_body_m_s2.y];
+            if let Some(lever) = self.lever_m {
+                // the sensor turns with the body at ω_z (platform and trolley together):
+                // remove its centripetal and tangential specific force about the axis
+                let w = c.gyro_body_rad_s.z;
+                let wd = match self.last_wz[i] {
+                    Some(p) if dt > 0.0 => (w - p) / dt,
+                    _ => 0.0,
+                };
+                self.last_wz[i] = Some(w);
+                let l = lever_arm_accel_body(lever[i], w, wd);
+                f = [f[0] - l[0], f[1] - l[1]];
+            }
+            accel[i] = body_xy_to_trolley(f[0], f[1], co, s);
         }
         if !e.imu2_present {
             accel[1] = accel[0];
@@ -1287,12 +1320,19 @@ impl Pipeline {
             let a = e.input.front.accel_trolley_m_s2;
             frames.extend_from_slice(&[a[0][0], a[0][1], a[1][0], a[1][1]]);
         }
-        zero_phase_accels(
-            &self.cfg.filter,
-            fs,
-            &signals.omega_rot_smoothed_rad_s,
-            &mut frames,
-        )?;
+        // zero-lag rate track for the zero-phase filter: the raw rate smoothed forward and
+        // backward with the live smoother's time constant
+        let mut track = signals.omega_rot_rad_s.clone();
+        let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
+        for (k, w) in track.iter_mut().enumerate() {
+            *w = sm.update(*w, self.estimates[k].input.front.dt_s);
+        }
+        let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
+        for k in (0..n).rev() {
+            let dt = self.estimates[(k + 1).min(n - 1)].input.front.dt_s;
+            track[k] = sm.update(track[k], dt);
+        }
+        zero_phase_accels(&self.cfg.filter, fs, &track, &mut frames)?;
         let inputs: Vec<NavInput> = self
             .estimates
             .iter()
