@@ -443,7 +443,11 @@ fn systemd_notify_ready_watchdog_and_stopping() {
     };
     recv_until(&mut got, "READY=1", Duration::from_secs(10));
     // READY comes once the platforms are at rate.
-    assert!(d.log().contains("platforms at rate"), "{}", d.log());
+    assert!(
+        d.log().contains("platforms at rate"),
+        "READY before the platforms were at rate:\n{}\n{got:?}",
+        d.log()
+    );
     let pings_before = got.iter().filter(|m| m.contains("WATCHDOG=1")).count();
     std::thread::sleep(Duration::from_millis(500));
     recv_until(&mut got, "WATCHDOG=1", Duration::from_secs(2));

@@ -163,6 +163,8 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     }
     controller_stop.store(true, Ordering::Relaxed);
     let _ = controller_thread.join();
+    // Record the platforms at standstill for a moment before closing the file.
+    std::thread::sleep(Duration::from_millis(150));
     writer_finish.store(true, Ordering::Relaxed);
     let result = writer_thread.join();
     drop(control);
