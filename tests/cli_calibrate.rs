@@ -101,9 +101,9 @@ fn check_bias(name: &str, est: [f64; 3], std: [f64; 3], truth: &ErrorModel) {
 
 fn check_matrix(name: &str, est: [[f64; 3]; 3], truth: &ErrorModel, tol: f64) -> f64 {
     let mut worst = 0.0f64;
-    for i in 0..3 {
-        for j in 0..3 {
-            let e = est[i][j] - truth.matrix[(i, j)];
+    for (i, row) in est.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            let e = v - truth.matrix[(i, j)];
             worst = worst.max(e.abs());
             assert!(e.abs() < tol, "{name}[{i}][{j}] off by {e:e}");
         }

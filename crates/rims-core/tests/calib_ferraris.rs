@@ -131,8 +131,8 @@ fn ferraris_session_calibrates() {
         "gyro matrix {m:?}\nresiduals {:?} rad",
         rep.rotations.residuals_rad
     );
-    for i in 0..3 {
-        assert!((m[i][i] - 1.0).abs() < 0.06, "gyro scale {i}: {}", m[i][i]);
+    for (i, row) in m.iter().enumerate() {
+        assert!((row[i] - 1.0).abs() < 0.06, "gyro scale {i}: {}", row[i]);
     }
     assert!(rep
         .rotations

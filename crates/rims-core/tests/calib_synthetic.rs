@@ -1,6 +1,8 @@
 //! Calibration against synthetic recordings with a known error model: the estimates must
 //! fall within 3σ of the estimator (bias) and 1e-4 (scale, misalignment).
 
+#![allow(clippy::needless_range_loop)] // matrix element checks read best with indices
+
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
