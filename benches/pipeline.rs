@@ -94,7 +94,10 @@ fn bench(c: &mut Criterion) {
     g.bench_function("stages_1_9_live_imu_pairs", |b| {
         b.iter_batched(
             || {
-                let cfg = NavConfig::default();
+                let cfg = NavConfig {
+                    live_fused: false,
+                    ..NavConfig::default()
+                };
                 LivePipeline::new(&setup, &cfg).unwrap()
             },
             |mut live| {

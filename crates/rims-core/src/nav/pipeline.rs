@@ -111,6 +111,9 @@ pub struct NavConfig {
     pub zaru_single: bool,
     /// The fused filter.
     pub kalman: KalmanConfig,
+    /// Run the fused Kalman filter in the live pipeline (stage 10; the benchmark of stages
+    /// 1–9 turns it off). Offline reprocessing always runs it.
+    pub live_fused: bool,
     /// Capacity of each alignment buffer, samples.
     pub align_capacity: usize,
     /// How long IMU1 may run ahead of a late stream before it is held, ms.
@@ -138,6 +141,7 @@ impl Default for NavConfig {
             },
             zaru_single: false,
             kalman: KalmanConfig::default(),
+            live_fused: true,
             align_capacity: 512,
             max_wait_ms: 50.0,
         }
@@ -610,6 +614,7 @@ struct NavBank {
     t0: Option<TimestampNs>,
     cfg_stop: StopConfig,
     has_pair: bool,
+    live_fused: bool,
 }
 
 impl NavBank {
@@ -667,6 +672,7 @@ impl NavBank {
             t0: None,
             cfg_stop: cfg.stop,
             has_pair: true,
+            live_fused: cfg.live_fused,
         }
     }
 
@@ -675,7 +681,9 @@ impl NavBank {
         self.delay = Ring::with_capacity(2 * d.lag() + 4);
         self.detector = Some(d);
         let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
-        self.fused = Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb));
+        if self.live_fused {
+            self.fused = Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb));
+        }
     }
 
     /// Push one input; emits zero or more delayed outputs through `out`.
@@ -1355,6 +1363,8 @@ impl Pipeline {
         let (p0, psi0) = initial_pose(&self.setup, self.marks.first().map(|m| m.1));
         let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
         bank.has_pair = self.saw_imu2;
+        // this pass only needs the stop flags: the fused filter runs below, with its smoother
+        bank.live_fused = false;
         bank.init(1.0 / fs);
         let mut flags = Vec::with_capacity(n);
         for x in &inputs {

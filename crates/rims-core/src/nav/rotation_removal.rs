@@ -43,7 +43,7 @@ impl Default for RotationFilterConfig {
     fn default() -> Self {
         Self {
             order: 2,
-            band: [0.9, 1.111],
+            band: [0.95, 1.0526],
             second_harmonic_order: 0,
             tracking: FilterTracking::Retuned,
             min_f_rot_hz: 0.05,
