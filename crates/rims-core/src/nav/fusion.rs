@@ -52,6 +52,9 @@ pub fn pair_mean(a1: [f64; 2], a2: [f64; 2]) -> [f64; 2] {
 pub struct OnePole {
     tau_s: f64,
     y: Option<f64>,
+    // coefficient cache: `exp` only when the sample interval changes
+    last_dt: f64,
+    last_a: f64,
 }
 
 impl OnePole {
@@ -60,6 +63,8 @@ impl OnePole {
         Self {
             tau_s: tau_s.max(0.0),
             y: None,
+            last_dt: f64::NAN,
+            last_a: 1.0,
         }
     }
 
@@ -69,8 +74,11 @@ impl OnePole {
         let y = match self.y {
             None => x,
             Some(y) if self.tau_s > 0.0 => {
-                let a = 1.0 - (-dt_s / self.tau_s).exp();
-                y + (x - y) * a
+                if dt_s != self.last_dt {
+                    self.last_dt = dt_s;
+                    self.last_a = 1.0 - (-dt_s / self.tau_s).exp();
+                }
+                y + (x - y) * self.last_a
             }
             Some(_) => x,
         };
