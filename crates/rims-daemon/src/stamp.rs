@@ -1,9 +1,9 @@
 //! Host timestamps for device samples: a per-port adapter over [`rims_core::clock`].
 //!
 //! Devices with a clock (`rims` IMUs, the MCU) go through a
-//! [`ClockMapper`](rims_core::clock::ClockMapper) (minimum-latency envelope with skew);
+//! [`ClockMapper`] (minimum-latency envelope with skew);
 //! devices without one (WitMotion) through a
-//! [`ReceiveTimeSmoother`](rims_core::clock::ReceiveTimeSmoother) locked to the nominal rate.
+//! [`ReceiveTimeSmoother`] locked to the nominal rate.
 //! Times in and out are the daemon's monotonic nanoseconds ([`crate::hostclock`]).
 //! Fixed memory, no allocation per sample.
 

@@ -91,7 +91,7 @@ pub struct PortStats {
     pub queue_drops: AtomicU64,
     /// Successful re-opens after the port was lost.
     pub reconnects: AtomicU64,
-    /// Monotonic time (ns, [`crate::clock::monotonic_ns`]) of the last valid frame, 0 = never.
+    /// Monotonic time (ns, [`crate::hostclock::monotonic_ns`]) of the last valid frame, 0 = never.
     pub last_frame_mono_ns: AtomicU64,
     latency: Box<[AtomicU64]>,
 }
