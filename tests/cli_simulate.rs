@@ -299,3 +299,168 @@ fn bad_input_gets_a_clear_message_and_exit_code() {
         .collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+/// The default scenario's sensors with the slow dynamics (bias random walk, warm-up drift,
+/// scale random walk, rotation-correlated z scale) and the Earth rate off: what is left is
+/// the static error model to recover, white noise and quantisation (as in cli_calibrate.rs).
+const STATIC_ERRORS_TOML: &str = "\
+[earth]
+enabled = false
+[errors.gyro]
+bias_random_walk_deg_s_sqrt_s = 0.0
+warmup_bias_deg_s = 0.0
+scale_random_walk_sqrt_s = 0.0
+rotation_scale_z = 0.0
+[errors.accel]
+bias_random_walk_ug_sqrt_s = 0.0
+warmup_bias_mg = 0.0
+scale_random_walk_sqrt_s = 0.0
+";
+
+fn json_vec(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|x| match x.as_array() {
+            Some(row) => row.iter().map(|y| y.as_f64().unwrap()).collect(),
+            None => vec![x.as_f64().unwrap()],
+        })
+        .collect()
+}
+
+#[test]
+fn six_position_scenario_calibrates_back_to_its_truth() {
+    use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan};
+    let dir = tempfile::tempdir().unwrap();
+    let base = dir.path().join("static.toml");
+    std::fs::write(&base, STATIC_ERRORS_TOML).unwrap();
+    let rec = dir.path().join("x.mcap");
+    let truth = dir.path().join("truth.toml");
+    let out = run(&[
+        "simulate",
+        "--scenario",
+        "six-position",
+        "--base",
+        path_str(&base),
+        "--seed",
+        "11",
+        "-o",
+        path_str(&rec),
+        "--truth",
+        path_str(&truth),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("six-position"), "{}", stderr(&out));
+
+    // The same generator in-process: the truth to recover.
+    let scenario = Scenario::from_toml_str(STATIC_ERRORS_TOML).unwrap();
+    let cal = generate(
+        &scenario,
+        &CalibrationPlan::new(CalibrationKind::SixPosition),
+        11,
+    )
+    .unwrap();
+    // The recording holds the generator's IMU samples and its setup.
+    let reader = RecordingReader::open(&rec).unwrap();
+    let setup_toml = reader.setup_toml().unwrap().to_string();
+    assert_eq!(Setup::from_toml_str(&setup_toml).unwrap().setup, cal.setup);
+    let imu_msgs = cal
+        .events
+        .iter()
+        .filter(|e| matches!(e, SimEvent::Imu(..)))
+        .count();
+    let read = reader
+        .filter(|r| matches!(r, Ok(Record::Imu { .. })))
+        .count();
+    assert_eq!(read, imu_msgs);
+
+    // --truth: the true models as [imu1]/[imu2] tables of the setup's format.
+    let truth_text = std::fs::read_to_string(&truth).unwrap();
+    let head = &setup_toml[..setup_toml.find("[imu1]").unwrap()];
+    let merged = Setup::from_toml_str(&format!("{head}\n{truth_text}"))
+        .unwrap_or_else(|e| panic!("{e}\n{truth_text}"))
+        .setup;
+    for i in 0..2 {
+        let (gyro, accel) = &cal.true_models[i];
+        let m = merged.imu(i);
+        assert!((m.accel_model().unwrap().matrix - accel.matrix).abs().max() < 1e-15);
+        assert!((m.gyro_model().unwrap().bias - gyro.bias).abs().max() < 1e-15);
+    }
+
+    // calibrate recovers the accel model: bias within 3σ, matrix within 1e-4.
+    for imu in [1usize, 2] {
+        let model = dir.path().join(format!("imu{imu}.toml"));
+        let out = run(&[
+            "calibrate",
+            path_str(&rec),
+            "--imu",
+            &imu.to_string(),
+            "-o",
+            path_str(&model),
+            "--json",
+            "--gravity",
+            &scenario.gravity_m_s2.to_string(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(model.exists());
+        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let accel = &cal.true_models[imu - 1].1;
+        let a = &rep["accel"];
+        let (bias, std) = (json_vec(&a["bias_m_s2"]), json_vec(&a["bias_std_m_s2"]));
+        for k in 0..3 {
+            let e = bias[k] - accel.bias[k];
+            assert!(
+                std[k] > 0.0 && e.abs() < 3.0 * std[k],
+                "imu{imu} bias[{k}] off by {e:e}, σ {:e}",
+                std[k]
+            );
+        }
+        let matrix = json_vec(&a["matrix"]);
+        for (k, v) in matrix.iter().enumerate() {
+            let e = v - accel.matrix[(k / 3, k % 3)];
+            assert!(
+                e.abs() < 1e-4,
+                "imu{imu} accel matrix[{}][{}] off by {e:e}",
+                k / 3,
+                k % 3
+            );
+        }
+    }
+}
+
+#[test]
+fn rotating_platform_scenario_and_calibration_usage_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rot.mcap");
+    let out = run(&[
+        "simulate",
+        "--scenario",
+        "rotating-platform",
+        "--rate",
+        "50",
+        "-o",
+        path_str(&rec),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let reader = RecordingReader::open(&rec).unwrap();
+    let platforms = reader
+        .filter(|r| matches!(r, Ok(Record::Platforms { .. })))
+        .count();
+    assert!(platforms > 0);
+
+    let o = path_str(&rec);
+    let out = run(&[
+        "simulate",
+        "--scenario",
+        "six-position",
+        "--duration",
+        "10",
+        "-o",
+        o,
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--duration"), "{}", stderr(&out));
+    let out = run(&["simulate", "--base", "x.toml", "-o", o]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--base"), "{}", stderr(&out));
+}

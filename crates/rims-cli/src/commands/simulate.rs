@@ -5,10 +5,16 @@
 //! recording's clock (ns since the UNIX epoch), the trolley reference point (east, north, m),
 //! the heading (rad, counter-clockwise from east, continuous: laps add 2π), the distance
 //! travelled along the path (m) and the forward speed (m/s).
+//!
+//! `--scenario six-position` / `--scenario rotating-platform` write a calibration recording
+//! instead ([`rims_sim::calibration`]), for `rims-cli calibrate`; then `--truth` gets the true
+//! error models as TOML ([`models_toml`]).
 
 use crate::exit::{fail, Failure, WithFailure};
 use anyhow::Result;
+use rims_core::time::TimestampNs;
 use rims_record::{Compression, RecordingWriter, WriterOptions};
+use rims_sim::calibration::{CalibrationKind, CalibrationPlan};
 use rims_sim::{Scenario, SimEvent, Simulator, TruthSample};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -18,14 +24,23 @@ use std::time::Instant;
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Scenario TOML (every key optional; defaults = the paper's experiment, see
-    /// scenarios/paper.toml). Unknown keys are an error.
-    #[arg(long, value_name = "FILE")]
+    /// scenarios/paper.toml; unknown keys are an error), or a built-in calibration recording:
+    /// `six-position` (each IMU in a cube, every axis up and down, then a turn about the
+    /// vertical with x, y and z up) or `rotating-platform` (still, level trolley, platforms at
+    /// ±0.5 and ±1 rev/s), for `rims-cli calibrate`. A file of that name takes precedence.
+    #[arg(long, value_name = "FILE|KIND")]
     pub scenario: Option<PathBuf>,
+    /// With a calibration `--scenario` only: the scenario TOML whose sensors (errors, noise),
+    /// sampling, Earth rate and geometry the calibration recording uses (default: the
+    /// built-in default scenario).
+    #[arg(long, value_name = "FILE")]
+    pub base: Option<PathBuf>,
     /// Random seed (default: the scenario's `seed`). Same seed, same recording.
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
     /// Run length in seconds (default: one lap after the initial static period). Longer runs
-    /// drive further laps, stopping and marking at every control point.
+    /// drive further laps, stopping and marking at every control point. Not for calibration
+    /// scenarios (their motion plan fixes the length).
     #[arg(long, value_name = "S", allow_negative_numbers = true)]
     pub duration: Option<f64>,
     /// IMU sample rate in Hz, both IMUs (default: the scenario's, 100 Hz).
@@ -42,8 +57,12 @@ pub struct Args {
         required_unless_present = "print_scenario"
     )]
     pub output: Option<PathBuf>,
-    /// Also write the ground truth to this CSV file.
-    #[arg(long, value_name = "truth.csv")]
+    /// Also write the ground truth to this file: for a rig run, the trajectory as CSV (see
+    /// the columns above); for a calibration scenario, the true static error models of both
+    /// IMUs as TOML `[imu1]`/`[imu2]` tables in the setup's format (the same keys
+    /// `rims-cli calibrate -o` writes: lever_arm_m, gyro_bias_rad_s, gyro_matrix,
+    /// accel_bias_m_s2, accel_matrix; raw = matrix · true + bias).
+    #[arg(long, value_name = "truth.csv|truth.toml")]
     pub truth: Option<PathBuf>,
     /// Chunk compression of the recording.
     #[arg(long, value_enum, default_value = "lz4")]
@@ -107,13 +126,55 @@ pub fn load_scenario(path: &Path) -> Result<Scenario> {
         .map_err(|e| fail(Failure::Setup, format!("{}: {e}", path.display())))
 }
 
-/// Simulate `sim` into the recording `run` and, when given, the truth CSV `truth`. Both are
+/// The truth written next to a recording (`--truth`).
+#[derive(Clone, Copy, Debug)]
+pub enum TruthOut<'a> {
+    /// No truth file.
+    None,
+    /// The trajectory truth CSV ([`TRUTH_HEADER`]), from the [`SimEvent::Truth`] events.
+    Csv(&'a Path),
+    /// A fixed text (the true error models of a calibration recording, TOML).
+    Text(&'a Path, &'a str),
+}
+
+impl<'a> TruthOut<'a> {
+    fn path(self) -> Option<&'a Path> {
+        match self {
+            TruthOut::None => None,
+            TruthOut::Csv(p) | TruthOut::Text(p, _) => Some(p),
+        }
+    }
+}
+
+/// What goes into a recording: the setup TOML it carries, its start time (for the progress
+/// bar) and the events in time order.
+pub struct Source<I> {
+    /// The setup TOML embedded in the recording.
+    pub setup: String,
+    /// Start of the run on the recording's clock.
+    pub start: TimestampNs,
+    /// The events, in time order.
+    pub events: I,
+}
+
+impl Source<Simulator> {
+    /// A rig run of the simulator.
+    pub fn rig(sim: Simulator) -> Self {
+        Self {
+            setup: sim.setup().to_toml_string(),
+            start: sim.start_time(),
+            events: sim,
+        }
+    }
+}
+
+/// Write `source` into the recording `run` and, when given, the truth file. Both are
 /// written under a temporary name in their folder and renamed when complete, so a failed run
 /// never leaves a half-written file under the requested name.
-pub fn simulate_into(
-    sim: Simulator,
+pub fn simulate_into<I: Iterator<Item = SimEvent>>(
+    source: Source<I>,
     run: &Path,
-    truth: Option<&Path>,
+    truth: TruthOut<'_>,
     compression: Compression,
     progress: Option<&indicatif::ProgressBar>,
 ) -> Result<Counts> {
@@ -123,8 +184,13 @@ pub fn simulate_into(
         p.with_file_name(name)
     };
     let run_tmp = partial(run);
-    let truth_tmp = truth.map(partial);
-    let result = write_partial(sim, &run_tmp, truth_tmp.as_deref(), compression, progress);
+    let truth_tmp = truth.path().map(partial);
+    let truth_partial = match (truth, &truth_tmp) {
+        (TruthOut::Csv(_), Some(t)) => TruthOut::Csv(t),
+        (TruthOut::Text(_, text), Some(t)) => TruthOut::Text(t, text),
+        _ => TruthOut::None,
+    };
+    let result = write_partial(source, &run_tmp, truth_partial, compression, progress);
     let rename = |from: &Path, to: &Path| {
         std::fs::rename(from, to).map_err(|e| {
             fail(
@@ -135,7 +201,7 @@ pub fn simulate_into(
     };
     let result = result.and_then(|counts| {
         rename(&run_tmp, run)?;
-        if let (Some(from), Some(to)) = (&truth_tmp, truth) {
+        if let (Some(from), Some(to)) = (&truth_tmp, truth.path()) {
             rename(from, to)?;
         }
         Ok(counts)
@@ -149,16 +215,19 @@ pub fn simulate_into(
     result
 }
 
-fn write_partial(
-    mut sim: Simulator,
+fn write_partial<I: Iterator<Item = SimEvent>>(
+    source: Source<I>,
     run: &Path,
-    truth: Option<&Path>,
+    truth: TruthOut<'_>,
     compression: Compression,
     progress: Option<&indicatif::ProgressBar>,
 ) -> Result<Counts> {
-    let start = sim.start_time();
+    let Source {
+        setup,
+        start,
+        events,
+    } = source;
     let mut next_tick_s = 1_u64;
-    let setup = sim.setup().to_toml_string();
     let options = WriterOptions {
         compression,
         // deterministic input, byte-identical output: flush by log time only, and rarely (an
@@ -170,7 +239,7 @@ fn write_partial(
     let rec =
         |e: rims_record::RecordError| fail(Failure::Internal, format!("{}: {e}", run.display()));
     let mut writer = RecordingWriter::create(run, &setup, options).map_err(rec)?;
-    let mut truth_out = match truth {
+    let mut truth_out = match truth.path() {
         Some(path) => {
             let file = std::fs::File::create(path).map_err(|e| {
                 fail(
@@ -186,10 +255,16 @@ fn write_partial(
         fail(Failure::Internal, format!("{}: {e}", path.display()))
     };
     if let Some((out, path)) = truth_out.as_mut() {
-        writeln!(out, "{TRUTH_HEADER}").map_err(|e| werr(path, e))?;
+        match truth {
+            TruthOut::Csv(_) => writeln!(out, "{TRUTH_HEADER}"),
+            TruthOut::Text(_, text) => out.write_all(text.as_bytes()),
+            TruthOut::None => Ok(()),
+        }
+        .map_err(|e| werr(path, e))?;
     }
+    let csv = matches!(truth, TruthOut::Csv(_));
     let mut counts = Counts::default();
-    for event in sim.by_ref() {
+    for event in events {
         match event {
             SimEvent::Imu(imu, s) => {
                 writer.write_imu(imu, &s, s.t).map_err(rec)?;
@@ -215,7 +290,7 @@ fn write_partial(
                 counts.control_points += 1;
             }
             SimEvent::Truth(t) => {
-                if let Some((out, path)) = truth_out.as_mut() {
+                if let (true, Some((out, path))) = (csv, truth_out.as_mut()) {
                     write_truth_row(out, &t).map_err(|e| werr(path, e))?;
                     counts.truth += 1;
                 }
@@ -229,11 +304,62 @@ fn write_partial(
     Ok(counts)
 }
 
+/// The true error models of a calibration recording as `[imu1]`/`[imu2]` tables in the
+/// setup's format (lever arms from `setup`), with a comment header.
+pub fn models_toml(
+    kind_name: &str,
+    seed: u64,
+    setup: &rims_core::setup::Setup,
+    cal: &rims_sim::calibration::CalibrationRun,
+) -> Result<String> {
+    let rows = |m: &nalgebra::Matrix3<f64>| [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]]);
+    let mut table = toml::Table::new();
+    for (i, (gyro, accel)) in cal.true_models.iter().enumerate() {
+        let mut imu = setup.imu(i).clone();
+        imu.gyro_bias_rad_s = gyro.bias.into();
+        imu.gyro_matrix = rows(&gyro.matrix);
+        imu.accel_bias_m_s2 = accel.bias.into();
+        imu.accel_matrix = rows(&accel.matrix);
+        table.insert(
+            format!("imu{}", i + 1),
+            toml::Value::try_from(&imu).failure(Failure::Internal)?,
+        );
+    }
+    let body = toml::to_string(&table).failure(Failure::Internal)?;
+    Ok(format!(
+        "# true static error models of the simulated `{kind_name}` calibration recording, seed \
+         {seed} (raw = matrix · true + bias)\n# rotation-correlated z-gyro scale (adds to \
+         gyro_matrix[2][2] while a platform turns): imu1 {:e}, imu2 {:e}\n{body}",
+        cal.rotation_scale_z[0], cal.rotation_scale_z[1]
+    ))
+}
+
 /// Run the command.
 pub fn run(args: Args) -> Result<()> {
-    let mut scenario = match &args.scenario {
-        Some(path) => load_scenario(path)?,
-        None => Scenario::default(),
+    let kind = args
+        .scenario
+        .as_deref()
+        .filter(|p| !p.exists())
+        .and_then(|p| p.to_str())
+        .and_then(|name| CalibrationKind::from_name(name).map(|k| (k, name)));
+    if kind.is_none() && args.base.is_some() {
+        return Err(fail(
+            Failure::Usage,
+            "--base is only for a calibration --scenario (six-position, rotating-platform)",
+        ));
+    }
+    if let (Some((_, name)), Some(_)) = (kind, args.duration) {
+        return Err(fail(
+            Failure::Usage,
+            format!(
+                "--duration: not for the `{name}` calibration scenario (its plan fixes the length)"
+            ),
+        ));
+    }
+    let mut scenario = match (&args.scenario, kind, &args.base) {
+        (_, Some(_), Some(base)) => load_scenario(base)?,
+        (_, Some(_), None) | (None, None, _) => Scenario::default(),
+        (Some(path), None, _) => load_scenario(path)?,
     };
     if let Some(d) = args.duration {
         if !(d.is_finite() && d > 0.0) {
@@ -266,13 +392,16 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .ok_or_else(|| fail(Failure::Usage, "-o/--output is required"))?;
     let seed = args.seed.unwrap_or(scenario.seed);
-    let sim = Simulator::new(&scenario, seed).failure(Failure::Setup)?;
-    let duration_s = sim.duration_s();
     let compression = match args.compression {
         CompressionArg::Lz4 => Compression::Lz4,
         CompressionArg::Zstd => Compression::Zstd,
         CompressionArg::None => Compression::None,
     };
+    if let Some((kind, name)) = kind {
+        return run_calibration(&args, &scenario, kind, name, seed, run, compression);
+    }
+    let sim = Simulator::new(&scenario, seed).failure(Failure::Setup)?;
+    let duration_s = sim.duration_s();
     let progress =
         (!args.quiet && std::io::stderr().is_terminal() && duration_s >= 60.0).then(|| {
             let bar = indicatif::ProgressBar::new(duration_s.ceil() as u64);
@@ -287,13 +416,8 @@ pub fn run(args: Args) -> Result<()> {
             bar
         });
     let started = Instant::now();
-    let counts = simulate_into(
-        sim,
-        run,
-        args.truth.as_deref(),
-        compression,
-        progress.as_ref(),
-    );
+    let truth = args.truth.as_deref().map_or(TruthOut::None, TruthOut::Csv);
+    let counts = simulate_into(Source::rig(sim), run, truth, compression, progress.as_ref());
     if let Some(bar) = &progress {
         bar.finish_and_clear();
     }
@@ -316,6 +440,61 @@ pub fn run(args: Args) -> Result<()> {
         eprintln!(
             "rims-cli simulate: ground truth ({} rows, not in the recording) -> {}",
             counts.truth,
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// `simulate --scenario six-position|rotating-platform`: generate the calibration recording
+/// and write it like a rig run.
+fn run_calibration(
+    args: &Args,
+    scenario: &Scenario,
+    kind: CalibrationKind,
+    name: &str,
+    seed: u64,
+    run: &Path,
+    compression: Compression,
+) -> Result<()> {
+    let started = Instant::now();
+    let plan = CalibrationPlan::new(kind);
+    let cal = rims_sim::calibration::generate(scenario, &plan, seed).failure(Failure::Setup)?;
+    let setup = cal.setup.clone();
+    let models = match &args.truth {
+        Some(_) => models_toml(name, seed, &setup, &cal)?,
+        None => String::new(),
+    };
+    let truth = match &args.truth {
+        Some(path) => TruthOut::Text(path, &models),
+        None => TruthOut::None,
+    };
+    let start = TimestampNs(scenario.sampling.start_epoch_s * 1_000_000_000);
+    let duration_s = cal
+        .events
+        .last()
+        .map_or(0.0, |e| e.t().ns_since(start) as f64 * 1e-9);
+    let source = Source {
+        setup: setup.to_toml_string(),
+        start,
+        events: cal.events.into_iter(),
+    };
+    let counts = simulate_into(source, run, truth, compression, None)?;
+    let elapsed = started.elapsed().as_secs_f64();
+    let size = std::fs::metadata(run).map(|m| m.len()).unwrap_or(0);
+    eprintln!(
+        "rims-cli simulate: calibration scenario `{name}` (sensors of `{}`), seed {seed}, \
+         {duration_s:.1} s at {} Hz: {} IMU, {} platform messages -> {} ({:.1} MB) in {elapsed:.2} s",
+        scenario.name,
+        scenario.sampling.imu_rate_hz,
+        counts.imu,
+        counts.platforms,
+        run.display(),
+        size as f64 / 1e6,
+    );
+    if let Some(path) = &args.truth {
+        eprintln!(
+            "rims-cli simulate: true error models (not in the recording) -> {}",
             path.display()
         );
     }
