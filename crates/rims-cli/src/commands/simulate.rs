@@ -57,8 +57,8 @@ pub struct Args {
         required_unless_present = "print_scenario"
     )]
     pub output: Option<PathBuf>,
-    /// Also write the ground truth to this file: for a rig run, the trajectory as CSV (see
-    /// the columns above); for a calibration scenario, the true static error models of both
+    /// Also write the ground truth to this file: for a rig run, the trajectory as CSV
+    /// (t_ns,x_m,y_m,heading_rad,distance_m,speed_m_s); for a calibration scenario, the true static error models of both
     /// IMUs as TOML `[imu1]`/`[imu2]` tables in the setup's format (the same keys
     /// `rims-cli calibrate -o` writes: lever_arm_m, gyro_bias_rad_s, gyro_matrix,
     /// accel_bias_m_s2, accel_matrix; raw = matrix · true + bias).
