@@ -24,9 +24,8 @@
 //! two block boundaries. All matrices are fixed-size (stack), so the forward filter never
 //! allocates (the history for the smoother is reserved by the caller).
 
-use crate::frames::wrap_pi;
-use crate::nav::mechanize::{nav_to_trolley, trolley_to_nav};
-use nalgebra::{SMatrix, SVector};
+use crate::frames::{rotate_xy, wrap_pi};
+use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// Number of error states.
@@ -199,6 +198,57 @@ impl BlockAcc {
     }
 }
 
+/// The non-identity entries of the per-epoch transition `Φ = I + F·dt`. Multiplying by it
+/// touches only the rows (columns) `IP..IPSI`; the terms are added in ascending column
+/// order, as in the dense product, so the result is the same as `Φ·M` / `M·Φᵀ`.
+#[derive(Clone, Copy, Debug)]
+struct Transition {
+    dt: f64,
+    v_psi: [f64; 2],
+    v_ba: [[f64; 2]; 2],
+    psi_bg: f64,
+    psi_c: f64,
+}
+
+impl Transition {
+    /// `m ← Φ·m`.
+    #[inline]
+    fn left_mul(&self, m: &mut Mat) {
+        for j in 0..N {
+            let c = m.column(j);
+            let (p0, p1, v0, v1, psi) = (c[IP], c[IP + 1], c[IV], c[IV + 1], c[IPSI]);
+            let (bg, rc, ba0, ba1) = (c[IBG], c[IC], c[IBA], c[IBA + 1]);
+            let mut c = m.column_mut(j);
+            c[IP] = p0 + self.dt * v0;
+            c[IP + 1] = p1 + self.dt * v1;
+            c[IV] = v0 + self.v_psi[0] * psi + self.v_ba[0][0] * ba0 + self.v_ba[0][1] * ba1;
+            c[IV + 1] = v1 + self.v_psi[1] * psi + self.v_ba[1][0] * ba0 + self.v_ba[1][1] * ba1;
+            c[IPSI] = psi + self.psi_bg * bg + self.psi_c * rc;
+        }
+    }
+
+    /// `m ← m·Φᵀ`.
+    #[inline]
+    fn right_mul_transpose(&self, m: &mut Mat) {
+        for i in 0..N {
+            let (p0, p1, v0, v1, psi) = (
+                m[(i, IP)],
+                m[(i, IP + 1)],
+                m[(i, IV)],
+                m[(i, IV + 1)],
+                m[(i, IPSI)],
+            );
+            let (bg, rc, ba0, ba1) = (m[(i, IBG)], m[(i, IC)], m[(i, IBA)], m[(i, IBA + 1)]);
+            m[(i, IP)] = p0 + v0 * self.dt;
+            m[(i, IP + 1)] = p1 + v1 * self.dt;
+            m[(i, IV)] = v0 + psi * self.v_psi[0] + ba0 * self.v_ba[0][0] + ba1 * self.v_ba[0][1];
+            m[(i, IV + 1)] =
+                v1 + psi * self.v_psi[1] + ba0 * self.v_ba[1][0] + ba1 * self.v_ba[1][1];
+            m[(i, IPSI)] = psi + bg * self.psi_bg + rc * self.psi_c;
+        }
+    }
+}
+
 /// One block of the forward pass, kept for the smoother.
 #[derive(Clone, Copy, Debug)]
 pub struct BlockRecord {
@@ -305,7 +355,13 @@ impl FusedFilter {
             u.accel_trolley_m_s2[0] - s.accel_bias_m_s2[0],
             u.accel_trolley_m_s2[1] - s.accel_bias_m_s2[1],
         ];
-        let a_n = trolley_to_nav(a_t, s.heading_rad);
+        // one sin/cos of the propagated heading serves the rotation to the navigation frame,
+        // the transition and the block statistics (same values as three separate calls)
+        let (sn, cs) = s.heading_rad.sin_cos();
+        let a_n = {
+            let v = rotate_xy(Vector2::new(a_t[0], a_t[1]), cs, sn);
+            [v.x, v.y]
+        };
         let prev_a = self.prev_a_nav.unwrap_or(a_n);
         let v0 = s.v_m_s;
         let v1 = [
@@ -316,21 +372,18 @@ impl FusedFilter {
         s.p_m[1] += 0.5 * (v0[1] + v1[1]) * dt;
         s.v_m_s = v1;
         self.prev_a_nav = Some(a_n);
-        // error-state transition Φ = I + F·dt
-        let (sn, cs) = s.heading_rad.sin_cos();
-        let mut f = Mat::identity();
-        f[(IP, IV)] = dt;
-        f[(IP + 1, IV + 1)] = dt;
-        // J·R·a_t = (−a_n.y, a_n.x)
-        f[(IV, IPSI)] = -a_n[1] * dt;
-        f[(IV + 1, IPSI)] = a_n[0] * dt;
-        f[(IV, IBA)] = -cs * dt;
-        f[(IV, IBA + 1)] = sn * dt;
-        f[(IV + 1, IBA)] = -sn * dt;
-        f[(IV + 1, IBA + 1)] = -cs * dt;
-        f[(IPSI, IBG)] = -dt;
-        f[(IPSI, IC)] = -u.omega_rot_rad_s * dt;
-        self.p = f * self.p * f.transpose();
+        // error-state transition Φ = I + F·dt, sparse: only rows IP.., IV.., IPSI carry
+        // off-diagonal terms
+        let e = Transition {
+            dt,
+            // J·R·a_t = (−a_n.y, a_n.x)
+            v_psi: [-a_n[1] * dt, a_n[0] * dt],
+            v_ba: [[-cs * dt, sn * dt], [-sn * dt, -cs * dt]],
+            psi_bg: -dt,
+            psi_c: -u.omega_rot_rad_s * dt,
+        };
+        e.left_mul(&mut self.p);
+        e.right_mul_transpose(&mut self.p);
         self.p[(IV, IV)] += self.accel_q * dt;
         self.p[(IV + 1, IV + 1)] += self.accel_q * dt;
         self.p[(IPSI, IPSI)] += self.gyro_q * dt;
@@ -338,7 +391,7 @@ impl FusedFilter {
         self.p[(IBA, IBA)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
         self.p[(IBA + 1, IBA + 1)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
         if self.history.is_some() {
-            self.phi = f * self.phi;
+            e.left_mul(&mut self.phi);
         }
         if !u.rate_settled {
             for i in [IBA, IBA + 1] {
@@ -350,7 +403,10 @@ impl FusedFilter {
             }
         }
         // block statistics
-        let u_t = nav_to_trolley(s.v_m_s, s.heading_rad);
+        let u_t = {
+            let v = rotate_xy(Vector2::new(s.v_m_s[0], s.v_m_s[1]), cs, -sn);
+            [v.x, v.y]
+        };
         let a = &mut self.acc;
         a.n += 1;
         a.t_s += dt;
