@@ -73,9 +73,21 @@ fn rate_change(base: &Scenario) -> Scenario {
     let f = s.platforms.f_rot_hz;
     // ±35 % during the run: up at 70 s, down at 130 s, back at 190 s (2 s raised-cosine ramps)
     s.platforms.rate_changes = vec![
-        RateChange { t_s: 70.0, f_rot_hz: 1.35 * f, ramp_s: 2.0 },
-        RateChange { t_s: 130.0, f_rot_hz: 0.65 * f, ramp_s: 2.0 },
-        RateChange { t_s: 190.0, f_rot_hz: f, ramp_s: 2.0 },
+        RateChange {
+            t_s: 70.0,
+            f_rot_hz: 1.35 * f,
+            ramp_s: 2.0,
+        },
+        RateChange {
+            t_s: 130.0,
+            f_rot_hz: 0.65 * f,
+            ramp_s: 2.0,
+        },
+        RateChange {
+            t_s: 190.0,
+            f_rot_hz: f,
+            ramp_s: 2.0,
+        },
     ];
     s
 }

@@ -3,33 +3,17 @@
 //! HTML report is self-contained with an inline log-log SVG, and the fitted densities land
 //! in a setup and a scenario fragment that the simulator reads back.
 
+mod common;
+
 use rims_record::{RecordingWriter, WriterOptions};
 use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan};
 use rims_sim::{Scenario, SimEvent};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
-/// The `rims-cli` binary of this build (built once per test binary; a no-op when fresh).
+/// The `rims-cli` binary of this build.
 fn cli() -> PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
-            .current_dir(env!("CARGO_MANIFEST_DIR"));
-        if profile_dir.ends_with("release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build -p rims-cli failed");
-        profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
-    })
-    .clone()
+    common::bin("rims-cli")
 }
 
 fn allan(args: &[&str]) -> Output {

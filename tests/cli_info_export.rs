@@ -2,35 +2,19 @@
 //! `rims-record` writer, every output format, and each bad input with its exit code
 //! (3 = bad recording, 4 = bad setup, 2 = usage).
 
+mod common;
+
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::time::TimestampNs;
 use rims_record::schema::*;
 use rims_record::{msg, RecordingWriter, WriterOptions};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 use std::time::Duration;
 
-/// The `rims-cli` binary of this build (built once per test binary; a no-op when fresh).
+/// The `rims-cli` binary of this build.
 fn cli() -> PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
-            .current_dir(env!("CARGO_MANIFEST_DIR"));
-        if profile_dir.ends_with("release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build -p rims-cli failed");
-        profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
-    })
-    .clone()
+    common::bin("rims-cli")
 }
 
 fn run(args: &[&str]) -> Output {

@@ -3,6 +3,8 @@
 //! seed, the truth CSV stays out of the recording, and bad input gets its exit code
 //! (2 = usage, 3 = unreadable input, 4 = bad scenario).
 
+mod common;
+
 use rims_core::sample::ImuId;
 use rims_core::setup::Setup;
 use rims_core::time::TimestampNs;
@@ -10,27 +12,10 @@ use rims_record::{Record, RecordingReader};
 use rims_sim::{Scenario, SimEvent, Simulator};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
-/// The `rims-cli` binary of this build (built once per test binary; a no-op when fresh).
+/// The `rims-cli` binary of this build.
 fn cli() -> PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
-            .current_dir(env!("CARGO_MANIFEST_DIR"));
-        if profile_dir.ends_with("release") {
-            cmd.arg("--release");
-        }
-        assert!(cmd.status().expect("run cargo build").success());
-        profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
-    })
-    .clone()
+    common::bin("rims-cli")
 }
 
 fn run(args: &[&str]) -> Output {

@@ -16,17 +16,10 @@ use std::time::{Duration, Instant};
 
 const EMU_200HZ: [&str; 4] = ["--imu-rate-hz", "200", "--mcu-rate-hz", "200"];
 
-/// A config for `rig` with the daemon's control socket in the rig's folder.
+/// A config for `rig` (its control socket is in the rig's folder) with extra `[control]` lines.
 fn config_with_socket(rig: &Rig, control: &str) -> (PathBuf, PathBuf) {
-    let path = rig.config("rims", &[]);
-    let sock = rig.path("rims-daemon.sock");
-    let mut text = std::fs::read_to_string(&path).unwrap();
-    text.push_str(&format!(
-        "[control]\nsocket = \"{}\"\n{control}\n",
-        sock.display()
-    ));
-    std::fs::write(&path, text).unwrap();
-    (path, sock)
+    let path = rig.config("rims", &[("control", control)]);
+    (path, rig.path("rims-daemon.sock"))
 }
 
 fn cli(args: &[&str], sock: &Path) -> Output {

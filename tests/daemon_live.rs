@@ -68,10 +68,7 @@ fn live_poses_are_recorded_and_equal_analyze_causal() {
     let rig = Rig::start(&EMU_200HZ);
     let cfg = rig.config("rims", &[]);
     let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str(&format!(
-        "[control]\nsocket = \"{}\"\n[live]\npose_rate_hz = 20.0\n",
-        rig.path("rims-daemon.sock").display()
-    ));
+    text.push_str("[live]\npose_rate_hz = 20.0\n");
     std::fs::write(&cfg, text).unwrap();
     let mut d = Daemon::start(&rig, &cfg);
     d.wait_ready();

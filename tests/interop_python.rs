@@ -9,6 +9,8 @@
 //! The interpreter is `$RIMS_PYTHON` (`.ci/run` points it at a venv), else `python3`. Without
 //! the Python packages these tests FAIL under `CI=true` and are skipped with a note otherwise.
 
+mod common;
+
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::time::TimestampNs;
 use rims_record::schema::*;
@@ -17,7 +19,6 @@ use serde_json::Value;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::OnceLock;
 
 const SETUP: &str = r#"[trolley]
 encoder_counts_per_metre = 6366.2
@@ -77,25 +78,9 @@ fn script(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The `rims-cli` binary of this build.
 fn cli() -> PathBuf {
-    static BIN: OnceLock<PathBuf> = OnceLock::new();
-    BIN.get_or_init(|| {
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>");
-        let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
-            .current_dir(env!("CARGO_MANIFEST_DIR"));
-        if profile_dir.ends_with("release") {
-            cmd.arg("--release");
-        }
-        let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build -p rims-cli failed");
-        profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
-    })
-    .clone()
+    common::bin("rims-cli")
 }
 
 fn checked(out: Output, what: &str) -> String {

@@ -1,22 +1,13 @@
 //! The HTML report parses, is self-contained and has all six figures with data in them.
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::PathBuf;
 use std::process::Command;
 
+/// The `rims-cli` binary of this build.
 fn cli() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable path");
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("target/<profile>");
-    let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-    cmd.args(["build", "--quiet", "-p", "rims-cli", "--bin", "rims-cli"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"));
-    if profile_dir.ends_with("release") {
-        cmd.arg("--release");
-    }
-    assert!(cmd.status().expect("run cargo build").success());
-    profile_dir.join(format!("rims-cli{}", std::env::consts::EXE_SUFFIX))
+    common::bin("rims-cli")
 }
 
 /// The text inside an element, trimmed.

@@ -2,6 +2,9 @@
 //! emulator and the daemon on pseudo-terminals in a temporary folder, read what was recorded.
 #![allow(dead_code)]
 
+#[path = "../common/mod.rs"]
+mod common;
+
 use rims_record::cdr::Decoder;
 use rims_record::{Record, RecordingReader};
 use std::path::{Path, PathBuf};
@@ -13,31 +16,11 @@ use std::time::{Duration, Instant};
 pub fn bins() -> &'static (PathBuf, PathBuf, PathBuf) {
     static BINS: OnceLock<(PathBuf, PathBuf, PathBuf)> = OnceLock::new();
     BINS.get_or_init(|| {
-        let exe = std::env::current_exe().expect("test executable path");
-        let profile_dir = exe
-            .parent()
-            .and_then(Path::parent)
-            .expect("target/<profile>")
-            .to_path_buf();
-        let status = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
-            .args([
-                "build",
-                "--quiet",
-                "-p",
-                "rims-daemon",
-                "-p",
-                "rims-cli",
-                "--bins",
-            ])
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .status()
-            .expect("run cargo build");
-        assert!(
-            status.success(),
-            "cargo build -p rims-daemon -p rims-cli failed"
-        );
-        let b = |n: &str| profile_dir.join(format!("{n}{}", std::env::consts::EXE_SUFFIX));
-        (b("rims-daemon"), b("rims-emulator"), b("rims-cli"))
+        (
+            common::bin("rims-daemon"),
+            common::bin("rims-emulator"),
+            common::bin("rims-cli"),
+        )
     })
 }
 
@@ -129,6 +112,9 @@ flush_interval_s = 0.25
 silent_after_s = 1.0
 status_interval_s = 0.25
 {health}
+[control]
+socket = "{d}/rims-daemon.sock"
+{control}
 "#,
             d = self.dir.path().display(),
             p = imu_protocol,
@@ -142,6 +128,7 @@ status_interval_s = 0.25
             rotation = section("rotation"),
             recording = section("recording"),
             health = section("health"),
+            control = section("control"),
         );
         let path = self.path("rims.toml");
         std::fs::write(&path, text).expect("write config");

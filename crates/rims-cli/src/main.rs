@@ -3,7 +3,7 @@
 //! Exit codes are documented in [`exit`].
 
 mod commands;
-#[allow(dead_code)] // TODO(integration): remove once every failure category is used
+
 mod exit;
 mod report;
 
