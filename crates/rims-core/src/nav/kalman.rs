@@ -542,28 +542,45 @@ pub fn epoch_corrections(
     n_epochs: usize,
 ) -> Vec<([f64; 2], [f64; 2], f64)> {
     let mut out = vec![([0.0; 2], [0.0; 2], 0.0); n_epochs];
+    for_each_epoch_correction(history, smoothed, n_epochs, |j, c| out[j] = c);
+    out
+}
+
+/// [`epoch_corrections`] without the per-epoch vector: calls `f(epoch, (Δp, Δv, Δψ))` for
+/// every epoch `0..n_epochs` in order.
+pub fn for_each_epoch_correction(
+    history: &[BlockRecord],
+    smoothed: &[FusedState],
+    n_epochs: usize,
+    mut f: impl FnMut(usize, ([f64; 2], [f64; 2], f64)),
+) {
+    if n_epochs == 0 {
+        return;
+    }
     let mut start = 0usize;
     let mut c_prev = Vecn::zeros();
     for (k, b) in history.iter().enumerate() {
         let c_end = smoothed[k].minus(&b.prior);
         let len = (b.end_epoch + 1).saturating_sub(start).max(1);
         let end = b.end_epoch.min(n_epochs - 1);
-        for (j, o) in out.iter_mut().enumerate().take(end + 1).skip(start) {
+        for j in start..=end {
             let w = (j + 1 - start) as f64 / len as f64;
             let c = c_prev * (1.0 - w) + c_end * w;
-            *o = ([c[IP], c[IP + 1]], [c[IV], c[IV + 1]], c[IPSI]);
+            f(j, ([c[IP], c[IP + 1]], [c[IV], c[IV + 1]], c[IPSI]));
         }
         c_prev = smoothed[k].minus(&b.post);
         start = b.end_epoch + 1;
     }
-    for o in out.iter_mut().take(n_epochs).skip(start) {
-        *o = (
-            [c_prev[IP], c_prev[IP + 1]],
-            [c_prev[IV], c_prev[IV + 1]],
-            c_prev[IPSI],
+    for j in start..n_epochs {
+        f(
+            j,
+            (
+                [c_prev[IP], c_prev[IP + 1]],
+                [c_prev[IV], c_prev[IV + 1]],
+                c_prev[IPSI],
+            ),
         );
     }
-    out
 }
 
 #[cfg(test)]

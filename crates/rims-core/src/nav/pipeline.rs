@@ -7,7 +7,9 @@ use crate::nav::alignment::{BiasModel, BiasTrack, BiasTracker, Leveling, RateReg
 use crate::nav::fusion::{
     origin_accel_from_point, pair_mean, split_counter_rotation, OnePole, RateSteadiness,
 };
-use crate::nav::kalman::{epoch_corrections, rts_smooth, FusedFilter, FusedInput, KalmanConfig};
+use crate::nav::kalman::{
+    for_each_epoch_correction, rts_smooth, FusedFilter, FusedInput, KalmanConfig,
+};
 use crate::nav::mechanize::{trolley_to_nav, Mechanizer};
 use crate::nav::metrics::{self, MethodMetrics, TrackView};
 use crate::nav::platform::{body_xy_to_trolley, AngleSource, PlatformTracker};
@@ -853,6 +855,10 @@ pub struct LivePipeline {
     start_pose: Option<([f64; 2], f64)>,
     first_mark: Option<u32>,
     zupt_log: Option<[Vec<ZuptCorrection>; 3]>,
+    /// Offline (zero-phase) reprocessing needs only stages 1–5 of the causal pass: when set,
+    /// each epoch's front-end output goes here and the causal filter and navigators are
+    /// skipped.
+    front_log: Option<Vec<FrontEpoch>>,
 }
 
 impl LivePipeline {
@@ -874,6 +880,7 @@ impl LivePipeline {
             start_pose: None,
             first_mark: None,
             zupt_log: None,
+            front_log: None,
         })
     }
 
@@ -983,6 +990,10 @@ impl LivePipeline {
 
     fn process(&mut self, e: &AlignedEpoch) {
         let f = self.front.process(e);
+        if let Some(log) = &mut self.front_log {
+            log.push(f);
+            return;
+        }
         let mut fr = [
             f.accel_trolley_m_s2[0][0],
             f.accel_trolley_m_s2[0][1],
@@ -1086,12 +1097,27 @@ impl NavOutput {
     }
 }
 
+/// How many raw samples the offline pipeline keeps for the short-recording fallback.
+const EARLY_EVENTS: usize = 4096;
+
+/// A raw sample as pushed (short-recording fallback).
+#[derive(Clone, Copy, Debug)]
+enum Event {
+    Imu(ImuId, ImuSample),
+    Encoder(EncoderSample),
+    Platforms(PlatformSample),
+    ControlPoint(ControlPointMark),
+}
+
 /// The offline pipeline: push everything in arrival order, then [`Pipeline::finish`].
 pub struct Pipeline {
     cfg: NavConfig,
     setup: Setup,
     live: LivePipeline,
     estimates: Vec<LiveEstimate>,
+    /// Offline: the first raw samples, to rerun the causal pipeline when the recording is
+    /// too short for the offline stages (`None` once more than [`EARLY_EVENTS`] arrived).
+    early: Option<Vec<Event>>,
     marks: Vec<(TimestampNs, u32)>,
     saw_encoder: bool,
     saw_platforms: bool,
@@ -1102,15 +1128,19 @@ impl Pipeline {
     /// A pipeline for this rig.
     pub fn new(setup: &Setup, cfg: &NavConfig) -> Result<Self, NavError> {
         let mut live = LivePipeline::new(setup, cfg)?;
-        if !cfg.causal {
-            // the causal pass here only detects stops; keep its filter state cheap
+        if cfg.causal {
+            live.zupt_log = Some([Vec::new(), Vec::new(), Vec::new()]);
+        } else {
+            // the offline stages redo filtering, stop detection and navigation from the
+            // front-end outputs: the causal pass keeps only those
+            live.front_log = Some(Vec::new());
         }
-        live.zupt_log = Some([Vec::new(), Vec::new(), Vec::new()]);
         Ok(Self {
             cfg: cfg.clone(),
             setup: setup.clone(),
             live,
             estimates: Vec::new(),
+            early: (!cfg.causal).then(Vec::new),
             marks: Vec::new(),
             saw_encoder: false,
             saw_platforms: false,
@@ -1124,9 +1154,20 @@ impl Pipeline {
         }
     }
 
+    fn keep(&mut self, e: Event) {
+        if let Some(v) = &mut self.early {
+            if v.len() < EARLY_EVENTS {
+                v.push(e);
+            } else {
+                self.early = None;
+            }
+        }
+    }
+
     /// Push an IMU sample.
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
         self.saw_imu2 |= imu == ImuId::Imu2;
+        self.keep(Event::Imu(imu, *s));
         self.live.push_imu(imu, s);
         self.collect();
     }
@@ -1134,6 +1175,7 @@ impl Pipeline {
     /// Push an encoder sample.
     pub fn push_encoder(&mut self, s: &EncoderSample) {
         self.saw_encoder = true;
+        self.keep(Event::Encoder(*s));
         self.live.push_encoder(s);
         self.collect();
     }
@@ -1141,6 +1183,7 @@ impl Pipeline {
     /// Push a platform sample.
     pub fn push_platforms(&mut self, s: &PlatformSample) {
         self.saw_platforms = true;
+        self.keep(Event::Platforms(*s));
         self.live.push_platforms(s);
         self.collect();
     }
@@ -1148,7 +1191,37 @@ impl Pipeline {
     /// Push a control-point mark.
     pub fn push_control_point(&mut self, s: &ControlPointMark) {
         self.marks.push((s.t, s.id));
+        self.keep(Event::ControlPoint(*s));
         self.live.push_control_point(s);
+    }
+
+    /// Too short for the offline stages: rerun the kept samples through the full causal
+    /// pipeline (exactly what the offline pipeline did before keeping only the front end).
+    fn rerun_causal(&mut self) -> Result<(), NavError> {
+        let Some(early) = self.early.take() else {
+            return Ok(());
+        };
+        let mut live = LivePipeline::new(&self.setup, &self.cfg)?;
+        live.zupt_log = Some([Vec::new(), Vec::new(), Vec::new()]);
+        let mut out = Vec::new();
+        for e in &early {
+            match e {
+                Event::Imu(i, s) => live.push_imu(*i, s),
+                Event::Encoder(s) => live.push_encoder(s),
+                Event::Platforms(s) => live.push_platforms(s),
+                Event::ControlPoint(s) => live.push_control_point(s),
+            }
+            while let Some(x) = live.poll() {
+                out.push(x);
+            }
+        }
+        live.flush();
+        while let Some(x) = live.poll() {
+            out.push(x);
+        }
+        self.estimates = out;
+        self.live.zupt_log = live.zupt_log.take();
+        Ok(())
     }
 
     /// Run the offline stages and compute the metrics.
@@ -1182,7 +1255,18 @@ impl Pipeline {
             warnings.push("no platform samples: platform angles integrated from ω_rot".into());
         }
         self.marks.sort_by_key(|m| m.0);
-        let n = self.estimates.len();
+        let fronts: Vec<FrontEpoch> = match self.live.front_log.take() {
+            Some(log) if log.len() >= 4 => {
+                self.early = None;
+                log
+            }
+            Some(_) => {
+                self.rerun_causal()?;
+                self.estimates.iter().map(|e| e.input.front).collect()
+            }
+            None => self.estimates.iter().map(|e| e.input.front).collect(),
+        };
+        let n = fronts.len();
         let cps: Vec<ControlPoint> = self
             .setup
             .course
@@ -1190,9 +1274,18 @@ impl Pipeline {
             .map(|c| c.control_points.clone())
             .unwrap_or_default();
         let zlog = self.live.zupt_log.take().unwrap_or_default();
-        let mut signals = Signals::default();
-        for e in &self.estimates {
-            let f = &e.input.front;
+        // every per-epoch vector is allocated once at its final length (no growth copies)
+        let mut signals = Signals {
+            t: Vec::with_capacity(n),
+            omega_z_rad_s: Vec::with_capacity(n),
+            omega_rot_rad_s: Vec::with_capacity(n),
+            omega_rot_smoothed_rad_s: Vec::with_capacity(n),
+            omega_motion_rad_s: Vec::with_capacity(n),
+            omega_single_rad_s: Vec::with_capacity(n),
+            accel_trolley_m_s2: Vec::with_capacity(n),
+            ..Signals::default()
+        };
+        for f in &fronts {
             signals.t.push(f.t);
             signals.omega_z_rad_s.push(f.omega_z_rad_s);
             signals.omega_rot_rad_s.push(f.omega_rot_rad_s);
@@ -1203,19 +1296,21 @@ impl Pipeline {
             signals
                 .omega_single_rad_s
                 .push(f.omega_single_rad_s.unwrap_or(f64::NAN));
-            signals.f_rot_hz.push(e.input.f_rot_hz);
             signals.accel_trolley_m_s2.push(f.accel_trolley_m_s2);
-            signals.stationary.push(e.stationary);
         }
+        let enc: Vec<Option<f64>> = fronts.iter().map(|f| f.encoder_m).collect();
         let mut trajectories: Vec<Vec<TrajectoryPoint>> = vec![Vec::new(); 5];
         let mut zupts: Vec<Vec<ZuptCorrection>> = vec![Vec::new(); 5];
         if self.cfg.causal || n < 4 {
+            signals.f_rot_hz = self.estimates.iter().map(|e| e.input.f_rot_hz).collect();
+            signals.stationary = self.estimates.iter().map(|e| e.stationary).collect();
             signals.accel_filtered_m_s2 = self
                 .estimates
                 .iter()
                 .map(|e| e.input.accel_filtered_m_s2)
                 .collect();
             for (mi, traj) in trajectories.iter_mut().enumerate() {
+                traj.reserve_exact(n);
                 for e in &self.estimates {
                     if let Some(p) = e.poses[mi] {
                         traj.push(TrajectoryPoint { t: e.t, pose: p });
@@ -1224,17 +1319,12 @@ impl Pipeline {
             }
             zupts[..3].clone_from_slice(&zlog);
         } else {
-            let off = self.offline(&mut signals)?;
+            let off = self.offline(fronts, &mut signals)?;
             trajectories = off.0;
             zupts = off.1;
         }
         // travelled distance
         let mut travelled = vec![0.0; n];
-        let enc: Vec<Option<f64>> = self
-            .estimates
-            .iter()
-            .map(|e| e.input.front.encoder_m)
-            .collect();
         let use_enc = enc.iter().any(|e| e.is_some());
         let pair_traj = &trajectories[Method::RimsPair.index()];
         for k in 1..n {
@@ -1316,16 +1406,17 @@ impl Pipeline {
     #[allow(clippy::type_complexity)]
     fn offline(
         &self,
+        fronts: Vec<FrontEpoch>,
         signals: &mut Signals,
     ) -> Result<(Vec<Vec<TrajectoryPoint>>, Vec<Vec<ZuptCorrection>>), NavError> {
-        let n = self.estimates.len();
+        let n = fronts.len();
         let fs = self.cfg.imu_rate_hz.unwrap_or_else(|| {
-            let span = self.estimates[n - 1].t.seconds_since(self.estimates[0].t);
+            let span = fronts[n - 1].t.seconds_since(fronts[0].t);
             (n - 1) as f64 / span.max(1e-9)
         });
         let mut frames = Vec::with_capacity(4 * n);
-        for e in &self.estimates {
-            let a = e.input.front.accel_trolley_m_s2;
+        for f in &fronts {
+            let a = f.accel_trolley_m_s2;
             frames.extend_from_slice(&[a[0][0], a[0][1], a[1][0], a[1][1]]);
         }
         // zero-lag rate track for the zero-phase filter: the raw rate smoothed forward and
@@ -1333,32 +1424,31 @@ impl Pipeline {
         let mut track = signals.omega_rot_rad_s.clone();
         let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
         for (k, w) in track.iter_mut().enumerate() {
-            *w = sm.update(*w, self.estimates[k].input.front.dt_s);
+            *w = sm.update(*w, fronts[k].dt_s);
         }
         let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
         for k in (0..n).rev() {
-            let dt = self.estimates[(k + 1).min(n - 1)].input.front.dt_s;
+            let dt = fronts[(k + 1).min(n - 1)].dt_s;
             track[k] = sm.update(track[k], dt);
         }
         zero_phase_accels(&self.cfg.filter, fs, &track, &mut frames)?;
-        let inputs: Vec<NavInput> = self
-            .estimates
-            .iter()
+        drop(track);
+        // the front-end epochs move into the navigators' inputs (no second full-rate copy)
+        let inputs: Vec<NavInput> = fronts
+            .into_iter()
             .enumerate()
-            .map(|(k, e)| NavInput {
-                front: e.input.front,
+            .map(|(k, f)| NavInput {
+                front: f,
                 accel_filtered_m_s2: [
                     [frames[4 * k], frames[4 * k + 1]],
                     [frames[4 * k + 2], frames[4 * k + 3]],
                 ],
-                f_rot_hz: self
-                    .cfg
-                    .filter
-                    .f_rot_for(e.input.front.omega_rot_smoothed_rad_s),
+                f_rot_hz: self.cfg.filter.f_rot_for(f.omega_rot_smoothed_rad_s),
             })
             .collect();
         signals.accel_filtered_m_s2 = inputs.iter().map(|x| x.accel_filtered_m_s2).collect();
         signals.f_rot_hz = inputs.iter().map(|x| x.f_rot_hz).collect();
+        drop(frames);
         // Causal pass over the zero-phase inputs: stop flags.
         let (p0, psi0) = initial_pose(&self.setup, self.marks.first().map(|m| m.1));
         let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
@@ -1439,7 +1529,9 @@ impl Pipeline {
             let (k, _, _, an, gn, _) = bank.fused_cfg;
             let blocks = n / ((k.block_s * fs).round() as usize).max(1) + 2;
             let mut f = FusedFilter::new(k, p0, psi0, 1.0 / fs, an, gn, blocks);
-            let mut fwd = Vec::with_capacity(n);
+            // the forward states go straight into the trajectory; the smoothed corrections
+            // are added in place (no per-epoch copies of states or corrections)
+            let mut traj = Vec::with_capacity(n);
             for (x, &st) in inputs.iter().zip(&flags) {
                 let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
                 f.step(&FusedInput {
@@ -1451,25 +1543,28 @@ impl Pipeline {
                     stationary: st,
                     rate_settled: settled(x, self.cfg.settle_s, self.cfg.settle_periods),
                 });
-                fwd.push(f.state);
-            }
-            let sm = rts_smooth(f.history());
-            let corr = epoch_corrections(f.history(), &sm, n);
-            trajs[Method::Fused.index()] = fwd
-                .iter()
-                .zip(&corr)
-                .zip(&inputs)
-                .map(|((s, c), x)| TrajectoryPoint {
+                let s = f.state;
+                traj.push(TrajectoryPoint {
                     t: x.front.t,
                     pose: Pose {
-                        x_m: s.p_m[0] + c.0[0],
-                        y_m: s.p_m[1] + c.0[1],
-                        heading_rad: s.heading_rad + c.2,
-                        vx_m_s: s.v_m_s[0] + c.1[0],
-                        vy_m_s: s.v_m_s[1] + c.1[1],
+                        x_m: s.p_m[0],
+                        y_m: s.p_m[1],
+                        heading_rad: s.heading_rad,
+                        vx_m_s: s.v_m_s[0],
+                        vy_m_s: s.v_m_s[1],
                     },
-                })
-                .collect();
+                });
+            }
+            let sm = rts_smooth(f.history());
+            for_each_epoch_correction(f.history(), &sm, n, |j, c| {
+                let p = &mut traj[j].pose;
+                p.x_m += c.0[0];
+                p.y_m += c.0[1];
+                p.heading_rad += c.2;
+                p.vx_m_s += c.1[0];
+                p.vy_m_s += c.1[1];
+            });
+            trajs[Method::Fused.index()] = traj;
         }
         Ok((trajs, zupts))
     }
