@@ -27,6 +27,10 @@ pub struct Mechanizer {
     pub state: PlanarState,
     prev_rate: Option<f64>,
     prev_accel_nav: Option<[f64; 2]>,
+    /// `(heading bits, sin, cos)` of the last heading rotated by: the heading often stays
+    /// the same between uses (held at stops, read again by the encoder and the stop
+    /// detector), and then the same values are reused instead of a new `sin_cos`.
+    sin_cos: Option<(u64, f64, f64)>,
 }
 
 /// Rotate a trolley-frame horizontal vector into the navigation frame.
@@ -56,7 +60,30 @@ impl Mechanizer {
             },
             prev_rate: None,
             prev_accel_nav: None,
+            sin_cos: None,
         }
+    }
+
+    /// `(sin, cos)` of the current heading (bit-identical to `heading.sin_cos()`).
+    #[inline]
+    fn heading_sin_cos(&mut self) -> (f64, f64) {
+        let h = self.state.heading_rad;
+        match self.sin_cos {
+            Some((bits, s, c)) if bits == h.to_bits() => (s, c),
+            _ => {
+                let (s, c) = h.sin_cos();
+                self.sin_cos = Some((h.to_bits(), s, c));
+                (s, c)
+            }
+        }
+    }
+
+    /// [`trolley_to_nav`] by the current heading.
+    #[inline]
+    pub fn to_nav(&mut self, v_trolley: [f64; 2]) -> [f64; 2] {
+        let (s, c) = self.heading_sin_cos();
+        let v = rotate_xy(Vector2::new(v_trolley[0], v_trolley[1]), c, s);
+        [v.x, v.y]
     }
 
     /// Integrate the heading over `dt_s` with the corrected turn rate (rad/s). With `hold`
@@ -74,7 +101,7 @@ impl Mechanizer {
     /// acceleration of the origin (m/s²), rotated by the current heading.
     #[inline]
     pub fn accel_step(&mut self, accel_trolley_m_s2: [f64; 2], dt_s: f64) {
-        let a = trolley_to_nav(accel_trolley_m_s2, self.state.heading_rad);
+        let a = self.to_nav(accel_trolley_m_s2);
         self.accel_nav_step(a, dt_s);
     }
 
@@ -97,7 +124,7 @@ impl Mechanizer {
     #[inline]
     pub fn hold_still(&mut self, accel_trolley_m_s2: [f64; 2]) {
         self.state.v_m_s = [0.0; 2];
-        self.prev_accel_nav = Some(trolley_to_nav(accel_trolley_m_s2, self.state.heading_rad));
+        self.prev_accel_nav = Some(self.to_nav(accel_trolley_m_s2));
     }
 }
 

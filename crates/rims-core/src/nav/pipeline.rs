@@ -748,10 +748,7 @@ impl NavBank {
             let v = self.navs[2].mech.state.v_m_s;
             let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
             let lv = self.navs[2].level(t_s);
-            let an = trolley_to_nav(
-                [a[0] - lv[0], a[1] - lv[1]],
-                self.navs[2].mech.state.heading_rad,
-            );
+            let an = self.navs[2].mech.to_nav([a[0] - lv[0], a[1] - lv[1]]);
             let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
             (v1[0] * v1[0] + v1[1] * v1[1]).sqrt()
         };
@@ -779,7 +776,7 @@ impl NavBank {
             let d = e - self.enc_last.unwrap_or(e);
             self.enc_last = Some(e);
             let psi = self.navs[2].mech.state.heading_rad;
-            let dn = trolley_to_nav([d, 0.0], psi);
+            let dn = self.navs[2].mech.to_nav([d, 0.0]);
             self.enc_pos[0] += dn[0];
             self.enc_pos[1] += dn[1];
             let v = if x.front.dt_s > 0.0 {

@@ -13,7 +13,40 @@ use nalgebra::Vector2;
 #[inline]
 pub fn angle_from_fractional_steps(steps: f64, steps_per_revolution: u32) -> f64 {
     let per_rev = steps_per_revolution as f64;
-    TAU * steps.rem_euclid(per_rev) / per_rev
+    TAU * rem_euclid_by_integer(steps, per_rev) / per_rev
+}
+
+/// `x.rem_euclid(y)` for a positive integer-valued `y`, bit for bit, without the (slow,
+/// software) `fmod`: `x − n·y` with `n = trunc(x / y)` is exact (an integer product, then
+/// Sterbenz), and a quotient rounded across an integer is fixed by one more exact step.
+#[inline]
+fn rem_euclid_by_integer(x: f64, y: f64) -> f64 {
+    let n = (x / y).trunc();
+    if !x.is_finite() || n.abs() >= 2f64.powi(52) / y {
+        return x.rem_euclid(y);
+    }
+    // fmod(x, y): sign of x, magnitude below y
+    let mut r = x - n * y;
+    if x >= 0.0 {
+        if r < 0.0 {
+            r += y;
+        } else if r >= y {
+            r -= y;
+        }
+    } else if r > 0.0 {
+        r -= y;
+    } else if r <= -y {
+        r += y;
+    }
+    if r == 0.0 {
+        r = 0.0f64.copysign(x);
+    }
+    // rem_euclid
+    if r < 0.0 {
+        r + y
+    } else {
+        r
+    }
 }
 
 /// Rotate the horizontal part of a body-frame vector into the trolley frame:
@@ -115,6 +148,37 @@ mod tests {
     use super::*;
     use crate::frames::{platform_angle_from_steps, trolley_from_body};
     use nalgebra::Vector3;
+
+    #[test]
+    fn rem_euclid_by_integer_is_bit_identical() {
+        let mut x = 0.123_456_789_f64;
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            3200.0,
+            -3200.0,
+            6400.0,
+            -1e-20,
+            1e-20,
+            3_199.999_999_999_999_5,
+        ];
+        for k in 0..20_000 {
+            x = (x * 7919.0 + 0.618_033_988_7).fract();
+            let v = (x - 0.5) * 10f64.powi(k % 12) * 3.1;
+            vals.push(v);
+            vals.push(v.round());
+            vals.push((v / 3200.0).round() * 3200.0 + (x - 0.5) * 1e-9);
+        }
+        for v in vals {
+            for y in [3200.0, 200.0, 51200.0, 1.0, 7.0] {
+                assert_eq!(
+                    rem_euclid_by_integer(v, y).to_bits(),
+                    v.rem_euclid(y).to_bits(),
+                    "{v} mod {y}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn fractional_steps_match_integer_conversion() {
