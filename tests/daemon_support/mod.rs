@@ -102,7 +102,7 @@ rate_hz = {rate}
 [rotation]
 rate_deg_s = 180.0
 ramp_s = 0.5
-home_timeout_s = 2.0
+home_timeout_s = 4.0
 {rotation}
 [recording]
 output_dir = "{d}/out"

@@ -176,10 +176,18 @@ impl Controller {
         // Homing.
         if cfg.rotation.home {
             tracing::info!("homing platforms");
+            let deadline = Instant::now() + Duration::from_secs_f64(cfg.rotation.home_timeout_s);
+            // Commands sent before the MCU's link is up would be lost: wait for its first
+            // telemetry (within the same deadline) before enabling and homing.
+            while !mcu_alive(&self.health)
+                && Instant::now() < deadline
+                && !self.stop.load(Ordering::Relaxed)
+            {
+                std::thread::sleep(TICK);
+            }
             // Homing needs the drivers enabled.
             self.link.send(McuCommand::Enable(true));
             self.link.send(McuCommand::Home);
-            let deadline = Instant::now() + Duration::from_secs_f64(cfg.rotation.home_timeout_s);
             while !self.measured.homed.load(Ordering::Relaxed) {
                 if self.stop.load(Ordering::Relaxed) {
                     self.link.send(McuCommand::Enable(false));
