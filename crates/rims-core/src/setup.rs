@@ -318,6 +318,28 @@ impl ErrorModel {
     }
 }
 
+/// A complete example rig description without a course (the keys of
+/// `docs/recording-format.md`, with small made-up calibration values): a starting point for
+/// your own `setup.toml`, and the fixture of the format's tests.
+pub const EXAMPLE_SETUP_TOML: &str = r#"[trolley]
+encoder_counts_per_metre = 6366.2
+platform_positions_m = [[0.0, 0.25], [0.0, -0.25]]
+[platforms]
+steps_per_revolution = 3200
+[imu1]
+lever_arm_m = [0.011, 0.004, 0.0]
+gyro_bias_rad_s = [0.001, -0.002, 0.0005]
+gyro_matrix = [[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]
+accel_bias_m_s2 = [0.05, -0.02, 0.01]
+accel_matrix = [[1.0, 0.001, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+[imu2]
+lever_arm_m = [-0.011, 0.004, 0.0]
+gyro_bias_rad_s = [0.0, 0.0, 0.0]
+gyro_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+accel_bias_m_s2 = [0.0, 0.0, 0.0]
+accel_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+"#;
+
 fn format_toml_error(e: &toml::de::Error, text: &str) -> String {
     let msg = e.message().trim().to_string();
     match e.span() {
@@ -344,32 +366,17 @@ fn line_col(text: &str, offset: usize) -> (usize, usize) {
 mod tests {
     use super::*;
 
-    pub(crate) const EXAMPLE: &str = r#"
-[trolley]
-encoder_counts_per_metre = 6366.2
-platform_positions_m = [[0.0, 0.25], [0.0, -0.25]]
-[platforms]
-steps_per_revolution = 3200
-[imu1]
-lever_arm_m = [0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.001, -0.002, 0.0005]
-gyro_matrix = [[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]
-accel_bias_m_s2 = [0.05, -0.02, 0.01]
-accel_matrix = [[1.0, 0.001, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-[imu2]
-lever_arm_m = [-0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.0, 0.0, 0.0]
-gyro_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-accel_bias_m_s2 = [0.0, 0.0, 0.0]
-accel_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-[course]
-initial_heading_deg = 0.0
-control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
-"#;
+    /// The example rig with a two-point course.
+    fn example() -> String {
+        format!(
+            "{EXAMPLE_SETUP_TOML}[course]\ninitial_heading_deg = 0.0\n\
+             control_points = [ {{ id = 1, x = 1.0, y = 0.0 }}, {{ id = 2, x = 11.0, y = 0.0 }} ]\n"
+        )
+    }
 
     #[test]
     fn parses_example_and_round_trips() {
-        let parsed = Setup::from_toml_str(EXAMPLE).unwrap();
+        let parsed = Setup::from_toml_str(&example()).unwrap();
         assert!(parsed.warnings.is_empty(), "{:?}", parsed.warnings);
         let s = parsed.setup;
         assert_eq!(s.platforms.steps_per_revolution, 3200);
@@ -380,7 +387,7 @@ control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
 
     #[test]
     fn unknown_key_warns() {
-        let text = EXAMPLE.replace("[platforms]", "[platforms]\nmystery = 3");
+        let text = example().replace("[platforms]", "[platforms]\nmystery = 3");
         let parsed = Setup::from_toml_str(&text).unwrap();
         assert_eq!(parsed.warnings.len(), 1);
         assert!(
@@ -392,25 +399,25 @@ control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
 
     #[test]
     fn missing_key_is_named() {
-        let text = EXAMPLE.replace("steps_per_revolution = 3200", "");
+        let text = example().replace("steps_per_revolution = 3200", "");
         let err = Setup::from_toml_str(&text).unwrap_err().to_string();
         assert!(err.contains("steps_per_revolution"), "{err}");
     }
 
     #[test]
     fn syntax_error_has_line_and_column() {
-        let text = EXAMPLE.replace(
+        let text = example().replace(
             "steps_per_revolution = 3200",
             "steps_per_revolution = = 3200",
         );
         let err = Setup::from_toml_str(&text).unwrap_err().to_string();
-        assert!(err.contains("line 6"), "{err}");
+        assert!(err.contains("line 5, column 24"), "{err}");
         assert!(err.contains("column"), "{err}");
     }
 
     #[test]
     fn singular_matrix_rejected() {
-        let text = EXAMPLE.replace(
+        let text = example().replace(
             "[[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]",
             "[[0.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
         );

@@ -7,25 +7,7 @@ use rims_core::time::TimestampNs;
 use std::path::Path;
 use std::time::Duration;
 
-pub(crate) const SETUP: &str = r#"
-[trolley]
-encoder_counts_per_metre = 6366.2
-platform_positions_m = [[0.0, 0.25], [0.0, -0.25]]
-[platforms]
-steps_per_revolution = 3200
-[imu1]
-lever_arm_m = [0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.001, -0.002, 0.0005]
-gyro_matrix = [[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]
-accel_bias_m_s2 = [0.05, -0.02, 0.01]
-accel_matrix = [[1.0, 0.001, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-[imu2]
-lever_arm_m = [-0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.0, 0.0, 0.0]
-gyro_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-accel_bias_m_s2 = [0.0, 0.0, 0.0]
-accel_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-"#;
+pub(crate) const SETUP: &str = rims_core::setup::EXAMPLE_SETUP_TOML;
 
 const T0: u64 = 1_765_000_000_000_000_000;
 
