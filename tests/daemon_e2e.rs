@@ -12,31 +12,7 @@ use std::time::Duration;
 
 /// The Python interpreter with `mcap_ros2`, or `None` (skip with a note) outside CI.
 fn python() -> Option<String> {
-    let candidates = match std::env::var("RIMS_PYTHON") {
-        Ok(py) => vec![py],
-        Err(_) => vec![
-            "python3".to_string(),
-            concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").to_string(),
-        ],
-    };
-    for py in &candidates {
-        let ok = Command::new(py)
-            .args(["-c", "import mcap, mcap_ros2.decoder"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(py.clone());
-        }
-    }
-    let msg = format!(
-        "Python side missing: none of {candidates:?} can import mcap and mcap_ros2 \
-         (set RIMS_PYTHON to a venv with `pip install mcap mcap-ros2-support`)"
-    );
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{msg}");
-    }
-    eprintln!("SKIPPED the Python check (not in CI): {msg}");
-    None
+    daemon_support::common::python()
 }
 
 /// Decodes every message of every channel with `mcap_ros2` and prints `{topic: count}` plus

@@ -31,3 +31,35 @@ pub fn bin(name: &str) -> PathBuf {
     });
     dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
 }
+
+/// The Python interpreter with `mcap` and `mcap_ros2`, or `None` (skip) outside CI.
+/// `$RIMS_PYTHON` if set; otherwise `python3`, then the repository's `.venv` (as `.ci/run`
+/// creates it).
+#[allow(dead_code)] // not every test binary talks to Python
+pub fn python() -> Option<String> {
+    let candidates = match std::env::var("RIMS_PYTHON") {
+        Ok(py) => vec![py],
+        Err(_) => vec![
+            "python3".to_string(),
+            concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").to_string(),
+        ],
+    };
+    for py in &candidates {
+        let ok = Command::new(py)
+            .args(["-c", "import mcap, mcap_ros2.decoder, mcap_ros2.writer"])
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if ok {
+            return Some(py.clone());
+        }
+    }
+    let msg = format!(
+        "Python interop side missing: none of {candidates:?} can import mcap and mcap_ros2 \
+         (set RIMS_PYTHON to a venv with `pip install mcap mcap-ros2-support`)"
+    );
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{msg}");
+    }
+    eprintln!("SKIPPED (not in CI): {msg}");
+    None
+}

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 #[path = "../common/mod.rs"]
-mod common;
+pub mod common;
 
 use rims_record::cdr::Decoder;
 use rims_record::{Record, RecordingReader};
