@@ -28,28 +28,14 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-const SETUP: &str = r#"
-[trolley]
-encoder_counts_per_metre = 6366.2
-platform_positions_m = [[0.0, 0.25], [0.0, -0.25]]
-[platforms]
-steps_per_revolution = 3200
-[imu1]
-lever_arm_m = [0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.001, -0.002, 0.0005]
-gyro_matrix = [[1.0001, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.9999]]
-accel_bias_m_s2 = [0.05, -0.02, 0.01]
-accel_matrix = [[1.0, 0.001, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-[imu2]
-lever_arm_m = [-0.011, 0.004, 0.0]
-gyro_bias_rad_s = [0.0, 0.0, 0.0]
-gyro_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-accel_bias_m_s2 = [0.0, 0.0, 0.0]
-accel_matrix = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-[course]
-initial_heading_deg = 90.0
-control_points = [ { id = 1, x = 1.0, y = 0.0 }, { id = 2, x = 11.0, y = 0.0 } ]
-"#;
+/// The example rig (`rims_core::setup::EXAMPLE_SETUP_TOML`) with a two-point course.
+fn setup() -> String {
+    format!(
+        "{}[course]\ninitial_heading_deg = 90.0\n\
+         control_points = [ {{ id = 1, x = 1.0, y = 0.0 }}, {{ id = 2, x = 11.0, y = 0.0 }} ]\n",
+        rims_core::setup::EXAMPLE_SETUP_TOML
+    )
+}
 
 const T0: u64 = 1_765_000_000_000_000_000;
 const PERIOD_NS: u64 = 10_000_000;
@@ -133,7 +119,7 @@ fn write_recording(path: &Path, setup: &str, options: WriterOptions) {
 
 fn recording(dir: &Path) -> PathBuf {
     let p = dir.join("run.mcap");
-    write_recording(&p, SETUP, WriterOptions::default());
+    write_recording(&p, &setup(), WriterOptions::default());
     p
 }
 
@@ -199,7 +185,7 @@ fn info_reads_a_cut_off_recording_and_warns() {
     let p = dir.path().join("full.mcap");
     write_recording(
         &p,
-        SETUP,
+        &setup(),
         WriterOptions {
             flush_interval: Duration::from_millis(500),
             flush_on_wall_clock: false,
@@ -343,7 +329,7 @@ fn bad_inputs_get_clear_messages_and_exit_codes() {
     let bad = dir.path().join("bad_setup.mcap");
     write_recording(
         &bad,
-        &SETUP.replace("encoder_counts_per_metre = 6366.2", ""),
+        &setup().replace("encoder_counts_per_metre = 6366.2", ""),
         WriterOptions::default(),
     );
     let out = run(&["info", bad.to_str().unwrap()]);

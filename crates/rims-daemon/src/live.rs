@@ -101,13 +101,10 @@ impl LiveConfig {
     }
 }
 
-/// The pipeline configuration of the live navigation. `rims-cli analyze --causal` runs the
-/// same default configuration (with `causal` set), which is what makes the two agree.
+/// The pipeline configuration of the live navigation ([`NavConfig::live`], shared with
+/// `rims-cli analyze --causal`).
 pub fn nav_config() -> NavConfig {
-    NavConfig {
-        causal: true,
-        ..NavConfig::default()
-    }
+    NavConfig::live()
 }
 
 /// A sample for the live thread.

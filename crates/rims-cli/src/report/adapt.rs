@@ -50,10 +50,7 @@ pub struct Navigator {
 impl Navigator {
     /// Set up the pipeline for the rig; a setup it cannot use is a setup error.
     pub fn new(req: &NavRequest<'_>) -> Result<Self> {
-        let config = NavConfig {
-            causal: req.causal,
-            ..NavConfig::default()
-        };
+        let config = NavConfig::for_processing(req.causal);
         let pipeline = Pipeline::new(req.setup, &config)
             .map_err(|e| fail(Failure::Setup, format!("navigation pipeline: {e}")))?;
         Ok(Self {

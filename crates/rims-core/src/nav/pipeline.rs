@@ -122,6 +122,26 @@ pub struct NavConfig {
     pub max_wait_ms: f64,
 }
 
+impl NavConfig {
+    /// The configuration the daemon runs live: the defaults, causal. `rims-cli analyze
+    /// --causal` uses this same function, which is what makes the two results agree.
+    pub fn live() -> Self {
+        Self {
+            causal: true,
+            ..Self::default()
+        }
+    }
+
+    /// [`NavConfig::live`] when `causal`, else the offline defaults (zero-phase, smoother).
+    pub fn for_processing(causal: bool) -> Self {
+        if causal {
+            Self::live()
+        } else {
+            Self::default()
+        }
+    }
+}
+
 impl Default for NavConfig {
     fn default() -> Self {
         Self {
