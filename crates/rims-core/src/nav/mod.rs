@@ -87,14 +87,16 @@ pub mod fusion;
 pub mod kalman;
 pub mod mechanize;
 pub mod metrics;
+pub mod offline;
 pub mod pipeline;
 pub mod platform;
 pub mod rotation_removal;
 pub mod spse;
 pub mod zupt;
 
+pub use offline::{MethodResult, NavOutput, Pipeline, Signals, TrajectoryPoint};
 pub use pipeline::{
-    FrontEpoch, LiveEstimate, LivePipeline, Method, MethodResult, NavConfig, NavError, NavInput,
-    NavOutput, Pipeline, Pose, Signals, TrajectoryPoint, ZuptCorrection,
+    FrontEpoch, LiveEstimate, LivePipeline, Method, NavConfig, NavError, NavInput, Pose,
+    ZuptCorrection,
 };
 pub use rotation_removal::{FilterTracking, RotationFilterConfig};
