@@ -1,5 +1,5 @@
 //! The pipeline: stages 1–10 wired together, live ([`LivePipeline`]) and offline
-//! ([`Pipeline`]), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
+//! ([`Pipeline`](crate::nav::Pipeline), in `nav::offline`), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
 
 use crate::frames::TAU;
 use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
