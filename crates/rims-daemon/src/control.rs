@@ -44,8 +44,9 @@ pub const MAX_LINE_BYTES: usize = 4096;
 pub const MARK_QUEUE_CAPACITY: usize = 16;
 /// How long a `mark` request waits for the writer to confirm the mark is recorded.
 const MARK_REPLY_TIMEOUT: Duration = Duration::from_secs(2);
-/// Poll interval of the accept loop (also the stop latency).
-const ACCEPT_POLL: Duration = Duration::from_millis(25);
+/// Longest wait of the accept loop for a connection (also its stop latency); a client is
+/// accepted as soon as it connects.
+const ACCEPT_POLL: Duration = Duration::from_millis(200);
 /// Minimum window of the stream-rate estimate.
 const RATE_WINDOW: Duration = Duration::from_secs(1);
 
@@ -315,6 +316,25 @@ fn chown_group(path: &Path, gid: libc::gid_t) -> io::Result<()> {
     std::os::unix::fs::chown(path, None, Some(gid))
 }
 
+/// Wait until `listener` has a connection to accept or `timeout` passed (`poll(2)`, so an
+/// idle socket costs a few wake-ups per second, not one per poll interval of a sleep loop).
+#[allow(unsafe_code)] // poll: one fd, a stack pollfd
+fn wait_readable(listener: &UnixListener, timeout: Duration) {
+    use std::os::fd::AsRawFd;
+    let mut fds = libc::pollfd {
+        fd: listener.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as libc::c_int;
+    // SAFETY: `fds` is one valid pollfd for the duration of the call.
+    let rc = unsafe { libc::poll(&mut fds, 1, ms) };
+    if rc < 0 {
+        // EINTR or a broken fd: do not spin.
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 fn accept_loop(
     listener: UnixListener,
     ctx: Arc<Context>,
@@ -356,7 +376,9 @@ fn accept_loop(
                     tracing::warn!("control: cannot start a client thread");
                 }
             }
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => std::thread::sleep(ACCEPT_POLL),
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                wait_readable(&listener, ACCEPT_POLL)
+            }
             Err(e) => {
                 tracing::warn!("control: accept failed: {e}");
                 std::thread::sleep(ACCEPT_POLL);

@@ -26,7 +26,7 @@
 use crate::control::{MarkRequest, RecordingInfo};
 use crate::recorder::Recording;
 use crate::status::Health;
-use crossbeam_channel::{Receiver, Sender, TrySendError};
+use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
 use rims_core::nav::{LivePipeline, Method, NavConfig, Pose};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::setup::Setup;
@@ -39,6 +39,7 @@ use std::cell::RefCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// Topic of the `fused` live pose.
 pub const POSE_TOPIC: &str = schema::TOPIC_NAV_POSE;
@@ -62,6 +63,9 @@ MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
 ";
+/// The live thread's cadence: it wakes once per tick and runs the pipeline over the samples
+/// queued meanwhile (50 wake-ups per second; the poses are published at 20 Hz).
+pub const TICK: Duration = Duration::from_millis(20);
 /// Capacity of the queue of results from the live thread to the writer.
 const OUT_QUEUE_CAPACITY: usize = 1024;
 
@@ -288,44 +292,61 @@ fn run(
             shared.results_dropped.fetch_add(1, Ordering::Relaxed);
         }
     };
-    for msg in rx.iter() {
-        match msg {
-            LiveIn::Imu(imu, s) => nav.push_imu(imu, &s),
-            LiveIn::Encoder(s) => nav.push_encoder(&s),
-            LiveIn::Platforms(s) => nav.push_platforms(&s),
-            LiveIn::Mark(m) => nav.push_control_point(&m),
-        }
-        while let Some(e) = nav.poll() {
-            shared.estimates.fetch_add(1, Ordering::Relaxed);
-            if next_pub.is_some_and(|n| e.t.0 < n) {
-                continue;
+    // Wake once per tick and take every sample queued meanwhile (the writer's `try_send`
+    // then never has to wake this thread: no futex call and no context switch per sample).
+    let mut next_tick = Instant::now();
+    'run: loop {
+        loop {
+            let msg = match rx.try_recv() {
+                Ok(m) => m,
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => break 'run,
+            };
+            match msg {
+                LiveIn::Imu(imu, s) => nav.push_imu(imu, &s),
+                LiveIn::Encoder(s) => nav.push_encoder(&s),
+                LiveIn::Platforms(s) => nav.push_platforms(&s),
+                LiveIn::Mark(m) => nav.push_control_point(&m),
             }
-            next_pub = Some(e.t.0 + period_ns);
-            let fused = e.poses[Method::Fused as usize];
-            let pair = e.poses[Method::RimsPair as usize];
-            for (topic, p) in [(POSE_TOPIC, fused), (PAIR_POSE_TOPIC, pair)] {
-                if let Some(pose) = p {
-                    send(LiveOut::Pose {
-                        t: e.t,
-                        topic,
-                        pose,
-                    });
+            while let Some(e) = nav.poll() {
+                shared.estimates.fetch_add(1, Ordering::Relaxed);
+                if next_pub.is_some_and(|n| e.t.0 < n) {
+                    continue;
                 }
+                next_pub = Some(e.t.0 + period_ns);
+                let fused = e.poses[Method::Fused as usize];
+                let pair = e.poses[Method::RimsPair as usize];
+                for (topic, p) in [(POSE_TOPIC, fused), (PAIR_POSE_TOPIC, pair)] {
+                    if let Some(pose) = p {
+                        send(LiveOut::Pose {
+                            t: e.t,
+                            topic,
+                            pose,
+                        });
+                    }
+                }
+                send(LiveOut::Rate {
+                    t: e.t,
+                    omega_rot_rad_s: e.input.front.omega_rot_rad_s,
+                    omega_rot_smoothed_rad_s: e.input.front.omega_rot_smoothed_rad_s,
+                    f_rot_hz: e.input.f_rot_hz,
+                });
+                *shared.last.lock().unwrap_or_else(|p| p.into_inner()) = Some(Snapshot {
+                    t: e.t,
+                    stationary: e.stationary,
+                    fused,
+                    pair,
+                    omega_rot_rad_s: e.input.front.omega_rot_smoothed_rad_s,
+                    f_rot_hz: e.input.f_rot_hz,
+                });
             }
-            send(LiveOut::Rate {
-                t: e.t,
-                omega_rot_rad_s: e.input.front.omega_rot_rad_s,
-                omega_rot_smoothed_rad_s: e.input.front.omega_rot_smoothed_rad_s,
-                f_rot_hz: e.input.f_rot_hz,
-            });
-            *shared.last.lock().unwrap_or_else(|p| p.into_inner()) = Some(Snapshot {
-                t: e.t,
-                stationary: e.stationary,
-                fused,
-                pair,
-                omega_rot_rad_s: e.input.front.omega_rot_smoothed_rad_s,
-                f_rot_hz: e.input.f_rot_hz,
-            });
+        }
+        next_tick += TICK;
+        let now = Instant::now();
+        if next_tick > now {
+            std::thread::sleep(next_tick - now);
+        } else {
+            next_tick = now;
         }
     }
     shared.running.store(false, Ordering::Relaxed);

@@ -152,7 +152,9 @@ pub struct Controller {
     pub started: Arc<AtomicBool>,
 }
 
-const TICK: Duration = Duration::from_millis(10);
+/// The controller's cadence (ramp steps, heartbeats, monitoring); heartbeats go out every
+/// `rotation.heartbeat_ms` rounded up to ticks.
+const TICK: Duration = Duration::from_millis(20);
 
 impl Controller {
     /// Run: home, ramp up, hold (heartbeats, monitoring, MCU loss handling) until `stop`,

@@ -11,7 +11,7 @@ use crate::platform::Measured;
 use crate::recorder::Recording;
 use crate::status::{Health, PortId, STATUS_SCHEMA_NAME, STATUS_SCHEMA_TEXT, STATUS_TOPIC};
 use crate::systemd::Watchdog;
-use crossbeam_channel::{Receiver, RecvTimeoutError};
+use crossbeam_channel::{Receiver, TryRecvError};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, PlatformSample};
 use rims_core::setup::ErrorModel;
 use rims_core::time::TimestampNs;
@@ -21,8 +21,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Pause after each batch of messages (bounds the writer's wake-ups to about 500 per second).
-const BATCH_PAUSE: Duration = Duration::from_millis(2);
+/// The writer's cadence: it wakes once per tick, writes what the readers queued meanwhile
+/// and does its housekeeping (100 wake-ups per second whatever the sample rates).
+pub const TICK: Duration = Duration::from_millis(10);
+/// Messages written per tick at most before the housekeeping runs (the queue's capacity).
+const MAX_PER_TICK: usize = crate::acquisition::QUEUE_CAPACITY;
 
 /// Smoothing time constant of the measured rotation rate, seconds.
 const RATE_TAU_S: f64 = 0.2;
@@ -137,37 +140,27 @@ impl Writer {
         let started = hostclock::monotonic_ns();
 
         let result: Result<(), RecordError> = (|| {
+            let mut next_tick = Instant::now();
             loop {
-                match self.rx.recv_timeout(Duration::from_millis(10)) {
-                    Ok(msg) => {
-                        self.write(
+                // Everything queued since the last tick (bounded, so housekeeping still runs
+                // should the readers ever outpace the file).
+                let mut disconnected = false;
+                for _ in 0..MAX_PER_TICK {
+                    match self.rx.try_recv() {
+                        Ok(m) => self.write(
                             &mut rec,
-                            msg,
+                            m,
                             &mut rates,
                             &mut summary,
                             &mut last_buttons,
                             &mut next_mark_id,
-                        )?;
-                        // Drain what is already queued before the housekeeping.
-                        for _ in 0..512 {
-                            match self.rx.try_recv() {
-                                Ok(m) => self.write(
-                                    &mut rec,
-                                    m,
-                                    &mut rates,
-                                    &mut summary,
-                                    &mut last_buttons,
-                                    &mut next_mark_id,
-                                )?,
-                                Err(_) => break,
-                            }
+                        )?,
+                        Err(TryRecvError::Empty) => break,
+                        Err(TryRecvError::Disconnected) => {
+                            disconnected = true;
+                            break;
                         }
-                        // Let a few messages gather before the next wake-up: one wake-up per
-                        // batch instead of per sample (the queue holds > 1 s of data).
-                        std::thread::sleep(BATCH_PAUSE);
                     }
-                    Err(RecvTimeoutError::Timeout) => {}
-                    Err(RecvTimeoutError::Disconnected) => break,
                 }
                 self.live.drain(&mut rec, &mut next_mark_id)?;
                 watchdog.tick();
@@ -205,8 +198,19 @@ impl Writer {
                     self.health
                         .event(format!("split: now recording to {}", rec.path().display()));
                 }
-                if self.finish.load(Ordering::Relaxed) && self.rx.is_empty() {
+                if disconnected || (self.finish.load(Ordering::Relaxed) && self.rx.is_empty()) {
                     break;
+                }
+                // One wake-up per tick, not per sample: the readers' `try_send` never has to
+                // wake a waiting receiver, and a tick's samples are written in one go (the
+                // queue holds > 1 s of data; latency to the file does not matter, the
+                // received→queued latency is the readers').
+                next_tick += TICK;
+                let now = Instant::now();
+                if next_tick > now {
+                    std::thread::sleep(next_tick - now);
+                } else {
+                    next_tick = now;
                 }
             }
             Ok(())
