@@ -40,6 +40,11 @@
 //! when the CPU has them (chosen at run time, bit-identical to the portable code); one
 //! retune is shared by every channel. Numbers: `benches/filter_loop.rs`.
 
+mod block;
+
+use self::block::{
+    double_angle, one_pole_gain, one_pole_step, section_coefs, section_step, MIN_BLOCK_FRAMES,
+};
 use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
 use super::FilterError;
 use nalgebra::Complex;
@@ -397,24 +402,22 @@ impl RotationFilter {
         let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
         self.f_rot_hz = f;
         let w = tan_pade(PI * f / self.fs_hz);
-        let w2 = 2.0 * w / (1.0 - w * w);
+        let w2 = double_angle(w);
         for (i, p) in self.protos.iter().enumerate() {
             let base = match p.base {
                 Base::Rot => w,
                 Base::Harmonic => w2,
             };
             let g = p.alpha * base;
-            let gk = g + p.k;
-            let a1 = 1.0 / (1.0 + g * gk);
+            let (a1, a2, d, c) = section_coefs(g, p.k, p.m0);
             self.g[i] = g;
             self.a1[i] = a1;
-            self.a2[i] = g * a1;
-            self.d[i] = 2.0 * g;
-            self.c[i] = g - p.m0 * gk;
+            self.a2[i] = a2;
+            self.d[i] = d;
+            self.c[i] = c;
         }
         for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
-            let g = op.alpha * w;
-            *gg = g / (1.0 + g);
+            *gg = one_pole_gain(op.alpha * w);
         }
     }
 
@@ -516,22 +519,40 @@ impl RotationFilter {
         self.frames_fixed_portable(state, data)
     }
 
-    /// Frames with fixed coefficients, portable code.
+    /// Frames with fixed coefficients, portable code: short blocks frame by frame, longer
+    /// ones through the chunked kernel ([`block`]).
     #[inline(always)]
     fn frames_fixed_portable(&self, state: &mut BankState, data: &mut [f64]) {
+        let nch = state.n_channels.max(1);
+        if data.len() >= MIN_BLOCK_FRAMES * nch {
+            self.block_fixed(state, data);
+        } else {
+            self.frames_fixed_reference(state, data);
+        }
+    }
+
+    /// Frames with fixed coefficients, one frame at a time (the reference for the block
+    /// kernels).
+    #[inline(always)]
+    fn frames_fixed_reference(&self, state: &mut BankState, data: &mut [f64]) {
         let nch = state.n_channels.max(1);
         for frame in data.chunks_exact_mut(nch) {
             self.frame_kernel(state, frame);
         }
     }
 
-    /// Frames, retuning before each one, portable code.
+    /// Frames, retuning before each one, portable code: short blocks frame by frame, longer
+    /// ones through the chunked kernel ([`block`]).
     #[inline(always)]
     fn frames_retuned_portable(&mut self, state: &mut BankState, data: &mut [f64], rates: &[f64]) {
         let nch = state.n_channels.max(1);
-        for (frame, &f) in data.chunks_exact_mut(nch).zip(rates) {
-            self.retune(f);
-            self.frame_kernel(state, frame);
+        if rates.len() >= MIN_BLOCK_FRAMES {
+            self.block_retuned(state, data, rates);
+        } else {
+            for (frame, &f) in data.chunks_exact_mut(nch).zip(rates) {
+                self.retune(f);
+                self.frame_kernel(state, frame);
+            }
         }
     }
 
@@ -578,13 +599,7 @@ impl RotationFilter {
             let mut t2 = [0.0; W];
             t1.copy_from_slice(&state.s1[o..o + W]);
             t2.copy_from_slice(&state.s2[o..o + W]);
-            for l in 0..W {
-                let v3 = x[l] - t2[l];
-                let v1 = a1 * t1[l] + a2 * v3;
-                x[l] = t2[l] + m0 * v3 + c * v1;
-                t1[l] = 2.0 * v1 - t1[l];
-                t2[l] += d * v1;
-            }
+            section_step(&mut x, &mut t1, &mut t2, a1, a2, d, m0, c);
             state.s1[o..o + W].copy_from_slice(&t1);
             state.s2[o..o + W].copy_from_slice(&t2);
         }
@@ -593,12 +608,7 @@ impl RotationFilter {
             let o = pbase + i * LANES;
             let mut t = [0.0; W];
             t.copy_from_slice(&state.p[o..o + W]);
-            for l in 0..W {
-                let v = (x[l] - t[l]) * gg;
-                let y = v + t[l];
-                t[l] = y + v;
-                x[l] = y;
-            }
+            one_pole_step(&mut x, &mut t, gg);
             state.p[o..o + W].copy_from_slice(&t);
         }
         frame[start..start + len].copy_from_slice(&x[..len]);
@@ -723,9 +733,18 @@ const TAN_PQ: ([f64; 6], [f64; 6]) = tan_pade_coeffs();
 /// sample.
 #[inline]
 pub fn tan_pade(x: f64) -> f64 {
-    if x.abs() > PI / 4.0 {
+    if x.abs() > TAN_EXACT_ABOVE {
         return x.tan();
     }
+    tan_pade_core(x)
+}
+
+/// Above this `|x|` [`tan_pade`] calls the library `tan`.
+const TAN_EXACT_ABOVE: f64 = PI / 4.0;
+
+/// The rational part of [`tan_pade`], branch-free so that loops over it vectorise.
+#[inline(always)]
+fn tan_pade_core(x: f64) -> f64 {
     let (p, q) = TAN_PQ;
     let z = x * x;
     let num = p[0] + z * (p[1] + z * (p[2] + z * (p[3] + z * (p[4] + z * p[5]))));
