@@ -1,0 +1,774 @@
+#!/usr/bin/env python3
+"""An independent RIMS simulator: writes a recording (`run.mcap`) and its truth (`truth.json`)
+from the documentation alone.
+
+It is written from `docs/recording-format.md` (channels, schemas, CDR layout, the `rims.setup`
+metadata), the setup format (`crates/rims-core/src/setup.rs`) and the sign conventions of
+`crates/rims-core/src/frames.rs`, and deliberately NOT from the Rust simulator (`rims-sim`), so
+that a recording of it checks the pipeline's physics and signs, not a shared mistake. The CDR
+is serialised here by hand following the documented layout (checked at start-up against the
+byte table of the documentation), the MCAP container is the `mcap` library's.
+
+Physics (frames.rs conventions: nav x east, y north, z up; trolley x forward, y left, z up;
+heading psi counter-clockwise from east, nav_from_trolley = Rz(psi); platform angle theta_i
+counter-clockwise from trolley x to body x, trolley_from_body = Rz(theta_i); IMU1 turns at
++w_r, IMU2 at -w_r; specific force f = a - g, +g on z at rest):
+
+* Trolley on a planar course: straight legs and circular arcs (left or right), stopping at
+  every junction; the trolley frame's origin is the point that stands on a control point.
+  Speed profile per segment: raised-cosine ramps (continuous acceleration), cruise.
+* Platforms at `platform_positions_m` (here (x_off, +b/2) for IMU1, (x_off, -b/2) for IMU2),
+  spun up from rest during the initial static period (raised-cosine rate ramp), optionally
+  with a sinusoidal rate change afterwards; steps = round(theta * steps_per_rev / 2 pi).
+* Sensor point: p + Rz(psi) (P_i + Rz(theta_i) r_i). Its acceleration in the level trolley
+  frame, exactly: Rz(-psi) p'' + q'' + 2 psi' J q' + psi'' J q - psi'^2 q, with
+  q = P_i + Rz(theta_i) r_i, q' = theta' J Rz(theta) r, q'' = theta'' J Rz(theta) r
+  - theta'^2 Rz(theta) r, J = rotation by +90 deg (centripetal, tangential and Coriolis terms
+  of both the platform rotation and the trolley's turning). Checked against a numerical second
+  derivative of the sensor position at start-up.
+* Gravity g on nav +z in the specific force; a constant tilt of the platform axes relative to
+  the level trolley frame (roll, pitch); Earth rate Omega (0, cos lat, sin lat) in nav.
+* Gyro: Rz(-theta) [R_tilt^T (Rz(-psi) Omega + psi' z)] + theta' z.
+* Errors (after the calibrated model): constant residual biases (accelerometer, gyro), white
+  noise (densities written into the setup), and a rotation-correlated z-gyro error
+  kappa(t) * theta_i' that is common to both sensors, so of opposite sign on the two
+  counter-rotating IMUs (the dynamic error the pair cancels, paper section 3);
+  then the calibrated static model raw = matrix * true + bias (the setup's SPSE).
+* Encoder: floor(distance * counts_per_metre * (1 + scale_error)), positive forward.
+* IMU2 sampled at an offset from IMU1; platforms and encoder at their own instants;
+  log_time = stamp + a per-stream latency; control-point marks in the middle of each stop.
+
+truth.json: the parameters, the control points with their mark times, the legs (times,
+lengths, signed turn), the true trajectory of the trolley origin at 10 Hz, and the noise
+floor of the metrics (Monte Carlo of a reference estimator, see `noise_floor`).
+
+Usage: independent_sim.py OUT_DIR [--seed N] [--rate-hz F] [--rot-hz F] ... (see --help).
+Needs numpy and mcap (`pip install numpy mcap`).
+"""
+
+import argparse
+import json
+import math
+import os
+import struct
+import sys
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+T0_NS = 1_765_432_100_000_000_000  # recording clock: ns since the UNIX epoch
+OMEGA_EARTH = 7.292115e-5  # rad/s
+
+# ---------------------------------------------------------------------------------------------
+# CDR, as docs/recording-format.md "CDR layout" describes it
+# ---------------------------------------------------------------------------------------------
+
+
+class Cdr:
+    """Little-endian plain CDR: 4-byte encapsulation header 00 01 00 00, every primitive
+    aligned to its own size counted from the first byte after the header."""
+
+    def __init__(self):
+        self.buf = bytearray(b"\x00\x01\x00\x00")
+
+    def _align(self, n):
+        self.buf += b"\x00" * ((-(len(self.buf) - 4)) % n)
+
+    def i32(self, v):
+        self._align(4)
+        self.buf += struct.pack("<i", v)
+
+    def u32(self, v):
+        self._align(4)
+        self.buf += struct.pack("<I", v)
+
+    def i64(self, v):
+        self._align(8)
+        self.buf += struct.pack("<q", v)
+
+    def f64(self, v):
+        self._align(8)
+        self.buf += struct.pack("<d", v)
+
+    def string(self, s):
+        b = s.encode() + b"\x00"
+        self.u32(len(b))  # length includes the terminating NUL
+        self.buf += b
+
+    def header(self, t_ns, frame_id):
+        self.i32(t_ns // 1_000_000_000)
+        self.u32(t_ns % 1_000_000_000)
+        self.string(frame_id)
+
+
+def cdr_imu(t_ns, frame_id, gyro, accel):
+    c = Cdr()
+    c.header(t_ns, frame_id)
+    for _ in range(4):  # orientation: all zero, no estimate
+        c.f64(0.0)
+    c.f64(-1.0)  # orientation_covariance[0] = -1
+    for _ in range(8):
+        c.f64(0.0)
+    for v in gyro:
+        c.f64(float(v))
+    for _ in range(9):
+        c.f64(0.0)
+    for v in accel:
+        c.f64(float(v))
+    for _ in range(9):
+        c.f64(0.0)
+    return bytes(c.buf)
+
+
+def cdr_encoder(t_ns, count):
+    c = Cdr()
+    c.header(t_ns, "trolley")
+    c.i64(int(count))
+    return bytes(c.buf)
+
+
+def cdr_platforms(t_ns, rate1, rate2, steps1, steps2):
+    c = Cdr()
+    c.header(t_ns, "trolley")
+    c.f64(float(rate1))
+    c.f64(float(rate2))
+    c.i64(int(steps1))
+    c.i64(int(steps2))
+    return bytes(c.buf)
+
+
+def cdr_control_point(t_ns, cp_id):
+    c = Cdr()
+    c.header(t_ns, "trolley")
+    c.u32(int(cp_id))
+    return bytes(c.buf)
+
+
+def check_cdr_against_docs():
+    """The byte table of docs/recording-format.md (one /imu1/data_raw message)."""
+    b = cdr_imu(1_765_000_000 * 1_000_000_000 + 10_000_000, "imu1", (0.01, -0.02, 5.5), (0.1, -0.2, 9.81))
+    assert len(b) == 324, len(b)
+    assert b[0:4] == bytes.fromhex("00010000")
+    assert b[4:8] == bytes.fromhex("40c33369")
+    assert b[8:12] == bytes.fromhex("80969800")
+    assert b[12:16] == bytes.fromhex("05000000")
+    assert b[16:21] == b"imu1\x00"
+    assert b[0x3C:0x44] == bytes.fromhex("000000000000f0bf")
+    assert b[0x84:0x8C] == bytes.fromhex("7b14ae47e17a843f")
+    assert b[0x94:0x9C] == bytes.fromhex("0000000000001640")
+    assert b[0xF4:0xFC] == bytes.fromhex("1f85eb51b89e2340")
+
+
+SEP = "=" * 80 + "\n"
+HEADER_DEPS = (
+    SEP + "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    + SEP + "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
+)
+SCHEMAS = {
+    "sensor_msgs/msg/Imu": (
+        "std_msgs/Header header\n"
+        "geometry_msgs/Quaternion orientation\n"
+        "float64[9] orientation_covariance # Row major about x, y, z axes\n"
+        "geometry_msgs/Vector3 angular_velocity\n"
+        "float64[9] angular_velocity_covariance # Row major about x, y, z axes\n"
+        "geometry_msgs/Vector3 linear_acceleration\n"
+        "float64[9] linear_acceleration_covariance # Row major x, y z\n"
+        + HEADER_DEPS
+        + SEP + "MSG: geometry_msgs/Quaternion\nfloat64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+        + SEP + "MSG: geometry_msgs/Vector3\nfloat64 x\nfloat64 y\nfloat64 z\n"
+    ),
+    "rims_msgs/msg/EncoderCount": "std_msgs/Header header\nint64 count\n" + HEADER_DEPS,
+    "rims_msgs/msg/PlatformState": (
+        "std_msgs/Header header\nfloat64 commanded_rate_1\nfloat64 commanded_rate_2\n"
+        "int64 steps_1\nint64 steps_2\n" + HEADER_DEPS
+    ),
+    "rims_msgs/msg/ControlPoint": "std_msgs/Header header\nuint32 id\n" + HEADER_DEPS,
+}
+
+# ---------------------------------------------------------------------------------------------
+# Course and motion
+# ---------------------------------------------------------------------------------------------
+
+# The default course: (kind, length_m or (radius_m, turn_deg)); positive turn = left
+# (counter-clockwise, heading increasing). Every junction is a stop on a control point.
+DEFAULT_COURSE = [
+    ("line", 8.0),
+    ("arc", (1.5, 90.0)),
+    ("line", 6.0),
+    ("arc", (1.5, -90.0)),
+    ("line", 5.0),
+    ("arc", (2.0, -90.0)),
+    ("line", 4.0),
+]
+
+
+def ramp_profile(length, v_max, t_ramp):
+    """Raised-cosine speed ramps: returns (duration, v_cruise, t_ramp)."""
+    if length <= v_max * t_ramp:
+        return 2.0 * t_ramp, length / t_ramp, t_ramp
+    return 2.0 * t_ramp + (length - v_max * t_ramp) / v_max, v_max, t_ramp
+
+
+def profile_eval(tau, dur, v, tr):
+    """s, s', s'' at times tau (array) since the start of a segment."""
+    tau = np.clip(tau, 0.0, dur)
+    s = np.empty_like(tau)
+    sd = np.empty_like(tau)
+    sdd = np.empty_like(tau)
+    up = tau < tr
+    down = tau > dur - tr
+    mid = ~(up | down)
+    k = math.pi / tr
+    u = tau[up]
+    s[up] = 0.5 * v * (u - np.sin(k * u) / k)
+    sd[up] = 0.5 * v * (1.0 - np.cos(k * u))
+    sdd[up] = 0.5 * v * k * np.sin(k * u)
+    s_ramp = 0.5 * v * tr
+    s[mid] = s_ramp + v * (tau[mid] - tr)
+    sd[mid] = v
+    sdd[mid] = 0.0
+    u = dur - tau[down]  # time left
+    length = 2.0 * s_ramp + v * (dur - 2.0 * tr)
+    s[down] = length - 0.5 * v * (u - np.sin(k * u) / k)
+    sd[down] = 0.5 * v * (1.0 - np.cos(k * u))
+    sdd[down] = -0.5 * v * k * np.sin(k * u)
+    return s, sd, sdd
+
+
+class Course:
+    """Segments laid out in time: initial static, then per segment: motion, stop."""
+
+    def __init__(self, segments, start_xy, heading0, v_max, t_ramp, t_static, t_stop, t_final):
+        self.segs = []
+        t = t_static
+        x, y, psi = start_xy[0], start_xy[1], heading0
+        dist = 0.0
+        self.stops = [(0.0, t_static)]  # (start, end) of every stop
+        for kind, par in segments:
+            if kind == "line":
+                length = float(par)
+                kappa = 0.0
+                turn = 0.0
+            else:
+                radius, turn_deg = par
+                turn = math.radians(turn_deg)
+                length = abs(turn) * radius
+                kappa = math.copysign(1.0 / radius, turn)
+            dur, v, tr = ramp_profile(length, v_max, t_ramp)
+            seg = dict(kind=kind, t0=t, dur=dur, v=v, tr=tr, length=length, kappa=kappa,
+                       x0=x, y0=y, psi0=psi, dist0=dist, turn=turn)
+            self.segs.append(seg)
+            x, y, psi = self._pose_at(seg, length)
+            seg["x1"], seg["y1"], seg["psi1"] = x, y, psi
+            dist += length
+            t += dur
+            t_end_stop = t + (t_final if len(self.segs) == len(segments) else t_stop)
+            self.stops.append((t, t_end_stop))
+            t = t_end_stop
+        self.duration = t
+        self.distance = dist
+
+    @staticmethod
+    def _pose_at(seg, s):
+        k = seg["kappa"]
+        psi0 = seg["psi0"]
+        if k == 0.0:
+            return seg["x0"] + s * math.cos(psi0), seg["y0"] + s * math.sin(psi0), psi0
+        psi = psi0 + k * s
+        # centre of the arc: to the left for a left turn (k > 0), to the right otherwise
+        cx = seg["x0"] - math.sin(psi0) / k
+        cy = seg["y0"] + math.cos(psi0) / k
+        return cx + math.sin(psi) / k, cy - math.cos(psi) / k, psi
+
+    def state(self, t):
+        """Vectorised truth at times t (s): x, y, psi, psi', psi'', acc_x, acc_y (nav), dist."""
+        n = len(t)
+        x = np.full(n, self.segs[0]["x0"])
+        y = np.full(n, self.segs[0]["y0"])
+        psi = np.full(n, self.segs[0]["psi0"])
+        psid = np.zeros(n)
+        psidd = np.zeros(n)
+        ax = np.zeros(n)
+        ay = np.zeros(n)
+        dist = np.zeros(n)
+        for seg in self.segs:
+            after = t >= seg["t0"]
+            # at rest after the segment: its end pose
+            done = t >= seg["t0"] + seg["dur"]
+            x[done], y[done], psi[done] = seg["x1"], seg["y1"], seg["psi1"]
+            dist[done] = seg["dist0"] + seg["length"]
+            m = after & ~done
+            if not m.any():
+                continue
+            s, sd, sdd = profile_eval(t[m] - seg["t0"], seg["dur"], seg["v"], seg["tr"])
+            k = seg["kappa"]
+            p0 = seg["psi0"]
+            if k == 0.0:
+                c, sn = math.cos(p0), math.sin(p0)
+                x[m] = seg["x0"] + s * c
+                y[m] = seg["y0"] + s * sn
+                psi[m] = p0
+                ax[m] = sdd * c
+                ay[m] = sdd * sn
+            else:
+                ps = p0 + k * s
+                cx = seg["x0"] - math.sin(p0) / k
+                cy = seg["y0"] + math.cos(p0) / k
+                x[m] = cx + np.sin(ps) / k
+                y[m] = cy - np.cos(ps) / k
+                psi[m] = ps
+                psid[m] = k * sd
+                psidd[m] = k * sdd
+                c, sn = np.cos(ps), np.sin(ps)
+                # p'' = s'' t + s' psi' n, t = (cos, sin), n = (-sin, cos)
+                ax[m] = sdd * c - sd * psid[m] * sn
+                ay[m] = sdd * sn + sd * psid[m] * c
+            dist[m] = seg["dist0"] + s
+        return dict(x=x, y=y, psi=psi, psid=psid, psidd=psidd, ax=ax, ay=ay, dist=dist)
+
+
+class PlatformRate:
+    """w_r(t) of IMU1 (IMU2 turns at -w_r): 0 until t_on, raised-cosine spin-up over t_spin to
+    w0, then w0 (1 + A sin(2 pi (t - t_mod) / P)) from t_mod on. theta, theta', theta''."""
+
+    def __init__(self, w0, t_on, t_spin, amp, period, t_mod):
+        self.w0, self.t_on, self.t_spin = w0, t_on, t_spin
+        self.amp, self.period, self.t_mod = amp, period, t_mod
+
+    def eval(self, t):
+        w0, T = self.w0, self.t_spin
+        u = np.clip(t - self.t_on, 0.0, None)
+        k = math.pi / T
+        in_ramp = u < T
+        th = np.where(in_ramp, 0.5 * w0 * (u - np.sin(k * np.minimum(u, T)) / k), 0.5 * w0 * T + w0 * (u - T))
+        w = np.where(in_ramp, 0.5 * w0 * (1.0 - np.cos(k * np.minimum(u, T))), w0)
+        wd = np.where(in_ramp & (u > 0.0), 0.5 * w0 * k * np.sin(k * np.minimum(u, T)), 0.0)
+        if self.amp != 0.0:
+            v = np.clip(t - self.t_mod, 0.0, None)
+            om = 2.0 * math.pi / self.period
+            th = th + w0 * self.amp * (1.0 - np.cos(om * v)) / om
+            w = w + w0 * self.amp * np.sin(om * v)
+            wd = wd + np.where(v > 0.0, w0 * self.amp * om * np.cos(om * v), 0.0)
+        return th, w, wd
+
+
+# ---------------------------------------------------------------------------------------------
+# Sensors
+# ---------------------------------------------------------------------------------------------
+
+
+def rot_z_apply(angle, vx, vy):
+    c, s = np.cos(angle), np.sin(angle)
+    return c * vx - s * vy, s * vx + c * vy
+
+
+def tilt_matrix(roll, pitch):
+    """trolley(level)_from_platform-frame rotation: Rx(roll) Ry(pitch)."""
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return rx @ ry
+
+
+def sensor_truth(tr, theta, thetad, thetadd, plat_xy, lever, g, tilt, omega_nav):
+    """True specific force and angular rate in the body frame of one IMU (arrays n x 3)."""
+    rx, ry = rot_z_apply(theta, lever[0], lever[1])  # Rz(theta) r
+    jx, jy = -ry, rx  # J Rz(theta) r
+    qx, qy = plat_xy[0] + rx, plat_xy[1] + ry
+    qdx, qdy = thetad * jx, thetad * jy
+    qddx = thetadd * jx - thetad**2 * rx
+    qddy = thetadd * jy - thetad**2 * ry
+    # trolley acceleration in the trolley frame: Rz(-psi) p''
+    atx, aty = rot_z_apply(-tr["psi"], tr["ax"], tr["ay"])
+    w, wd = tr["psid"], tr["psidd"]
+    ax = atx + qddx + 2.0 * w * (-qdy) + wd * (-qy) - w**2 * qx
+    ay = aty + qddy + 2.0 * w * qdx + wd * qx - w**2 * qy
+    f_level = np.stack([ax, ay, np.full_like(ax, g)], axis=1)
+    f_plat = f_level @ tilt  # rows: R_tilt^T f
+    ex, ey = rot_z_apply(-tr["psi"], omega_nav[0], omega_nav[1])
+    om_level = np.stack([ex, ey, np.full_like(ex, omega_nav[2]) + w], axis=1)
+    om_plat = om_level @ tilt
+    om_plat[:, 2] += thetad
+    fbx, fby = rot_z_apply(-theta, f_plat[:, 0], f_plat[:, 1])
+    obx, oby = rot_z_apply(-theta, om_plat[:, 0], om_plat[:, 1])
+    return (np.stack([fbx, fby, f_plat[:, 2]], axis=1), np.stack([obx, oby, om_plat[:, 2]], axis=1))
+
+
+def check_kinematics(course, rate, plat_xy, lever):
+    """The analytic sensor acceleration against a numerical second derivative of the sensor
+    position (level, no gravity, no Earth rate)."""
+    t = np.linspace(course.stops[0][1] - 1.0, course.duration - 1.0, 3001)
+    h = 1e-4
+
+    def pos(tt, sign):
+        tr = course.state(tt)
+        th, _, _ = rate.eval(tt)
+        th = sign * th
+        rx, ry = rot_z_apply(th, lever[0], lever[1])
+        qx, qy = rot_z_apply(tr["psi"], plat_xy[0] + rx, plat_xy[1] + ry)
+        return tr["x"] + qx, tr["y"] + qy, tr["psi"] + th
+
+    for sign in (1.0, -1.0):
+        xm, ym, _ = pos(t - h, sign)
+        x0, y0, phi = pos(t, sign)
+        xp, yp, _ = pos(t + h, sign)
+        ax_num = (xp - 2 * x0 + xm) / h**2
+        ay_num = (yp - 2 * y0 + ym) / h**2
+        tr = course.state(t)
+        th, w, wd = rate.eval(t)
+        f, _ = sensor_truth(tr, sign * th, sign * w, sign * wd, plat_xy, lever, 0.0, np.eye(3), (0.0, 0.0, 0.0))
+        # body -> nav: Rz(psi + theta)
+        ax_an, ay_an = rot_z_apply(phi, f[:, 0], f[:, 1])
+        err = max(np.abs(ax_an - ax_num).max(), np.abs(ay_an - ay_num).max())
+        assert err < 2e-4, f"kinematics check failed: {err} m/s^2"
+
+
+# ---------------------------------------------------------------------------------------------
+# Noise floor of the metrics (reference estimator, Monte Carlo)
+# ---------------------------------------------------------------------------------------------
+
+
+def drift_metric(t, e_psi, legs, t_start):
+    """The issue-4 heading-drift metric of heading errors e_psi (rad, shape (..., len(t))):
+    mean error over each straight leg while moving, |least-squares slope| against the time since
+    the start of motion, deg/s (None with fewer than two straight legs)."""
+    straight = [lg for lg in legs if lg["kind"] == "line"]
+    if len(straight) < 2:
+        return None
+    means, times = [], []
+    for lg in straight:
+        m = (t >= lg["t_start_s"]) & (t <= lg["t_end_s"])
+        means.append(e_psi[..., m].mean(axis=-1))
+        times.append(0.5 * (lg["t_start_s"] + lg["t_end_s"]) - t_start)
+    tt = np.array(times)
+    A = np.stack([tt, np.ones_like(tt)], axis=1)
+    y = np.stack(means, axis=0)
+    coef = np.linalg.lstsq(A, y.reshape(len(tt), -1), rcond=None)[0]
+    return np.degrees(np.abs(coef[0])).reshape(y.shape[1:])
+
+
+def noise_floor(course, legs, n_g_pair, n_a_pair, t_settled, runs, rng):
+    """Errors of a reference estimator that only suffers the injected white noise: the pair's
+    z-gyro bias is the mean over `t_settled` seconds of the initial static period (no later
+    ZARU), heading = integrated pair turn rate; along-track position per leg with a ZUPT at both
+    ends (velocity error = Brownian bridge). Returns, for the issue-4 metrics (heading drift,
+    mean delta, final position error), the rms and the 99th percentile over `runs`."""
+    t_start = course.stops[0][1]
+    dt = 0.1
+    t = np.arange(t_start, course.duration + dt, dt)
+    tr = course.state(t)
+    nt = len(t)
+    b_err = rng.normal(0.0, n_g_pair / math.sqrt(t_settled), runs)
+    walk = np.cumsum(rng.normal(0.0, n_g_pair * math.sqrt(dt), (runs, nt)), axis=1)
+    e_psi = walk + b_err[:, None] * (t - t_start)[None, :]
+    drift = drift_metric(t, e_psi, legs, t_start)
+    # position: cross-track from heading error, along-track from the ZUPT bridge per leg
+    speed = np.zeros(nt)
+    speed[1:] = np.diff(tr["dist"]) / dt
+    vx = speed * np.cos(tr["psi"])
+    vy = speed * np.sin(tr["psi"])
+    # small heading error e: velocity error = e * J v
+    ex = np.cumsum(-e_psi * vy[None, :] * dt, axis=1)
+    ey = np.cumsum(e_psi * vx[None, :] * dt, axis=1)
+    deltas = []
+    along_x = np.zeros(runs)
+    along_y = np.zeros(runs)
+    final_err = None
+    for lg in legs:
+        T = lg["t_end_s"] - lg["t_start_s"]
+        a = rng.normal(0.0, n_a_pair * math.sqrt(T**3 / 12.0), runs)
+        direction = math.atan2(lg["y1"] - lg["y0"], lg["x1"] - lg["x0"])
+        along_x += a * math.cos(direction)
+        along_y += a * math.sin(direction)
+        k = min(np.searchsorted(t, lg["t_end_s"]), nt - 1)
+        err = np.hypot(ex[:, k] + along_x, ey[:, k] + along_y)
+        deltas.append(err / lg["dist_end_m"])
+        final_err = err
+    mean_delta = np.mean(np.stack(deltas, axis=0), axis=0)
+
+    def stats(v):
+        if v is None:
+            return None
+        return {"rms": float(np.sqrt(np.mean(v**2))), "p99": float(np.percentile(v, 99.0))}
+
+    return {
+        "heading_drift_deg_per_s": stats(drift),
+        "mean_relative_position_difference": stats(mean_delta),
+        "final_position_error_m": stats(final_err),
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Setup TOML
+# ---------------------------------------------------------------------------------------------
+
+
+def toml_vec(v):
+    return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+
+
+def toml_mat(m):
+    return "[" + ", ".join(toml_vec(r) for r in m) + "]"
+
+
+def setup_toml(a, plat, imus, cps):
+    lines = [
+        "# written by scripts/independent_sim.py",
+        "[trolley]",
+        f"encoder_counts_per_metre = {a.encoder_cpm!r}",
+        f"platform_positions_m = [{toml_vec(plat[0])}, {toml_vec(plat[1])}]",
+        "[platforms]",
+        f"steps_per_revolution = {a.steps_per_rev}",
+    ]
+    for name, imu in zip(("imu1", "imu2"), imus):
+        lines += [
+            f"[{name}]",
+            f"lever_arm_m = {toml_vec(imu['lever'])}",
+            f"gyro_bias_rad_s = {toml_vec(imu['gyro_bias_cal'])}",
+            f"gyro_matrix = {toml_mat(imu['gyro_matrix'])}",
+            f"accel_bias_m_s2 = {toml_vec(imu['accel_bias_cal'])}",
+            f"accel_matrix = {toml_mat(imu['accel_matrix'])}",
+        ]
+        if a.gyro_noise > 0.0:
+            lines.append(f"gyro_noise_density_rad_s_sqrt_hz = {a.gyro_noise!r}")
+        if a.accel_noise > 0.0:
+            lines.append(f"accel_noise_density_m_s2_sqrt_hz = {a.accel_noise!r}")
+    lines += ["[course]", f"initial_heading_deg = {a.heading0_deg!r}", "control_points = ["]
+    lines += [f"  {{ id = {c['id']}, x = {c['x']!r}, y = {c['y']!r} }}," for c in cps]
+    lines += ["]", ""]
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------
+# Main
+# ---------------------------------------------------------------------------------------------
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out_dir", help="directory for run.mcap and truth.json")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--rate-hz", type=float, default=100.0, help="IMU sample rate")
+    p.add_argument("--imu2-offset-ms", type=float, default=3.7, help="IMU2 sampled this much after IMU1")
+    p.add_argument("--platform-rate-hz", type=float, default=50.0, help="/platforms message rate")
+    p.add_argument("--encoder-rate-hz", type=float, default=50.0, help="/encoder message rate")
+    p.add_argument("--rot-hz", type=float, default=1.0, help="platform rotation frequency f_rot")
+    p.add_argument("--rate-change", type=float, default=0.0, help="relative amplitude of a sinusoidal rotation-rate change after the static period (0.35 = +-35 %%)")
+    p.add_argument("--rate-change-period-s", type=float, default=60.0)
+    p.add_argument("--steps-per-rev", type=int, default=3200)
+    p.add_argument("--baseline-m", type=float, default=0.5, help="distance between the platform axes")
+    p.add_argument("--platform-x-m", type=float, default=0.0, help="platform axes ahead of the trolley origin (the control-point reference point)")
+    p.add_argument("--heading0-deg", type=float, default=90.0, help="initial heading, ccw from east (90 = north)")
+    p.add_argument("--start-x", type=float, default=100.0)
+    p.add_argument("--start-y", type=float, default=200.0)
+    p.add_argument("--speed", type=float, default=0.5, help="cruise speed, m/s")
+    p.add_argument("--ramp-s", type=float, default=2.0, help="start/stop ramp duration, s")
+    p.add_argument("--static-s", type=float, default=20.0, help="initial static period (includes the spin-up)")
+    p.add_argument("--stop-s", type=float, default=6.0, help="stop at each control point")
+    p.add_argument("--final-s", type=float, default=8.0)
+    p.add_argument("--spin-on-s", type=float, default=1.0)
+    p.add_argument("--spin-up-s", type=float, default=4.0)
+    p.add_argument("--gyro-noise", type=float, default=8.7e-5, help="gyro white noise, rad/s/sqrt(Hz) (0.3 deg/sqrt(h))")
+    p.add_argument("--accel-noise", type=float, default=1.0e-3, help="accelerometer white noise, m/s^2/sqrt(Hz) (100 ug/sqrt(Hz))")
+    p.add_argument("--kappa-mean", type=float, default=1.0e-3, help="rotation-correlated z-gyro error kappa: mean")
+    p.add_argument("--kappa-drift", type=float, default=4.0e-5, help="kappa: change over the run (linear warm-up)")
+    p.add_argument("--encoder-cpm", type=float, default=6366.2, help="encoder counts per metre (setup)")
+    p.add_argument("--encoder-scale-error", type=float, default=3e-4, help="true/setup counts-per-metre - 1")
+    p.add_argument("--tilt-roll-mrad", type=float, default=1.0)
+    p.add_argument("--tilt-pitch-mrad", type=float, default=-0.6)
+    p.add_argument("--latitude-deg", type=float, default=48.15)
+    p.add_argument("--gravity", type=float, default=9.8086)
+    p.add_argument("--ideal", action="store_true", help="no noise, no biases, no kappa, no tilt, no encoder scale error")
+    p.add_argument("--course", default=None, help="JSON list of segments, e.g. '[[\"line\", 8], [\"arc\", [1.5, 90]]]' (turn > 0: left)")
+    p.add_argument("--gap", action="append", default=[], metavar="TOPIC:START_S:LEN_S",
+                   help="drop the messages of TOPIC stamped in [START_S, START_S + LEN_S) (repeatable)")
+    p.add_argument("--floor-runs", type=int, default=4000, help="Monte Carlo runs for the noise floor")
+    a = p.parse_args(argv)
+    if a.ideal:
+        a.gyro_noise = a.accel_noise = a.kappa_mean = a.kappa_drift = 0.0
+        a.encoder_scale_error = a.tilt_roll_mrad = a.tilt_pitch_mrad = 0.0
+    return a
+
+
+def main(argv):
+    a = parse_args(argv)
+    rng = np.random.default_rng(a.seed)
+    os.makedirs(a.out_dir, exist_ok=True)
+    check_cdr_against_docs()
+
+    segments = DEFAULT_COURSE if a.course is None else [tuple(s) for s in json.loads(a.course)]
+    course = Course(segments, (a.start_x, a.start_y), math.radians(a.heading0_deg), a.speed, a.ramp_s,
+                    a.static_s, a.stop_s, a.final_s)
+    w0 = 2.0 * math.pi * a.rot_hz
+    rate = PlatformRate(w0, a.spin_on_s, a.spin_up_s, a.rate_change, a.rate_change_period_s, a.static_s)
+    plat = [(a.platform_x_m, 0.5 * a.baseline_m), (a.platform_x_m, -0.5 * a.baseline_m)]
+    ideal = a.ideal
+
+    def calib(scale_z, gb, ab):
+        # calibrated static model (SPSE, in the setup): raw = matrix true + bias
+        gm = np.array([[1.0005, 0.0004, -0.0002], [-0.0003, 0.9994, 0.0005], [0.0002, -0.0004, scale_z]])
+        am = np.array([[0.998, 0.002, 0.001], [-0.0015, 1.003, -0.002], [0.001, 0.0005, 1.001]])
+        return dict(gyro_matrix=gm, gyro_bias_cal=np.array(gb), accel_matrix=am, accel_bias_cal=np.array(ab))
+
+    imus = [
+        dict(lever=np.array([0.011, 0.004, 0.002]), **calib(1.003, [0.002, -0.001, 0.0035], [0.08, -0.05, 0.12])),
+        dict(lever=np.array([-0.009, 0.006, -0.001]), **calib(0.9965, [-0.0015, 0.0025, -0.004], [-0.06, 0.09, -0.1])),
+    ]
+    # residual (uncalibrated) constant errors, in the "true" domain
+    resid = [
+        dict(gyro=np.array([3e-4, -2e-4, 6e-4]), accel=np.array([0.025, -0.018, 0.03])),
+        dict(gyro=np.array([-2e-4, 4e-4, -2.5e-4]), accel=np.array([-0.02, 0.022, -0.02])),
+    ]
+    if ideal:
+        for r in resid:
+            r["gyro"][:] = 0.0
+            r["accel"][:] = 0.0
+
+    # control points: the start and the end of every segment
+    cps = [dict(id=1, x=course.segs[0]["x0"], y=course.segs[0]["y0"])]
+    for i, seg in enumerate(course.segs):
+        cps.append(dict(id=i + 2, x=seg["x1"], y=seg["y1"]))
+    mark_times = [0.5 * (s0 + s1) if k else 0.5 * (a.spin_on_s + a.spin_up_s + s1) for k, (s0, s1) in enumerate(course.stops)]
+
+    check_kinematics(course, rate, plat[0], imus[0]["lever"])
+
+    dt = 1.0 / a.rate_hz
+    n = int(course.duration * a.rate_hz)
+    tilt = tilt_matrix(a.tilt_roll_mrad * 1e-3, a.tilt_pitch_mrad * 1e-3)
+    lat = math.radians(a.latitude_deg)
+    omega_nav = (0.0, OMEGA_EARTH * math.cos(lat), OMEGA_EARTH * math.sin(lat))
+    t_run = course.duration
+
+    messages = []  # (log_time, topic, stamp, payload)
+    for i, sign in enumerate((1.0, -1.0)):
+        ns = np.arange(n, dtype=np.int64) * round(dt * 1e9) + (round(a.imu2_offset_ms * 1e6) if i == 1 else 0)
+        t = ns.astype(float) * 1e-9
+        tr = course.state(t)
+        th, w, wd = rate.eval(t)
+        f, om = sensor_truth(tr, sign * th, sign * w, sign * wd, plat[i], imus[i]["lever"], a.gravity, tilt, omega_nav)
+        kappa = a.kappa_mean + a.kappa_drift * t / t_run
+        om[:, 2] += kappa * sign * w  # rotation-correlated: opposite sign on the two IMUs
+        om += resid[i]["gyro"][None, :]
+        f += resid[i]["accel"][None, :]
+        om += rng.normal(0.0, a.gyro_noise * math.sqrt(a.rate_hz), om.shape)
+        f += rng.normal(0.0, a.accel_noise * math.sqrt(a.rate_hz), f.shape)
+        raw_om = om @ imus[i]["gyro_matrix"].T + imus[i]["gyro_bias_cal"][None, :]
+        raw_f = f @ imus[i]["accel_matrix"].T + imus[i]["accel_bias_cal"][None, :]
+        topic = f"/imu{i + 1}/data_raw"
+        frame = f"imu{i + 1}"
+        lat_ns = 2_000_000
+        for k in range(n):
+            stamp = T0_NS + int(ns[k])
+            messages.append((stamp + lat_ns, topic, stamp, cdr_imu(stamp, frame, raw_om[k], raw_f[k])))
+
+    # platforms: own instants, offset 1.1 ms
+    npl = int(course.duration * a.platform_rate_hz)
+    ns = np.arange(npl, dtype=np.int64) * round(1e9 / a.platform_rate_hz) + 1_100_000
+    th, w, _ = rate.eval(ns.astype(float) * 1e-9)
+    steps1 = np.round(th * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
+    steps2 = np.round(-th * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
+    for k in range(npl):
+        stamp = T0_NS + int(ns[k])
+        messages.append((stamp + 800_000, "/platforms", stamp, cdr_platforms(stamp, w[k], -w[k], steps1[k], steps2[k])))
+
+    # encoder: own instants, offset 2.3 ms
+    nen = int(course.duration * a.encoder_rate_hz)
+    ns = np.arange(nen, dtype=np.int64) * round(1e9 / a.encoder_rate_hz) + 2_300_000
+    dist = course.state(ns.astype(float) * 1e-9)["dist"]
+    counts = np.floor(dist * a.encoder_cpm * (1.0 + a.encoder_scale_error) + 1e-9).astype(np.int64)
+    for k in range(nen):
+        stamp = T0_NS + int(ns[k])
+        messages.append((stamp + 1_500_000, "/encoder", stamp, cdr_encoder(stamp, counts[k])))
+
+    for cp, tm in zip(cps, mark_times):
+        stamp = T0_NS + round(tm * 1e9)
+        messages.append((stamp + 150_000_000, "/control_point", stamp, cdr_control_point(stamp, cp["id"])))
+
+    for gap in a.gap:
+        topic, start, length = gap.rsplit(":", 2)
+        lo = T0_NS + round(float(start) * 1e9)
+        hi = lo + round(float(length) * 1e9)
+        messages = [m for m in messages if not (m[1] == topic and lo <= m[2] < hi)]
+    messages.sort(key=lambda m: (m[0], m[1]))
+    setup_text = setup_toml(a, plat, imus, cps)
+    path = os.path.join(a.out_dir, "run.mcap")
+    with open(path, "wb") as fh:
+        wr = Writer(fh, compression=CompressionType.ZSTD)
+        wr.start(profile="ros2", library="rims scripts/independent_sim.py")
+        wr.add_metadata("rims.setup", {"setup.toml": setup_text})
+        sids = {name: wr.register_schema(name=name, encoding="ros2msg", data=text.encode()) for name, text in SCHEMAS.items()}
+        topics = {
+            "/imu1/data_raw": "sensor_msgs/msg/Imu",
+            "/imu2/data_raw": "sensor_msgs/msg/Imu",
+            "/encoder": "rims_msgs/msg/EncoderCount",
+            "/platforms": "rims_msgs/msg/PlatformState",
+            "/control_point": "rims_msgs/msg/ControlPoint",
+        }
+        cids = {tp: wr.register_channel(topic=tp, message_encoding="cdr", schema_id=sids[s]) for tp, s in topics.items()}
+        seq = {tp: 0 for tp in topics}
+        for log_time, topic, _stamp, payload in messages:
+            wr.add_message(channel_id=cids[topic], log_time=log_time, data=payload, publish_time=log_time, sequence=seq[topic])
+            seq[topic] += 1
+        wr.finish()
+    with open(os.path.join(a.out_dir, "setup.toml"), "w") as fh:
+        fh.write(setup_text)
+
+    # truth
+    legs = []
+    for i, seg in enumerate(course.segs):
+        legs.append(dict(
+            kind=seg["kind"], from_cp=i + 1, to_cp=i + 2,
+            t_start_s=seg["t0"], t_end_s=seg["t0"] + seg["dur"],
+            t_start_ns=T0_NS + round(seg["t0"] * 1e9), t_end_ns=T0_NS + round((seg["t0"] + seg["dur"]) * 1e9),
+            length_m=seg["length"], dist_end_m=seg["dist0"] + seg["length"],
+            x0=seg["x0"], y0=seg["y0"], x1=seg["x1"], y1=seg["y1"],
+            heading_start_deg=math.degrees(seg["psi0"]), heading_end_deg=math.degrees(seg["psi1"]),
+            turn_deg=math.degrees(seg["turn"]),
+            turn="left" if seg["turn"] > 0 else ("right" if seg["turn"] < 0 else "none"),
+        ))
+    t10 = np.arange(0.0, course.duration, 0.1)
+    tr = course.state(t10)
+    t_settled = a.static_s - (a.spin_on_s + a.spin_up_s) - 1.0
+    floor = {}
+    if a.gyro_noise > 0 and a.accel_noise > 0:
+        floor["rims_pair"] = noise_floor(course, legs, a.gyro_noise / math.sqrt(2.0), a.accel_noise / math.sqrt(2.0),
+                                         t_settled, a.floor_runs, np.random.default_rng(a.seed + 1000))
+    # the single IMU's deterministic heading error from the kappa drift (aligned once, at the
+    # end of the static period): integral of (kappa(t) - kappa(t_static)) w_r
+    t_fine = np.arange(a.static_s, course.duration, 0.01)
+    _, w_f, _ = rate.eval(t_fine)
+    k_f = a.kappa_drift * (t_fine - a.static_s) / t_run
+    e_single = np.cumsum(k_f * w_f) * 0.01
+    single_drift = drift_metric(t_fine, e_single, legs, a.static_s)
+    truth = dict(
+        generator="scripts/independent_sim.py",
+        args=vars(a),
+        t0_ns=T0_NS,
+        duration_s=course.duration,
+        distance_m=course.distance,
+        imu_samples=n,
+        static_end_s=a.static_s,
+        settled_static_s=t_settled,
+        control_points=[dict(cp, t_mark_ns=T0_NS + round(tm * 1e9)) for cp, tm in zip(cps, mark_times)],
+        stops=[dict(t_start_s=s0, t_end_s=s1) for s0, s1 in course.stops],
+        legs=legs,
+        trajectory=dict(
+            t_ns=[T0_NS + round(v * 1e9) for v in t10],
+            x_m=tr["x"].tolist(), y_m=tr["y"].tolist(), heading_rad=tr["psi"].tolist(),
+            dist_m=tr["dist"].tolist(),
+        ),
+        noise_floor=floor,
+        # what the rotation-correlated z-gyro error does to a single IMU aligned once at the end
+        # of the static period (the pair cancels it): heading error at the end, and the
+        # heading-drift metric of that error alone
+        single_imu_kappa_heading_error_end_deg=float(np.degrees(e_single[-1])) if len(e_single) else 0.0,
+        single_imu_kappa_heading_drift_deg_per_s=None if single_drift is None else float(single_drift),
+    )
+    with open(os.path.join(a.out_dir, "truth.json"), "w") as fh:
+        json.dump(truth, fh, indent=1)
+    print(json.dumps(dict(recording=path, duration_s=course.duration, distance_m=course.distance,
+                          messages=len(messages), noise_floor=floor)))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

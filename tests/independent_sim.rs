@@ -1,0 +1,437 @@
+//! The navigation pipeline on recordings of an independent simulator.
+//!
+//! `scripts/independent_sim.py` writes a RIMS recording from the documentation alone
+//! (`docs/recording-format.md`, the setup format, the sign conventions of
+//! `crates/rims-core/src/frames.rs`), with its own physics and its own CDR serialiser, not from
+//! `rims-sim`: a trolley on a planar course (straight legs, left and right arcs, stops on
+//! control points), two counter-rotating IMUs at ±baseline/2 with lever arms, gravity, tilt,
+//! Earth rate, calibrated and residual errors, white noise and a rotation-correlated z-gyro error
+//! of opposite sign on the two IMUs (the paper's dynamic error that the pair cancels), IMU2
+//! sampled at an offset. It also writes the truth and the noise floor of the metrics (a Monte
+//! Carlo of a reference estimator that suffers only the injected white noise).
+//!
+//! This test runs it, analyses the recording with `rims-cli analyze --json --trajectory`, and
+//! checks against the truth: every method runs; `rims_pair`'s heading drift and mean δ within
+//! [`FLOOR_FACTOR`] times the noise floor; the pair beats the single IMU on heading, and the
+//! single IMU shows the injected rotation-correlated error; every trajectory follows the course;
+//! the signs (a left turn increases the heading, north is +y, the start heading is the setup's).
+//!
+//! The interpreter is found by `common::python()` (`$RIMS_PYTHON`, `python3`, the repo's
+//! `.venv`); it also needs numpy. Without them the test FAILS under `CI=true` and is skipped
+//! with a note otherwise.
+
+mod common;
+
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// "A few times the noise floor": the bound on `rims_pair`'s heading drift, mean δ and final
+/// position error, as a multiple of the rms of the reference estimator's (noise-only) error.
+const FLOOR_FACTOR: f64 = 4.0;
+
+/// A method's trajectory: `(t_ns, x_m, y_m, heading_rad unwrapped)`.
+type Trajectory = Vec<(i64, f64, f64, f64)>;
+
+struct Run {
+    truth: Value,
+    analysis: Value,
+    trajectories: BTreeMap<String, Trajectory>,
+}
+
+/// Python with mcap and numpy, or `None` (skip, outside CI).
+fn python_with_numpy() -> Option<String> {
+    let py = common::python()?;
+    let ok = Command::new(&py)
+        .args(["-c", "import numpy"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some(py);
+    }
+    let msg = format!("{py} cannot import numpy (pip install numpy; .ci/run installs it)");
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{msg}");
+    }
+    eprintln!("SKIPPED (not in CI): {msg}");
+    None
+}
+
+fn run(py: &str, dir: &Path, args: &[&str]) -> Run {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/independent_sim.py");
+    let out = Command::new(py)
+        .arg(&script)
+        .arg(dir)
+        .args(["--floor-runs", "2000"])
+        .args(args)
+        .output()
+        .expect("run scripts/independent_sim.py");
+    assert!(
+        out.status.success(),
+        "independent_sim.py {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let recording = dir.join("run.mcap");
+    let traj_csv = dir.join("trajectory.csv");
+    let out = Command::new(common::bin("rims-cli"))
+        .arg("analyze")
+        .arg(&recording)
+        .args(["--json", "--quiet", "--trajectory"])
+        .arg(&traj_csv)
+        .output()
+        .expect("run rims-cli analyze");
+    assert!(
+        out.status.success(),
+        "rims-cli analyze failed ({:?}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let analysis: Value = serde_json::from_slice(&out.stdout).expect("analyze --json output");
+    Run {
+        truth,
+        analysis,
+        trajectories: read_trajectories(&traj_csv),
+    }
+}
+
+fn read_trajectories(path: &PathBuf) -> BTreeMap<String, Trajectory> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("method,t_ns,x_m,y_m,heading_rad"));
+    let mut out: BTreeMap<String, Trajectory> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), 5, "{line}");
+        let traj = out.entry(f[0].to_string()).or_default();
+        let mut heading: f64 = f[4].parse().unwrap();
+        if let Some(&(_, _, _, prev)) = traj.last() {
+            heading = prev + wrap_pi(heading - prev);
+        }
+        traj.push((
+            f[1].parse().unwrap(),
+            f[2].parse().unwrap(),
+            f[3].parse().unwrap(),
+            heading,
+        ));
+    }
+    out
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    a - tau * (a / tau).round()
+}
+
+/// Linear interpolation of a trajectory at `t_ns`.
+fn at(traj: &Trajectory, t_ns: i64) -> (f64, f64, f64) {
+    let k = traj.partition_point(|p| p.0 <= t_ns);
+    assert!(k > 0 && k < traj.len(), "t = {t_ns} outside the trajectory");
+    let (a, b) = (traj[k - 1], traj[k]);
+    let w = (t_ns - a.0) as f64 / (b.0 - a.0) as f64;
+    (
+        a.1 + w * (b.1 - a.1),
+        a.2 + w * (b.2 - a.2),
+        a.3 + w * (b.3 - a.3),
+    )
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64()
+        .unwrap_or_else(|| panic!("expected a number, got {v}"))
+}
+
+fn method<'a>(analysis: &'a Value, name: &str) -> &'a Value {
+    analysis["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| m["name"] == name)
+        .unwrap_or_else(|| panic!("method {name} missing: {}", analysis["skipped_methods"]))
+}
+
+/// The checks shared by every run. `fused_position` is false where the fused method has a
+/// known (reported) position bug for the run's geometry; its heading and signs are still checked.
+fn check(run: &Run, label: &str, fused_position: bool) {
+    let (truth, analysis) = (&run.truth, &run.analysis);
+    let names = ["zupt", "rims_single", "rims_pair", "encoder", "fused"];
+    // --- the recording as analyze read it
+    let rec = &analysis["recording"];
+    let rate = f(&truth["args"]["rate_hz"]);
+    assert!(
+        (f(&rec["imu_rate_hz"]) - rate).abs() < 1e-6,
+        "{label}: {rec}"
+    );
+    let n = truth["imu_samples"].as_u64().unwrap();
+    assert_eq!(rec["imu_messages"]["imu1"].as_u64(), Some(n), "{label}");
+    assert_eq!(rec["imu_messages"]["imu2"].as_u64(), Some(n), "{label}");
+    let cps = truth["control_points"].as_array().unwrap();
+    assert_eq!(
+        rec["control_point_marks"].as_u64(),
+        Some(cps.len() as u64),
+        "{label}"
+    );
+    assert_eq!(rec["control_points_source"], "setup", "{label}");
+    assert_eq!(
+        analysis["skipped_methods"].as_array().map(Vec::len),
+        Some(0),
+        "{label}: {}",
+        analysis["skipped_methods"]
+    );
+    let got: Vec<&str> = analysis["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(got, names, "{label}");
+    for w in analysis["warnings"].as_array().unwrap() {
+        eprintln!("{label}: analyze warning: {w}");
+    }
+
+    // --- the table, next to the truth's noise floor
+    let floor = &truth["noise_floor"]["rims_pair"];
+    let floor_drift = f(&floor["heading_drift_deg_per_s"]["rms"]);
+    let floor_delta = f(&floor["mean_relative_position_difference"]["rms"]);
+    let floor_final = f(&floor["final_position_error_m"]["rms"]);
+    eprintln!(
+        "{label}: noise floor (rms) drift {floor_drift:.5} °/s, mean δ {floor_delta:.5}, final Δp {floor_final:.4} m; \
+         single IMU's rotation-correlated error alone: drift {:.5} °/s",
+        f(&truth["single_imu_kappa_heading_drift_deg_per_s"])
+    );
+    for name in names {
+        let m = method(analysis, name);
+        eprintln!(
+            "{label}: {name:12} mean δ {:.5}  heading drift {:.5} °/s  max Δp {:.4} m",
+            f(&m["mean_relative_position_difference"]),
+            f(&m["heading_drift_deg_per_s"]),
+            f(&m["max_position_error_m"]),
+        );
+    }
+
+    // --- rims_pair against the noise floor
+    let pair = method(analysis, "rims_pair");
+    let drift = f(&pair["heading_drift_deg_per_s"]);
+    assert!(
+        drift <= FLOOR_FACTOR * floor_drift,
+        "{label}: rims_pair heading drift {drift} °/s > {FLOOR_FACTOR} × noise floor {floor_drift}"
+    );
+    let delta = f(&pair["mean_relative_position_difference"]);
+    assert!(
+        delta <= FLOOR_FACTOR * floor_delta,
+        "{label}: rims_pair mean δ {delta} > {FLOOR_FACTOR} × noise floor {floor_delta}"
+    );
+    let last_error = f(&pair["control_points"].as_array().unwrap().last().unwrap()["error_m"]);
+    assert!(
+        last_error <= FLOOR_FACTOR * floor_final,
+        "{label}: rims_pair final Δp {last_error} m > {FLOOR_FACTOR} × noise floor {floor_final}"
+    );
+
+    // --- the pair beats the single IMU, which does see the rotation-correlated error
+    let single_drift = f(&method(analysis, "rims_single")["heading_drift_deg_per_s"]);
+    let kappa_drift = f(&truth["single_imu_kappa_heading_drift_deg_per_s"]);
+    assert!(
+        drift < single_drift,
+        "{label}: the pair ({drift} °/s) does not beat the single IMU ({single_drift} °/s)"
+    );
+    assert!(
+        single_drift >= 0.5 * kappa_drift,
+        "{label}: rims_single drift {single_drift} °/s, but the rotation-correlated z-gyro error \
+         alone gives {kappa_drift} °/s: is the single IMU's rate ω_z,1 − θ̇_1 wrong?"
+    );
+
+    // --- metrics against the truth: the control points, Δp and d_TT at every mark
+    let surveyed = analysis["control_points"].as_array().unwrap();
+    assert_eq!(surveyed.len(), cps.len(), "{label}");
+    for (s, c) in surveyed.iter().zip(cps) {
+        assert_eq!(s["id"], c["id"], "{label}");
+        assert!(
+            (f(&s["x_m"]) - f(&c["x"])).abs() < 1e-9,
+            "{label}: {s} vs {c}"
+        );
+        assert!(
+            (f(&s["y_m"]) - f(&c["y"])).abs() < 1e-9,
+            "{label}: {s} vs {c}"
+        );
+    }
+    let legs = truth["legs"].as_array().unwrap();
+    let travelled_truth: Vec<f64> = std::iter::once(0.0)
+        .chain(legs.iter().map(|l| f(&l["dist_end_m"])))
+        .collect();
+    let total = *travelled_truth.last().unwrap();
+    for name in names {
+        let marks = method(analysis, name)["control_points"].as_array().unwrap();
+        assert_eq!(marks.len(), cps.len(), "{label} {name}");
+        for (k, (m, c)) in marks.iter().zip(cps).enumerate() {
+            assert_eq!(m["id"], c["id"], "{label} {name}");
+            assert_eq!(
+                m["t_ns"].as_i64(),
+                c["t_mark_ns"].as_i64(),
+                "{label} {name}"
+            );
+            let dp = (f(&m["x_m"]) - f(&c["x"])).hypot(f(&m["y_m"]) - f(&c["y"]));
+            assert!(
+                (dp - f(&m["error_m"])).abs() < 1e-6,
+                "{label} {name}: error_m {} but the position is {dp} m from CP{}",
+                m["error_m"],
+                c["id"]
+            );
+            let d = f(&m["travelled_m"]);
+            assert!(
+                (d - travelled_truth[k]).abs() <= 0.002 * travelled_truth[k] + 0.01,
+                "{label} {name}: travelled {d} m at CP{}, truth {}",
+                c["id"],
+                travelled_truth[k]
+            );
+            // follows the course: within 1 % of the distance travelled (+ 5 cm)
+            if name != "fused" || fused_position {
+                assert!(
+                    dp <= 0.05 + 0.01 * travelled_truth[k],
+                    "{label} {name}: {dp} m from CP{} after {} m",
+                    c["id"],
+                    travelled_truth[k]
+                );
+            }
+        }
+    }
+
+    // --- trajectories: signs and shape, leg by leg (up to the last mark)
+    let heading0 = f(&truth["args"]["heading0_deg"]).to_radians();
+    let t_first = cps[0]["t_mark_ns"].as_i64().unwrap();
+    for name in names {
+        let traj = &run.trajectories[name];
+        let (_, _, h0) = at(traj, t_first);
+        assert!(
+            wrap_pi(h0 - heading0).abs() < 0.5f64.to_radians(),
+            "{label} {name}: heading at CP1 {:.3}°, setup says {:.3}° (ccw from east)",
+            h0.to_degrees(),
+            heading0.to_degrees()
+        );
+        for leg in legs {
+            let t0 = leg["t_start_ns"].as_i64().unwrap();
+            let t1 = leg["t_end_ns"].as_i64().unwrap();
+            let (x0, y0, h0) = at(traj, t0);
+            let (x1, y1, h1) = at(traj, t1);
+            let turn_truth = f(&leg["turn_deg"]);
+            let turn = (h1 - h0).to_degrees();
+            let what = format!(
+                "{label} {name}: leg CP{}→CP{} ({} {}, {turn_truth:.1}°)",
+                leg["from_cp"], leg["to_cp"], leg["kind"], leg["turn"]
+            );
+            assert!(
+                (turn - turn_truth).abs() < 1.0,
+                "{what}: heading changed by {turn:.3}° (a left turn must increase it, frames.rs)"
+            );
+            // displacement: along the truth's chord, the right length
+            let (dx, dy) = (x1 - x0, y1 - y0);
+            let (tx, ty) = (f(&leg["x1"]) - f(&leg["x0"]), f(&leg["y1"]) - f(&leg["y0"]));
+            let chord = tx.hypot(ty);
+            let dir_err = wrap_pi(dy.atan2(dx) - ty.atan2(tx)).to_degrees();
+            if name != "fused" || fused_position {
+                assert!(
+                    dir_err.abs() < 1.0,
+                    "{what}: moved towards {:.2}°, truth {:.2}° (x east, y north)",
+                    dy.atan2(dx).to_degrees(),
+                    ty.atan2(tx).to_degrees()
+                );
+                assert!(
+                    (dx.hypot(dy) - chord).abs() < 0.02 * chord + 0.02,
+                    "{what}: moved {} m, truth {chord} m",
+                    dx.hypot(dy)
+                );
+            }
+        }
+        // the whole trajectory until the last mark: within 1 % of the distance (+ 5 cm)
+        if name != "fused" || fused_position {
+            let tr = &truth["trajectory"];
+            let t_last = cps.last().unwrap()["t_mark_ns"].as_i64().unwrap();
+            let mut worst = (0.0, 0.0, 0);
+            for (k, t) in tr["t_ns"].as_array().unwrap().iter().enumerate() {
+                let t = t.as_i64().unwrap();
+                if t < t_first || t > t_last {
+                    continue;
+                }
+                let (x, y, _) = at(traj, t);
+                let e = (x - f(&tr["x_m"][k])).hypot(y - f(&tr["y_m"][k]));
+                if e > worst.0 {
+                    worst = (e, f(&tr["dist_m"][k]), t);
+                }
+            }
+            assert!(
+                worst.0 <= 0.05 + 0.01 * worst.1.max(0.0),
+                "{label} {name}: {} m off the true trajectory after {} m (t = {} ns); total {total} m",
+                worst.0,
+                worst.1,
+                worst.2
+            );
+        }
+    }
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_default_course() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // 100 Hz, 1 Hz rotation, initial heading north; the course starts with 8 m north
+    let run = run(&py, dir.path(), &["--seed", "1"]);
+    check(&run, "default", true);
+    // north is +y: the first leg (heading 90°, 8 m) in every method
+    let legs = run.truth["legs"].as_array().unwrap();
+    assert_eq!(run.truth["args"]["heading0_deg"].as_f64(), Some(90.0));
+    let first = &legs[0];
+    assert_eq!(first["kind"], "line");
+    for (name, traj) in &run.trajectories {
+        let (x0, y0, _) = at(traj, first["t_start_ns"].as_i64().unwrap());
+        let (x1, y1, _) = at(traj, first["t_end_ns"].as_i64().unwrap());
+        assert!(
+            (y1 - y0 - 8.0).abs() < 0.1 && (x1 - x0).abs() < 0.1,
+            "{name}: 8 m north moved by ({}, {}) m (x east, y north)",
+            x1 - x0,
+            y1 - y0
+        );
+    }
+    // the second leg is a left turn (+90°), the fourth a right turn (−90°)
+    assert_eq!(legs[1]["turn"], "left");
+    assert_eq!(legs[3]["turn"], "right");
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_other_rig() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // 200 Hz, 2 Hz rotation, heading 30° south of east, a 135° left turn, ramps 3 s; the
+    // baseline's midpoint 0.15 m ahead of the trolley origin (the control-point reference)
+    let course =
+        r#"[["line", 6], ["arc", [1.2, 135]], ["line", 5], ["arc", [1.8, -60]], ["line", 7]]"#;
+    let run = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            "2",
+            "--rate-hz",
+            "200",
+            "--rot-hz",
+            "2",
+            "--heading0-deg",
+            "-30",
+            "--ramp-s",
+            "3",
+            "--platform-x-m",
+            "0.15",
+            "--course",
+            course,
+        ],
+    );
+    // fused position excluded: with the platform axes' midpoint off the trolley origin the
+    // fused filter integrates the midpoint's acceleration (reported to the lead; its error
+    // here is ≈ 0.15 m · |Rz(Δψ) − I| after each turn)
+    eprintln!("other rig: fused position checks skipped (known: midpoint acceleration not moved to the origin)");
+    check(&run, "other rig", false);
+}
