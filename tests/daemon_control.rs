@@ -180,6 +180,80 @@ fn status_and_mark_against_the_emulator() {
     assert_eq!(late.status.code(), Some(6));
 }
 
+/// Issue 7: `status` reports each stream's clock mapping. With the emulator's device clocks
+/// running 50 ppm fast (imu1) and 30 ppm slow (imu2), and the MCU's true, the reported skews
+/// are within a few ppm of the injected ones (sign: positive = device clock slow), the
+/// offset maps the device's reading to the host clock, and the same figures are recorded
+/// in `/status`.
+#[test]
+fn status_reports_clock_offsets_and_skews() {
+    let _g = serial();
+    let mut args = EMU_200HZ.to_vec();
+    args.extend(["--fault", "0 skew imu1 50", "--fault", "0 skew imu2 -30"]);
+    let rig = Rig::start(&args);
+    let (cfg, sock) = config_with_socket(&rig, "");
+    let mut d = Daemon::start(&rig, &cfg);
+    d.wait_ready();
+    d.wait_log("control socket at", Duration::from_secs(5));
+    // Enough complete 1 s bins for the skew to settle (the fit spans them).
+    let mut s = status_json(&sock);
+    let start = Instant::now();
+    while !s["streams"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|st| st["clock"]["bins"].as_u64().unwrap_or(0) >= 6)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "clock fits not settled: {s}"
+        );
+        std::thread::sleep(Duration::from_millis(250));
+        s = status_json(&sock);
+    }
+    let now_ns = s["time_ns"].as_u64().unwrap() as i64;
+    for (st, injected_fast_ppm) in s["streams"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip([50.0, -30.0, 0.0])
+    {
+        let c = &st["clock"];
+        assert_eq!(c["source"], "device", "{st}");
+        assert_eq!(c["skew_estimated"], true, "{st}");
+        let skew = c["skew_ppm"].as_f64().unwrap();
+        eprintln!("{}: {c}", st["name"]);
+        assert!(
+            (skew + injected_fast_ppm).abs() < 5.0,
+            "{}: skew {skew} ppm, device clock {injected_fast_ppm} ppm fast: {c}",
+            st["name"]
+        );
+        // offset + device reading = the last frame's host time, a moment ago.
+        let host = c["offset_ns"].as_i64().unwrap() + c["device_time_us"].as_i64().unwrap() * 1000;
+        assert_eq!(host, c["host_time_ns"].as_i64().unwrap(), "{c}");
+        assert!((now_ns - host).abs() < 1_000_000_000, "{c} at {now_ns}");
+        let mean = c["latency_mean_ms"].as_f64().unwrap();
+        let max = c["latency_max_ms"].as_f64().unwrap();
+        assert!((0.0..=max).contains(&mean), "{c}");
+        assert!(c["envelope_us"].as_f64().unwrap() >= 0.0, "{c}");
+    }
+    let table = stdout(&cli(&["status"], &sock));
+    assert!(table.contains("clocks (device → host):"), "{table}");
+    assert!(table.contains("ppm, offset +"), "{table}");
+
+    assert!(d.stop().success(), "{}", d.log());
+    let last = statuses(&rig.recordings()[0]).pop().unwrap();
+    assert_eq!(last.clock_source, vec!["device"; 3], "{last:?}");
+    for (skew, fast) in last.clock_skew_ppm.iter().zip([50.0, -30.0, 0.0]) {
+        assert!((skew + fast).abs() < 5.0, "/status skews {last:?}");
+    }
+    assert!(last.clock_offset_ns.iter().all(|&o| o > 0), "{last:?}");
+    assert!(
+        last.clock_latency_mean_ms.iter().all(|m| m.is_finite()),
+        "{last:?}"
+    );
+}
+
 fn connect(sock: &Path) -> UnixStream {
     let s = UnixStream::connect(sock).expect("connect");
     s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();

@@ -338,6 +338,12 @@ pub struct Status {
     pub measured_rate_rad_s: f64,
     pub faults: Vec<String>,
     pub events: Vec<String>,
+    pub clock_source: Vec<String>,
+    pub clock_skew_ppm: Vec<f64>,
+    pub clock_offset_ns: Vec<i64>,
+    pub clock_envelope_us: Vec<f64>,
+    pub clock_latency_mean_ms: Vec<f64>,
+    pub clock_latency_max_ms: Vec<f64>,
 }
 
 /// Every `/status` record that can be read from `path` (a truncated file yields those
@@ -390,6 +396,13 @@ fn decode_status(data: &[u8]) -> Result<Status, rims_record::cdr::CdrError> {
     };
     let faults = strings(&mut d)?;
     let events = strings(&mut d)?;
+    let clock_source = strings(&mut d)?;
+    let clock_skew_ppm = f64s(&mut d)?;
+    let n = d.u32()?;
+    let clock_offset_ns = (0..n).map(|_| d.i64()).collect::<Result<Vec<_>, _>>()?;
+    let clock_envelope_us = f64s(&mut d)?;
+    let clock_latency_mean_ms = f64s(&mut d)?;
+    let clock_latency_max_ms = f64s(&mut d)?;
     Ok(Status {
         t_ns: t.0,
         state,
@@ -407,6 +420,12 @@ fn decode_status(data: &[u8]) -> Result<Status, rims_record::cdr::CdrError> {
         measured_rate_rad_s,
         faults,
         events,
+        clock_source,
+        clock_skew_ppm,
+        clock_offset_ns,
+        clock_envelope_us,
+        clock_latency_mean_ms,
+        clock_latency_max_ms,
     })
 }
 

@@ -25,6 +25,10 @@
 //! ([`ClockMapper::push_us32`] unwraps them); any monotonic nanosecond count works with
 //! [`ClockMapper::push_ns`].
 //!
+//! [`ClockMapper::quality`] says how well the line is pinned down (mean height of the bin
+//! minima above it) and how jittery the link is (mean and largest latency above the line over
+//! the last bin); `rims-cli status` shows it per stream.
+//!
 //! [`ReceiveTimeSmoother`] serves devices without a clock (WitMotion): the device time of the
 //! `k`-th sample is taken as `k` nominal periods, so the same estimator recovers the true rate
 //! and the receive latency floor. Samples known to be lost are declared with
@@ -97,6 +101,21 @@ pub struct ClockEstimate {
     pub bins: usize,
 }
 
+/// How well a [`ClockMapper`]'s line is determined, and how jittery the link is.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ClockQuality {
+    /// Mean height of the bins' minimum-latency points above the fitted line, ns: how
+    /// tightly the envelope constrains the line (0 for a perfect envelope; `None` until two
+    /// bins are complete).
+    pub envelope_ns: Option<f64>,
+    /// Mean latency of the samples above the line (receive time minus mapped device time)
+    /// over the last complete bin, ns: the link's jitter (USB polling, scheduler). `None`
+    /// until a bin is complete.
+    pub latency_mean_ns: Option<f64>,
+    /// Largest such latency over the last complete bin, ns.
+    pub latency_max_ns: Option<f64>,
+}
+
 /// Counters of a [`ClockMapper`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct ClockStats {
@@ -133,6 +152,11 @@ pub struct ClockMapper {
     a: f64,
     b: f64,
     stats: ClockStats,
+    // quality: latency above the line in the current bin (sum, max, count), the last
+    // complete bin's (mean, max), and the envelope's mean height above the line
+    bin_latency: (f64, f64, u64),
+    last_latency: Option<(f64, f64)>,
+    envelope: Option<f64>,
 }
 
 impl Default for ClockMapper {
@@ -160,6 +184,19 @@ impl ClockMapper {
             a: 0.0,
             b: 0.0,
             stats: ClockStats::default(),
+            bin_latency: (0.0, 0.0, 0),
+            last_latency: None,
+            envelope: None,
+        }
+    }
+
+    /// Quality of the current estimate (see [`ClockQuality`]); all `None` before the first
+    /// complete bin.
+    pub fn quality(&self) -> ClockQuality {
+        ClockQuality {
+            envelope_ns: self.envelope,
+            latency_mean_ns: self.last_latency.map(|l| l.0),
+            latency_max_ns: self.last_latency.map(|l| l.1),
         }
     }
 
@@ -181,6 +218,9 @@ impl ClockMapper {
         self.cur_min = None;
         self.a = 0.0;
         self.b = 0.0;
+        self.bin_latency = (0.0, 0.0, 0);
+        self.last_latency = None;
+        self.envelope = None;
     }
 
     fn unwrap_us32(&self, raw: u32) -> u64 {
@@ -273,6 +313,10 @@ impl ClockMapper {
                 self.close_bin(m);
                 self.cur_bin = bin;
                 self.cur_min = Some(p);
+                let (sum, max, n) = std::mem::take(&mut self.bin_latency);
+                if n > 0 {
+                    self.last_latency = Some((sum / n as f64, max));
+                }
             }
             Some(m) if bin == self.cur_bin && p.r < m.r => self.cur_min = Some(p),
             Some(_) => {}
@@ -286,6 +330,11 @@ impl ClockMapper {
             self.a = a;
             self.b = 0.0;
         }
+        let latency = p.r - self.line(p.x);
+        let (sum, max, n) = &mut self.bin_latency;
+        *sum += latency;
+        *max = max.max(latency);
+        *n += 1;
         let mapped = self.to_host(device_ns).unwrap_or(host_rx.0 as i64);
         if mapped > host_rx.0 as i64 {
             self.stats.clamped += 1;
@@ -347,6 +396,14 @@ impl ClockMapper {
         if q.x > p.x {
             self.b = (q.r - p.r) / (q.x - p.x);
             self.a = p.r - self.b * p.x;
+            let (a, b) = (self.a, self.b);
+            let above: f64 = (0..self.len)
+                .map(|i| {
+                    let c = self.ring[(self.head + i) % BINS];
+                    c.r - (a + b * c.x)
+                })
+                .sum();
+            self.envelope = Some((above / self.len as f64).max(0.0));
         }
     }
 }
@@ -444,6 +501,37 @@ impl ReceiveTimeSmoother {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The quality figures: with 0–5 ms uniform latency the mean latency above the line is
+    /// ≈ 2.5 ms and the largest ≈ 5 ms, the envelope lies within a few µs of the line, and
+    /// the skew is recovered.
+    #[test]
+    fn quality_reports_envelope_and_latency() {
+        let mut m = ClockMapper::default();
+        assert_eq!(m.quality(), ClockQuality::default());
+        let mut x = 12345u64;
+        for k in 0..20_000u64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let latency_ns = (x >> 33) % 5_000_000;
+            // Device 40 ppm fast: host advances less than device time.
+            let device_us = (k * 1000 * 1_000_040 / 1_000_000) as u32;
+            m.push_us32(
+                device_us,
+                TimestampNs(10_000_000_000 + k * 1_000_000 + latency_ns),
+            );
+        }
+        let q = m.quality();
+        let mean = q.latency_mean_ns.unwrap();
+        assert!((mean - 2.5e6).abs() < 0.2e6, "{q:?}");
+        assert!((4.5e6..5.1e6).contains(&q.latency_max_ns.unwrap()), "{q:?}");
+        assert!(q.envelope_ns.unwrap() < 20_000.0, "{q:?}");
+        let e = m.estimate().unwrap();
+        assert!((e.skew_ppm + 40.0).abs() < 2.0, "{e:?}");
+        m.reset();
+        assert_eq!(m.quality(), ClockQuality::default());
+    }
 
     /// Regression for a fuzzer find (i64 overflow in the residual with far-apart host times).
     #[test]

@@ -27,6 +27,8 @@ pub const RECONNECT_PERIOD: Duration = Duration::from_millis(100);
 pub const READ_TIMEOUT: Duration = Duration::from_millis(20);
 /// Pause after a short read, so that one wake-up collects a few frames.
 pub const READ_BATCH_PAUSE: Duration = Duration::from_millis(2);
+/// How often a reader publishes its port's clock mapping for `status` (reader time).
+pub const CLOCK_PUBLISH_PERIOD_NS: u64 = 250_000_000;
 /// Capacity of the queue from the readers to the writer (about 1.3 s of all three streams
 /// at 1 kHz).
 pub const QUEUE_CAPACITY: usize = 4096;
@@ -139,6 +141,7 @@ impl Reader {
         let mut framer = framing::Framer::new(self.cfg.protocol);
         let mut stamper = Stamper::new(self.cfg.rate_hz);
         let mut last_seq: Option<u32> = None;
+        let mut clock_due = 0u64;
         let mut buf = [0u8; 4096];
         let mut port = Some(port);
         self.publish(port.as_deref(), stats);
@@ -160,6 +163,7 @@ impl Reader {
                     ));
                     framer.clear();
                     stamper.reset();
+                    stats.publish_clock(stamper.snapshot());
                     last_seq = None;
                     self.publish(Some(p.as_ref()), stats);
                     port = Some(p);
@@ -174,6 +178,10 @@ impl Reader {
                     framer.feed(&buf[..n], |frame| {
                         self.on_frame(frame, rx_mono, &mut stamper, &mut last_seq)
                     });
+                    if rx_mono >= clock_due {
+                        clock_due = rx_mono + CLOCK_PUBLISH_PERIOD_NS;
+                        stats.publish_clock(stamper.snapshot());
+                    }
                     let after = framer.stats();
                     stats.checksum_errors.fetch_add(
                         after.checksum_errors - before.checksum_errors,

@@ -613,6 +613,28 @@ fn finite(v: f64) -> Value {
     }
 }
 
+/// The `clock` object of a stream in the `status` reply (`null` before the first frame).
+pub fn clock_json(c: &crate::stamp::ClockSnapshot) -> Value {
+    let Some(source) = c.source else {
+        return Value::Null;
+    };
+    let q = |v: Option<f64>, scale: f64| v.map_or(Value::Null, |x| finite(x * scale));
+    json!({
+        "source": source.name(),
+        "skew_ppm": finite(c.skew_ppm),
+        "skew_estimated": c.bins >= 2,
+        "bins": c.bins,
+        "offset_ns": crate::status::clock_offset_ns(c),
+        "device_time_us": c.device_time_us,
+        "host_time_ns": hostclock::to_host(c.stamp_mono_ns).0,
+        "envelope_us": q(c.quality.envelope_ns, 1e-3),
+        "latency_mean_ms": q(c.quality.latency_mean_ns, 1e-6),
+        "latency_max_ms": q(c.quality.latency_max_ns, 1e-6),
+        "resets": c.resets,
+        "clamped": c.clamped,
+    })
+}
+
 /// The `status` reply body.
 pub fn status_json(ctx: &Context) -> Value {
     let h = &ctx.health;
@@ -638,6 +660,7 @@ pub fn status_json(ctx: &Context) -> Value {
                     json!(mono.saturating_sub(last) as f64 * 1e-9)
                 },
                 "latency_p99_ms": s.latency_quantile_ms(0.99),
+                "clock": clock_json(&s.clock()),
             })
         })
         .collect();

@@ -7,14 +7,58 @@
 //! Times in and out are the daemon's monotonic nanoseconds ([`crate::hostclock`]).
 //! Fixed memory, no allocation per sample.
 
-use rims_core::clock::{ClockConfig, ClockMapper, ReceiveTimeSmoother};
+use rims_core::clock::{ClockConfig, ClockMapper, ClockQuality, ReceiveTimeSmoother};
 use rims_core::time::TimestampNs;
+
+/// Where a port's stamps come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClockSource {
+    /// The device's own clock, mapped by a [`ClockMapper`].
+    Device,
+    /// Receive times smoothed with the nominal rate ([`ReceiveTimeSmoother`]).
+    ReceiveTime,
+}
+
+impl ClockSource {
+    /// Name in `status` and `/status`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockSource::Device => "device",
+            ClockSource::ReceiveTime => "receive_time",
+        }
+    }
+}
+
+/// The current device-clock→host mapping of one port, as `status` shows it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ClockSnapshot {
+    /// Which clock; `None` before the first frame (or since a reconnect).
+    pub source: Option<ClockSource>,
+    /// Skew, ppm, in the sense of [`rims_core::clock::ClockEstimate::skew_ppm`] (positive:
+    /// the device clock is slow, host time advances more than device time). For
+    /// [`ClockSource::ReceiveTime`] the device's sample clock against its nominal rate.
+    pub skew_ppm: f64,
+    /// Complete bins in the fit (≥ 2: skew estimated; otherwise it is 0 and only the offset
+    /// is known).
+    pub bins: usize,
+    /// The last frame's device clock reading, µs (wrapping `u32`; device clocks only).
+    pub device_time_us: Option<u32>,
+    /// The last frame's host stamp, daemon monotonic ns ([`crate::hostclock`]).
+    pub stamp_mono_ns: u64,
+    /// Envelope and link-latency figures.
+    pub quality: ClockQuality,
+    /// Restarts of the estimate after a device clock jump.
+    pub resets: u64,
+    /// Stamps clamped to their receive time.
+    pub clamped: u64,
+}
 
 /// Stamps the frames of one port.
 #[derive(Clone, Debug)]
 pub struct Stamper {
     device: ClockMapper,
     nominal: ReceiveTimeSmoother,
+    last: Option<(Option<u32>, u64)>,
 }
 
 impl Stamper {
@@ -23,6 +67,30 @@ impl Stamper {
         Self {
             device: ClockMapper::new(ClockConfig::default()),
             nominal: ReceiveTimeSmoother::new(rate_hz),
+            last: None,
+        }
+    }
+
+    /// The current mapping (cheap: a copy of a few numbers).
+    pub fn snapshot(&self) -> ClockSnapshot {
+        let Some((device_us, stamp)) = self.last else {
+            return ClockSnapshot::default();
+        };
+        let (source, mapper) = match device_us {
+            Some(_) => (ClockSource::Device, &self.device),
+            None => (ClockSource::ReceiveTime, self.nominal.mapper()),
+        };
+        let est = mapper.estimate();
+        let stats = mapper.stats();
+        ClockSnapshot {
+            source: Some(source),
+            skew_ppm: est.map_or(0.0, |e| e.skew_ppm),
+            bins: est.map_or(0, |e| e.bins),
+            device_time_us: device_us,
+            stamp_mono_ns: stamp,
+            quality: mapper.quality(),
+            resets: stats.resets,
+            clamped: stats.clamped,
         }
     }
 
@@ -30,6 +98,7 @@ impl Stamper {
     pub fn reset(&mut self) {
         self.device.reset();
         self.nominal.reset();
+        self.last = None;
     }
 
     /// `n` samples are known to be lost (sequence gap) on a device without a clock.
@@ -42,10 +111,12 @@ impl Stamper {
     #[inline]
     pub fn stamp(&mut self, rx_mono_ns: u64, device_us: Option<u32>) -> u64 {
         let rx = TimestampNs(rx_mono_ns);
-        match device_us {
+        let t = match device_us {
             Some(us) => self.device.push_us32(us, rx).0,
             None => self.nominal.push(rx).0,
-        }
+        };
+        self.last = Some((device_us, t));
+        t
     }
 }
 
@@ -89,6 +160,39 @@ mod tests {
             }
         }
         assert!(worst < 500_000, "worst error {worst} ns");
+    }
+
+    /// The snapshot carries the estimated skew (device 50 ppm fast → −50 ppm) and the link's
+    /// mean latency (0–5 ms uniform → ≈ 2.5 ms).
+    #[test]
+    fn snapshot_reports_the_mapping() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut s = Stamper::new(1000.0);
+        assert_eq!(s.snapshot().source, None);
+        for k in 0..5_000i64 {
+            let device_us = (k * 1000 * 1_000_050 / 1_000_000) as u32;
+            let latency = rng.random_range(0..5_000_000i64);
+            s.stamp(
+                (1_000_000_000 + k * 1_000_000 + latency) as u64,
+                Some(device_us),
+            );
+        }
+        let c = s.snapshot();
+        assert_eq!(c.source, Some(ClockSource::Device));
+        assert!(c.bins >= 3, "{c:?}");
+        assert!((c.skew_ppm + 50.0).abs() < 3.0, "{c:?}");
+        assert_eq!(
+            c.device_time_us,
+            Some((4999i64 * 1000 * 1_000_050 / 1_000_000) as u32)
+        );
+        let mean = c.quality.latency_mean_ns.unwrap();
+        assert!((mean - 2.5e6).abs() < 0.3e6, "{c:?}");
+        let mut w = Stamper::new(1000.0);
+        w.stamp(1_000_000, None);
+        assert_eq!(w.snapshot().source, Some(ClockSource::ReceiveTime));
+        assert_eq!(w.snapshot().device_time_us, None);
+        s.reset();
+        assert_eq!(s.snapshot(), ClockSnapshot::default());
     }
 
     #[test]

@@ -4,6 +4,7 @@
 //! Counters are atomics updated by the reader threads without locks or allocation; the
 //! writer thread snapshots them.
 
+use crate::stamp::ClockSnapshot;
 use rims_core::time::TimestampNs;
 use rims_record::cdr::Encoder;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -14,7 +15,13 @@ pub const STATUS_TOPIC: &str = "/status";
 /// ROS 2 message name of the health record.
 pub const STATUS_SCHEMA_NAME: &str = "rims_msgs/msg/DaemonStatus";
 /// ROS 2 `.msg` text of the health record (one entry per port in the arrays, in the order
-/// `imu1`, `imu2`, `mcu`). Counters are cumulative since the daemon started.
+/// `imu1`, `imu2`, `mcu`). Counters are cumulative since the daemon started. The `clock_*`
+/// arrays are each port's current device-clock→host mapping ([`ClockSnapshot`]):
+/// `clock_source` `device`, `receive_time` or `none`; `clock_skew_ppm` (positive: device
+/// clock slow); `clock_offset_ns` host time (ns since the UNIX epoch) minus the device's
+/// clock reading (µs · 1000) at the last frame, 0 without a device clock;
+/// `clock_envelope_us`, `clock_latency_mean_ms`, `clock_latency_max_ms` the fit's quality
+/// ([`rims_core::clock::ClockQuality`]); NaN where not known yet.
 pub const STATUS_SCHEMA_TEXT: &str = "\
 builtin_interfaces/Time stamp
 string state
@@ -33,6 +40,12 @@ float64 commanded_rate_rad_s
 float64 measured_rate_rad_s
 string[] faults
 string[] events
+string[] clock_source
+float64[] clock_skew_ppm
+int64[] clock_offset_ns
+float64[] clock_envelope_us
+float64[] clock_latency_mean_ms
+float64[] clock_latency_max_ms
 ================================================================================
 MSG: builtin_interfaces/Time
 int32 sec
@@ -94,6 +107,7 @@ pub struct PortStats {
     /// Monotonic time (ns, [`crate::hostclock::monotonic_ns`]) of the last valid frame, 0 = never.
     pub last_frame_mono_ns: AtomicU64,
     latency: Box<[AtomicU64]>,
+    clock: Mutex<ClockSnapshot>,
 }
 
 impl Default for PortStats {
@@ -109,6 +123,7 @@ impl Default for PortStats {
             reconnects: AtomicU64::new(0),
             last_frame_mono_ns: AtomicU64::new(0),
             latency: (0..LATENCY_BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            clock: Mutex::new(ClockSnapshot::default()),
         }
     }
 }
@@ -119,6 +134,19 @@ impl PortStats {
     pub fn record_latency_ns(&self, ns: u64) {
         let i = ((ns / LATENCY_BUCKET_NS) as usize).min(LATENCY_BUCKETS - 1);
         self.latency[i].fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Publish the port's clock mapping (reader thread). Never waits: should a reader of the
+    /// snapshot hold the lock right now, this update is skipped (the next one comes soon).
+    pub fn publish_clock(&self, c: ClockSnapshot) {
+        if let Ok(mut g) = self.clock.try_lock() {
+            *g = c;
+        }
+    }
+
+    /// The port's clock mapping as last published.
+    pub fn clock(&self) -> ClockSnapshot {
+        *self.clock.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Latency quantile `q` (0..1) in milliseconds (upper edge of its bucket); 0 if empty.
@@ -336,7 +364,45 @@ impl Health {
         for ev in events {
             e.string(ev);
         }
+        let clocks = PortId::ALL.map(|p| self.port(p).clock());
+        e.u32(3);
+        for c in &clocks {
+            e.string(c.source.map_or("none", |s| s.name()));
+        }
+        e.u32(3);
+        for c in &clocks {
+            e.f64(if c.source.is_some() {
+                c.skew_ppm
+            } else {
+                f64::NAN
+            });
+        }
+        e.u32(3);
+        for c in &clocks {
+            e.i64(clock_offset_ns(c).unwrap_or(0));
+        }
+        let q = |v: Option<f64>, scale: f64| v.map_or(f64::NAN, |x| x * scale);
+        e.u32(3);
+        for c in &clocks {
+            e.f64(q(c.quality.envelope_ns, 1e-3));
+        }
+        e.u32(3);
+        for c in &clocks {
+            e.f64(q(c.quality.latency_mean_ns, 1e-6));
+        }
+        e.u32(3);
+        for c in &clocks {
+            e.f64(q(c.quality.latency_max_ns, 1e-6));
+        }
     }
+}
+
+/// Host time (ns since the UNIX epoch) minus the device's clock reading (µs · 1000) at the
+/// last frame: the offset of the mapping there; `None` without a device clock.
+pub fn clock_offset_ns(c: &ClockSnapshot) -> Option<i64> {
+    let us = c.device_time_us?;
+    let host = crate::hostclock::to_host(c.stamp_mono_ns).0 as i64;
+    Some(host - i64::from(us) * 1000)
 }
 
 #[cfg(test)]

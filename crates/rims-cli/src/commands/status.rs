@@ -172,6 +172,45 @@ fn pose_text(v: &Value) -> Option<String> {
     ))
 }
 
+/// The streams' clock mappings (device clock → host clock), one line per stream.
+fn clocks_text(s: &Value) -> String {
+    let mut o = String::from("clocks (device → host):\n");
+    for st in s["streams"].as_array().map(Vec::as_slice).unwrap_or(&[]) {
+        let name = st["name"].as_str().unwrap_or("?");
+        let c = &st["clock"];
+        let Some(source) = c["source"].as_str() else {
+            o.push_str(&format!("  {name:<6} no frames yet\n"));
+            continue;
+        };
+        let mut line = format!("  {name:<6} {:<12}", source.replace('_', " "));
+        if c["skew_estimated"].as_bool() == Some(true) {
+            let skew = num(&c["skew_ppm"]).unwrap_or(f64::NAN);
+            line.push_str(&format!(" skew {skew:+8.2} ppm"));
+        } else {
+            line.push_str(" skew estimating");
+        }
+        if let Some(off) = c["offset_ns"].as_i64() {
+            let sign = if off < 0 { '-' } else { '+' };
+            let a = off.unsigned_abs();
+            line.push_str(&format!(
+                ", offset {sign}{}.{:09} s",
+                a / 1_000_000_000,
+                a % 1_000_000_000
+            ));
+        }
+        if let Some(env) = num(&c["envelope_us"]) {
+            line.push_str(&format!(", envelope {env:.1} µs"));
+        }
+        if let (Some(mean), Some(max)) = (num(&c["latency_mean_ms"]), num(&c["latency_max_ms"])) {
+            line.push_str(&format!(", latency mean {mean:.2} ms, max {max:.2} ms"));
+        }
+        line.push_str(&format!(" ({} bins)", c["bins"].as_u64().unwrap_or(0)));
+        o.push_str(&line);
+        o.push('\n');
+    }
+    o
+}
+
 /// The human-readable status.
 pub fn render(s: &Value) -> String {
     let mut o = String::new();
@@ -217,6 +256,7 @@ pub fn render(s: &Value) -> String {
             num(&st["latency_p99_ms"]).unwrap_or(0.0),
         ));
     }
+    o.push_str(&clocks_text(s));
     let p = &s["platforms"];
     o.push_str(&format!(
         "platforms: commanded {}, measured ω_rot {} (configured {})\n",
@@ -302,6 +342,30 @@ mod tests {
         assert!(t.starts_with("rims-daemon: starting"));
         assert!(t.contains("no estimate yet"));
         assert!(t.contains("faults: none"));
+    }
+
+    #[test]
+    fn renders_clock_mappings() {
+        let t = render(&json!({"state": "ok", "streams": [
+            {"name": "imu1", "clock": {"source": "device", "skew_ppm": -50.04,
+                "skew_estimated": true, "bins": 64, "offset_ns": 1_797_212_350_123_456_789i64,
+                "envelope_us": 3.12, "latency_mean_ms": 2.5, "latency_max_ms": 4.99}},
+            {"name": "imu2", "clock": {"source": "receive_time", "skew_ppm": 0.0,
+                "skew_estimated": false, "bins": 1, "offset_ns": null}},
+            {"name": "mcu", "clock": null},
+        ]}));
+        assert!(
+            t.contains(
+                "imu1   device       skew   -50.04 ppm, offset +1797212350.123456789 s, \
+                 envelope 3.1 µs, latency mean 2.50 ms, max 4.99 ms (64 bins)"
+            ),
+            "{t}"
+        );
+        assert!(
+            t.contains("imu2   receive time skew estimating (1 bins)"),
+            "{t}"
+        );
+        assert!(t.contains("mcu    no frames yet"), "{t}");
     }
 
     #[test]
