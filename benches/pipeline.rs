@@ -1,140 +1,121 @@
 //! `pipeline` benchmark (issue 4): aligned IMU-pair samples per second through the live
-//! pipeline's stages 1–9 (alignment, SPSE, platform rotation, retuned rotation filter,
+//! pipeline's stages 1–9 (time alignment, SPSE, platform rotation, retuned rotation filter,
 //! counter-rotation fusion, alignment/ZARU, mechanisation, ZUPT, encoder), and the
-//! error-state Kalman filter (stage 10) separately. Input is built at run time: a static
-//! period with spinning platforms, then a straight drive and a stop, at 100 Hz.
+//! error-state Kalman filter (stage 10) separately.
 //!
-//! `cargo bench --bench pipeline -- --measurement-time 5`
+//! The input is the simulator's default paper scenario (seed 1), generated once before
+//! timing: noisy IMUs with IMU2 sampled 2.5 ms after IMU1 (so every epoch interpolates),
+//! fractional step counts and an encoder at their own instants, the course's turns and
+//! stops. `stages_1_9` pushes every event through [`LivePipeline`] exactly as the daemon
+//! does (push, then poll every estimate) with the live fused filter off; `stages_1_10` is
+//! the daemon's full live configuration ([`NavConfig::live`]); `kalman_forward` steps the
+//! fused filter alone over the very inputs the live pipeline hands it
+//! ([`NavInput::fused_input`]). Throughput counts IMU-pair epochs.
+//!
+//! `cargo bench --bench pipeline -- --measurement-time 3`
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use nalgebra::Vector3;
-use rims_core::nav::kalman::{FusedFilter, FusedInput, KalmanConfig};
+use rims_core::nav::kalman::{FusedFilter, FusedInput};
 use rims_core::nav::{LivePipeline, NavConfig};
-use rims_core::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
-use rims_core::setup::{ImuSetup, PlatformsSetup, Setup, TrolleySetup};
-use rims_core::time::TimestampNs;
+use rims_core::sample::ImuId;
+use rims_core::setup::Setup;
+use rims_sim::{Scenario, SimEvent, Simulator};
 
-const N: usize = 20_000;
-
-fn setup() -> Setup {
-    Setup {
-        trolley: TrolleySetup {
-            encoder_counts_per_metre: 5000.0,
-            platform_positions_m: [[0.0, 0.25], [0.0, -0.25]],
-        },
-        platforms: PlatformsSetup {
-            steps_per_revolution: 3200,
-        },
-        imu1: ImuSetup::ideal([0.011, 0.004, 0.0]),
-        imu2: ImuSetup::ideal([-0.011, 0.004, 0.0]),
-        course: None,
-    }
+fn events() -> (Setup, Vec<SimEvent>) {
+    let sim = Simulator::new(&Scenario::default(), 1).expect("default scenario");
+    let setup = sim.setup();
+    let ev = sim
+        .filter(|e| !matches!(e, SimEvent::Truth(_)))
+        .collect::<Vec<_>>();
+    (setup, ev)
 }
 
-struct Input {
-    imu: Vec<[ImuSample; 2]>,
-    plat: Vec<PlatformSample>,
-    enc: Vec<EncoderSample>,
-}
-
-fn input() -> Input {
-    let w = std::f64::consts::TAU;
-    let mut x = 0.0;
-    let mut v: f64 = 0.0;
-    let mut out = Input {
-        imu: Vec::with_capacity(N),
-        plat: Vec::with_capacity(N),
-        enc: Vec::with_capacity(N),
-    };
-    for k in 0..N {
-        let t = k as f64 * 0.01;
-        let a = if (50.0..52.0).contains(&t) {
-            0.2
-        } else if (150.0..152.0).contains(&t) {
-            -0.2
-        } else {
-            0.0
-        };
-        v += a * 0.01;
-        x += v * 0.01;
-        let tn = TimestampNs(1_700_000_000_000_000_000 + k as u64 * 10_000_000);
-        let mut pair = [ImuSample {
-            t: tn,
-            gyro_body_rad_s: Vector3::zeros(),
-            accel_body_m_s2: Vector3::zeros(),
-        }; 2];
-        for (i, sign) in [1.0, -1.0].into_iter().enumerate() {
-            let (s, c) = (sign * w * t).sin_cos();
-            pair[i] = ImuSample {
-                t: tn,
-                gyro_body_rad_s: Vector3::new(1e-4, -2e-4, sign * w + 3e-4),
-                accel_body_m_s2: Vector3::new(c * a + 0.03, -s * a - 0.02, 9.81),
-            };
+/// Push every event and poll every estimate (the daemon's loop); returns a checksum.
+fn run(live: &mut LivePipeline, events: &[SimEvent]) -> usize {
+    let mut n = 0usize;
+    for ev in events {
+        match ev {
+            SimEvent::Imu(id, s) => live.push_imu(*id, s),
+            SimEvent::Encoder(s) => live.push_encoder(s),
+            SimEvent::Platforms(s) => live.push_platforms(s),
+            SimEvent::ControlPoint(s) => live.push_control_point(s),
+            SimEvent::Truth(_) => {}
         }
-        out.imu.push(pair);
-        let st = (w * t / w * 3200.0).round() as i64;
-        out.plat.push(PlatformSample {
-            t: tn,
-            commanded_rate_rad_s: [w, -w],
-            steps: [st, -st],
-        });
-        out.enc.push(EncoderSample {
-            t: tn,
-            count: (x * 5000.0).round() as i64,
-        });
+        while let Some(e) = live.poll() {
+            n += e.stationary as usize;
+        }
     }
-    out
+    n
 }
 
 fn bench(c: &mut Criterion) {
-    let inp = input();
-    let setup = setup();
+    let (setup, events) = events();
+    let epochs = events
+        .iter()
+        .filter(|e| matches!(e, SimEvent::Imu(ImuId::Imu1, _)))
+        .count();
+    let stages_1_9 = NavConfig {
+        live_fused: false,
+        ..NavConfig::live()
+    };
+    // the fused filter's inputs, exactly as the live pipeline builds them
+    let live_cfg = NavConfig::live();
+    let mut live = LivePipeline::new(&setup, &live_cfg).expect("pipeline");
+    let mut inputs: Vec<FusedInput> = Vec::with_capacity(epochs);
+    let mut dt = 0.01;
+    for ev in &events {
+        match ev {
+            SimEvent::Imu(id, s) => live.push_imu(*id, s),
+            SimEvent::Encoder(s) => live.push_encoder(s),
+            SimEvent::Platforms(s) => live.push_platforms(s),
+            SimEvent::ControlPoint(s) => live.push_control_point(s),
+            SimEvent::Truth(_) => {}
+        }
+        while let Some(e) = live.poll() {
+            if e.input.front.dt_s > 0.0 {
+                dt = e.input.front.dt_s;
+            }
+            inputs.push(e.input.fused_input(e.stationary, &live_cfg));
+        }
+    }
+    let kcfg = live_cfg.kalman;
+    let noise = |a: Option<f64>, b: Option<f64>, d: f64| match (a, b) {
+        (Some(a), Some(b)) => 0.5 * (a * a + b * b).sqrt(),
+        _ => d,
+    };
+    let accel_noise = noise(
+        setup.imu1.accel_noise_density_m_s2_sqrt_hz,
+        setup.imu2.accel_noise_density_m_s2_sqrt_hz,
+        1e-3,
+    );
+    let gyro_noise = noise(
+        setup.imu1.gyro_noise_density_rad_s_sqrt_hz,
+        setup.imu2.gyro_noise_density_rad_s_sqrt_hz,
+        1e-4,
+    );
+
     let mut g = c.benchmark_group("pipeline");
-    g.throughput(Throughput::Elements(N as u64));
-    g.bench_function("stages_1_9_live_imu_pairs", |b| {
+    g.throughput(Throughput::Elements(epochs as u64));
+    for (name, cfg) in [("stages_1_9", &stages_1_9), ("stages_1_10", &live_cfg)] {
+        g.bench_function(name, |b| {
+            b.iter_batched(
+                || LivePipeline::new(&setup, cfg).expect("pipeline"),
+                |mut live| run(&mut live, &events),
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.throughput(Throughput::Elements(inputs.len() as u64));
+    g.bench_function("kalman_forward", |b| {
         b.iter_batched(
-            || {
-                let cfg = NavConfig {
-                    live_fused: false,
-                    ..NavConfig::default()
-                };
-                LivePipeline::new(&setup, &cfg).unwrap()
-            },
-            |mut live| {
-                let mut n = 0usize;
-                for k in 0..N {
-                    live.push_platforms(&inp.plat[k]);
-                    live.push_encoder(&inp.enc[k]);
-                    live.push_imu(ImuId::Imu1, &inp.imu[k][0]);
-                    live.push_imu(ImuId::Imu2, &inp.imu[k][1]);
-                    while let Some(e) = live.poll() {
-                        n += e.stationary as usize;
-                    }
-                }
-                n
-            },
-            BatchSize::LargeInput,
-        )
-    });
-    g.bench_function("kalman_forward_epochs", |b| {
-        b.iter_batched(
-            || FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.0, 0.01, 1e-3, 1e-4, 0),
+            || FusedFilter::new(kcfg, [0.0; 2], 0.0, dt, accel_noise, gyro_noise, 0),
             |mut f| {
-                for k in 0..N {
-                    let t = k as f64 * 0.01;
-                    f.step(&FusedInput {
-                        dt_s: 0.01,
-                        omega_motion_rad_s: 1e-4,
-                        omega_rot_rad_s: std::f64::consts::TAU,
-                        accel_trolley_m_s2: [0.001, -0.002],
-                        encoder_m: Some(inp.enc[k].count as f64 / 5000.0),
-                        stationary: !(50.0..152.0).contains(&t),
-                        rate_settled: true,
-                    });
+                for u in &inputs {
+                    f.step(u);
                 }
                 f.state
             },
-            BatchSize::SmallInput,
+            BatchSize::LargeInput,
         )
     });
     g.finish();

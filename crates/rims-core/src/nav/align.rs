@@ -10,13 +10,19 @@
 //!
 //! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
 
+use crate::nav::pipeline::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::time::TimestampNs;
 
 /// A ring buffer of fixed capacity, allocated once.
+///
+/// The storage is reserved in [`Ring::with_capacity`] and filled on the first pass, so no
+/// slot needs an `Option` (no tag to write and test per item) and no push allocates;
+/// indices wrap by one compare-and-subtract instead of an integer division.
 #[derive(Clone, Debug)]
 pub struct Ring<T: Copy> {
-    buf: Vec<Option<T>>,
+    buf: Vec<T>,
+    cap: usize,
     head: usize,
     len: usize,
 }
@@ -24,63 +30,116 @@ pub struct Ring<T: Copy> {
 impl<T: Copy> Ring<T> {
     /// A ring holding at most `capacity` items (at least 2).
     pub fn with_capacity(capacity: usize) -> Self {
+        let cap = capacity.max(2);
         Self {
-            buf: vec![None; capacity.max(2)],
+            buf: Vec::with_capacity(cap),
+            cap,
             head: 0,
             len: 0,
         }
     }
 
+    #[inline]
+    fn slot(&self, i: usize) -> usize {
+        let idx = self.head + i;
+        if idx >= self.cap {
+            idx - self.cap
+        } else {
+            idx
+        }
+    }
+
     /// Number of items held.
+    #[inline]
     pub fn len(&self) -> usize {
         self.len
     }
 
     /// Whether the ring is empty.
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// Whether the ring is full.
+    #[inline]
     pub fn is_full(&self) -> bool {
-        self.len == self.buf.len()
+        self.len == self.cap
     }
 
     /// Append; when full, the oldest item is dropped and returned.
+    #[inline]
     pub fn push(&mut self, v: T) -> Option<T> {
-        let cap = self.buf.len();
-        let dropped = if self.len == cap { self.pop() } else { None };
-        let idx = (self.head + self.len) % cap;
-        self.buf[idx] = Some(v);
+        let dropped = if self.len == self.cap {
+            self.pop()
+        } else {
+            None
+        };
+        // slots are written in order 0, 1, …, cap − 1, 0, …: the first pass appends into
+        // the reserved storage (never reallocating), later passes overwrite
+        let idx = self.slot(self.len);
+        if idx == self.buf.len() {
+            self.buf.push(v);
+        } else {
+            self.buf[idx] = v;
+        }
         self.len += 1;
         dropped
     }
 
     /// Remove and return the oldest item.
+    #[inline]
     pub fn pop(&mut self) -> Option<T> {
         if self.len == 0 {
             return None;
         }
-        let v = self.buf[self.head].take();
-        self.head = (self.head + 1) % self.buf.len();
+        let v = self.buf[self.head];
+        self.head = self.slot(1);
         self.len -= 1;
-        v
+        Some(v)
+    }
+
+    /// Drop the oldest item (nothing when empty).
+    #[inline]
+    pub fn discard(&mut self) {
+        if self.len > 0 {
+            self.head = self.slot(1);
+            self.len -= 1;
+        }
     }
 
     /// The `i`-th oldest item.
+    #[inline]
     pub fn get(&self, i: usize) -> Option<T> {
+        self.get_ref(i).copied()
+    }
+
+    /// The `i`-th oldest item, by reference.
+    #[inline]
+    pub fn get_ref(&self, i: usize) -> Option<&T> {
         if i >= self.len {
             return None;
         }
-        self.buf[(self.head + i) % self.buf.len()]
+        Some(&self.buf[self.slot(i)])
     }
 
     /// The newest item.
+    #[inline]
     pub fn last(&self) -> Option<T> {
         if self.len == 0 {
             None
         } else {
             self.get(self.len - 1)
+        }
+    }
+
+    /// The newest item, by reference.
+    #[inline]
+    pub fn last_ref(&self) -> Option<&T> {
+        if self.len == 0 {
+            None
+        } else {
+            self.get_ref(self.len - 1)
         }
     }
 
@@ -138,6 +197,8 @@ pub struct TimeAligner {
     stats: AlignStats,
     last_t: [Option<TimestampNs>; 4],
     first_imu1: Option<TimestampNs>,
+    /// `1/interval` per interpolated stream (IMU2, platforms, encoder): intervals repeat.
+    inv_interval: [Recip; 3],
 }
 
 fn lerp(a: f64, b: f64, w: f64) -> f64 {
@@ -157,6 +218,7 @@ impl TimeAligner {
             stats: AlignStats::default(),
             last_t: [None; 4],
             first_imu1: None,
+            inv_interval: [Recip::new(); 3],
         }
     }
 
@@ -237,9 +299,8 @@ impl TimeAligner {
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
     /// With `flush`, release it even if other streams have not caught up (end of input).
     pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
-        let s1 = self.imu1.get(0)?;
-        let t = s1.t;
-        let newest = self.imu1.last().map_or(t, |s| s.t);
+        let t = self.imu1.get_ref(0)?.t;
+        let newest = self.imu1.last_ref().map_or(t, |s| s.t);
         let ready = flush
             || self.imu1.is_full()
             || (self.stream_ready(1, t, newest)
@@ -248,9 +309,10 @@ impl TimeAligner {
         if !ready {
             return None;
         }
-        self.imu1.pop();
+        let s1 = self.imu1.pop()?;
         let mut held = false;
-        let (imu2, imu2_interpolated) = match Self::bracket_imu(&mut self.imu2, t) {
+        let [r_imu2, r_plat, r_enc] = &mut self.inv_interval;
+        let (imu2, imu2_interpolated) = match Self::bracket_imu(&mut self.imu2, t, r_imu2) {
             Some((s, interp)) => {
                 held |= !interp;
                 (s, interp)
@@ -258,11 +320,11 @@ impl TimeAligner {
             None => (s1, false),
         };
         let imu2_present = self.last_t[1].is_some();
-        let steps = Self::bracket_scalar(&mut self.platforms, t).map(|(v, cmd, interp)| {
+        let steps = Self::bracket_scalar(&mut self.platforms, t, r_plat).map(|(v, cmd, interp)| {
             held |= !interp;
             (v, cmd)
         });
-        let encoder = Self::bracket_scalar(&mut self.encoder, t).map(|(v, _, interp)| {
+        let encoder = Self::bracket_scalar(&mut self.encoder, t, r_enc).map(|(v, _, interp)| {
             held |= !interp;
             v[0]
         });
@@ -281,14 +343,18 @@ impl TimeAligner {
     }
 
     /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t`.
-    fn bracket_imu(ring: &mut Ring<ImuSample>, t: TimestampNs) -> Option<(ImuSample, bool)> {
-        while ring.len() >= 2 && ring.get(1).is_some_and(|s| s.t <= t) {
-            ring.pop();
+    fn bracket_imu(
+        ring: &mut Ring<ImuSample>,
+        t: TimestampNs,
+        inv: &mut Recip,
+    ) -> Option<(ImuSample, bool)> {
+        while ring.get_ref(1).is_some_and(|s| s.t <= t) {
+            ring.discard();
         }
-        let a = ring.get(0)?;
-        match ring.get(1) {
+        let a = ring.get_ref(0)?;
+        match ring.get_ref(1) {
             Some(b) if a.t <= t && b.t > t => {
-                let w = t.ns_since(a.t) as f64 / b.t.ns_since(a.t) as f64;
+                let w = t.ns_since(a.t) as f64 * inv.of(b.t.ns_since(a.t) as f64);
                 let s = ImuSample {
                     t,
                     gyro_body_rad_s: a.gyro_body_rad_s
@@ -298,21 +364,22 @@ impl TimeAligner {
                 };
                 Some((s, true))
             }
-            _ => Some((ImuSample { t, ..a }, a.t == t)),
+            _ => Some((ImuSample { t, ..*a }, a.t == t)),
         }
     }
 
     fn bracket_scalar(
         ring: &mut Ring<Scalar2>,
         t: TimestampNs,
+        inv: &mut Recip,
     ) -> Option<([f64; 2], [f64; 2], bool)> {
-        while ring.len() >= 2 && ring.get(1).is_some_and(|s| s.t <= t) {
-            ring.pop();
+        while ring.get_ref(1).is_some_and(|s| s.t <= t) {
+            ring.discard();
         }
-        let a = ring.get(0)?;
-        match ring.get(1) {
+        let a = ring.get_ref(0)?;
+        match ring.get_ref(1) {
             Some(b) if a.t <= t && b.t > t => {
-                let w = t.ns_since(a.t) as f64 / b.t.ns_since(a.t) as f64;
+                let w = t.ns_since(a.t) as f64 * inv.of(b.t.ns_since(a.t) as f64);
                 Some((
                     [lerp(a.v[0], b.v[0], w), lerp(a.v[1], b.v[1], w)],
                     a.cmd,
@@ -384,6 +451,43 @@ mod tests {
         let e = a.pop(false).unwrap();
         assert_eq!(e.encoder_count, Some(7.0));
         assert_eq!(a.stats().held, 1);
+    }
+
+    /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the
+    /// oldest item when full, and never grows its storage.
+    #[test]
+    fn ring_matches_a_bounded_deque() {
+        let mut r = Ring::with_capacity(5);
+        let mut d = std::collections::VecDeque::new();
+        let mut x = 7u64;
+        for k in 0..2000u64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            if !(x >> 33).is_multiple_of(3) {
+                let dropped = r.push(k);
+                if d.len() == 5 {
+                    assert_eq!(dropped, d.pop_front());
+                } else {
+                    assert_eq!(dropped, None);
+                }
+                d.push_back(k);
+            } else if (x >> 40).is_multiple_of(2) {
+                assert_eq!(r.pop(), d.pop_front());
+            } else {
+                r.discard();
+                d.pop_front();
+            }
+            assert_eq!(r.len(), d.len());
+            assert_eq!(r.is_full(), d.len() == 5);
+            assert_eq!(r.last(), d.back().copied());
+            for i in 0..6 {
+                assert_eq!(r.get(i), d.get(i).copied());
+            }
+            assert!(r.buf.capacity() == 5 && r.buf.len() <= 5);
+        }
+        r.clear();
+        assert!(r.is_empty() && r.pop().is_none());
     }
 
     #[test]

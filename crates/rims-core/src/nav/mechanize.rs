@@ -7,6 +7,7 @@
 //! and a linear velocity are integrated exactly.
 
 use crate::frames::rotate_xy;
+use crate::nav::trig::sin_cos;
 use nalgebra::Vector2;
 
 /// Planar navigation state of the trolley origin.
@@ -29,14 +30,14 @@ pub struct Mechanizer {
     prev_accel_nav: Option<[f64; 2]>,
     /// `(heading bits, sin, cos)` of the last heading rotated by: the heading often stays
     /// the same between uses (held at stops, read again by the encoder and the stop
-    /// detector), and then the same values are reused instead of a new `sin_cos`.
+    /// detector), and then the same values are reused.
     sin_cos: Option<(u64, f64, f64)>,
 }
 
 /// Rotate a trolley-frame horizontal vector into the navigation frame.
 #[inline]
 pub fn trolley_to_nav(v_trolley: [f64; 2], heading_rad: f64) -> [f64; 2] {
-    let (s, c) = heading_rad.sin_cos();
+    let (s, c) = sin_cos(heading_rad);
     let v = rotate_xy(Vector2::new(v_trolley[0], v_trolley[1]), c, s);
     [v.x, v.y]
 }
@@ -44,7 +45,7 @@ pub fn trolley_to_nav(v_trolley: [f64; 2], heading_rad: f64) -> [f64; 2] {
 /// Rotate a navigation-frame horizontal vector into the trolley frame.
 #[inline]
 pub fn nav_to_trolley(v_nav: [f64; 2], heading_rad: f64) -> [f64; 2] {
-    let (s, c) = heading_rad.sin_cos();
+    let (s, c) = sin_cos(heading_rad);
     let v = rotate_xy(Vector2::new(v_nav[0], v_nav[1]), c, -s);
     [v.x, v.y]
 }
@@ -64,14 +65,14 @@ impl Mechanizer {
         }
     }
 
-    /// `(sin, cos)` of the current heading (bit-identical to `heading.sin_cos()`).
+    /// `(sin, cos)` of the current heading ([`crate::nav::trig::sin_cos`]).
     #[inline]
     fn heading_sin_cos(&mut self) -> (f64, f64) {
         let h = self.state.heading_rad;
         match self.sin_cos {
             Some((bits, s, c)) if bits == h.to_bits() => (s, c),
             _ => {
-                let (s, c) = h.sin_cos();
+                let (s, c) = sin_cos(h);
                 self.sin_cos = Some((h.to_bits(), s, c));
                 (s, c)
             }

@@ -92,6 +92,7 @@ pub mod pipeline;
 pub mod platform;
 pub mod rotation_removal;
 pub mod spse;
+pub mod trig;
 pub mod zupt;
 
 pub use offline::{MethodResult, NavOutput, Pipeline, Signals, TrajectoryPoint};

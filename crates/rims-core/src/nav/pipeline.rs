@@ -199,7 +199,8 @@ pub struct FrontEpoch {
 struct Frontend {
     spse: SpseCorrector,
     platform: PlatformTracker,
-    cpm: f64,
+    inv_cpm: f64,
+    inv_dt: Recip,
     smooth: OnePole,
     steady: RateSteadiness,
     last_t: Option<TimestampNs>,
@@ -220,7 +221,8 @@ impl Frontend {
         Ok(Self {
             spse: SpseCorrector::from_setup(setup)?,
             platform: PlatformTracker::new(setup.platforms.steps_per_revolution),
-            cpm: setup.trolley.encoder_counts_per_metre,
+            inv_cpm: 1.0 / setup.trolley.encoder_counts_per_metre,
+            inv_dt: Recip::new(),
             smooth: OnePole::new(cfg.omega_rot_smoothing_s),
             steady: RateSteadiness::new(cfg.omega_rot_smoothing_s, 1.0),
             last_t: None,
@@ -236,15 +238,16 @@ impl Frontend {
     fn process(&mut self, e: &AlignedEpoch) -> FrontEpoch {
         let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
         self.last_t = Some(e.t);
-        let c1 = self.spse.correct(0, &e.imu[0]);
+        let inv_dt = self.inv_dt.of(dt);
+        let c1 = self.spse.correct_planar(0, &e.imu[0]);
         let c2 = if e.imu2_present {
-            self.spse.correct(1, &e.imu[1])
+            self.spse.correct_planar(1, &e.imu[1])
         } else {
             c1
         };
-        let w1 = c1.gyro_body_rad_s.z;
+        let w1 = c1.gyro_z_rad_s;
         let (w2, omega_rot, omega_motion) = if e.imu2_present {
-            let w2 = c2.gyro_body_rad_s.z;
+            let w2 = c2.gyro_z_rad_s;
             let (r, m) = split_counter_rotation(w1, w2);
             (w2, r, m)
         } else {
@@ -261,7 +264,7 @@ impl Frontend {
         );
         let step_rate = angles.dtheta_steps_rad.map(|d| {
             if dt > 0.0 {
-                d[0] / dt
+                d[0] * inv_dt
             } else {
                 e.commanded_rate_rad_s.map_or(0.0, |c| c[0])
             }
@@ -283,14 +286,14 @@ impl Frontend {
         let steady = self.steady.update(omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
-            let (s, co) = angles.theta_rad[i].sin_cos();
-            let mut f = [c.accel_body_m_s2.x, c.accel_body_m_s2.y];
+            let (s, co) = crate::nav::trig::sin_cos(angles.theta_rad[i]);
+            let mut f = c.accel_xy_m_s2;
             if let Some(lever) = self.lever_m {
                 // the sensor turns with the body at ω_z (platform and trolley together):
                 // remove its centripetal and tangential specific force about the axis
-                let w = c.gyro_body_rad_s.z;
+                let w = c.gyro_z_rad_s;
                 let wd = match self.last_wz[i] {
-                    Some(p) if dt > 0.0 => (w - p) / dt,
+                    Some(p) if dt > 0.0 => (w - p) * inv_dt,
                     _ => 0.0,
                 };
                 self.last_wz[i] = Some(w);
@@ -307,7 +310,7 @@ impl Frontend {
             self.enc0 = e.encoder_count;
         }
         let encoder_m = match (e.encoder_count, self.enc0) {
-            (Some(c), Some(c0)) => Some((c - c0) / self.cpm),
+            (Some(c), Some(c0)) => Some((c - c0) * self.inv_cpm),
             _ => None,
         };
         FrontEpoch {
@@ -327,6 +330,33 @@ impl Frontend {
     }
 }
 
+/// `1/dt` for a sample interval that rarely changes: one division per new interval, then a
+/// multiplication per use.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Recip {
+    bits: u64,
+    inv: f64,
+}
+
+impl Recip {
+    pub(crate) fn new() -> Self {
+        Self {
+            bits: 0,
+            inv: f64::INFINITY,
+        }
+    }
+
+    /// `1/x` (∞ for 0, as the division gives).
+    #[inline]
+    pub(crate) fn of(&mut self, x: f64) -> f64 {
+        if x.to_bits() != self.bits {
+            self.bits = x.to_bits();
+            self.inv = 1.0 / x;
+        }
+        self.inv
+    }
+}
+
 /// Stage 1–5 output plus the rotation-filtered accelerations (the navigators' input).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NavInput {
@@ -337,6 +367,30 @@ pub struct NavInput {
     pub accel_filtered_m_s2: [[f64; 2]; 2],
     /// The frequency the filter was tuned to, Hz.
     pub f_rot_hz: f64,
+}
+
+impl NavInput {
+    /// The fused filter's (stage 10) input for this epoch, exactly as the live pipeline
+    /// builds it: the pair's turn rate, the smoothed platform rate, the mean of both IMUs'
+    /// filtered accelerations, the encoder distance, the stop detector's verdict
+    /// (`stationary`, from [`LiveEstimate::stationary`]) and whether the platform rate has
+    /// settled for `cfg`'s settle time.
+    pub fn fused_input(&self, stationary: bool, cfg: &NavConfig) -> FusedInput {
+        self.fused_input_with(stationary, cfg.settle_s, cfg.settle_periods)
+    }
+
+    #[inline]
+    fn fused_input_with(&self, stationary: bool, settle_s: f64, settle_periods: f64) -> FusedInput {
+        FusedInput {
+            dt_s: self.front.dt_s,
+            omega_motion_rad_s: self.front.omega_motion_rad_s,
+            omega_rot_rad_s: self.front.omega_rot_smoothed_rad_s,
+            accel_trolley_m_s2: pair_mean(self.accel_filtered_m_s2[0], self.accel_filtered_m_s2[1]),
+            encoder_m: self.front.encoder_m,
+            stationary,
+            rate_settled: settled(self, settle_s, settle_periods),
+        }
+    }
 }
 
 /// Pose estimate of one method at one epoch.
@@ -499,13 +553,11 @@ pub(crate) fn method_accel(kind: Kind, x: &NavInput) -> [f64; 2] {
 }
 
 pub(crate) fn settled(x: &NavInput, settle_s: f64, settle_periods: f64) -> bool {
-    let f = x.front.omega_rot_smoothed_rad_s.abs() / TAU;
-    let need = if f > 1e-3 {
-        settle_s.max(settle_periods / f)
-    } else {
-        settle_s
-    };
-    x.front.rate_steady_s >= need
+    // steady for max(settle_s, settle_periods / f_rot) (f_rot > 1 mHz), without dividing:
+    // steady ≥ periods / f  ⇔  steady · |ω| ≥ periods · 2π
+    let w = x.front.omega_rot_smoothed_rad_s.abs();
+    let steady = x.front.rate_steady_s;
+    steady >= settle_s && (w.is_nan() || w <= 1e-3 * TAU || steady * w >= settle_periods * TAU)
 }
 
 impl InertialNav {
@@ -557,7 +609,7 @@ impl InertialNav {
         ]
     }
 
-    fn step(&mut self, x: &NavInput, t_s: f64, stationary: bool) -> Option<Pose> {
+    fn step(&mut self, x: &NavInput, t_s: f64, inv_dt: f64, stationary: bool) -> Option<Pose> {
         let rate_raw = method_rate(self.kind, &x.front)?;
         let a_raw = method_accel(self.kind, x);
         let dt = x.front.dt_s;
@@ -602,7 +654,7 @@ impl InertialNav {
             let rs = self.turn_smooth.update(rate, dt);
             if self.point_m != [0.0, 0.0] {
                 let prev = self.prev_rate.unwrap_or(rs);
-                let wd = if dt > 0.0 { (rs - prev) / dt } else { 0.0 };
+                let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
             self.prev_rate = Some(rs);
@@ -634,6 +686,7 @@ pub(crate) struct NavBank {
     pub(crate) cfg_stop: StopConfig,
     pub(crate) has_pair: bool,
     pub(crate) live_fused: bool,
+    inv_dt: Recip,
 }
 
 impl NavBank {
@@ -692,6 +745,7 @@ impl NavBank {
             cfg_stop: cfg.stop,
             has_pair: true,
             live_fused: cfg.live_fused,
+            inv_dt: Recip::new(),
         }
     }
 
@@ -780,8 +834,9 @@ impl NavBank {
                 || speed < self.cfg_stop.speed_threshold_m_s);
         let mut poses = [None; 5];
         let mut corr = [None; 3];
+        let inv_dt = self.inv_dt.of(x.front.dt_s);
         for (i, nav) in self.navs.iter_mut().enumerate() {
-            poses[i] = nav.step(&x, t_s, stationary);
+            poses[i] = nav.step(&x, t_s, inv_dt, stationary);
             corr[i] = nav.last_correction;
         }
         if !self.has_pair {
@@ -800,7 +855,7 @@ impl NavBank {
             self.enc_pos[0] += dn[0];
             self.enc_pos[1] += dn[1];
             let v = if x.front.dt_s > 0.0 {
-                [dn[0] / x.front.dt_s, dn[1] / x.front.dt_s]
+                [dn[0] * inv_dt, dn[1] * inv_dt]
             } else {
                 [0.0; 2]
             };
@@ -815,16 +870,11 @@ impl NavBank {
             }
         }
         if let (Some(f), true) = (&mut self.fused, self.has_pair) {
-            let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
-            f.step(&FusedInput {
-                dt_s: x.front.dt_s,
-                omega_motion_rad_s: x.front.omega_motion_rad_s,
-                omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
-                accel_trolley_m_s2: a,
-                encoder_m: x.front.encoder_m,
+            f.step(&x.fused_input_with(
                 stationary,
-                rate_settled: settled(&x, self.navs[2].settle_s, self.navs[2].settle_periods),
-            });
+                self.navs[2].settle_s,
+                self.navs[2].settle_periods,
+            ));
             let s = f.state;
             poses[4] = Some(Pose {
                 x_m: s.p_m[0],

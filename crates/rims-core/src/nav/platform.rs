@@ -12,19 +12,57 @@ use nalgebra::Vector2;
 /// Platform angle from fractional (interpolated) cumulative steps, reduced to `[0, 2π)`.
 #[inline]
 pub fn angle_from_fractional_steps(steps: f64, steps_per_revolution: u32) -> f64 {
-    let per_rev = steps_per_revolution as f64;
-    TAU * rem_euclid_by_integer(steps, per_rev) / per_rev
+    StepScale::new(steps_per_revolution).angle(steps)
 }
 
-/// `x.rem_euclid(y)` for a positive integer-valued `y`, bit for bit, without the (slow,
-/// software) `fmod`: `x − n·y` with `n = trunc(x / y)` is exact (an integer product, then
-/// Sterbenz), and a quotient rounded across an integer is fixed by one more exact step.
+/// `steps_per_revolution` with its reciprocal and the radians per step, so that the
+/// per-sample conversions multiply instead of divide.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct StepScale {
+    per_rev: f64,
+    inv_per_rev: f64,
+    rad_per_step: f64,
+}
+
+impl StepScale {
+    fn new(steps_per_revolution: u32) -> Self {
+        let per_rev = steps_per_revolution.max(1) as f64;
+        Self {
+            per_rev,
+            inv_per_rev: 1.0 / per_rev,
+            rad_per_step: TAU / per_rev,
+        }
+    }
+
+    /// The angle in `[0, 2π)` of fractional cumulative `steps`.
+    #[inline]
+    fn angle(&self, steps: f64) -> f64 {
+        let r = rem_euclid_by_integer(steps, self.per_rev, self.inv_per_rev);
+        // r < per_rev, so the product stays below 2π (or rounds to it: wrap)
+        let a = r * self.rad_per_step;
+        if a >= TAU {
+            a - TAU
+        } else {
+            a
+        }
+    }
+}
+
+/// `x.rem_euclid(y)` for a positive integer-valued `y` (`inv_y = 1/y`), bit for bit,
+/// without the (slow, software) `fmod` or a division: `x − n·y` with `n = trunc(x · inv_y)`
+/// is exact (an integer product, and a difference on `x`'s grid below `2y`), and a quotient
+/// rounded across an integer is fixed by one more exact step.
 #[inline]
-fn rem_euclid_by_integer(x: f64, y: f64) -> f64 {
-    let n = (x / y).trunc();
-    if !x.is_finite() || n.abs() >= 2f64.powi(52) / y {
+fn rem_euclid_by_integer(x: f64, y: f64, inv_y: f64) -> f64 {
+    if !x.is_finite() {
         return x.rem_euclid(y);
     }
+    let q = x * inv_y;
+    if q.abs() >= 2f64.powi(52) / y {
+        return x.rem_euclid(y);
+    }
+    // trunc(q) without the libm call (|q| < 2⁵² converts exactly)
+    let n = q as i64 as f64;
     // fmod(x, y): sign of x, magnitude below y
     let mut r = x - n * y;
     if x >= 0.0 {
@@ -75,7 +113,7 @@ pub enum AngleSource {
 /// Tracks both platform angles and the step-derived angle increments.
 #[derive(Clone, Copy, Debug)]
 pub struct PlatformTracker {
-    steps_per_revolution: u32,
+    scale: StepScale,
     last_steps: Option<[f64; 2]>,
     integrated_rad: [f64; 2],
 }
@@ -96,7 +134,7 @@ impl PlatformTracker {
     /// A tracker for platforms with `steps_per_revolution` microsteps per turn.
     pub fn new(steps_per_revolution: u32) -> Self {
         Self {
-            steps_per_revolution: steps_per_revolution.max(1),
+            scale: StepScale::new(steps_per_revolution),
             last_steps: None,
             integrated_rad: [0.0; 2],
         }
@@ -112,15 +150,12 @@ impl PlatformTracker {
     ) -> PlatformAngles {
         match steps {
             Some(s) => {
-                let per_rev = self.steps_per_revolution as f64;
+                let k = self.scale.rad_per_step;
                 let d = self
                     .last_steps
-                    .map(|l| [TAU * (s[0] - l[0]) / per_rev, TAU * (s[1] - l[1]) / per_rev]);
+                    .map(|l| [(s[0] - l[0]) * k, (s[1] - l[1]) * k]);
                 self.last_steps = Some(s);
-                let theta = [
-                    angle_from_fractional_steps(s[0], self.steps_per_revolution),
-                    angle_from_fractional_steps(s[1], self.steps_per_revolution),
-                ];
+                let theta = [self.scale.angle(s[0]), self.scale.angle(s[1])];
                 self.integrated_rad = theta;
                 PlatformAngles {
                     theta_rad: theta,
@@ -172,7 +207,7 @@ mod tests {
         for v in vals {
             for y in [3200.0, 200.0, 51200.0, 1.0, 7.0] {
                 assert_eq!(
-                    rem_euclid_by_integer(v, y).to_bits(),
+                    rem_euclid_by_integer(v, y, 1.0 / y).to_bits(),
                     v.rem_euclid(y).to_bits(),
                     "{v} mod {y}"
                 );

@@ -11,6 +11,58 @@ use nalgebra::Vector3;
 pub struct SpseCorrector {
     gyro: [ErrorModel; 2],
     accel: [ErrorModel; 2],
+    planar: [Planar; 2],
+}
+
+/// The rows of the inverse models the planar pipeline needs: the gyro's z row and the
+/// accelerometer's x and y rows, with the biases.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Planar {
+    gyro_z_row: [f64; 3],
+    gyro_bias: [f64; 3],
+    accel_rows: [[f64; 3]; 2],
+    accel_bias: [f64; 3],
+}
+
+/// One IMU sample after the SPSE correction, reduced to what the planar pipeline uses.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanarImu {
+    /// z angular rate, body frame, rad/s.
+    pub gyro_z_rad_s: f64,
+    /// x and y specific force, body frame, m/s².
+    pub accel_xy_m_s2: [f64; 2],
+}
+
+impl Planar {
+    fn new(gyro: &ErrorModel, accel: &ErrorModel) -> Self {
+        // the inverse's columns, bit for bit: a model with the same matrix and no bias
+        // corrects a unit vector to one column of the very inverse `correct` applies
+        let inv = |m: &ErrorModel| {
+            let z = ErrorModel::new(m.matrix, Vector3::zeros()).expect("a valid model's matrix");
+            let c = [
+                z.correct(&Vector3::x()),
+                z.correct(&Vector3::y()),
+                z.correct(&Vector3::z()),
+            ];
+            let row = |i: usize| [c[0][i], c[1][i], c[2][i]];
+            [row(0), row(1), row(2)]
+        };
+        let (g, a) = (inv(gyro), inv(accel));
+        Self {
+            gyro_z_row: g[2],
+            gyro_bias: [gyro.bias.x, gyro.bias.y, gyro.bias.z],
+            accel_rows: [a[0], a[1]],
+            accel_bias: [accel.bias.x, accel.bias.y, accel.bias.z],
+        }
+    }
+}
+
+#[inline(always)]
+fn dot(row: &[f64; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> f64 {
+    // the order of nalgebra's `Matrix3 * Vector3` (column by column), so the result is
+    // bit-identical to the full correction
+    let d = [raw.x - bias[0], raw.y - bias[1], raw.z - bias[2]];
+    row[0] * d[0] + row[1] * d[1] + row[2] * d[2]
 }
 
 /// One IMU sample after the SPSE correction, still in the body frame.
@@ -37,17 +89,39 @@ impl SpseCorrector {
                 reason,
             })
         };
-        Ok(Self {
-            gyro: [model(0, true)?, model(1, true)?],
-            accel: [model(0, false)?, model(1, false)?],
-        })
+        Ok(Self::from_models(
+            [model(0, true)?, model(1, true)?],
+            [model(0, false)?, model(1, false)?],
+        ))
+    }
+
+    fn from_models(gyro: [ErrorModel; 2], accel: [ErrorModel; 2]) -> Self {
+        Self {
+            gyro,
+            accel,
+            planar: [
+                Planar::new(&gyro[0], &accel[0]),
+                Planar::new(&gyro[1], &accel[1]),
+            ],
+        }
     }
 
     /// No correction (identity models).
     pub fn identity() -> Self {
-        Self {
-            gyro: [ErrorModel::identity(); 2],
-            accel: [ErrorModel::identity(); 2],
+        Self::from_models([ErrorModel::identity(); 2], [ErrorModel::identity(); 2])
+    }
+
+    /// [`SpseCorrector::correct`] reduced to the z rate and the x, y specific force (the
+    /// same values, bit for bit, at a third of the cost).
+    #[inline]
+    pub fn correct_planar(&self, index: usize, raw: &ImuSample) -> PlanarImu {
+        let p = &self.planar[index];
+        PlanarImu {
+            gyro_z_rad_s: dot(&p.gyro_z_row, &raw.gyro_body_rad_s, &p.gyro_bias),
+            accel_xy_m_s2: [
+                dot(&p.accel_rows[0], &raw.accel_body_m_s2, &p.accel_bias),
+                dot(&p.accel_rows[1], &raw.accel_body_m_s2, &p.accel_bias),
+            ],
         }
     }
 
@@ -69,12 +143,13 @@ mod tests {
 
     #[test]
     fn inverts_a_known_model() {
-        let mut c = SpseCorrector::identity();
-        c.accel[1] = ErrorModel::new(
+        let c = SpseCorrector::identity();
+        let m = ErrorModel::new(
             Matrix3::new(1.01, 0.002, 0.0, 0.0, 0.99, 0.001, 0.003, 0.0, 1.0),
             Vector3::new(0.05, -0.02, 0.1),
         )
         .unwrap();
+        let c = SpseCorrector::from_models([c.gyro[0], m], [c.accel[0], m]);
         let truth = Vector3::new(0.2, -0.1, 9.81);
         let raw = ImuSample {
             t: TimestampNs(0),
@@ -83,5 +158,49 @@ mod tests {
         };
         let out = c.correct(1, &raw);
         assert!((out.accel_body_m_s2 - truth).norm() < 1e-12);
+    }
+
+    /// The planar correction equals the full one bit for bit.
+    #[test]
+    fn planar_correction_is_the_full_one() {
+        let g = ErrorModel::new(
+            Matrix3::new(1.003, -2e-4, 7e-4, 3e-4, 0.998, -1e-3, 5e-4, 2e-4, 1.0011),
+            Vector3::new(1e-3, -2e-3, 4e-4),
+        )
+        .unwrap();
+        let a = ErrorModel::new(
+            Matrix3::new(
+                0.99, 0.002, -0.001, 0.0015, 1.01, 0.001, 0.003, -0.002, 1.002,
+            ),
+            Vector3::new(0.05, -0.02, 0.1),
+        )
+        .unwrap();
+        let c = SpseCorrector::from_models([g, a], [a, g]);
+        let mut x = 0.3_f64;
+        for _ in 0..1000 {
+            let mut v = [0.0; 6];
+            for e in &mut v {
+                x = (x * 7919.0 + 0.618_033_988_7).fract();
+                *e = (x - 0.5) * 20.0;
+            }
+            let raw = ImuSample {
+                t: TimestampNs(0),
+                gyro_body_rad_s: Vector3::new(v[0], v[1], v[2]),
+                accel_body_m_s2: Vector3::new(v[3], v[4], v[5]),
+            };
+            for i in 0..2 {
+                let full = c.correct(i, &raw);
+                let p = c.correct_planar(i, &raw);
+                assert_eq!(p.gyro_z_rad_s.to_bits(), full.gyro_body_rad_s.z.to_bits());
+                assert_eq!(
+                    p.accel_xy_m_s2[0].to_bits(),
+                    full.accel_body_m_s2.x.to_bits()
+                );
+                assert_eq!(
+                    p.accel_xy_m_s2[1].to_bits(),
+                    full.accel_body_m_s2.y.to_bits()
+                );
+            }
+        }
     }
 }

@@ -68,6 +68,8 @@ pub struct QuietDetector {
     half: usize,
     margin: usize,
     win: Ring<WinSample>,
+    /// `1 / (2·half + 1)`, the full window's length.
+    inv_len: f64,
     sum_a: [f64; 2],
     sum_aa: [f64; 2],
     sum_w: f64,
@@ -85,6 +87,7 @@ impl QuietDetector {
             half,
             margin,
             win: Ring::with_capacity(2 * half + 1),
+            inv_len: 1.0 / (2 * half + 1) as f64,
             sum_a: [0.0; 2],
             sum_aa: [0.0; 2],
             sum_w: 0.0,
@@ -137,26 +140,26 @@ impl QuietDetector {
         if !self.win.is_full() {
             return None;
         }
-        let n = self.win.len() as f64;
-        let w = self.sum_w / n - gyro_error_rad_s;
+        let inv_n = self.inv_len;
+        let w = self.sum_w * inv_n - gyro_error_rad_s;
         let mut quiet = w.abs() < self.cfg.gyro_threshold_rad_s;
         if self.unchecked == 0 {
-            let m = [self.sum_a[0] / n, self.sum_a[1] / n];
+            let m = [self.sum_a[0] * inv_n, self.sum_a[1] * inv_n];
             quiet &= match level_m_s2 {
                 Some(l) => {
                     let (ax, ay) = (m[0] - l[0], m[1] - l[1]);
                     (ax * ax + ay * ay).sqrt() < self.cfg.accel_threshold_m_s2
                 }
                 None => {
-                    let var = (self.sum_aa[0] / n - m[0] * m[0]).max(0.0)
-                        + (self.sum_aa[1] / n - m[1] * m[1]).max(0.0);
+                    let var = (self.sum_aa[0] * inv_n - m[0] * m[0]).max(0.0)
+                        + (self.sum_aa[1] * inv_n - m[1] * m[1]).max(0.0);
                     var.sqrt() < self.cfg.accel_std_threshold_m_s2
                 }
             };
         }
         if let (Some(first), Some(last)) = (
-            self.win.get(0).and_then(|s| s.enc),
-            self.win.last().and_then(|s| s.enc),
+            self.win.get_ref(0).and_then(|s| s.enc),
+            self.win.last_ref().and_then(|s| s.enc),
         ) {
             quiet &= (last - first).abs() <= self.cfg.encoder_threshold_ticks;
         }
