@@ -297,6 +297,60 @@ fn check(run: &Run, label: &str, fused_position: bool) {
         }
     }
 
+    // --- the metrics recomputed here from the trajectories and the truth's legs: mean δ over
+    // CP2…CPn, and the heading drift (issue 4: per straight part the mean heading error while
+    // moving against the surveyed direction, |least-squares slope| against time)
+    let t_motion = truth["t0_ns"].as_i64().unwrap() as f64 * 1e-9 + f(&truth["static_end_s"]);
+    for name in names {
+        let m = method(analysis, name);
+        let marks = m["control_points"].as_array().unwrap();
+        let mean: f64 = marks[1..]
+            .iter()
+            .map(|c| f(&c["error_m"]) / f(&c["travelled_m"]))
+            .sum::<f64>()
+            / (marks.len() - 1) as f64;
+        let reported = f(&m["mean_relative_position_difference"]);
+        assert!(
+            (mean - reported).abs() <= 1e-9 + 1e-6 * reported,
+            "{label} {name}: mean δ {reported}, recomputed from its marks {mean}"
+        );
+        let traj = &run.trajectories[name];
+        let (mut ts, mut es) = (Vec::new(), Vec::new());
+        for leg in legs.iter().filter(|l| l["kind"] == "line") {
+            let (t0, t1) = (
+                leg["t_start_ns"].as_i64().unwrap(),
+                leg["t_end_ns"].as_i64().unwrap(),
+            );
+            let dir = (f(&leg["y1"]) - f(&leg["y0"])).atan2(f(&leg["x1"]) - f(&leg["x0"]));
+            let part: Vec<_> = traj.iter().filter(|p| p.0 >= t0 && p.0 <= t1).collect();
+            let k = part.len() as f64;
+            es.push(part.iter().map(|p| wrap_pi(p.3 - dir)).sum::<f64>() / k);
+            ts.push(
+                part.iter()
+                    .map(|p| p.0 as f64 * 1e-9 - t_motion)
+                    .sum::<f64>()
+                    / k,
+            );
+        }
+        let (tm, em) = (
+            ts.iter().sum::<f64>() / ts.len() as f64,
+            es.iter().sum::<f64>() / es.len() as f64,
+        );
+        let slope = ts
+            .iter()
+            .zip(&es)
+            .map(|(t, e)| (t - tm) * (e - em))
+            .sum::<f64>()
+            / ts.iter().map(|t| (t - tm).powi(2)).sum::<f64>();
+        let mine = slope.abs().to_degrees();
+        let reported = f(&m["heading_drift_deg_per_s"]);
+        assert!(
+            (mine - reported).abs() <= 0.05 * reported + 1e-5,
+            "{label} {name}: heading drift {reported} °/s, recomputed from the trajectory and the \
+             truth's straight legs {mine} °/s"
+        );
+    }
+
     // --- trajectories: signs and shape, leg by leg (up to the last mark)
     let heading0 = f(&truth["args"]["heading0_deg"]).to_radians();
     let t_first = cps[0]["t_mark_ns"].as_i64().unwrap();
