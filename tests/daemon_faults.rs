@@ -337,6 +337,103 @@ fn mcu_ignoring_commands_is_flagged_and_recording_goes_on() {
     assert!(imu_times(&records, ImuId::Imu1).len() > 500);
 }
 
+/// A platform that stalls (the emulator's MCU reports the commanded steps, the platform does
+/// not turn) and one that misses part of its steps: the daemon flags "stall or missed steps"
+/// in `status` and in the recording's `/status` channel, clears it when the platform turns
+/// again, and records every stream throughout.
+#[test]
+fn stall_and_missed_steps_are_flagged_and_recording_goes_on() {
+    let _g = serial();
+    let rig = Rig::start(&EMU_200HZ);
+    let mut d = Daemon::start(&rig, &rig.config("rims", &[]));
+    d.wait_ready();
+    d.wait_log("control socket at", Duration::from_secs(5));
+    assert_eq!(control_status(&rig)["state"], "ok");
+    let platform_fault = |s: &serde_json::Value| -> Option<String> {
+        s["faults"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|f| f.as_str())
+            .find(|f| f.starts_with("platforms"))
+            .map(str::to_string)
+    };
+    let wait_fault = |present: bool, what: &str| {
+        let start = Instant::now();
+        loop {
+            let s = control_status(&rig);
+            if platform_fault(&s).is_some() == present {
+                return s;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(8),
+                "{what}: status {s}\nemulator {}",
+                rig.state()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    // Platform 1 stalls: the gyros see ω_rot ≈ half the command, the steps the full one.
+    rig.fault("stall 1 1.0 2.5");
+    let s = wait_fault(true, "stall not flagged");
+    assert_eq!(s["state"], "degraded", "{s}");
+    let f = platform_fault(&s).unwrap();
+    assert!(f.contains("stall or missed steps"), "{f}");
+    assert!(rig.state()["phantom_steps"][0].as_i64().unwrap() > 0);
+    let s = wait_fault(false, "stall fault not cleared");
+    assert_eq!(s["state"], "ok", "{s}");
+    // Platform 2 misses 40 % of its steps: ω_rot 20 % low.
+    rig.fault("stall 2 0.4 2.5");
+    let s = wait_fault(true, "missed steps not flagged");
+    assert!(
+        platform_fault(&s)
+            .unwrap()
+            .contains("stall or missed steps"),
+        "{s}"
+    );
+    wait_fault(false, "missed-steps fault not cleared");
+    assert!(d.stop().success(), "{}", d.log());
+
+    let file = &rig.recordings()[0];
+    let all = statuses(file);
+    let flagged: Vec<&Status> = all
+        .iter()
+        .filter(|s| {
+            s.faults
+                .iter()
+                .any(|f| f.starts_with("platforms: stall or missed steps"))
+        })
+        .collect();
+    assert!(!flagged.is_empty(), "no /status with the stall fault");
+    assert!(flagged.iter().all(|s| s.state == "degraded"));
+    let events: Vec<&String> = all.iter().flat_map(|s| &s.events).collect();
+    assert!(
+        events
+            .iter()
+            .filter(|e| e.starts_with("fault: platforms: stall or missed steps"))
+            .count()
+            >= 2,
+        "both faults raised: {events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .filter(|e| e.starts_with("cleared: platforms"))
+            .count()
+            >= 2,
+        "both cleared: {events:?}"
+    );
+    // Recording went on: no gap, no drop, every decoded frame written.
+    let (records, _) = read_all(file);
+    let last = all.last().unwrap();
+    assert_eq!(last.queue_drops, vec![0, 0, 0], "{last:?}");
+    for imu in [ImuId::Imu1, ImuId::Imu2] {
+        let t = imu_times(&records, imu);
+        assert_eq!(t.len() as u64, last.frames[imu.index()], "{imu:?}");
+        assert!(max_gap_s(&t) < 0.1, "{imu:?} gap {} s", max_gap_s(&t));
+    }
+}
+
 #[test]
 fn jitter_and_clock_skew_stamps_stay_within_half_a_millisecond() {
     let _g = serial();

@@ -177,6 +177,21 @@ impl Drop for Rig {
     }
 }
 
+/// Ask the daemon on `rig` (its control socket is `rims-daemon.sock` in the rig's folder, see
+/// [`Rig::config`]) for its `status` reply body.
+pub fn control_status(rig: &Rig) -> serde_json::Value {
+    use std::io::{BufRead, BufReader, Write};
+    let mut s = std::os::unix::net::UnixStream::connect(rig.path("rims-daemon.sock"))
+        .expect("connect to the daemon's control socket");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    s.write_all(b"{\"cmd\":\"status\"}\n").expect("send");
+    let mut line = String::new();
+    BufReader::new(&s).read_line(&mut line).expect("reply");
+    let v: serde_json::Value = serde_json::from_str(line.trim()).expect("JSON reply");
+    assert_eq!(v["ok"], true, "{v}");
+    v["status"].clone()
+}
+
 /// A running daemon with its log in the rig's folder.
 pub struct Daemon {
     child: Option<Child>,

@@ -17,6 +17,7 @@
 //! | `skew PORT PPM` | the device clock runs PPM parts per million fast |
 //! | `silent PORT SECONDS` | the device sends nothing (the MCU still obeys commands) |
 //! | `ignore-commands SECONDS` | the MCU ignores every command, heartbeats included |
+//! | `stall PLATFORM FRACTION SECONDS` | platform `1`, `2` or `both` misses this fraction of its steps (`1`: it stalls, does not turn at all) while the MCU reports the steps as commanded |
 //! | `press` | the operator presses the MCU's marker button |
 //!
 //! `PORT` is `imu1`, `imu2`, `mcu` or `all`. The emulator's state (motors, rates, counters,
@@ -210,6 +211,24 @@ struct McuModel {
     commands: u64,
     encoder_count: i64,
     rx: RimsFramer,
+    stall: [Stall; 2],
+}
+
+/// A platform that misses steps: the motor turns at `1 − fraction` of the commanded rate, but
+/// the MCU counts (and reports) every commanded step, as a stepper driver without an encoder
+/// does.
+#[derive(Clone, Copy, Debug, Default)]
+struct Stall {
+    until: Option<Instant>,
+    fraction: f64,
+    /// Steps reported but not turned, accumulated (never given back: a missed step is lost).
+    phantom_steps: f64,
+}
+
+impl Stall {
+    fn active(&self, now: Instant) -> bool {
+        self.until.is_some_and(|t| now < t)
+    }
 }
 
 /// Run the emulator until `duration_s` or forever.
@@ -262,7 +281,9 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         commands: 0,
         encoder_count: 0,
         rx: RimsFramer::new(),
+        stall: [Stall::default(); 2],
     };
+    let mut last_platforms_ns: Option<u64> = None;
     let start = Instant::now();
     let start_unix_ns = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -383,7 +404,7 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
             mcu.heartbeat_timeout = true;
             mcu.target_milli_steps = [0, 0];
         }
-        let rates = if mcu.enabled && mcu.homing_until.is_none() {
+        let commanded = if mcu.enabled && mcu.homing_until.is_none() {
             [
                 milli_steps_to_rate_rad_s(mcu.target_milli_steps[0], steps_per_rev),
                 milli_steps_to_rate_rad_s(mcu.target_milli_steps[1], steps_per_rev),
@@ -391,6 +412,13 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
         } else {
             [0.0, 0.0]
         };
+        // A stalling platform turns slower than commanded (or not at all).
+        let mut rates = commanded;
+        for (r, st) in rates.iter_mut().zip(&mcu.stall) {
+            if st.active(now) {
+                *r *= 1.0 - st.fraction;
+            }
+        }
         if rates != applied_rates {
             applied_rates = rates;
             sim.set_platform_rate_command(rates)
@@ -433,6 +461,22 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
                 SimEvent::Encoder(e) => mcu.encoder_count = e.count,
                 SimEvent::ControlPoint(_) => mcu.marker_count = mcu.marker_count.wrapping_add(1),
                 SimEvent::Platforms(ps) => {
+                    // Steps missed since the last telemetry are counted as if turned.
+                    let dt_s =
+                        last_platforms_ns.map_or(0.0, |l| rel_ns.saturating_sub(l) as f64 * 1e-9);
+                    last_platforms_ns = Some(rel_ns);
+                    let mut steps = ps.steps;
+                    let mut reported_rates = ps.commanded_rate_rad_s;
+                    for i in 0..2 {
+                        let st = &mut mcu.stall[i];
+                        if st.active(now) {
+                            st.phantom_steps +=
+                                st.fraction * commanded[i] * dt_s * f64::from(steps_per_rev)
+                                    / std::f64::consts::TAU;
+                            reported_rates[i] = commanded[i];
+                        }
+                        steps[i] += st.phantom_steps.round() as i64;
+                    }
                     let p = &mut ports[2];
                     p.seq = p.seq.wrapping_add(1);
                     let status = Status(0)
@@ -444,14 +488,14 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
                         seq: p.seq,
                         t_device_us: device_us(rel_ns, p.faults.skew_ppm, 7),
                         encoder_count: mcu.encoder_count as i32,
-                        steps: [ps.steps[0] as i32, ps.steps[1] as i32],
+                        steps: [steps[0] as i32, steps[1] as i32],
                         milli_steps_per_s: [
                             rims_core::protocol::mcu::rate_rad_s_to_milli_steps(
-                                ps.commanded_rate_rad_s[0],
+                                reported_rates[0],
                                 steps_per_rev,
                             ),
                             rims_core::protocol::mcu::rate_rad_s_to_milli_steps(
-                                ps.commanded_rate_rad_s[1],
+                                reported_rates[1],
                                 steps_per_rev,
                             ),
                         ],
@@ -542,6 +586,7 @@ enum Cmd {
     Silent(Vec<usize>, f64),
     IgnoreCommands(f64),
     Press,
+    Stall(Vec<usize>, f64, f64),
 }
 
 fn parse_command(line: &str) -> anyhow::Result<Cmd> {
@@ -581,6 +626,20 @@ fn parse_command(line: &str) -> anyhow::Result<Cmd> {
         Some("silent") => Cmd::Silent(ports(w.get(1))?, num(w.get(2), "seconds")?),
         Some("ignore-commands") => Cmd::IgnoreCommands(num(w.get(1), "seconds")?),
         Some("press") => Cmd::Press,
+        Some("stall") => {
+            let platforms = match w.get(1).copied() {
+                Some("1") => vec![0],
+                Some("2") => vec![1],
+                Some("both") => vec![0, 1],
+                Some(other) => bail!("unknown platform {other:?} (1, 2, both)"),
+                None => bail!("missing platform (1, 2, both)"),
+            };
+            let fraction = num(w.get(2), "fraction of steps missed")?;
+            if fraction > 1.0 {
+                bail!("fraction of steps missed must be at most 1");
+            }
+            Cmd::Stall(platforms, fraction, num(w.get(3), "seconds")?)
+        }
         Some(other) => bail!("unknown command {other:?}"),
         None => bail!("empty command"),
     })
@@ -613,6 +672,12 @@ fn apply(line: &str, ports: &mut [EmuPort; 3], mcu: &mut McuModel, now: Instant)
             .for_each(|i| ports[i].faults.silent_until = until(s)),
         Cmd::IgnoreCommands(s) => mcu.ignore_until = until(s),
         Cmd::Press => mcu.marker_count = mcu.marker_count.wrapping_add(1),
+        Cmd::Stall(ps, fraction, s) => {
+            for i in ps {
+                mcu.stall[i].fraction = fraction;
+                mcu.stall[i].until = until(s);
+            }
+        }
     }
 }
 
@@ -634,6 +699,8 @@ fn write_state(
         "commands": mcu.commands,
         "last_command_seq": mcu.last_command_seq,
         "marker_count": mcu.marker_count,
+        "stalled": mcu.stall.map(|s| s.until.is_some_and(|t| Instant::now() < t)),
+        "phantom_steps": mcu.stall.map(|s| s.phantom_steps.round() as i64),
         "frames_sent": ports.iter().map(|p| (p.name, p.frames_sent)).collect::<std::collections::BTreeMap<_, _>>(),
         "frames_discarded": ports.iter().map(|p| (p.name, p.frames_discarded)).collect::<std::collections::BTreeMap<_, _>>(),
         "connected": ports.iter().map(|p| (p.name, p.pty.is_some())).collect::<std::collections::BTreeMap<_, _>>(),
