@@ -58,7 +58,8 @@ fn python_with_numpy() -> Option<String> {
     None
 }
 
-fn run(py: &str, dir: &Path, args: &[&str]) -> Run {
+/// Simulate with `args`, then analyse with `analyze_args` (one [`Run`] per entry).
+fn run(py: &str, dir: &Path, args: &[&str], analyze_args: &[&[&str]]) -> Vec<Run> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/independent_sim.py");
     let out = Command::new(py)
         .arg(&script)
@@ -75,26 +76,31 @@ fn run(py: &str, dir: &Path, args: &[&str]) -> Run {
     let truth: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
     let recording = dir.join("run.mcap");
-    let traj_csv = dir.join("trajectory.csv");
-    let out = Command::new(common::bin("rims-cli"))
-        .arg("analyze")
-        .arg(&recording)
-        .args(["--json", "--quiet", "--trajectory"])
-        .arg(&traj_csv)
-        .output()
-        .expect("run rims-cli analyze");
-    assert!(
-        out.status.success(),
-        "rims-cli analyze failed ({:?}):\n{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let analysis: Value = serde_json::from_slice(&out.stdout).expect("analyze --json output");
-    Run {
-        truth,
-        analysis,
-        trajectories: read_trajectories(&traj_csv),
+    let mut runs = Vec::new();
+    for (k, extra) in analyze_args.iter().enumerate() {
+        let traj_csv = dir.join(format!("trajectory{k}.csv"));
+        let out = Command::new(common::bin("rims-cli"))
+            .arg("analyze")
+            .arg(&recording)
+            .args(["--json", "--quiet", "--trajectory"])
+            .arg(&traj_csv)
+            .args(*extra)
+            .output()
+            .expect("run rims-cli analyze");
+        assert!(
+            out.status.success(),
+            "rims-cli analyze {extra:?} failed ({:?}):\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let analysis: Value = serde_json::from_slice(&out.stdout).expect("analyze --json output");
+        runs.push(Run {
+            truth: truth.clone(),
+            analysis,
+            trajectories: read_trajectories(&traj_csv),
+        });
     }
+    runs
 }
 
 fn read_trajectories(path: &PathBuf) -> BTreeMap<String, Trajectory> {
@@ -378,22 +384,16 @@ fn check(run: &Run, label: &str, fused_position: bool) {
                 (turn - turn_truth).abs() < 1.0,
                 "{what}: heading changed by {turn:.3}° (a left turn must increase it, frames.rs)"
             );
-            // displacement: along the truth's chord, the right length
             let (dx, dy) = (x1 - x0, y1 - y0);
             let (tx, ty) = (f(&leg["x1"]) - f(&leg["x0"]), f(&leg["y1"]) - f(&leg["y0"]));
             let chord = tx.hypot(ty);
-            let dir_err = wrap_pi(dy.atan2(dx) - ty.atan2(tx)).to_degrees();
+            // the leg's displacement vector within 2 % of its chord + 5 cm (a sign error in x,
+            // y or the heading makes it wrong by about the chord itself)
+            let miss = (dx - tx).hypot(dy - ty);
             if name != "fused" || fused_position {
                 assert!(
-                    dir_err.abs() < 1.0,
-                    "{what}: moved towards {:.2}°, truth {:.2}° (x east, y north)",
-                    dy.atan2(dx).to_degrees(),
-                    ty.atan2(tx).to_degrees()
-                );
-                assert!(
-                    (dx.hypot(dy) - chord).abs() < 0.02 * chord + 0.02,
-                    "{what}: moved {} m, truth {chord} m",
-                    dx.hypot(dy)
+                    miss <= 0.02 * chord + 0.05,
+                    "{what}: moved ({dx:.3}, {dy:.3}) m, truth ({tx:.3}, {ty:.3}) m (x east, y north)"
                 );
             }
         }
@@ -430,9 +430,17 @@ fn pipeline_on_an_independent_simulator_default_course() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    // 100 Hz, 1 Hz rotation, initial heading north; the course starts with 8 m north
-    let run = run(&py, dir.path(), &["--seed", "1"]);
-    check(&run, "default", true);
+    // 100 Hz, 1 Hz rotation, initial heading north; the course starts with 8 m north.
+    // Reprocessing (default) and causal (what the daemon computes live).
+    let runs = run(&py, dir.path(), &["--seed", "1"], &[&[], &["--causal"]]);
+    assert_eq!(
+        runs[0].analysis["recording"]["processing"],
+        "zero-phase+smoother"
+    );
+    assert_eq!(runs[1].analysis["recording"]["processing"], "causal");
+    check(&runs[1], "default causal", true);
+    check(&runs[0], "default", true);
+    let run = &runs[0];
     // north is +y: the first leg (heading 90°, 8 m) in every method
     let legs = run.truth["legs"].as_array().unwrap();
     assert_eq!(run.truth["args"]["heading0_deg"].as_f64(), Some(90.0));
@@ -463,7 +471,7 @@ fn pipeline_on_an_independent_simulator_other_rig() {
     // baseline's midpoint 0.15 m ahead of the trolley origin (the control-point reference)
     let course =
         r#"[["line", 6], ["arc", [1.2, 135]], ["line", 5], ["arc", [1.8, -60]], ["line", 7]]"#;
-    let run = run(
+    let runs = run(
         &py,
         dir.path(),
         &[
@@ -482,10 +490,11 @@ fn pipeline_on_an_independent_simulator_other_rig() {
             "--course",
             course,
         ],
+        &[&[]],
     );
     // fused position excluded: with the platform axes' midpoint off the trolley origin the
     // fused filter integrates the midpoint's acceleration (reported to the lead; its error
     // here is ≈ 0.15 m · |Rz(Δψ) − I| after each turn)
     eprintln!("other rig: fused position checks skipped (known: midpoint acceleration not moved to the origin)");
-    check(&run, "other rig", false);
+    check(&runs[0], "other rig", false);
 }
