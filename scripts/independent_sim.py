@@ -630,7 +630,10 @@ def main(argv):
         cps.append(dict(id=i + 2, x=seg["x1"], y=seg["y1"]))
     mark_times = [0.5 * (s0 + s1) if k else 0.5 * (a.spin_on_s + a.spin_up_s + s1) for k, (s0, s1) in enumerate(course.stops)]
 
-    check_kinematics(course, rate, plat[0], imus[0]["lever"])
+    # (the same course from (0, 0): finite differences stay exact in large grid coordinates)
+    course_local = Course(segments, (0.0, 0.0), math.radians(a.heading0_deg), a.speed, a.ramp_s,
+                          a.static_s, a.stop_s, a.final_s)
+    check_kinematics(course_local, rate, plat[0], imus[0]["lever"])
 
     dt = 1.0 / a.rate_hz
     n = int(course.duration * a.rate_hz)
