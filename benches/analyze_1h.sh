@@ -3,13 +3,27 @@
 # (7.2 M IMU messages), all methods, against the obvious Python alternative: reading the same
 # file with mcap-ros2-support's decoder (no navigation at all, just decoding every message).
 #
-# Usage: benches/analyze_1h.sh [WORKDIR]      (default: target/bench-analyze-1h)
+# Usage: benches/analyze_1h.sh [--skip-python] [--runs N] [WORKDIR]
+#         WORKDIR defaults to target/bench-analyze-1h; --runs N times each rims-cli run N
+#         times and keeps the fastest (default 1); --skip-python leaves out the Python
+#         decoder (about 8 minutes; 488.6 s measured on the 2-core CI machine).
 # Needs:  cargo; for the Python side the venv that .ci/run creates (.venv with mcap and
 #         mcap-ros2-support) or RIMS_PYTHON pointing at such an interpreter.
 # Prints: wall time, CPU time (user + system) and peak memory of each side, and their ratios.
 # The machine is shared: read the load average printed first; CPU time is the steadier number.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+skip_python=0
+runs=1
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --skip-python) skip_python=1; shift ;;
+    --runs) runs="$2"; shift 2 ;;
+    -h|--help) sed -n '2,14p' "$0"; exit 0 ;;
+    -*) echo "unknown option $1" >&2; exit 2 ;;
+    *) break ;;
+  esac
+done
 work="${1:-target/bench-analyze-1h}"
 mkdir -p "$work"
 python="${RIMS_PYTHON:-$PWD/.venv/bin/python}"
@@ -35,13 +49,21 @@ if [ ! -s "$work/sim/run.mcap" ]; then
 fi
 ls -l "$work/sim/run.mcap"
 
-measure() { # label, command...
+measure() { # label, command...   (best of $runs by wall time)
   local label="$1"; shift
-  local t0 t1
-  t0=$(date +%s.%N)
-  /usr/bin/time -f "%M %U %S" -o "$work/$label.time" "$@" > "$work/$label.out"
-  t1=$(date +%s.%N)
-  echo "$t1 - $t0" | bc > "$work/$label.wall"
+  local t0 t1 wall best="" i
+  for i in $(seq "$runs"); do
+    t0=$(date +%s.%N)
+    /usr/bin/time -f "%M %U %S" -o "$work/$label.time.$i" "$@" > "$work/$label.out"
+    t1=$(date +%s.%N)
+    wall=$(echo "$t1 - $t0" | bc)
+    if [ -z "$best" ] || [ "$(echo "$wall < $best" | bc)" = 1 ]; then
+      best="$wall"
+      cp "$work/$label.time.$i" "$work/$label.time"
+    fi
+    rm -f "$work/$label.time.$i"
+  done
+  echo "$best" > "$work/$label.wall"
   read -r rss user sys < "$work/$label.time"
   echo "$user + $sys" | bc > "$work/$label.cpu"
   printf '%-24s wall %7.2f s   cpu %7.2f s   peak RSS %6.0f MiB\n' "$label" \
@@ -53,7 +75,9 @@ measure rims-analyze "$cli" analyze "$work/sim/run.mcap" --json --quiet
 echo "== rims-cli analyze --causal"
 measure rims-analyze-causal "$cli" analyze "$work/sim/run.mcap" --json --causal --quiet
 
-if [ -x "$python" ] && "$python" -c "import mcap_ros2" 2>/dev/null; then
+if [ "$skip_python" = 1 ]; then
+  echo "Python side skipped (--skip-python)"
+elif [ -x "$python" ] && "$python" -c "import mcap_ros2" 2>/dev/null; then
   cat > "$work/read_mcap.py" <<'PY'
 import sys
 from mcap_ros2.reader import read_ros2_messages
@@ -66,7 +90,7 @@ for m in read_ros2_messages(sys.argv[1]):
 print(counts, gyro_z_sum)
 PY
   echo "== Python: mcap-ros2-support decoding every message (no navigation)"
-  measure python-mcap-ros2 "$python" "$work/read_mcap.py" "$work/sim/run.mcap"
+  runs=1 measure python-mcap-ros2 "$python" "$work/read_mcap.py" "$work/sim/run.mcap"
   echo "ratio python / rims-cli analyze: wall $(echo "$(cat "$work/python-mcap-ros2.wall") / $(cat "$work/rims-analyze.wall")" | bc -l | cut -c1-6)x, cpu $(echo "$(cat "$work/python-mcap-ros2.cpu") / $(cat "$work/rims-analyze.cpu")" | bc -l | cut -c1-6)x"
 else
   echo "Python side skipped: $python lacks mcap-ros2-support (run .ci/run once to create .venv)"

@@ -220,10 +220,8 @@ fn load_chunk(
             }
             buf.copy_from_slice(&data);
         }
-        "lz4" => {
-            let mut dec = lz4::Decoder::new(&data[..]).map_err(|e| e.to_string())?;
-            dec.read_exact(buf).map_err(|e| format!("lz4: {e}"))?;
-        }
+        // the chunk's CRC-32 below covers the same bytes as the frame's xxHash checksums
+        "lz4" => lz4_frame_into(&data, buf, header.uncompressed_crc != 0)?,
         "zstd" => {
             if zstd_ctx.is_none() {
                 *zstd_ctx = Some(zstd::bulk::Decompressor::new().map_err(|e| e.to_string())?);
@@ -248,6 +246,84 @@ fn load_chunk(
         }
     }
     Ok(size)
+}
+
+/// Decompress one LZ4 frame whole into `dst`, which must be exactly its decompressed size:
+/// one `LZ4F_decompress` call sequence straight into the chunk buffer (no intermediate
+/// copies). With `skip_checksums` the frame's own xxHash checksums are not computed — the
+/// caller verifies the chunk's CRC-32 over the same bytes instead.
+#[allow(unsafe_code)]
+fn lz4_frame_into(src: &[u8], dst: &mut [u8], skip_checksums: bool) -> Result<(), String> {
+    use lz4::liblz4::{
+        LZ4FDecompressOptions, LZ4FDecompressionContext, LZ4F_createDecompressionContext,
+        LZ4F_decompress, LZ4F_freeDecompressionContext, LZ4F_getErrorName, LZ4F_isError,
+        LZ4F_VERSION,
+    };
+    fn check(code: usize) -> Result<usize, String> {
+        // SAFETY: LZ4F_isError/LZ4F_getErrorName take any code; the name is a static
+        // NUL-terminated string owned by liblz4.
+        unsafe {
+            if LZ4F_isError(code) != 0 {
+                let name = std::ffi::CStr::from_ptr(LZ4F_getErrorName(code));
+                return Err(format!("lz4: {}", name.to_string_lossy()));
+            }
+        }
+        Ok(code)
+    }
+    struct Ctx(LZ4FDecompressionContext);
+    impl Drop for Ctx {
+        fn drop(&mut self) {
+            // SAFETY: the context was created by LZ4F_createDecompressionContext and is freed
+            // once, here.
+            unsafe {
+                LZ4F_freeDecompressionContext(LZ4FDecompressionContext(self.0 .0));
+            }
+        }
+    }
+    let mut raw = LZ4FDecompressionContext(std::ptr::null_mut());
+    // SAFETY: `raw` is a valid out-pointer for the new context.
+    check(unsafe { LZ4F_createDecompressionContext(&mut raw, LZ4F_VERSION) })?;
+    let ctx = Ctx(raw);
+    let opts = LZ4FDecompressOptions {
+        // the whole frame goes into one contiguous buffer: earlier output stays in place
+        stable_dst: 1,
+        // reserved[0] is `skipChecksums` in liblz4 ≥ 1.9.4 (lz4-sys bundles 1.10)
+        reserved: [u32::from(skip_checksums), 0, 0],
+    };
+    let (mut read, mut written) = (0usize, 0usize);
+    loop {
+        let mut src_size = src.len() - read;
+        let mut dst_size = dst.len() - written;
+        // SAFETY: the pointers and sizes describe the unread part of `src` and the unwritten
+        // part of `dst`; liblz4 reads/writes at most `src_size`/`dst_size` bytes and reports
+        // how many it used.
+        let hint = check(unsafe {
+            LZ4F_decompress(
+                LZ4FDecompressionContext(ctx.0 .0),
+                dst.as_mut_ptr().add(written),
+                &mut dst_size,
+                src.as_ptr().add(read),
+                &mut src_size,
+                &opts,
+            )
+        })?;
+        read += src_size;
+        written += dst_size;
+        if hint == 0 {
+            break;
+        }
+        if src_size == 0 && dst_size == 0 {
+            return Err(if read >= src.len() {
+                "lz4: truncated frame".into()
+            } else {
+                "lz4: frame larger than the chunk's uncompressed size".into()
+            });
+        }
+    }
+    if written != dst.len() {
+        return Err(format!("lz4: {written} bytes instead of {}", dst.len()));
+    }
+    Ok(())
 }
 
 struct Pending {

@@ -1,12 +1,51 @@
 //! The offline pipeline ([`Pipeline`]): the causal front end of [`LivePipeline`], then
 //! zero-phase filtering, smoothed error tracks, exact ZUPT re-integration and the Kalman
 //! filter with its RTS smoother, and the metrics of every method.
+//!
+//! # Two ways to take the result
+//!
+//! * [`Pipeline::finish`] returns a [`NavOutput`] with every method's full-rate trajectory
+//!   and the full-rate stage [`Signals`]: convenient for tests and short runs, but its size
+//!   grows with the run (about 380 bytes per epoch on top of the store below).
+//! * [`Pipeline::finish_into`] streams the same per-epoch values, in time order, into an
+//!   [`OutputSink`] (the stage signals through [`OutputSink::epoch`], each method's poses and
+//!   ZUPT corrections through its [`TrackSink`]) and returns a [`NavOutput`] whose
+//!   trajectories and signals are empty. The metrics are the same in both cases: they are
+//!   accumulated while the poses stream past, at full rate (the pose at the epoch nearest
+//!   each control-point mark, heading sums over each straight part), with the same
+//!   arithmetic in the same order as [`compute`](crate::nav::metrics::compute), so they are bit-identical.
+//!   `rims-cli analyze` uses this path and keeps only what it outputs (a decimated
+//!   trajectory, figure curves of a few thousand points, Welch PSD sums).
+//!
+//! # Memory
+//!
+//! While samples are pushed, the offline pipeline keeps one [`FrontEpoch`] per IMU1 epoch
+//! (stages 1–5, 152 bytes): the zero-phase filter runs forward and backward over the whole
+//! run, and the smoothed bias tracks of the ZUPT re-integration need every stop before the
+//! first pose can be computed, so this store is what the offline stages truly need. The
+//! causal mode ([`NavConfig::causal`]) keeps one [`LiveEstimate`] per epoch instead.
+//! [`Pipeline::finish_into`] then adds, per epoch: the filtered accelerations (32 bytes),
+//! the epoch time (8), the stop flag (1), and while the zero-phase filter runs its rate track
+//! (8); each inertial method's re-integration holds its zero-phase turn-rate track (8 bytes
+//! per epoch, at most two methods at a time) and the poses of its current segment between
+//! two stops. The fused filter keeps its per-block smoother records (one per
+//! `KalmanConfig::block_s`) and runs its forward pass twice instead of storing it. Nothing
+//! else grows with the run: about 200 bytes per epoch in all, ≈ 0.75 GB for one hour at
+//! 1 kHz (3.6 M epochs).
+//!
+//! # Threads
+//!
+//! [`Pipeline::finish_into`] runs the methods on two threads (`std::thread::scope`): the
+//! stage signals, `zupt` and `rims_single` on the caller's thread, `rims_pair` with
+//! `encoder` (which needs the pair's heading) and `fused` on the other. Each method's
+//! arithmetic is sequential and unchanged, so the results do not depend on the threads.
 
+use crate::frames::wrap_pi;
 use crate::nav::alignment::{BiasTrack, BiasTracker};
 use crate::nav::fusion::{origin_accel_from_point, pair_mean, OnePole};
 use crate::nav::kalman::{for_each_epoch_correction, rts_smooth, FusedFilter, FusedInput};
 use crate::nav::mechanize::trolley_to_nav;
-use crate::nav::metrics::{self, MethodMetrics, TrackView};
+use crate::nav::metrics::{ControlPointMetric, DistanceError, MethodMetrics, StraightHeadingError};
 use crate::nav::pipeline::{
     initial_pose, method_accel, method_rate, settled, stop_update, ErrorState, FrontEpoch, Kind,
     LiveEstimate, LivePipeline, Method, NavBank, NavConfig, NavError, NavInput, Pose, StopAcc,
@@ -36,7 +75,8 @@ pub struct MethodResult {
     pub method: Method,
     /// Why the method was skipped (then `trajectory` is empty).
     pub skipped: Option<String>,
-    /// One point per epoch.
+    /// One point per epoch ([`Pipeline::finish`]); empty from [`Pipeline::finish_into`],
+    /// which streams the poses into the sink instead.
     pub trajectory: Vec<TrajectoryPoint>,
     /// ZUPT corrections (inertial methods).
     pub zupt_corrections: Vec<ZuptCorrection>,
@@ -78,7 +118,7 @@ pub struct NavOutput {
     pub causal: bool,
     /// Per method, in [`Method::ALL`] order.
     pub methods: Vec<MethodResult>,
-    /// Stage signals.
+    /// Stage signals (empty from [`Pipeline::finish_into`]).
     pub signals: Signals,
     /// Detected stops `(start, end)`.
     pub stops: Vec<(TimestampNs, TimestampNs)>,
@@ -92,6 +132,129 @@ impl NavOutput {
     /// The result of one method.
     pub fn method(&self, m: Method) -> &MethodResult {
         &self.methods[m.index()]
+    }
+}
+
+/// One epoch's stage signals, as [`Pipeline::finish_into`] hands them to
+/// [`OutputSink::epoch`] (the values [`Signals`] holds at that epoch).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpochSignals {
+    /// Epoch time.
+    pub t: TimestampNs,
+    /// Calibrated z rates of IMU1 and IMU2, rad/s.
+    pub omega_z_rad_s: [f64; 2],
+    /// `ω_rot` (eq. 4), rad/s.
+    pub omega_rot_rad_s: f64,
+    /// Smoothed `ω_rot`, rad/s.
+    pub omega_rot_smoothed_rad_s: f64,
+    /// `ω_motion` (eq. 5), rad/s.
+    pub omega_motion_rad_s: f64,
+    /// IMU1 minus step-derived platform rate, rad/s (NaN without steps).
+    pub omega_single_rad_s: f64,
+    /// Filter tuning, Hz.
+    pub f_rot_hz: f64,
+    /// Trolley-frame horizontal specific force per IMU, unfiltered, m/s².
+    pub accel_trolley_m_s2: [[f64; 2]; 2],
+    /// Same after the rotation filter, m/s².
+    pub accel_filtered_m_s2: [[f64; 2]; 2],
+    /// Stop detector output.
+    pub stationary: bool,
+    /// Encoder distance since the first epoch, m, when there is an encoder.
+    pub encoder_m: Option<f64>,
+}
+
+/// What the offline stages know before they stream their results.
+#[derive(Clone, Copy, Debug)]
+pub struct RunInfo<'a> {
+    /// Every epoch's time, in order (the epochs the sink will receive).
+    pub t: &'a [TimestampNs],
+    /// Detected stops `(start, end)`.
+    pub stops: &'a [(TimestampNs, TimestampNs)],
+    /// Whether this is the causal (live-equivalent) result.
+    pub causal: bool,
+}
+
+/// Receives one method's results from [`Pipeline::finish_into`], possibly on another thread.
+pub trait TrackSink: Send {
+    /// The pose at one epoch; called in time order, at most once per epoch.
+    fn pose(&mut self, t: TimestampNs, pose: &Pose);
+    /// A ZUPT correction. Corrections come in time order; one may come before or after the
+    /// poses of the epochs it concerns, but always before [`OutputSink::end_track`].
+    fn zupt(&mut self, _correction: &ZuptCorrection) {}
+}
+
+/// Receives the per-epoch results of [`Pipeline::finish_into`] instead of keeping them.
+///
+/// Call order: [`begin`](Self::begin) once; [`track`](Self::track) once per method in
+/// [`Method::ALL`] order; then [`epoch`](Self::epoch) for every epoch in time order, while
+/// the tracks receive their poses (on up to two threads); finally
+/// [`end_track`](Self::end_track) per method in [`Method::ALL`] order.
+pub trait OutputSink {
+    /// The per-method receiver.
+    type Track: TrackSink;
+    /// Before anything else: the epoch times and the stops.
+    fn begin(&mut self, _run: &RunInfo<'_>) {}
+    /// One epoch's stage signals.
+    fn epoch(&mut self, _signals: &EpochSignals) {}
+    /// The receiver of method `m`'s poses (also for a method that then gets none).
+    fn track(&mut self, m: Method) -> Self::Track;
+    /// Method `m` is complete.
+    fn end_track(&mut self, m: Method, track: Self::Track);
+}
+
+/// The sink behind [`Pipeline::finish`]: keeps everything at full rate.
+#[derive(Default)]
+struct Collect {
+    signals: Signals,
+    encoder_m: Vec<Option<f64>>,
+    trajectories: Vec<Vec<TrajectoryPoint>>,
+}
+
+/// One method's full-rate trajectory.
+struct CollectTrack(Vec<TrajectoryPoint>);
+
+impl TrackSink for CollectTrack {
+    fn pose(&mut self, t: TimestampNs, pose: &Pose) {
+        self.0.push(TrajectoryPoint { t, pose: *pose });
+    }
+}
+
+impl OutputSink for Collect {
+    type Track = CollectTrack;
+    fn begin(&mut self, run: &RunInfo<'_>) {
+        let n = run.t.len();
+        let s = &mut self.signals;
+        s.t.reserve_exact(n);
+        s.omega_z_rad_s.reserve_exact(n);
+        s.omega_rot_rad_s.reserve_exact(n);
+        s.omega_rot_smoothed_rad_s.reserve_exact(n);
+        s.omega_motion_rad_s.reserve_exact(n);
+        s.omega_single_rad_s.reserve_exact(n);
+        s.f_rot_hz.reserve_exact(n);
+        s.accel_trolley_m_s2.reserve_exact(n);
+        s.accel_filtered_m_s2.reserve_exact(n);
+        s.stationary.reserve_exact(n);
+        self.encoder_m.reserve_exact(n);
+    }
+    fn epoch(&mut self, e: &EpochSignals) {
+        let s = &mut self.signals;
+        s.t.push(e.t);
+        s.omega_z_rad_s.push(e.omega_z_rad_s);
+        s.omega_rot_rad_s.push(e.omega_rot_rad_s);
+        s.omega_rot_smoothed_rad_s.push(e.omega_rot_smoothed_rad_s);
+        s.omega_motion_rad_s.push(e.omega_motion_rad_s);
+        s.omega_single_rad_s.push(e.omega_single_rad_s);
+        s.f_rot_hz.push(e.f_rot_hz);
+        s.accel_trolley_m_s2.push(e.accel_trolley_m_s2);
+        s.accel_filtered_m_s2.push(e.accel_filtered_m_s2);
+        s.stationary.push(e.stationary);
+        self.encoder_m.push(e.encoder_m);
+    }
+    fn track(&mut self, _m: Method) -> CollectTrack {
+        CollectTrack(Vec::new())
+    }
+    fn end_track(&mut self, _m: Method, track: CollectTrack) {
+        self.trajectories.push(track.0);
     }
 }
 
@@ -222,8 +385,42 @@ impl Pipeline {
         Ok(())
     }
 
-    /// Run the offline stages and compute the metrics.
-    pub fn finish(mut self) -> Result<NavOutput, NavError> {
+    /// Run the offline stages and compute the metrics, keeping every method's full-rate
+    /// trajectory and the full-rate [`Signals`] in the result. For long runs prefer
+    /// [`Pipeline::finish_into`], which streams them instead (same values, same metrics).
+    pub fn finish(self) -> Result<NavOutput, NavError> {
+        let mut c = Collect::default();
+        let mut out = self.finish_into(&mut c)?;
+        let n = c.signals.t.len();
+        // travelled distance, as the metrics used it
+        let use_enc = c.encoder_m.iter().any(|e| e.is_some());
+        let mut travelled = vec![0.0; n];
+        {
+            let pair = &c.trajectories[Method::RimsPair.index()];
+            for k in 1..n {
+                let d = if use_enc {
+                    encoder_step(c.encoder_m[k], c.encoder_m[k - 1])
+                } else if pair.len() == n {
+                    path_step(&pair[k - 1].pose, &pair[k].pose)
+                } else {
+                    0.0
+                };
+                travelled[k] = travelled[k - 1] + d;
+            }
+        }
+        c.signals.travelled_m = travelled;
+        for (m, traj) in out.methods.iter_mut().zip(c.trajectories) {
+            m.trajectory = traj;
+        }
+        out.signals = c.signals;
+        Ok(out)
+    }
+
+    /// Run the offline stages and stream every per-epoch result into `sink` (see
+    /// [`OutputSink`] for the call order) instead of keeping it: the returned [`NavOutput`]
+    /// has empty trajectories and signals, and the same metrics, ZUPT corrections, stops,
+    /// marks and warnings as [`Pipeline::finish`]. Memory: see the module documentation.
+    pub fn finish_into<S: OutputSink>(mut self, sink: &mut S) -> Result<NavOutput, NavError> {
         self.live.flush();
         self.collect();
         let mut warnings = Vec::new();
@@ -253,18 +450,17 @@ impl Pipeline {
             warnings.push("no platform samples: platform angles integrated from ω_rot".into());
         }
         self.marks.sort_by_key(|m| m.0);
-        let fronts: Vec<FrontEpoch> = match self.live.front_log.take() {
+        let fronts: Option<Vec<FrontEpoch>> = match self.live.front_log.take() {
             Some(log) if log.len() >= 4 => {
                 self.early = None;
-                log
+                Some(log)
             }
             Some(_) => {
                 self.rerun_causal()?;
-                self.estimates.iter().map(|e| e.input.front).collect()
+                None
             }
-            None => self.estimates.iter().map(|e| e.input.front).collect(),
+            None => None,
         };
-        let n = fronts.len();
         let cps: Vec<ControlPoint> = self
             .setup
             .course
@@ -272,85 +468,26 @@ impl Pipeline {
             .map(|c| c.control_points.clone())
             .unwrap_or_default();
         let zlog = self.live.zupt_log.take().unwrap_or_default();
-        // every per-epoch vector is allocated once at its final length (no growth copies)
-        let mut signals = Signals {
-            t: Vec::with_capacity(n),
-            omega_z_rad_s: Vec::with_capacity(n),
-            omega_rot_rad_s: Vec::with_capacity(n),
-            omega_rot_smoothed_rad_s: Vec::with_capacity(n),
-            omega_motion_rad_s: Vec::with_capacity(n),
-            omega_single_rad_s: Vec::with_capacity(n),
-            accel_trolley_m_s2: Vec::with_capacity(n),
-            ..Signals::default()
+        let fronts = match fronts {
+            Some(f) => f,
+            // too short, or causal: the fronts of the causal estimates
+            None if self.cfg.causal || self.estimates.len() < 4 => Vec::new(),
+            None => self.estimates.iter().map(|e| e.input.front).collect(),
         };
-        for f in &fronts {
-            signals.t.push(f.t);
-            signals.omega_z_rad_s.push(f.omega_z_rad_s);
-            signals.omega_rot_rad_s.push(f.omega_rot_rad_s);
-            signals
-                .omega_rot_smoothed_rad_s
-                .push(f.omega_rot_smoothed_rad_s);
-            signals.omega_motion_rad_s.push(f.omega_motion_rad_s);
-            signals
-                .omega_single_rad_s
-                .push(f.omega_single_rad_s.unwrap_or(f64::NAN));
-            signals.accel_trolley_m_s2.push(f.accel_trolley_m_s2);
-        }
-        let enc: Vec<Option<f64>> = fronts.iter().map(|f| f.encoder_m).collect();
-        let mut trajectories: Vec<Vec<TrajectoryPoint>> = vec![Vec::new(); 5];
-        let mut zupts: Vec<Vec<ZuptCorrection>> = vec![Vec::new(); 5];
-        if self.cfg.causal || n < 4 {
-            signals.f_rot_hz = self.estimates.iter().map(|e| e.input.f_rot_hz).collect();
-            signals.stationary = self.estimates.iter().map(|e| e.stationary).collect();
-            signals.accel_filtered_m_s2 = self
-                .estimates
-                .iter()
-                .map(|e| e.input.accel_filtered_m_s2)
-                .collect();
-            for (mi, traj) in trajectories.iter_mut().enumerate() {
-                traj.reserve_exact(n);
-                for e in &self.estimates {
-                    if let Some(p) = e.poses[mi] {
-                        traj.push(TrajectoryPoint { t: e.t, pose: p });
-                    }
-                }
-            }
-            zupts[..3].clone_from_slice(&zlog);
+        let streamed = if fronts.len() < 4 {
+            self.stream_causal(&cps, zlog, sink)
         } else {
-            let off = self.offline(fronts, &mut signals)?;
-            trajectories = off.0;
-            zupts = off.1;
-        }
-        // travelled distance
-        let mut travelled = vec![0.0; n];
-        let use_enc = enc.iter().any(|e| e.is_some());
-        let pair_traj = &trajectories[Method::RimsPair.index()];
-        for k in 1..n {
-            let d = if use_enc {
-                match (enc[k], enc[k - 1]) {
-                    (Some(a), Some(b)) => (a - b).abs(),
-                    _ => 0.0,
-                }
-            } else if pair_traj.len() == n {
-                let a = &pair_traj[k - 1].pose;
-                let b = &pair_traj[k].pose;
-                ((b.x_m - a.x_m).powi(2) + (b.y_m - a.y_m).powi(2)).sqrt()
-            } else {
-                0.0
-            };
-            travelled[k] = travelled[k - 1] + d;
-        }
-        signals.travelled_m = travelled.clone();
-        let stops = stop_intervals(&signals.t, &signals.stationary);
-        let motion_start = stops
-            .first()
-            .filter(|s| s.0 == signals.t.first().copied().unwrap_or_default())
-            .map_or(signals.t.first().copied().unwrap_or_default(), |s| s.1);
-        let moving: Vec<bool> = signals.stationary.iter().map(|s| !s).collect();
+            self.stream_offline(fronts, &cps, sink)?
+        };
+        let n = streamed.n;
         let mut methods = Vec::new();
-        for m in Method::ALL {
-            let traj = std::mem::take(&mut trajectories[m.index()]);
-            let skipped = if !traj.is_empty() {
+        for (m, (count, (acc, zupts))) in Method::ALL.into_iter().zip(
+            streamed
+                .counts
+                .into_iter()
+                .zip(streamed.accs.into_iter().zip(streamed.zupts)),
+        ) {
+            let skipped = if count > 0 {
                 None
             } else {
                 Some(match m {
@@ -362,19 +499,8 @@ impl Pipeline {
                     _ => "not enough samples".to_string(),
                 })
             };
-            let metrics = if traj.len() == n && n > 0 {
-                let x: Vec<f64> = traj.iter().map(|p| p.pose.x_m).collect();
-                let y: Vec<f64> = traj.iter().map(|p| p.pose.y_m).collect();
-                let h: Vec<f64> = traj.iter().map(|p| p.pose.heading_rad).collect();
-                let view = TrackView {
-                    t: &signals.t,
-                    x_m: &x,
-                    y_m: &y,
-                    heading_rad: &h,
-                    moving: &moving,
-                    travelled_m: &travelled,
-                };
-                metrics::compute(&view, &self.marks, &cps, motion_start)
+            let metrics = if count == n && n > 0 {
+                assemble_metrics(&streamed.plan, &acc, &streamed.travelled)
             } else {
                 MethodMetrics {
                     notes: vec![skipped.clone().unwrap_or_default()],
@@ -384,31 +510,130 @@ impl Pipeline {
             methods.push(MethodResult {
                 method: m,
                 skipped,
-                trajectory: traj,
-                zupt_corrections: std::mem::take(&mut zupts[m.index()]),
+                trajectory: Vec::new(),
+                zupt_corrections: zupts,
                 metrics,
             });
         }
         Ok(NavOutput {
             causal: self.cfg.causal,
             methods,
-            signals,
-            stops,
+            signals: Signals::default(),
+            stops: streamed.stops,
             marks: self.marks,
             warnings,
         })
     }
 
+    /// Causal (or too short for the offline stages): what the live pipeline produced.
+    fn stream_causal<S: OutputSink>(
+        &mut self,
+        cps: &[ControlPoint],
+        zlog: [Vec<ZuptCorrection>; 3],
+        sink: &mut S,
+    ) -> Streamed {
+        let est = std::mem::take(&mut self.estimates);
+        let n = est.len();
+        let t: Vec<TimestampNs> = est.iter().map(|e| e.input.front.t).collect();
+        let flags: Vec<bool> = est.iter().map(|e| e.stationary).collect();
+        let stops = stop_intervals(&t, &flags);
+        let motion_start = motion_start(&t, &stops);
+        let plan = Plan::new(&t, &self.marks, cps);
+        sink.begin(&RunInfo {
+            t: &t,
+            stops: &stops,
+            causal: self.cfg.causal,
+        });
+        let mut tracks: Vec<S::Track> = Method::ALL.iter().map(|&m| sink.track(m)).collect();
+        for e in &est {
+            let f = &e.input.front;
+            sink.epoch(&EpochSignals {
+                t: f.t,
+                omega_z_rad_s: f.omega_z_rad_s,
+                omega_rot_rad_s: f.omega_rot_rad_s,
+                omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
+                omega_motion_rad_s: f.omega_motion_rad_s,
+                omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
+                f_rot_hz: e.input.f_rot_hz,
+                accel_trolley_m_s2: f.accel_trolley_m_s2,
+                accel_filtered_m_s2: e.input.accel_filtered_m_s2,
+                stationary: e.stationary,
+                encoder_m: f.encoder_m,
+            });
+        }
+        let use_enc = est.iter().any(|e| e.input.front.encoder_m.is_some());
+        let ctx = Ctx {
+            plan: &plan,
+            t: &t,
+            flags: &flags,
+            motion_start,
+        };
+        let mut zupts: [Vec<ZuptCorrection>; 5] = Default::default();
+        zupts[..3].clone_from_slice(&zlog);
+        let mut counts = [0usize; 5];
+        let mut accs: [MarkAcc; 5] = std::array::from_fn(|_| MarkAcc::new(&plan));
+        let mut travelled = vec![0.0; plan.used.len()];
+        let mut done = Vec::with_capacity(5);
+        for (mi, sink_track) in tracks.drain(..).enumerate() {
+            let pair = mi == Method::RimsPair.index();
+            let mut tr = Tracker::new(sink_track, &ctx, pair && !use_enc);
+            for c in &zupts[mi] {
+                tr.sink.zupt(c);
+            }
+            for e in &est {
+                if let Some(p) = e.poses[mi] {
+                    tr.pose(e.t, &p);
+                }
+            }
+            if pair && !use_enc && tr.count == n {
+                if let Some(tv) = &tr.travel {
+                    travelled.clone_from(&tv.at);
+                }
+            }
+            counts[mi] = tr.count;
+            accs[mi] = std::mem::replace(&mut tr.acc, MarkAcc::new(&plan));
+            done.push(tr.sink);
+        }
+        if use_enc {
+            let mut tv = TravelAcc::new(&plan);
+            for k in 0..n {
+                let d = if k > 0 {
+                    encoder_step(
+                        est[k].input.front.encoder_m,
+                        est[k - 1].input.front.encoder_m,
+                    )
+                } else {
+                    0.0
+                };
+                tv.step(&plan, k, d);
+            }
+            travelled = tv.at;
+        }
+        for (m, track) in Method::ALL.into_iter().zip(done) {
+            sink.end_track(m, track);
+        }
+        Streamed {
+            n,
+            counts,
+            accs,
+            zupts,
+            travelled,
+            plan,
+            stops,
+        }
+    }
+
     /// Offline stages: zero-phase filter, smoothed error tracks, exact ZUPT re-integration,
-    /// Kalman filter + RTS smoother.
-    #[allow(clippy::type_complexity)]
-    fn offline(
+    /// Kalman filter + RTS smoother; results streamed into `sink`.
+    fn stream_offline<S: OutputSink>(
         &self,
         fronts: Vec<FrontEpoch>,
-        signals: &mut Signals,
-    ) -> Result<(Vec<Vec<TrajectoryPoint>>, Vec<Vec<ZuptCorrection>>), NavError> {
+        cps: &[ControlPoint],
+        sink: &mut S,
+    ) -> Result<Streamed, NavError> {
         let n = fronts.len();
-        let fs = self.cfg.imu_rate_hz.unwrap_or_else(|| {
+        let cfg = &self.cfg;
+        let fs = cfg.imu_rate_hz.unwrap_or_else(|| {
             let span = fronts[n - 1].t.seconds_since(fronts[0].t);
             (n - 1) as f64 / span.max(1e-9)
         });
@@ -419,153 +644,603 @@ impl Pipeline {
         }
         // zero-lag rate track for the zero-phase filter: the raw rate smoothed forward and
         // backward with the live smoother's time constant
-        let mut track = signals.omega_rot_rad_s.clone();
-        let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
+        let mut track: Vec<f64> = fronts.iter().map(|f| f.omega_rot_rad_s).collect();
+        let mut sm = OnePole::new(cfg.omega_rot_smoothing_s);
         for (k, w) in track.iter_mut().enumerate() {
             *w = sm.update(*w, fronts[k].dt_s);
         }
-        let mut sm = OnePole::new(self.cfg.omega_rot_smoothing_s);
+        let mut sm = OnePole::new(cfg.omega_rot_smoothing_s);
         for k in (0..n).rev() {
             let dt = fronts[(k + 1).min(n - 1)].dt_s;
             track[k] = sm.update(track[k], dt);
         }
-        zero_phase_accels(&self.cfg.filter, fs, &track, &mut frames)?;
+        zero_phase_accels(&cfg.filter, fs, &track, &mut frames)?;
         drop(track);
-        // the front-end epochs move into the navigators' inputs (no second full-rate copy)
-        let inputs: Vec<NavInput> = fronts
-            .into_iter()
-            .enumerate()
-            .map(|(k, f)| NavInput {
-                front: f,
-                accel_filtered_m_s2: [
-                    [frames[4 * k], frames[4 * k + 1]],
-                    [frames[4 * k + 2], frames[4 * k + 3]],
-                ],
-                f_rot_hz: self.cfg.filter.f_rot_for(f.omega_rot_smoothed_rad_s),
-            })
-            .collect();
-        signals.accel_filtered_m_s2 = inputs.iter().map(|x| x.accel_filtered_m_s2).collect();
-        signals.f_rot_hz = inputs.iter().map(|x| x.f_rot_hz).collect();
-        drop(frames);
+        let t0 = fronts[0].t;
+        let mut store = Store {
+            fronts: &fronts,
+            frames: &frames,
+            flags: &[],
+            cfg,
+            t0,
+        };
         // Causal pass over the zero-phase inputs: stop flags.
         let (p0, psi0) = initial_pose(&self.setup, self.marks.first().map(|m| m.1));
-        let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
+        let mut bank = NavBank::new(&self.setup, cfg, p0, psi0, false, 0);
         bank.has_pair = self.saw_imu2;
         // this pass only needs the stop flags: the fused filter runs below, with its smoother
         bank.live_fused = false;
         bank.init(1.0 / fs);
         let mut flags = Vec::with_capacity(n);
-        for x in &inputs {
-            bank.push(*x, &mut |e, _| flags.push(e.stationary));
+        for k in 0..n {
+            bank.push(store.input(k), &mut |e, _| flags.push(e.stationary));
         }
         bank.flush(&mut |e, _| flags.push(e.stationary));
-        signals.stationary = flags.clone();
-        let t0 = inputs[0].front.t;
-        let ts: Vec<f64> = inputs.iter().map(|x| x.front.t.seconds_since(t0)).collect();
-        let mut trajs = vec![Vec::new(); 5];
-        let mut zupts = vec![Vec::new(); 5];
+        let (kcfg, _, _, an, gn, _) = bank.fused_cfg;
+        drop(bank);
+        debug_assert_eq!(flags.len(), n);
+        store.flags = &flags;
+        let t: Vec<TimestampNs> = fronts.iter().map(|f| f.t).collect();
+        let stops = stop_intervals(&t, &flags);
+        let motion_start = motion_start(&t, &stops);
+        let plan = Plan::new(&t, &self.marks, cps);
+        let ctx = Ctx {
+            plan: &plan,
+            t: &t,
+            flags: &flags,
+            motion_start,
+        };
+        sink.begin(&RunInfo {
+            t: &t,
+            stops: &stops,
+            causal: false,
+        });
+        let use_enc = fronts.iter().any(|f| f.encoder_m.is_some());
+        let mut zupt = Tracker::new(sink.track(Method::Zupt), &ctx, false);
+        let mut single = Tracker::new(sink.track(Method::RimsSingle), &ctx, false);
+        let mut pair = Tracker::new(sink.track(Method::RimsPair), &ctx, !use_enc);
+        let mut encoder = Tracker::new(sink.track(Method::Encoder), &ctx, false);
+        let mut fused = Tracker::new(sink.track(Method::Fused), &ctx, false);
         let p1 = self.setup.platform_position_m(0);
         let p2 = self.setup.platform_position_m(1);
         let mid = [0.5 * (p1.x + p2.x), 0.5 * (p1.y + p2.y)];
-        let mut pair_heading = Vec::new();
-        for (kind, mi, point) in [
-            (Kind::Zupt, Method::Zupt, mid),
-            (Kind::Single, Method::RimsSingle, [p1.x, p1.y]),
-            (Kind::Pair, Method::RimsPair, mid),
-        ] {
-            if kind != Kind::Single && !self.saw_imu2 {
-                continue;
-            }
-            if kind == Kind::Single && !self.saw_platforms {
-                continue;
-            }
-            let (traj, z) = reintegrate(kind, &inputs, &ts, &flags, p0, psi0, point, &self.cfg);
-            if kind == Kind::Pair {
-                pair_heading = traj.iter().map(|p| p.pose.heading_rad).collect();
-            }
-            trajs[mi.index()] = traj;
-            zupts[mi.index()] = z;
-        }
-        // encoder with the pair's (smoothed) heading
-        if self.saw_encoder && pair_heading.len() == n {
-            let mut p = p0;
-            let mut traj = Vec::with_capacity(n);
-            for k in 0..n {
-                let (d, psi) = if k == 0 {
-                    (0.0, pair_heading[0])
-                } else {
-                    let d = match (inputs[k].front.encoder_m, inputs[k - 1].front.encoder_m) {
-                        (Some(a), Some(b)) => a - b,
-                        _ => 0.0,
+        let (saw_imu2, saw_platforms, saw_encoder) =
+            (self.saw_imu2, self.saw_platforms, self.saw_encoder);
+        let store = &store;
+        let mut zupts: [Vec<ZuptCorrection>; 5] = Default::default();
+        let pair_zupts = std::thread::scope(|scope| {
+            // the pair (with the encoder, which follows its heading) and the fused filter
+            let other = scope.spawn(|| {
+                let mut z = Vec::new();
+                if saw_imu2 {
+                    let mut out = PairOut {
+                        pair: &mut pair,
+                        encoder: saw_encoder.then(|| (&mut encoder, EncoderDr::new(p0))),
+                        fronts: store.fronts,
                     };
-                    (d, 0.5 * (pair_heading[k] + pair_heading[k - 1]))
-                };
-                let dn = trolley_to_nav([d, 0.0], psi);
-                p[0] += dn[0];
-                p[1] += dn[1];
-                let dt = inputs[k].front.dt_s;
-                let v = if dt > 0.0 {
-                    [dn[0] / dt, dn[1] / dt]
-                } else {
-                    [0.0; 2]
-                };
-                traj.push(TrajectoryPoint {
-                    t: inputs[k].front.t,
-                    pose: Pose {
-                        x_m: p[0],
-                        y_m: p[1],
-                        heading_rad: pair_heading[k],
-                        vx_m_s: v[0],
-                        vy_m_s: v[1],
-                    },
-                });
-            }
-            trajs[Method::Encoder.index()] = traj;
-        }
-        // fused: forward filter with history, RTS smoother
-        if self.saw_imu2 {
-            let (k, _, _, an, gn, _) = bank.fused_cfg;
-            let blocks = n / ((k.block_s * fs).round() as usize).max(1) + 2;
-            let mut f = FusedFilter::new(k, p0, psi0, 1.0 / fs, an, gn, blocks);
-            // the forward states go straight into the trajectory; the smoothed corrections
-            // are added in place (no per-epoch copies of states or corrections)
-            let mut traj = Vec::with_capacity(n);
-            for (x, &st) in inputs.iter().zip(&flags) {
-                let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
-                f.step(&FusedInput {
-                    dt_s: x.front.dt_s,
-                    omega_motion_rad_s: x.front.omega_motion_rad_s,
-                    omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
-                    accel_trolley_m_s2: a,
-                    encoder_m: x.front.encoder_m,
-                    stationary: st,
-                    rate_settled: settled(x, self.cfg.settle_s, self.cfg.settle_periods),
-                });
-                let s = f.state;
-                traj.push(TrajectoryPoint {
-                    t: x.front.t,
-                    pose: Pose {
-                        x_m: s.p_m[0],
-                        y_m: s.p_m[1],
-                        heading_rad: s.heading_rad,
-                        vx_m_s: s.v_m_s[0],
-                        vy_m_s: s.v_m_s[1],
-                    },
-                });
-            }
-            let sm = rts_smooth(f.history());
-            for_each_epoch_correction(f.history(), &sm, n, |j, c| {
-                let p = &mut traj[j].pose;
-                p.x_m += c.0[0];
-                p.y_m += c.0[1];
-                p.heading_rad += c.2;
-                p.vx_m_s += c.1[0];
-                p.vy_m_s += c.1[1];
+                    z = reintegrate(Kind::Pair, store, p0, psi0, mid, &mut out);
+                    let fc = FusedCfg {
+                        kalman: kcfg,
+                        accel_noise: an,
+                        gyro_noise: gn,
+                        fs,
+                        p0,
+                        psi0,
+                    };
+                    fused_track(store, &fc, &mut fused);
+                }
+                z
             });
-            trajs[Method::Fused.index()] = traj;
+            // this thread: the stage signals, zupt and rims_single
+            for (k, f) in store.fronts.iter().enumerate() {
+                let x = store.input(k);
+                sink.epoch(&EpochSignals {
+                    t: f.t,
+                    omega_z_rad_s: f.omega_z_rad_s,
+                    omega_rot_rad_s: f.omega_rot_rad_s,
+                    omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
+                    omega_motion_rad_s: f.omega_motion_rad_s,
+                    omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
+                    f_rot_hz: x.f_rot_hz,
+                    accel_trolley_m_s2: f.accel_trolley_m_s2,
+                    accel_filtered_m_s2: x.accel_filtered_m_s2,
+                    stationary: store.flags[k],
+                    encoder_m: f.encoder_m,
+                });
+            }
+            if saw_imu2 {
+                zupts[Method::Zupt.index()] =
+                    reintegrate(Kind::Zupt, store, p0, psi0, mid, &mut zupt);
+            }
+            if saw_platforms {
+                zupts[Method::RimsSingle.index()] =
+                    reintegrate(Kind::Single, store, p0, psi0, [p1.x, p1.y], &mut single);
+            }
+            match other.join() {
+                Ok(z) => z,
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        });
+        zupts[Method::RimsPair.index()] = pair_zupts;
+        let travelled = if use_enc {
+            let mut tv = TravelAcc::new(&plan);
+            for k in 0..n {
+                let d = if k > 0 {
+                    encoder_step(fronts[k].encoder_m, fronts[k - 1].encoder_m)
+                } else {
+                    0.0
+                };
+                tv.step(&plan, k, d);
+            }
+            tv.at
+        } else {
+            match &pair.travel {
+                Some(tv) if pair.count == n => tv.at.clone(),
+                _ => vec![0.0; plan.used.len()],
+            }
+        };
+        let counts = [
+            zupt.count,
+            single.count,
+            pair.count,
+            encoder.count,
+            fused.count,
+        ];
+        let mut accs = Vec::with_capacity(5);
+        for (m, tr) in Method::ALL
+            .into_iter()
+            .zip([zupt, single, pair, encoder, fused])
+        {
+            accs.push(tr.acc);
+            sink.end_track(m, tr.sink);
         }
-        Ok((trajs, zupts))
+        let accs: [MarkAcc; 5] = match accs.try_into() {
+            Ok(a) => a,
+            Err(_) => unreachable!("five methods"),
+        };
+        Ok(Streamed {
+            n,
+            counts,
+            accs,
+            zupts,
+            travelled,
+            plan,
+            stops,
+        })
     }
+}
+
+/// What the streaming stages hand back for the metrics and the output.
+struct Streamed {
+    n: usize,
+    counts: [usize; 5],
+    accs: [MarkAcc; 5],
+    zupts: [Vec<ZuptCorrection>; 5],
+    /// Travelled length at each used mark.
+    travelled: Vec<f64>,
+    plan: Plan,
+    stops: Vec<(TimestampNs, TimestampNs)>,
+}
+
+/// The per-epoch store of the offline stages: the front-end epochs, the zero-phase filtered
+/// accelerations (four per epoch) and the stop flags.
+struct Store<'a> {
+    fronts: &'a [FrontEpoch],
+    frames: &'a [f64],
+    flags: &'a [bool],
+    cfg: &'a NavConfig,
+    t0: TimestampNs,
+}
+
+impl Store<'_> {
+    /// The navigators' input at epoch `k`.
+    #[inline]
+    fn input(&self, k: usize) -> NavInput {
+        let f = self.fronts[k];
+        let a = &self.frames[4 * k..4 * k + 4];
+        NavInput {
+            front: f,
+            accel_filtered_m_s2: [[a[0], a[1]], [a[2], a[3]]],
+            f_rot_hz: self.cfg.filter.f_rot_for(f.omega_rot_smoothed_rad_s),
+        }
+    }
+
+    /// Seconds since the first epoch.
+    #[inline]
+    fn ts(&self, k: usize) -> f64 {
+        self.fronts[k].t.seconds_since(self.t0)
+    }
+}
+
+/// Where a method's poses go: epoch index `k` in order.
+trait Emit {
+    fn pose(&mut self, k: usize, p: &Pose);
+    fn zupt(&mut self, _c: &ZuptCorrection) {}
+}
+
+/// What the metrics need that is shared by all methods.
+struct Ctx<'a> {
+    plan: &'a Plan,
+    t: &'a [TimestampNs],
+    flags: &'a [bool],
+    motion_start: TimestampNs,
+}
+
+/// One method's poses on their way to the sink, accumulating its metrics.
+struct Tracker<'a, T> {
+    sink: T,
+    ctx: &'a Ctx<'a>,
+    acc: MarkAcc,
+    count: usize,
+    /// The pair's path length at the marks (when there is no encoder).
+    travel: Option<TravelAcc>,
+    prev: Option<Pose>,
+}
+
+impl<'a, T: TrackSink> Tracker<'a, T> {
+    fn new(sink: T, ctx: &'a Ctx<'a>, travel: bool) -> Self {
+        Self {
+            sink,
+            ctx,
+            acc: MarkAcc::new(ctx.plan),
+            count: 0,
+            travel: travel.then(|| TravelAcc::new(ctx.plan)),
+            prev: None,
+        }
+    }
+
+    /// The next pose (the `count`-th).
+    fn pose(&mut self, t: TimestampNs, p: &Pose) {
+        let j = self.count;
+        let c = self.ctx;
+        if j < c.t.len() {
+            self.acc
+                .add(c.plan, j, p, !c.flags[j], c.t[j], c.motion_start);
+            if let Some(tv) = &mut self.travel {
+                let d = self.prev.as_ref().map_or(0.0, |a| path_step(a, p));
+                tv.step(c.plan, j, d);
+            }
+        }
+        self.prev = Some(*p);
+        self.sink.pose(t, p);
+        self.count += 1;
+    }
+}
+
+impl<T: TrackSink> Emit for Tracker<'_, T> {
+    fn pose(&mut self, k: usize, p: &Pose) {
+        Tracker::pose(self, self.ctx.t[k], p);
+    }
+    fn zupt(&mut self, c: &ZuptCorrection) {
+        self.sink.zupt(c);
+    }
+}
+
+/// Encoder dead reckoning along the pair's (smoothed) heading, one epoch at a time.
+struct EncoderDr {
+    p: [f64; 2],
+    prev_heading: f64,
+}
+
+impl EncoderDr {
+    fn new(p0: [f64; 2]) -> Self {
+        Self {
+            p: p0,
+            prev_heading: 0.0,
+        }
+    }
+
+    fn step(&mut self, fronts: &[FrontEpoch], k: usize, heading: f64) -> Pose {
+        let (d, psi) = if k == 0 {
+            (0.0, heading)
+        } else {
+            let d = match (fronts[k].encoder_m, fronts[k - 1].encoder_m) {
+                (Some(a), Some(b)) => a - b,
+                _ => 0.0,
+            };
+            (d, 0.5 * (heading + self.prev_heading))
+        };
+        self.prev_heading = heading;
+        let dn = trolley_to_nav([d, 0.0], psi);
+        self.p[0] += dn[0];
+        self.p[1] += dn[1];
+        let dt = fronts[k].dt_s;
+        let v = if dt > 0.0 {
+            [dn[0] / dt, dn[1] / dt]
+        } else {
+            [0.0; 2]
+        };
+        Pose {
+            x_m: self.p[0],
+            y_m: self.p[1],
+            heading_rad: heading,
+            vx_m_s: v[0],
+            vy_m_s: v[1],
+        }
+    }
+}
+
+/// The pair's poses, also driving the encoder method.
+struct PairOut<'x, 'a, T> {
+    pair: &'x mut Tracker<'a, T>,
+    encoder: Option<(&'x mut Tracker<'a, T>, EncoderDr)>,
+    fronts: &'x [FrontEpoch],
+}
+
+impl<T: TrackSink> Emit for PairOut<'_, '_, T> {
+    fn pose(&mut self, k: usize, p: &Pose) {
+        Emit::pose(self.pair, k, p);
+        if let Some((tr, dr)) = &mut self.encoder {
+            let e = dr.step(self.fronts, k, p.heading_rad);
+            Emit::pose(*tr, k, &e);
+        }
+    }
+    fn zupt(&mut self, c: &ZuptCorrection) {
+        self.pair.sink.zupt(c);
+    }
+}
+
+/// Travelled-length increment from the encoder between two epochs.
+fn encoder_step(now: Option<f64>, before: Option<f64>) -> f64 {
+    match (now, before) {
+        (Some(a), Some(b)) => (a - b).abs(),
+        _ => 0.0,
+    }
+}
+
+/// Travelled-length increment along a path between two poses.
+fn path_step(a: &Pose, b: &Pose) -> f64 {
+    ((b.x_m - a.x_m).powi(2) + (b.y_m - a.y_m).powi(2)).sqrt()
+}
+
+/// The end of the initial static period (the start when the run does not begin standing).
+fn motion_start(t: &[TimestampNs], stops: &[(TimestampNs, TimestampNs)]) -> TimestampNs {
+    let first = t.first().copied().unwrap_or_default();
+    stops
+        .first()
+        .filter(|s| s.0 == first)
+        .map_or(first, |s| s.1)
+}
+
+/// The control-point marks against the epochs: which epoch each used mark falls on
+/// (the metrics' definitions: [`crate::nav::metrics`]).
+struct Plan {
+    /// Why there are no metrics at all.
+    early_note: Option<&'static str>,
+    /// Notes about marks that were not used.
+    notes: Vec<String>,
+    /// `(epoch index, surveyed point, mark time)` per used mark, in time order.
+    used: Vec<(usize, ControlPoint, TimestampNs)>,
+    /// Surveyed direction from each used mark's point to the next one's, rad.
+    dirs: Vec<f64>,
+}
+
+/// The epoch nearest `at` (the metrics' rule; ties go to the earlier epoch).
+fn index_at(t: &[TimestampNs], at: TimestampNs) -> Option<usize> {
+    if t.is_empty() {
+        return None;
+    }
+    let i = t.partition_point(|&x| x < at);
+    if i == 0 {
+        return Some(0);
+    }
+    if i >= t.len() {
+        return Some(t.len() - 1);
+    }
+    Some(if at.ns_since(t[i - 1]) <= t[i].ns_since(at) {
+        i - 1
+    } else {
+        i
+    })
+}
+
+impl Plan {
+    fn new(t: &[TimestampNs], marks: &[(TimestampNs, u32)], cps: &[ControlPoint]) -> Self {
+        let mut plan = Plan {
+            early_note: None,
+            notes: Vec::new(),
+            used: Vec::new(),
+            dirs: Vec::new(),
+        };
+        if cps.is_empty() {
+            plan.early_note =
+                Some("no surveyed control points in the setup: metrics need a [course]");
+            return plan;
+        }
+        if marks.is_empty() {
+            plan.early_note = Some("no control-point marks in the recording");
+            return plan;
+        }
+        for &(at, id) in marks {
+            let Some(cp) = cps.iter().find(|c| c.id == id) else {
+                plan.notes.push(format!(
+                    "mark for control point {id}, which the setup does not survey"
+                ));
+                continue;
+            };
+            let Some(i) = index_at(t, at) else {
+                continue;
+            };
+            plan.used.push((i, *cp, at));
+        }
+        plan.dirs = plan
+            .used
+            .windows(2)
+            .map(|w| (w[1].1.y - w[0].1.y).atan2(w[1].1.x - w[0].1.x))
+            .collect();
+        plan
+    }
+}
+
+/// One method's metric inputs, accumulated while its poses stream past: the pose at each
+/// used mark's epoch, and per pair of consecutive marks the sums of the heading error and
+/// of the time over the moving epochs between them (both ends included).
+struct MarkAcc {
+    at: Vec<[f64; 3]>,
+    sums: Vec<[f64; 3]>,
+    next_mark: usize,
+    first_window: usize,
+}
+
+impl MarkAcc {
+    fn new(plan: &Plan) -> Self {
+        Self {
+            at: vec![[0.0; 3]; plan.used.len()],
+            sums: vec![[0.0; 3]; plan.dirs.len()],
+            next_mark: 0,
+            first_window: 0,
+        }
+    }
+
+    #[inline]
+    fn add(
+        &mut self,
+        plan: &Plan,
+        j: usize,
+        p: &Pose,
+        moving: bool,
+        t: TimestampNs,
+        motion_start: TimestampNs,
+    ) {
+        let u = &plan.used;
+        while self.next_mark < u.len() && u[self.next_mark].0 == j {
+            self.at[self.next_mark] = [p.x_m, p.y_m, p.heading_rad];
+            self.next_mark += 1;
+        }
+        if !moving {
+            return;
+        }
+        let windows = plan.dirs.len();
+        while self.first_window < windows && u[self.first_window + 1].0 < j {
+            self.first_window += 1;
+        }
+        let mut w = self.first_window;
+        while w < windows && u[w].0 <= j {
+            let s = &mut self.sums[w];
+            s[0] += wrap_pi(p.heading_rad - plan.dirs[w]);
+            s[1] += t.seconds_since(motion_start);
+            s[2] += 1.0;
+            w += 1;
+        }
+    }
+}
+
+/// The travelled length at each used mark's epoch, accumulated epoch by epoch.
+struct TravelAcc {
+    total: f64,
+    at: Vec<f64>,
+    next_mark: usize,
+}
+
+impl TravelAcc {
+    fn new(plan: &Plan) -> Self {
+        Self {
+            total: 0.0,
+            at: vec![0.0; plan.used.len()],
+            next_mark: 0,
+        }
+    }
+
+    /// Epoch `j` (in order), `d` the increment from epoch `j − 1`.
+    #[inline]
+    fn step(&mut self, plan: &Plan, j: usize, d: f64) {
+        if j > 0 {
+            self.total += d;
+        }
+        while self.next_mark < plan.used.len() && plan.used[self.next_mark].0 == j {
+            self.at[self.next_mark] = self.total;
+            self.next_mark += 1;
+        }
+    }
+}
+
+/// The metrics of one method from its accumulated inputs: the same definitions, arithmetic
+/// and order as [`compute`](crate::nav::metrics::compute) on the full-rate trajectory.
+fn assemble_metrics(plan: &Plan, acc: &MarkAcc, travelled: &[f64]) -> MethodMetrics {
+    let mut m = MethodMetrics::default();
+    if let Some(note) = plan.early_note {
+        m.notes.push(note.into());
+        return m;
+    }
+    m.notes.extend(plan.notes.iter().cloned());
+    for (k, &(_, cp, t)) in plan.used.iter().enumerate() {
+        let est = [acc.at[k][0], acc.at[k][1]];
+        let err = ((est[0] - cp.x).powi(2) + (est[1] - cp.y).powi(2)).sqrt();
+        let d = travelled[k];
+        m.control_points.push(ControlPointMetric {
+            id: cp.id,
+            t,
+            estimated_m: est,
+            surveyed_m: [cp.x, cp.y],
+            error_m: err,
+            travelled_m: d,
+            relative_position_difference: (k > 0 && d > 1e-6).then(|| err / d),
+        });
+    }
+    let deltas: Vec<f64> = m
+        .control_points
+        .iter()
+        .filter_map(|c| c.relative_position_difference)
+        .collect();
+    if deltas.is_empty() {
+        m.notes
+            .push("no control point after the first: mean δ undefined".into());
+    } else {
+        m.mean_relative_position_difference =
+            Some(deltas.iter().sum::<f64>() / deltas.len() as f64);
+    }
+    m.max_error_m = m
+        .control_points
+        .iter()
+        .map(|c| c.error_m)
+        .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
+    let mut pts = Vec::new();
+    for w in 0..plan.dirs.len() {
+        let (i0, c0, _) = plan.used[w];
+        let (i1, c1, _) = plan.used[w + 1];
+        let (a, b) = (acc.at[w], acc.at[w + 1]);
+        let est = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+        let sur = ((c1.x - c0.x).powi(2) + (c1.y - c0.y).powi(2)).sqrt();
+        m.distance_errors.push(DistanceError {
+            from_id: c0.id,
+            to_id: c1.id,
+            estimated_m: est,
+            surveyed_m: sur,
+            error_m: est - sur,
+        });
+        if sur < 1e-6 || i1 <= i0 {
+            continue;
+        }
+        let turn = (b[2] - a[2]).abs();
+        if turn >= 10f64.to_radians() {
+            continue;
+        }
+        let [sum_e, sum_t, n] = acc.sums[w];
+        if n > 0.0 {
+            let e = StraightHeadingError {
+                from_id: c0.id,
+                to_id: c1.id,
+                t_since_motion_s: sum_t / n,
+                error_deg: (sum_e / n).to_degrees(),
+            };
+            pts.push((e.t_since_motion_s, e.error_deg));
+            m.heading_errors.push(e);
+        }
+    }
+    if pts.len() >= 2 {
+        let n = pts.len() as f64;
+        let mt = pts.iter().map(|p| p.0).sum::<f64>() / n;
+        let me = pts.iter().map(|p| p.1).sum::<f64>() / n;
+        let stt: f64 = pts.iter().map(|p| (p.0 - mt).powi(2)).sum();
+        let ste: f64 = pts.iter().map(|p| (p.0 - mt) * (p.1 - me)).sum();
+        if stt > 0.0 {
+            m.heading_drift_deg_s = Some((ste / stt).abs());
+        }
+    } else {
+        m.notes
+            .push("fewer than two straight parts between marks: heading drift undefined".into());
+    }
+    m
 }
 
 /// Maximal runs of `stationary` as `(start, end)` times.
@@ -588,21 +1263,154 @@ fn stop_intervals(t: &[TimestampNs], stationary: &[bool]) -> Vec<(TimestampNs, T
     out
 }
 
+/// The fused filter's configuration as the flag pass resolved it.
+struct FusedCfg {
+    kalman: crate::nav::kalman::KalmanConfig,
+    accel_noise: f64,
+    gyro_noise: f64,
+    fs: f64,
+    p0: [f64; 2],
+    psi0: f64,
+}
+
+/// `fused`: the forward filter with its block history, the RTS smoother over the blocks,
+/// then the forward filter once more, each epoch's state plus its smoothed correction going
+/// straight to `out` (the forward states are recomputed instead of stored).
+fn fused_track(st: &Store<'_>, fc: &FusedCfg, out: &mut impl Emit) {
+    let n = st.fronts.len();
+    let cfg = st.cfg;
+    let input = |j: usize| {
+        let x = st.input(j);
+        FusedInput {
+            dt_s: x.front.dt_s,
+            omega_motion_rad_s: x.front.omega_motion_rad_s,
+            omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
+            accel_trolley_m_s2: pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]),
+            encoder_m: x.front.encoder_m,
+            stationary: st.flags[j],
+            rate_settled: settled(&x, cfg.settle_s, cfg.settle_periods),
+        }
+    };
+    let new = |blocks: usize| {
+        FusedFilter::new(
+            fc.kalman,
+            fc.p0,
+            fc.psi0,
+            1.0 / fc.fs,
+            fc.accel_noise,
+            fc.gyro_noise,
+            blocks,
+        )
+    };
+    let blocks = n / ((fc.kalman.block_s * fc.fs).round() as usize).max(1) + 2;
+    let mut f = new(blocks);
+    for j in 0..n {
+        f.step(&input(j));
+    }
+    let sm = rts_smooth(f.history());
+    let mut g = new(0);
+    let mut next = 0usize;
+    let pose = |s: &crate::nav::kalman::FusedState, c: ([f64; 2], [f64; 2], f64)| Pose {
+        x_m: s.p_m[0] + c.0[0],
+        y_m: s.p_m[1] + c.0[1],
+        heading_rad: s.heading_rad + c.2,
+        vx_m_s: s.v_m_s[0] + c.1[0],
+        vy_m_s: s.v_m_s[1] + c.1[1],
+    };
+    let uncorrected = |s: &crate::nav::kalman::FusedState| Pose {
+        x_m: s.p_m[0],
+        y_m: s.p_m[1],
+        heading_rad: s.heading_rad,
+        vx_m_s: s.v_m_s[0],
+        vy_m_s: s.v_m_s[1],
+    };
+    for_each_epoch_correction(f.history(), &sm, n, |j, c| {
+        while next < j.min(n) {
+            g.step(&input(next));
+            out.pose(next, &uncorrected(&g.state));
+            next += 1;
+        }
+        if j == next && j < n {
+            g.step(&input(j));
+            out.pose(j, &pose(&g.state, c));
+            next += 1;
+        }
+    });
+    while next < n {
+        g.step(&input(next));
+        out.pose(next, &uncorrected(&g.state));
+        next += 1;
+    }
+}
+
+/// The heading of an inertial method, epoch by epoch (held at stops where ZARU applies).
+struct Heading {
+    gi: usize,
+    stops_seen: usize,
+    prev_r: Option<f64>,
+    psi: f64,
+}
+
+impl Heading {
+    fn new(psi0: f64) -> Self {
+        Self {
+            gi: 0,
+            stops_seen: 0,
+            prev_r: None,
+            psi: psi0,
+        }
+    }
+
+    /// Heading at epoch `k` (in order) and the turn rate used there (0 at stops).
+    #[inline]
+    fn step(&mut self, kind: Kind, st: &Store<'_>, k: usize, e: &HeadingModel<'_>) -> (f64, f64) {
+        let f = &st.fronts[k];
+        let flags = st.flags;
+        let r = method_rate(kind, f).unwrap_or(0.0)
+            - e.gyro.at(st.ts(k), &mut self.gi)
+            - e.slope * f.omega_rot_smoothed_rad_s;
+        if k > 0 && !flags[k] && flags[k - 1] {
+            self.stops_seen += 1;
+        }
+        let hold = flags[k] && (e.zaru || self.stops_seen == 0);
+        let psi_prev = if k > 0 { self.psi } else { e.psi0 };
+        let pr = self.prev_r.unwrap_or(r);
+        let h = if hold || k == 0 {
+            psi_prev
+        } else {
+            psi_prev + 0.5 * (pr + r) * f.dt_s
+        };
+        self.psi = h;
+        let rate = if flags[k] { 0.0 } else { r };
+        self.prev_r = Some(rate);
+        (h, rate)
+    }
+}
+
+/// The smoothed gyro error of one method.
+struct HeadingModel<'a> {
+    gyro: &'a BiasTrack,
+    slope: f64,
+    zaru: bool,
+    psi0: f64,
+}
+
 /// Offline re-integration of one inertial method: smoothed error tracks from every stop,
 /// heading held at stops (ZARU, where enabled), velocity from zero after each stop, the
 /// paper's linear velocity-error correction over each segment, position re-integrated.
-#[allow(clippy::too_many_arguments)]
+/// Poses go to `out` in epoch order as soon as they are final (a segment's at its closing
+/// stop); only the current segment is buffered. Returns the ZUPT corrections.
 fn reintegrate(
     kind: Kind,
-    x: &[NavInput],
-    ts: &[f64],
-    flags: &[bool],
+    st: &Store<'_>,
     p0: [f64; 2],
     psi0: f64,
     point: [f64; 2],
-    cfg: &NavConfig,
-) -> (Vec<TrajectoryPoint>, Vec<ZuptCorrection>) {
-    let n = x.len();
+    out: &mut impl Emit,
+) -> Vec<ZuptCorrection> {
+    let n = st.fronts.len();
+    let cfg = st.cfg;
+    let flags = st.flags;
     let zaru = kind != Kind::Single || cfg.zaru_single;
     let mut err = ErrorState {
         slope: 0.0,
@@ -622,95 +1430,91 @@ fn reintegrate(
         }
         let mut acc = StopAcc::new();
         while k < n && flags[k] {
-            if let Some(r) = method_rate(kind, &x[k].front) {
-                let a = method_accel(kind, &x[k]);
-                acc.add(&x[k], ts[k], r, a, cfg.settle_s, cfg.settle_periods);
+            if let Some(r) = method_rate(kind, &st.fronts[k]) {
+                let x = st.input(k);
+                let a = method_accel(kind, &x);
+                acc.add(&x, st.ts(k), r, a, cfg.settle_s, cfg.settle_periods);
             }
             k += 1;
         }
         stop_update(&mut err, &acc, stop_no == 0, zaru);
         stop_no += 1;
     }
-    let gyro_track = BiasTrack::new(
-        err.gyro
-            .smooth()
-            .into_iter()
-            .map(|(t, b, _)| (t, b))
-            .collect(),
-    );
-    let level_tracks = [
-        BiasTrack::new(
-            err.level[0]
-                .smooth()
-                .into_iter()
-                .map(|(t, b, _)| (t, b))
-                .collect(),
-        ),
-        BiasTrack::new(
-            err.level[1]
-                .smooth()
-                .into_iter()
-                .map(|(t, b, _)| (t, b))
-                .collect(),
-        ),
-    ];
-    // heading
-    let mut heading = vec![psi0; n];
-    let mut rate = vec![0.0; n];
-    let (mut gi, mut li0, mut li1) = (0usize, 0usize, 0usize);
-    let mut stops_seen = 0usize;
-    let mut prev_r: Option<f64> = None;
-    for k in 0..n {
-        let r = method_rate(kind, &x[k].front).unwrap_or(0.0)
-            - gyro_track.at(ts[k], &mut gi)
-            - err.slope * x[k].front.omega_rot_smoothed_rad_s;
-        if k > 0 && !flags[k] && flags[k - 1] {
-            stops_seen += 1;
-        }
-        let hold = flags[k] && (zaru || stops_seen == 0);
-        let psi_prev = if k > 0 { heading[k - 1] } else { psi0 };
-        let pr = prev_r.unwrap_or(r);
-        heading[k] = if hold || k == 0 {
-            psi_prev
-        } else {
-            psi_prev + 0.5 * (pr + r) * x[k].front.dt_s
-        };
-        rate[k] = if flags[k] { 0.0 } else { r };
-        prev_r = Some(if flags[k] { 0.0 } else { r });
-    }
-    // zero-phase smoothed rate for the turning terms (forward and backward one-pole)
-    let mut rate_s = rate.clone();
+    let track =
+        |b: &BiasTracker| BiasTrack::new(b.smooth().into_iter().map(|(t, b, _)| (t, b)).collect());
+    let gyro_track = track(&err.gyro);
+    let level_tracks = [track(&err.level[0]), track(&err.level[1])];
+    let model = HeadingModel {
+        gyro: &gyro_track,
+        slope: err.slope,
+        zaru,
+        psi0,
+    };
+    // zero-phase smoothed turn rate for the turning terms (forward and backward one-pole)
+    let mut rate_s = vec![0.0; n];
+    let mut head = Heading::new(psi0);
     let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
-    for k in 0..n {
-        rate_s[k] = f.update(rate_s[k], x[k].front.dt_s);
+    for (k, r) in rate_s.iter_mut().enumerate() {
+        let (_, rate) = head.step(kind, st, k, &model);
+        *r = f.update(rate, st.fronts[k].dt_s);
     }
     let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
     for k in (0..n).rev() {
-        let dt = x[(k + 1).min(n - 1)].front.dt_s;
+        let dt = st.fronts[(k + 1).min(n - 1)].dt_s;
         rate_s[k] = f.update(rate_s[k], dt);
     }
-    // velocity per segment, corrected, position
-    let mut v = vec![[0.0; 2]; n];
-    let mut p = vec![p0; n];
-    let mut zupts = Vec::new();
+    // velocity per segment, corrected, position; the heading once more (same arithmetic)
+    let mut head = Heading::new(psi0);
+    let (mut li0, mut li1) = (0usize, 0usize);
     let mut a_prev: Option<[f64; 2]> = None;
-    let mut seg_start: Option<usize> = None;
+    // v and p of the previous epoch
+    let mut v_prev = [0.0; 2];
+    let mut p_prev = p0;
+    // the last stationary epoch, not yet emitted: it opens the next segment if one follows
+    let mut held: Option<(usize, f64, [f64; 2])> = None;
+    let mut in_seg = false;
+    let mut seg_k0 = 0usize;
+    let mut seg_ts: Vec<f64> = Vec::new();
+    let mut seg_v: Vec<[f64; 2]> = Vec::new();
+    let mut seg_p: Vec<[f64; 2]> = Vec::new();
+    let mut seg_h: Vec<f64> = Vec::new();
+    let mut corrections: Vec<ZuptCorrection> = Vec::new();
     for k in 0..n {
-        if !flags[k] && seg_start.is_none() {
-            seg_start = Some(k.saturating_sub(1));
-            if k > 0 {
-                v[k - 1] = [0.0; 2];
-            }
+        let (h, _) = head.step(kind, st, k, &model);
+        if !flags[k] && !in_seg {
+            in_seg = true;
+            seg_ts.clear();
+            seg_v.clear();
+            seg_p.clear();
+            seg_h.clear();
             a_prev = None;
+            if k > 0 {
+                // v[k−1] = 0: the held stationary epoch opens the segment
+                v_prev = [0.0; 2];
+                let (kh, hh, ph) = held.take().unwrap_or((k - 1, h, p_prev));
+                seg_k0 = kh;
+                seg_ts.push(st.ts(kh));
+                seg_v.push([0.0; 2]);
+                seg_p.push(ph);
+                seg_h.push(hh);
+            } else {
+                seg_k0 = 0;
+                seg_ts.push(st.ts(0));
+                seg_v.push([0.0; 2]);
+                seg_p.push(p0);
+                seg_h.push(h);
+            }
         }
-        if seg_start.is_some() && k > 0 {
+        if in_seg && k > 0 {
+            let ts = st.ts(k);
             let lv = [
-                level_tracks[0].at(ts[k], &mut li0),
-                level_tracks[1].at(ts[k], &mut li1),
+                level_tracks[0].at(ts, &mut li0),
+                level_tracks[1].at(ts, &mut li1),
             ];
-            let a_raw = method_accel(kind, &x[k]);
+            let x = st.input(k);
+            let a_raw = method_accel(kind, &x);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
-            let dt = x[k].front.dt_s;
+            let dt = x.front.dt_s;
             if point != [0.0, 0.0] {
                 let wd = if dt > 0.0 {
                     (rate_s[k] - rate_s[k - 1]) / dt
@@ -719,44 +1523,190 @@ fn reintegrate(
                 };
                 a = origin_accel_from_point(a, point, rate_s[k], wd);
             }
-            let an = trolley_to_nav(a, heading[k]);
+            let an = trolley_to_nav(a, h);
             let ap = a_prev.unwrap_or(an);
-            v[k] = [
-                v[k - 1][0] + 0.5 * (ap[0] + an[0]) * dt,
-                v[k - 1][1] + 0.5 * (ap[1] + an[1]) * dt,
+            let v = [
+                v_prev[0] + 0.5 * (ap[0] + an[0]) * dt,
+                v_prev[1] + 0.5 * (ap[1] + an[1]) * dt,
             ];
-            p[k] = [
-                p[k - 1][0] + 0.5 * (v[k - 1][0] + v[k][0]) * dt,
-                p[k - 1][1] + 0.5 * (v[k - 1][1] + v[k][1]) * dt,
+            let p = [
+                p_prev[0] + 0.5 * (v_prev[0] + v[0]) * dt,
+                p_prev[1] + 0.5 * (v_prev[1] + v[1]) * dt,
             ];
             a_prev = Some(an);
+            v_prev = v;
+            p_prev = p;
+            seg_ts.push(ts);
+            seg_v.push(v);
+            seg_p.push(p);
+            seg_h.push(h);
         }
         if flags[k] {
-            if let Some(s) = seg_start.take() {
-                // segment s..=k: k is the first stationary sample, where v must be zero
-                let start = p[s];
-                let e = linear_velocity_correction(&ts[s..=k], &mut v[s..=k], &mut p[s..=k], start);
-                zupts.push(ZuptCorrection {
-                    t: x[k].front.t,
+            if in_seg {
+                in_seg = false;
+                // segment seg_k0..=k: k is the first stationary sample, where v must be zero
+                let start = seg_p[0];
+                let e = linear_velocity_correction(&seg_ts, &mut seg_v, &mut seg_p, start);
+                let c = ZuptCorrection {
+                    t: st.fronts[k].t,
                     velocity_error_m_s: e,
-                });
-            } else if k > 0 {
-                p[k] = p[k - 1];
+                };
+                // the correction goes first, then the poses it concerns
+                out.zupt(&c);
+                corrections.push(c);
+                let last = seg_p.len() - 1;
+                for i in 0..last {
+                    emit_pose(out, seg_k0 + i, seg_h[i], seg_v[i], seg_p[i]);
+                }
+                p_prev = seg_p[last];
+                held = Some((k, seg_h[last], p_prev));
+            } else {
+                // v[k] = 0, p[k] = p[k−1] (p0 at the first epoch)
+                if let Some((kh, hh, ph)) = held.take() {
+                    emit_pose(out, kh, hh, [0.0; 2], ph);
+                }
+                held = Some((k, h, p_prev));
             }
-            v[k] = [0.0; 2];
+            v_prev = [0.0; 2];
         }
     }
-    let traj = (0..n)
-        .map(|k| TrajectoryPoint {
-            t: x[k].front.t,
-            pose: Pose {
-                x_m: p[k][0],
-                y_m: p[k][1],
-                heading_rad: heading[k],
-                vx_m_s: v[k][0],
-                vy_m_s: v[k][1],
+    // the run ends moving: the last segment stays uncorrected
+    if in_seg {
+        for i in 0..seg_p.len() {
+            emit_pose(out, seg_k0 + i, seg_h[i], seg_v[i], seg_p[i]);
+        }
+    }
+    if let Some((kh, hh, ph)) = held.take() {
+        emit_pose(out, kh, hh, [0.0; 2], ph);
+    }
+    corrections
+}
+
+/// One pose of an inertial method to `out`.
+#[inline]
+fn emit_pose(out: &mut impl Emit, k: usize, h: f64, v: [f64; 2], p: [f64; 2]) {
+    out.pose(
+        k,
+        &Pose {
+            x_m: p[0],
+            y_m: p[1],
+            heading_rad: h,
+            vx_m_s: v[0],
+            vy_m_s: v[1],
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nav::metrics::{compute, TrackView};
+
+    /// The streamed metrics equal `metrics::compute` on the full-rate track, bit for bit,
+    /// including marks that share an epoch, unsurveyed marks, stops inside straight parts and
+    /// a turn that disqualifies a part.
+    #[test]
+    fn streamed_metrics_equal_full_rate_compute() {
+        let n = 5000;
+        let t: Vec<TimestampNs> = (0..n)
+            .map(|k| TimestampNs(1_000_000_000 + k as u64 * 10_000_000))
+            .collect();
+        let mut poses = Vec::with_capacity(n);
+        let mut flags = Vec::with_capacity(n);
+        for k in 0..n {
+            let s = k as f64 * 0.01;
+            let heading = if k < 3000 { 0.001 * s } else { 0.5 + 0.001 * s };
+            poses.push(Pose {
+                x_m: s.cos() * s,
+                y_m: 0.3 * s + 0.01 * (7.0 * s).sin(),
+                heading_rad: heading,
+                vx_m_s: 0.0,
+                vy_m_s: 0.0,
+            });
+            flags.push(k < 200 || (1500..1600).contains(&k) || k % 997 == 0);
+        }
+        let cps = [
+            ControlPoint {
+                id: 1,
+                x: 0.0,
+                y: 0.0,
             },
-        })
-        .collect();
-    (traj, zupts)
+            ControlPoint {
+                id: 2,
+                x: 10.0,
+                y: 3.0,
+            },
+            ControlPoint {
+                id: 3,
+                x: 20.0,
+                y: 6.1,
+            },
+            ControlPoint {
+                id: 4,
+                x: 30.0,
+                y: 9.0,
+            },
+        ];
+        let at = |k: usize| TimestampNs(t[k].0 + 3_000_000);
+        let marks = vec![
+            (t[0], 1),
+            (at(1000), 2),
+            (at(1000), 2),
+            (at(2000), 9),
+            (at(2500), 3),
+            (at(4000), 4),
+            (TimestampNs(t[n - 1].0 + 1), 1),
+        ];
+        let stops = stop_intervals(&t, &flags);
+        let ms = motion_start(&t, &stops);
+        let plan = Plan::new(&t, &marks, &cps);
+        let ctx = Ctx {
+            plan: &plan,
+            t: &t,
+            flags: &flags,
+            motion_start: ms,
+        };
+        struct Null;
+        impl TrackSink for Null {
+            fn pose(&mut self, _t: TimestampNs, _pose: &Pose) {}
+        }
+        let mut tr = Tracker::new(Null, &ctx, true);
+        for (k, p) in poses.iter().enumerate() {
+            tr.pose(t[k], p);
+        }
+        let travelled_at = tr.travel.as_ref().unwrap().at.clone();
+        let streamed = assemble_metrics(&plan, &tr.acc, &travelled_at);
+        let mut travelled = vec![0.0; n];
+        for k in 1..n {
+            travelled[k] = travelled[k - 1] + path_step(&poses[k - 1], &poses[k]);
+        }
+        let x: Vec<f64> = poses.iter().map(|p| p.x_m).collect();
+        let y: Vec<f64> = poses.iter().map(|p| p.y_m).collect();
+        let h: Vec<f64> = poses.iter().map(|p| p.heading_rad).collect();
+        let moving: Vec<bool> = flags.iter().map(|s| !s).collect();
+        let view = TrackView {
+            t: &t,
+            x_m: &x,
+            y_m: &y,
+            heading_rad: &h,
+            moving: &moving,
+            travelled_m: &travelled,
+        };
+        let full = compute(&view, &marks, &cps, ms);
+        assert_eq!(streamed, full);
+        assert!(!full.heading_errors.is_empty() && full.control_points.len() == 6);
+        // no control points / no marks: the same notes
+        let empty = Plan::new(&t, &marks, &[]);
+        let acc = MarkAcc::new(&empty);
+        assert_eq!(
+            assemble_metrics(&empty, &acc, &[]),
+            compute(&view, &marks, &[], ms)
+        );
+        let none = Plan::new(&t, &[], &cps);
+        let acc = MarkAcc::new(&none);
+        assert_eq!(
+            assemble_metrics(&none, &acc, &[]),
+            compute(&view, &[], &cps, ms)
+        );
+    }
 }
