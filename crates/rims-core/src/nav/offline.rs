@@ -670,6 +670,7 @@ impl Pipeline {
         bank.has_pair = self.saw_imu2;
         // this pass only needs the stop flags: the fused filter runs below, with its smoother
         bank.live_fused = false;
+        bank.flags_only = true;
         bank.init(1.0 / fs);
         let mut flags = Vec::with_capacity(n);
         for k in 0..n {

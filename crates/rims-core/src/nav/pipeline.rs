@@ -686,6 +686,8 @@ pub(crate) struct NavBank {
     pub(crate) cfg_stop: StopConfig,
     pub(crate) has_pair: bool,
     pub(crate) live_fused: bool,
+    /// Step only the pair's navigator (the offline pass that needs only the stop flags).
+    pub(crate) flags_only: bool,
     inv_dt: Recip,
 }
 
@@ -745,6 +747,7 @@ impl NavBank {
             cfg_stop: cfg.stop,
             has_pair: true,
             live_fused: cfg.live_fused,
+            flags_only: false,
             inv_dt: Recip::new(),
         }
     }
@@ -835,7 +838,11 @@ impl NavBank {
         let mut poses = [None; 5];
         let mut corr = [None; 3];
         let inv_dt = self.inv_dt.of(x.front.dt_s);
+        let flags_only = self.flags_only;
         for (i, nav) in self.navs.iter_mut().enumerate() {
+            if flags_only && i != 2 {
+                continue;
+            }
             poses[i] = nav.step(&x, t_s, inv_dt, stationary);
             corr[i] = nav.last_correction;
         }
