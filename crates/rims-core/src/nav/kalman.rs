@@ -430,9 +430,17 @@ impl FusedFilter {
         let k = ph / s;
         let dx = k * y;
         self.state.inject(&dx);
-        // Joseph form for symmetry and positivity
-        let ikh = Mat::identity() - k * h.transpose();
-        self.p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+        // Joseph form (I − k·hᵀ)·P·(I − k·hᵀ)ᵀ + r·k·kᵀ, expanded for a scalar measurement
+        // and a symmetric P: P − k·(Ph)ᵀ − (Ph)·kᵀ + s·k·kᵀ — the same matrix in O(N²)
+        // instead of two N³ products (the block boundary re-symmetrises P)
+        for j in 0..N {
+            let (kj, phj) = (k[j], ph[j]);
+            let skj = s * kj;
+            let mut col = self.p.column_mut(j);
+            for i in 0..N {
+                col[i] += (k[i] * skj - k[i] * phj) - ph[i] * kj;
+            }
+        }
     }
 
     fn boundary(&mut self, encoder_m: Option<f64>) {
