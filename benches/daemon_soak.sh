@@ -1,10 +1,19 @@
 #!/usr/bin/env bash
 # Soak benchmark of rims-daemon (issue 6): both IMUs at 1 kHz and the MCU at 1 kHz through
-# rims-emulator on pseudo-terminals, for 10 minutes by default. Reports sample loss (device
-# sequence counters), daemon CPU (% of one core, from /proc/PID/stat after READY) and the p99
-# latency from frame received to frame queued for writing (the daemon's own histogram).
+# rims-emulator on pseudo-terminals, live navigation on, for 10 minutes by default. Reports
+#  * samples lost per stream (the devices' sequence counters, counted by the daemon), and
+#    queue drops (writer queue full);
+#  * daemon CPU in % of one core over the measurement window (READY + 5 s until the end,
+#    from /proc/PID/stat utime+stime), with the per-thread split over the same window;
+#  * p99 latency from frame received (read from the port) to frame queued for the writer,
+#    per stream (the daemon's own 10 µs histogram over the whole run);
+#  * the live thread's skipped samples and each stream's clock mapping (control socket);
+#  * the load average and core count, since other processes disturb the numbers.
+# The last line ("closing note: ...") is meant to be pasted into the issue's closing note.
+# Exit status 1 if a target is missed.
 #
-# Usage: benches/daemon_soak.sh [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion] [--no-build]
+# Usage: benches/daemon_soak.sh [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion]
+#                               [--no-live] [--no-build]
 # Targets: no sample lost, CPU <= 5 % of one core, p99 latency <= 2 ms.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -13,20 +22,24 @@ duration=600
 rate=1000
 protocol=rims
 build=1
+live=true
 while [ $# -gt 0 ]; do
   case "$1" in
     --duration) duration="$2"; shift 2 ;;
     --rate) rate="$2"; shift 2 ;;
     --protocol) protocol="$2"; shift 2 ;;
+    --no-live) live=false; shift ;;
     --no-build) build=0; shift ;;
-    *) echo "usage: $0 [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion]" >&2; exit 2 ;;
+    *) echo "usage: $0 [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion] [--no-live] [--no-build]" >&2; exit 2 ;;
   esac
 done
 
 [ "$build" = 1 ] && cargo build --release --quiet -p rims-daemon --bins
 bin=target/release
 work=$(mktemp -d)
-trap 'kill "$emu" "$daemon" 2>/dev/null || true; rm -rf "$work"' EXIT
+emu=
+daemon=
+trap 'kill $emu $daemon 2>/dev/null || true; rm -rf "$work"' EXIT
 
 "$bin/rims-emulator" --dir "$work" --imu-protocol "$protocol" \
   --imu-rate-hz "$rate" --mcu-rate-hz "$rate" >"$work/emulator.out" 2>"$work/emulator.log" &
@@ -56,32 +69,89 @@ ramp_s = 2.0
 [recording]
 output_dir = "$work/out"
 flush_interval_s = 1.0
+[control]
+socket = "$work/daemon.sock"
+[live]
+enabled = $live
 TOML
 
 "$bin/rims-daemon" run --config "$work/rims.toml" 2>"$work/daemon.log" &
 daemon=$!
 for _ in $(seq 400); do grep -q "ready (" "$work/daemon.log" && break; sleep 0.05; done
 grep -q "ready (" "$work/daemon.log" || { cat "$work/daemon.log"; echo "daemon not ready" >&2; exit 1; }
+sleep 5 # past the ramp and the first file/status housekeeping
+
+# One request to the daemon's control socket (python3; skipped without it).
+ask_status() {
+  command -v python3 >/dev/null || return 0
+  python3 - "$work/daemon.sock" <<'PY' || true
+import json, socket, sys
+s = socket.socket(socket.AF_UNIX); s.settimeout(5); s.connect(sys.argv[1])
+s.sendall(b'{"cmd":"status"}\n')
+buf = b""
+while not buf.endswith(b"\n"):
+    chunk = s.recv(65536)
+    if not chunk: break
+    buf += chunk
+st = json.loads(buf)["status"]
+l = st["live"]
+print(f"  live navigation: running {l['running']}, samples in {l['samples_in']}, skipped {l['samples_skipped']}, poses {l['poses_published']}, error {l['error']}")
+for x in st["streams"]:
+    c = x.get("clock") or {}
+    print(f"  clock {x['name']}: {c.get('source')}, skew {c.get('skew_ppm', float('nan')):+.2f} ppm, "
+          f"envelope {c.get('envelope_us')} us, latency mean {c.get('latency_mean_ms')} ms, max {c.get('latency_max_ms')} ms ({c.get('bins')} bins)")
+print(f"  state {st['state']}, faults {st['faults']}")
+PY
+}
 
 tck=$(getconf CLK_TCK)
-ticks() { awk '{print $14 + $15}' "/proc/$1/stat"; }
-t0=$(date +%s.%N); c0=$(ticks "$daemon"); e0=$(ticks "$emu")
-echo "soak: ${duration} s, IMUs and MCU at ${rate} Hz ($protocol), daemon pid $daemon"
+ticks() { awk '{print $14 + $15}' "$1"; }
+declare -A th0
+for t in /proc/"$daemon"/task/*; do th0[$t]=$(ticks "$t/stat"); done
+load0=$(cut -d' ' -f1-3 /proc/loadavg)
+t0=$(date +%s.%N); c0=$(ticks "/proc/$daemon/stat"); e0=$(ticks "/proc/$emu/stat")
+echo "soak: ${duration} s, IMUs and MCU at ${rate} Hz ($protocol), live navigation $live, daemon pid $daemon, $(nproc) cores, load $load0"
 sleep "$duration"
-t1=$(date +%s.%N); c1=$(ticks "$daemon"); e1=$(ticks "$emu")
-echo "daemon CPU by thread (clock ticks since start, whole run):"
-for t in /proc/"$daemon"/task/*; do printf '  %-16s %s\n' "$(cat "$t/comm")" "$(awk '{print $14 + $15}' "$t/stat")"; done
-kill -TERM "$daemon"; wait "$daemon" || { echo "daemon exited with $?" >&2; }
+t1=$(date +%s.%N); c1=$(ticks "/proc/$daemon/stat"); e1=$(ticks "/proc/$emu/stat")
+load1=$(cut -d' ' -f1-3 /proc/loadavg)
+win=$(awk -v s="$t0" -v e="$t1" 'BEGIN{print e-s}')
+echo "daemon CPU by thread over the ${win%.*} s window (% of one core):"
+for t in /proc/"$daemon"/task/*; do
+  now=$(ticks "$t/stat")
+  printf '  %-16s %6.2f\n' "$(cat "$t/comm")" "$(awk -v a="${th0[$t]:-0}" -v b="$now" -v k="$tck" -v w="$win" 'BEGIN{print (b-a)/k/w*100}')"
+done
+echo "daemon status at the end of the window:"
+ask_status
+kill -TERM "$daemon"; wait "$daemon" || echo "daemon exited with $?" >&2
 daemon=
 
-cpu=$(awk -v a="$c0" -v b="$c1" -v t="$tck" -v s="$t0" -v e="$t1" 'BEGIN{print (b-a)/t/(e-s)*100}')
-ecpu=$(awk -v a="$e0" -v b="$e1" -v t="$tck" -v s="$t0" -v e="$t1" 'BEGIN{print (b-a)/t/(e-s)*100}')
+cpu=$(awk -v a="$c0" -v b="$c1" -v t="$tck" -v w="$win" 'BEGIN{printf "%.2f", (b-a)/t/w*100}')
+ecpu=$(awk -v a="$e0" -v b="$e1" -v t="$tck" -v w="$win" 'BEGIN{printf "%.1f", (b-a)/t/w*100}')
 echo
-grep -E "(imu1|imu2|mcu): [0-9]+ frames" "$work/daemon.log" | sed 's/.*run: /  /'
-lost=$(grep -E "(imu1|imu2|mcu): [0-9]+ frames" "$work/daemon.log" | sed -E 's/.*\(([0-9]+) samples lost\).*/\1/' | awk '{s+=$1} END{print s}')
-drops=$(grep -E "(imu1|imu2|mcu): [0-9]+ frames" "$work/daemon.log" | sed -E 's/.* ([0-9]+) queue drops.*/\1/' | awk '{s+=$1} END{print s}')
-p99=$(grep -E "(imu1|imu2|mcu): [0-9]+ frames" "$work/daemon.log" | sed -E 's/.*p99 latency ([0-9.]+) ms/\1/' | sort -g | tail -1)
+echo "per stream (whole run, from the daemon's counters):"
+lines=$(grep -E "(imu1|imu2|mcu): [0-9]+ frames" "$work/daemon.log" | sed 's/.*run: //')
+echo "$lines" | sed 's/^/  /'
+field() { echo "$lines" | grep "^$1:" | sed -E "$2"; }
+summary=""
+lost_total=0; drops_total=0; p99_worst=0
+for s in imu1 imu2 mcu; do
+  frames=$(field "$s" 's/^[a-z0-9]+: ([0-9]+) frames.*/\1/')
+  lost=$(field "$s" 's/.*\(([0-9]+) samples lost\).*/\1/')
+  drops=$(field "$s" 's/.* ([0-9]+) queue drops.*/\1/')
+  p99=$(field "$s" 's/.*p99 latency ([0-9.]+) ms.*/\1/')
+  lost_total=$((lost_total + lost)); drops_total=$((drops_total + drops))
+  p99_worst=$(awk -v a="$p99_worst" -v b="$p99" 'BEGIN{print (b > a) ? b : a}')
+  summary="$summary $s $lost of $frames lost, p99 $p99 ms;"
+done
 file=$(ls "$work"/out/*.mcap | head -1)
-printf '\nresult: samples lost %s, queue drops %s, daemon CPU %.2f %% of one core (emulator %.1f %%), worst-port p99 latency %s ms, file %s bytes\n' \
-  "$lost" "$drops" "$cpu" "$ecpu" "$p99" "$(stat -c %s "$file")"
-printf 'targets: lost 0, CPU <= 5 %%, p99 <= 2 ms\n'
+ok=1
+verdict() { if [ "$1" = 1 ]; then echo "met"; else ok=0; echo "MISSED"; fi; }
+v_lost=$(verdict "$([ "$lost_total" = 0 ] && [ "$drops_total" = 0 ] && echo 1 || echo 0)")
+v_cpu=$(verdict "$(awk -v c="$cpu" 'BEGIN{print (c <= 5.0) ? 1 : 0}')")
+v_p99=$(verdict "$(awk -v p="$p99_worst" 'BEGIN{print (p <= 2.0) ? 1 : 0}')")
+echo
+printf 'result: samples lost %s (targets: 0) %s; queue drops %s; daemon CPU %s %% of one core (<= 5 %%) %s, emulator %s %%; worst-stream p99 %s ms (<= 2 ms) %s; file %s bytes\n' \
+  "$lost_total" "$v_lost" "$drops_total" "$cpu" "$v_cpu" "$ecpu" "$p99_worst" "$v_p99" "$(stat -c %s "$file")"
+printf 'closing note: benches/daemon_soak.sh --duration %s (%s, %s Hz x 3, live navigation %s, %s cores, load %s -> %s):%s queue drops %s; daemon CPU %s %% of one core (window %.0f s)\n' \
+  "$duration" "$protocol" "$rate" "$live" "$(nproc)" "$load0" "$load1" "$summary" "$drops_total" "$cpu" "$win"
+[ "$ok" = 1 ]

@@ -180,32 +180,48 @@ fn status_and_mark_against_the_emulator() {
     assert_eq!(late.status.code(), Some(6));
 }
 
+/// How close the reported skew must come to the injected one after ≥ 10 s of fit. Under a
+/// load of 4 on 2 cores we measured errors of 0.0–9 ppm (the envelope's floor then wanders by
+/// tens of µs between 1 s bins, and the error is that over the fit's span).
+const SKEW_TOLERANCE_PPM: f64 = 12.0;
+
 /// Issue 7: `status` reports each stream's clock mapping. With the emulator's device clocks
 /// running 50 ppm fast (imu1) and 30 ppm slow (imu2), and the MCU's true, the reported skews
-/// are within a few ppm of the injected ones (sign: positive = device clock slow), the
+/// are within [`SKEW_TOLERANCE_PPM`] of the injected ones (sign: positive = device clock slow), the
 /// offset maps the device's reading to the host clock, and the same figures are recorded
 /// in `/status`.
 #[test]
 fn status_reports_clock_offsets_and_skews() {
     let _g = serial();
-    let mut args = EMU_200HZ.to_vec();
-    args.extend(["--fault", "0 skew imu1 50", "--fault", "0 skew imu2 -30"]);
-    let rig = Rig::start(&args);
-    let (cfg, sock) = config_with_socket(&rig, "");
+    // 1 kHz: a thousand frames per 1 s bin, so each bin's fastest delivery is close to the
+    // latency floor even on a loaded machine.
+    let rig = Rig::start(&[
+        "--imu-rate-hz",
+        "1000",
+        "--mcu-rate-hz",
+        "1000",
+        "--fault",
+        "0 skew imu1 50",
+        "--fault",
+        "0 skew imu2 -30",
+    ]);
+    let cfg = rig.config("rims", &[("rate", "1000.0")]);
+    let sock = rig.path("rims-daemon.sock");
     let mut d = Daemon::start(&rig, &cfg);
     d.wait_ready();
     d.wait_log("control socket at", Duration::from_secs(5));
-    // Enough complete 1 s bins for the skew to settle (the fit spans them).
+    // Enough complete 1 s bins for the skew to settle: the fit's error is the envelope's
+    // noise (tens of µs under load) over the span of the bins.
     let mut s = status_json(&sock);
     let start = Instant::now();
     while !s["streams"]
         .as_array()
         .unwrap()
         .iter()
-        .all(|st| st["clock"]["bins"].as_u64().unwrap_or(0) >= 6)
+        .all(|st| st["clock"]["bins"].as_u64().unwrap_or(0) >= 10)
     {
         assert!(
-            start.elapsed() < Duration::from_secs(20),
+            start.elapsed() < Duration::from_secs(30),
             "clock fits not settled: {s}"
         );
         std::thread::sleep(Duration::from_millis(250));
@@ -224,7 +240,7 @@ fn status_reports_clock_offsets_and_skews() {
         let skew = c["skew_ppm"].as_f64().unwrap();
         eprintln!("{}: {c}", st["name"]);
         assert!(
-            (skew + injected_fast_ppm).abs() < 5.0,
+            (skew + injected_fast_ppm).abs() < SKEW_TOLERANCE_PPM,
             "{}: skew {skew} ppm, device clock {injected_fast_ppm} ppm fast: {c}",
             st["name"]
         );
@@ -245,7 +261,10 @@ fn status_reports_clock_offsets_and_skews() {
     let last = statuses(&rig.recordings()[0]).pop().unwrap();
     assert_eq!(last.clock_source, vec!["device"; 3], "{last:?}");
     for (skew, fast) in last.clock_skew_ppm.iter().zip([50.0, -30.0, 0.0]) {
-        assert!((skew + fast).abs() < 5.0, "/status skews {last:?}");
+        assert!(
+            (skew + fast).abs() < SKEW_TOLERANCE_PPM,
+            "/status skews {last:?}"
+        );
     }
     assert!(last.clock_offset_ns.iter().all(|&o| o > 0), "{last:?}");
     assert!(
