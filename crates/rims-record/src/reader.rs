@@ -211,8 +211,11 @@ fn load_chunk(
         ));
     }
     let size = header.uncompressed_size as usize;
-    buf.clear();
-    buf.resize(size, 0);
+    // the buffer only grows (no zeroing per chunk): every byte up to `size` is written below
+    if buf.len() < size {
+        buf.resize(size, 0);
+    }
+    let buf = &mut buf[..size];
     match header.compression.as_str() {
         "" => {
             if data.len() != size {

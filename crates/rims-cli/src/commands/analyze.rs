@@ -181,7 +181,7 @@ const BATCH: usize = 4096;
 const BATCHES_IN_FLIGHT: usize = 4;
 
 /// Stream every record through the collector and the pipeline. Reading (decompression, CDR
-/// decoding) and the collector run on one thread, the navigation pipeline on the caller's;
+/// decoding) runs on one thread, the collector and the navigation pipeline on the caller's;
 /// batches of [`BATCH`] records pass through a bounded channel, so memory stays bounded and
 /// the two halves overlap on a two-core machine. Record order is preserved.
 fn stream(
@@ -202,10 +202,7 @@ fn stream(
                 batch.clear();
                 while batch.len() < BATCH {
                     match input.next_record()? {
-                        Some(r) => {
-                            collector.record(&r);
-                            batch.push(r);
-                        }
+                        Some(r) => batch.push(r),
                         None => break,
                     }
                 }
@@ -224,6 +221,7 @@ fn stream(
         });
         for batch in full_rx.iter() {
             for r in &batch {
+                collector.record(r);
                 nav.push(r);
             }
             let _ = empty_tx.send(batch);
