@@ -821,20 +821,18 @@ impl NavBank {
     ) {
         let t0 = *self.t0.get_or_insert(x.front.t);
         let t_s = x.front.t.seconds_since(t0);
-        let speed = {
-            let v = self.navs[2].mech.state.v_m_s;
-            let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
-            let lv = self.navs[2].level(t_s);
-            let an = self.navs[2].mech.to_nav([a[0] - lv[0], a[1] - lv[1]]);
-            let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
-            (v1[0] * v1[0] + v1[1] * v1[1]).sqrt()
-        };
         let before_first_stop = self.navs[2].stops_done == 0;
+        // the mechanised speed decides only when nothing else does
         let stationary = quiet
-            && (self.navs[2].in_stop
-                || before_first_stop
-                || x.front.encoder_count.is_some()
-                || speed < self.cfg_stop.speed_threshold_m_s);
+            && (self.navs[2].in_stop || before_first_stop || x.front.encoder_count.is_some() || {
+                let pair = &mut self.navs[2];
+                let v = pair.mech.state.v_m_s;
+                let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
+                let lv = pair.level(t_s);
+                let an = pair.mech.to_nav([a[0] - lv[0], a[1] - lv[1]]);
+                let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
+                (v1[0] * v1[0] + v1[1] * v1[1]).sqrt() < self.cfg_stop.speed_threshold_m_s
+            });
         let mut poses = [None; 5];
         let mut corr = [None; 3];
         let inv_dt = self.inv_dt.of(x.front.dt_s);
