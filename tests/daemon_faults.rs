@@ -314,6 +314,37 @@ fn disk_full_is_a_clear_error_and_what_was_written_stays_readable() {
     );
 }
 
+/// The same with a real, kernel-enforced limit instead of the test hook: the daemon runs
+/// under `prlimit --fsize` (RLIMIT_FSIZE, unprivileged; util-linux), so the recording's
+/// writes fail with EFBIG once the file reaches the limit. The daemon must not die of
+/// SIGXFSZ: a clear error, exit status 1, motors stopped, the file readable up to the limit.
+#[test]
+fn file_size_limit_is_a_clear_error_and_what_was_written_stays_readable() {
+    const LIMIT: u64 = 150_000;
+    let _g = serial();
+    let rig = Rig::start(&EMU_200HZ);
+    let cfg = rig.config("rims", &[]);
+    let fsize = format!("--fsize={LIMIT}");
+    let mut d = Daemon::start_wrapped(&rig, &cfg, &[], &["prlimit", &fsize, "--"]);
+    let status = d.wait(Duration::from_secs(20));
+    let log = d.log();
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "killed or wrong exit status: {status:?}\n{log}"
+    );
+    assert!(log.contains("File too large"), "{log}");
+    assert!(log.contains("stays readable"), "{log}");
+    std::thread::sleep(Duration::from_millis(150));
+    assert_eq!(rig.state()["motors_enabled"], false, "motors stopped");
+    let file = &rig.recordings()[0];
+    let size = std::fs::metadata(file).unwrap().len();
+    assert!(size <= LIMIT, "{size} bytes written past the limit");
+    let (records, _) = read_all(file);
+    let n = imu_times(&records, ImuId::Imu1).len();
+    assert!(n > 100, "the flushed part reads back ({n} IMU1 samples)");
+}
+
 #[test]
 fn mcu_ignoring_commands_is_flagged_and_recording_goes_on() {
     let _g = serial();

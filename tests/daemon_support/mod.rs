@@ -206,8 +206,27 @@ impl Daemon {
 
     /// Start with extra environment variables.
     pub fn start_with_env(rig: &Rig, config: &Path, env: &[(&str, &str)]) -> Daemon {
+        Self::start_wrapped(rig, config, env, &[])
+    }
+
+    /// Start through a wrapper command (e.g. `["prlimit", "--fsize=100000", "--"]`), which
+    /// must `exec` the daemon (so that signals and the exit status are the daemon's).
+    pub fn start_wrapped(
+        rig: &Rig,
+        config: &Path,
+        env: &[(&str, &str)],
+        wrapper: &[&str],
+    ) -> Daemon {
         let log = rig.path("daemon.log");
-        let child = Command::new(&bins().0)
+        let mut cmd = match wrapper.split_first() {
+            Some((w, args)) => {
+                let mut c = Command::new(w);
+                c.args(args).arg(&bins().0);
+                c
+            }
+            None => Command::new(&bins().0),
+        };
+        let child = cmd
             .args(["run", "--config"])
             .arg(config)
             .envs(env.iter().copied())

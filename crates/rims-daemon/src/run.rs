@@ -34,6 +34,15 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("install signal handler")?;
     }
+    // A file-size limit (RLIMIT_FSIZE, systemd's `LimitFSIZE=`) must end the recording like a
+    // full disk — a write error (EFBIG), a clear message, motors stopped — not kill the
+    // daemon with SIGXFSZ's default action. With a handler installed the kernel fails the
+    // write instead.
+    signal_hook::flag::register(
+        signal_hook::consts::SIGXFSZ,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .context("install SIGXFSZ handler")?;
 
     // Open all ports first: a missing port stops us before any command is sent.
     let mut ports = Vec::new();
