@@ -43,7 +43,8 @@
 mod block;
 
 use self::block::{
-    double_angle, one_pole_gain, one_pole_step, section_coefs, section_step, MIN_BLOCK_FRAMES,
+    double_angle, one_pole_gain, one_pole_step, recip, section_denominator, section_finish,
+    section_step, Recip, MIN_BLOCK_FRAMES, PASS,
 };
 use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
 use super::FilterError;
@@ -177,8 +178,12 @@ struct OnePole {
 pub struct RotationFilter {
     spec: RotationFilterSpec,
     fs_hz: f64,
+    /// `π / fs`: the prewarping angle per Hz.
+    pi_over_fs: f64,
     f_rot_hz: f64,
     max_f_rot_hz: f64,
+    /// How retuning computes the sections' `a1` (decided once, for every path).
+    recip: Recip,
     protos: Vec<Proto>,
     one_poles: Vec<OnePole>,
     // Per-section coefficients, struct of arrays.
@@ -338,8 +343,10 @@ impl RotationFilter {
         let mut f = Self {
             spec: *spec,
             fs_hz,
+            pi_over_fs: PI / fs_hz,
             f_rot_hz: f64::NAN,
             max_f_rot_hz,
+            recip: Recip::Each,
             protos,
             g: vec![0.0; n],
             a1: vec![0.0; n],
@@ -351,6 +358,7 @@ impl RotationFilter {
             one_poles,
         };
         f.m0 = f.protos.iter().map(|p| p.m0).collect();
+        f.recip = f.choose_recip();
         if !f_rot_hz.is_finite() {
             return Err(FilterError::Rate { f_rot_hz });
         }
@@ -401,23 +409,73 @@ impl RotationFilter {
         }
         let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
         self.f_rot_hz = f;
-        let w = tan_pade(PI * f / self.fs_hz);
+        let w = tan_pade(f * self.pi_over_fs);
         let w2 = double_angle(w);
-        for (i, p) in self.protos.iter().enumerate() {
+        let ns = self.protos.len();
+        let mut s0 = 0;
+        while s0 < ns {
+            match ns - s0 {
+                1 => self.retune_pass::<1>(s0, w, w2),
+                2 => self.retune_pass::<2>(s0, w, w2),
+                3 => self.retune_pass::<3>(s0, w, w2),
+                _ => self.retune_pass::<PASS>(s0, w, w2),
+            }
+            s0 += PASS;
+        }
+        for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
+            *gg = one_pole_gain(op.alpha * w);
+        }
+    }
+
+    /// Coefficients of sections `s0..s0 + S` (one pass of the block kernels) from the
+    /// prewarped bases `w` (fundamental) and `w2` (second harmonic).
+    #[inline(always)]
+    fn retune_pass<const S: usize>(&mut self, s0: usize, w: f64, w2: f64) {
+        let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
+        for s in 0..S {
+            let p = &self.protos[s0 + s];
             let base = match p.base {
                 Base::Rot => w,
                 Base::Harmonic => w2,
             };
-            let g = p.alpha * base;
-            let (a1, a2, d, c) = section_coefs(g, p.k, p.m0);
-            self.g[i] = g;
-            self.a1[i] = a1;
+            g[s] = p.alpha * base;
+            (gk[s], den[s]) = section_denominator(g[s], p.k);
+        }
+        let a1 = recip(&den, self.recip);
+        for s in 0..S {
+            let i = s0 + s;
+            let (a2, d, c) = section_finish(g[s], gk[s], self.protos[i].m0, a1[s]);
+            self.g[i] = g[s];
+            self.a1[i] = a1[s];
             self.a2[i] = a2;
             self.d[i] = d;
             self.c[i] = c;
         }
-        for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
-            *gg = one_pole_gain(op.alpha * w);
+    }
+
+    /// One division per pass for the sections' `a1` when the product of a pass's
+    /// denominators `1 + g·(g + k)` stays far from overflow over the whole tuning range
+    /// (always, for sensible specs); one per section otherwise.
+    fn choose_recip(&self) -> Recip {
+        let w_max = (self.max_f_rot_hz * self.pi_over_fs).tan();
+        let w2_max = double_angle(w_max);
+        let safe = self.protos.chunks(PASS).all(|pass| {
+            let bound: f64 = pass
+                .iter()
+                .map(|p| {
+                    let base = match p.base {
+                        Base::Rot => w_max,
+                        Base::Harmonic => w2_max,
+                    };
+                    section_denominator(p.alpha * base, p.k).1
+                })
+                .product();
+            bound.is_finite() && bound < 1e200
+        });
+        if safe {
+            Recip::Batched
+        } else {
+            Recip::Each
         }
     }
 

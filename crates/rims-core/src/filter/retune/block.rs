@@ -26,7 +26,6 @@
 //! live on the stack.
 
 use super::{tan_pade_core, BankState, Base, RotationFilter, LANES, TAN_EXACT_ABOVE};
-use std::f64::consts::PI;
 
 /// Frames per chunk.
 pub(super) const CHUNK: usize = 64;
@@ -72,13 +71,61 @@ pub(super) fn one_pole_step<const W: usize>(x: &mut [f64; W], t: &mut [f64; W], 
     }
 }
 
-/// Section coefficients `(a1, a2, d, c)` for prewarped section gain `g` (`g = α·W`), damping
-/// `k` and highpass mix `m0`. Shared by [`RotationFilter::retune`] and the chunk loops.
+/// `(g + k, 1 + g·(g + k))` of a section with prewarped gain `g` (`g = α·W`) and damping
+/// `k`: the second value is the denominator whose reciprocal is `a1`.
 #[inline(always)]
-pub(super) fn section_coefs(g: f64, k: f64, m0: f64) -> (f64, f64, f64, f64) {
+pub(super) fn section_denominator(g: f64, k: f64) -> (f64, f64) {
     let gk = g + k;
-    let a1 = 1.0 / (1.0 + g * gk);
-    (a1, g * a1, 2.0 * g, g - m0 * gk)
+    (gk, 1.0 + g * gk)
+}
+
+/// The other section coefficients `(a2, d, c)` from `g`, `g + k`, the highpass mix `m0` and
+/// `a1 = 1/(1 + g·(g + k))`.
+#[inline(always)]
+pub(super) fn section_finish(g: f64, gk: f64, m0: f64, a1: f64) -> (f64, f64, f64) {
+    (g * a1, 2.0 * g, g - m0 * gk)
+}
+
+/// Reciprocals of the `S` values in `d` with a single division (prefix products; a few ulp).
+/// Only for values whose product stays finite: [`RotationFilter::new`] checks that over the
+/// whole tuning range before choosing it ([`Recip::Batched`]).
+#[inline(always)]
+pub(super) fn recip_batch<const S: usize>(d: &[f64; S]) -> [f64; S] {
+    let mut prefix = [0.0; S];
+    let mut p = 1.0;
+    for i in 0..S {
+        prefix[i] = p;
+        p = if i == 0 { d[0] } else { p * d[i] };
+    }
+    let mut r = 1.0 / p;
+    let mut out = [0.0; S];
+    for i in (0..S).rev() {
+        if i == 0 {
+            out[0] = r;
+        } else {
+            out[i] = r * prefix[i];
+            r *= d[i];
+        }
+    }
+    out
+}
+
+/// How the `a1 = 1/(1 + g·(g + k))` of a pass of sections are computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Recip {
+    /// One division per section.
+    Each,
+    /// One division per pass of up to [`PASS`] sections ([`recip_batch`]).
+    Batched,
+}
+
+/// `a1` of `S` sections from their denominators.
+#[inline(always)]
+pub(super) fn recip<const S: usize>(d: &[f64; S], how: Recip) -> [f64; S] {
+    match how {
+        Recip::Batched => recip_batch(d),
+        Recip::Each => d.map(|x| 1.0 / x),
+    }
 }
 
 /// `W` of the prewarped second-harmonic base from `W` of the fundamental (`tan 2x`).
@@ -190,39 +237,38 @@ fn one_pole_pass_fixed<const W: usize>(rows: &mut [f64], gg: f64, p: &mut [f64])
     p[..W].copy_from_slice(&t);
 }
 
-/// Rows of one channel group for one chunk: either the interleaved data itself (when a frame
-/// is exactly one row) or a stack copy.
-struct Rows<const W: usize> {
-    buf: [[f64; W]; CHUNK],
+/// Copy channels `start..start + L` of each frame of `chunk` into rows of `W` values in
+/// `buf`; returns the rows.
+#[inline(always)]
+fn gather<'a, const L: usize, const W: usize>(
+    buf: &'a mut [f64; CHUNK * LANES],
+    chunk: &[f64],
+    nch: usize,
+    start: usize,
+) -> &'a mut [f64] {
+    let nf = chunk.len() / nch;
+    for (row, frame) in buf.chunks_exact_mut(W).zip(chunk.chunks_exact(nch)) {
+        let src: &[f64; L] = frame[start..start + L].try_into().expect("L channels");
+        row[..L].copy_from_slice(src);
+        // Padding lanes stay zero (so do their states), whatever the last group left here.
+        row[L..].fill(0.0);
+    }
+    &mut buf[..nf * W]
 }
 
-impl<const W: usize> Rows<W> {
-    fn new() -> Self {
-        Self {
-            buf: [[0.0; W]; CHUNK],
-        }
-    }
-
-    /// Copy channels `start..start + L` of each frame of `chunk` into the rows.
-    #[inline(always)]
-    fn gather<const L: usize>(&mut self, chunk: &[f64], nch: usize, start: usize) -> &mut [f64] {
-        let nf = chunk.len() / nch;
-        for (row, frame) in self.buf.iter_mut().zip(chunk.chunks_exact(nch)) {
-            let src: &[f64; L] = frame[start..start + L].try_into().expect("L channels");
-            row[..L].copy_from_slice(src);
-        }
-        &mut self.buf.as_flattened_mut()[..nf * W]
-    }
-
-    /// Copy the rows back to channels `start..start + L` of each frame.
-    #[inline(always)]
-    fn scatter<const L: usize>(&self, chunk: &mut [f64], nch: usize, start: usize) {
-        for (row, frame) in self.buf.iter().zip(chunk.chunks_exact_mut(nch)) {
-            let dst: &mut [f64; L] = (&mut frame[start..start + L])
-                .try_into()
-                .expect("L channels");
-            dst.copy_from_slice(&row[..L]);
-        }
+/// Copy rows of `W` values back to channels `start..start + L` of each frame.
+#[inline(always)]
+fn scatter<const L: usize, const W: usize>(
+    rows: &[f64],
+    chunk: &mut [f64],
+    nch: usize,
+    start: usize,
+) {
+    for (row, frame) in rows.chunks_exact(W).zip(chunk.chunks_exact_mut(nch)) {
+        let dst: &mut [f64; L] = (&mut frame[start..start + L])
+            .try_into()
+            .expect("L channels");
+        dst.copy_from_slice(&row[..L]);
     }
 }
 
@@ -256,11 +302,11 @@ impl RotationFilter {
             }
         }
         *cur = f[rates.len() - 1];
-        let fs = self.fs_hz;
+        let pi_over_fs = self.pi_over_fs;
         let mut x = [0.0; CHUNK];
         let mut exact = false;
         for ((xo, wo), &fi) in x.iter_mut().zip(out.w.iter_mut()).zip(f.iter()) {
-            let xi = PI * fi / fs;
+            let xi = fi * pi_over_fs;
             *xo = xi;
             *wo = tan_pade_core(xi);
             exact |= xi.abs() > TAN_EXACT_ABOVE;
@@ -279,24 +325,34 @@ impl RotationFilter {
         }
     }
 
-    /// Coefficients of sections `s0..s0 + S` for every frame of the chunk.
+    /// Coefficients of sections `s0..s0 + S` for every frame of the chunk, as
+    /// [`RotationFilter::retune`] computes them (see `retune_pass`).
     #[inline(always)]
     fn chunk_coefs<const S: usize>(&self, s0: usize, tuning: &ChunkTuning, out: &mut ChunkCoefs) {
+        let mut bases = [&tuning.w; S];
+        let (mut alpha, mut k, mut m0) = ([0.0; S], [0.0; S], [0.0; S]);
         for s in 0..S {
             let p = &self.protos[s0 + s];
-            let base = match p.base {
+            bases[s] = match p.base {
                 Base::Rot => &tuning.w,
                 Base::Harmonic => &tuning.w2,
             };
-            let (alpha, k, m0) = (p.alpha, p.k, p.m0);
-            let (a1, a2) = (&mut out.a1[s], &mut out.a2[s]);
-            let (d, c) = (&mut out.d[s], &mut out.c[s]);
-            for n in 0..CHUNK {
-                let (x1, x2, x3, x4) = section_coefs(alpha * base[n], k, m0);
-                a1[n] = x1;
-                a2[n] = x2;
-                d[n] = x3;
-                c[n] = x4;
+            (alpha[s], k[s], m0[s]) = (p.alpha, p.k, p.m0);
+        }
+        let how = self.recip;
+        for n in 0..CHUNK {
+            let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
+            for s in 0..S {
+                g[s] = alpha[s] * bases[s][n];
+                (gk[s], den[s]) = section_denominator(g[s], k[s]);
+            }
+            let a1 = recip(&den, how);
+            for s in 0..S {
+                let (a2, d, c) = section_finish(g[s], gk[s], m0[s], a1[s]);
+                out.a1[s][n] = a1[s];
+                out.a2[s][n] = a2;
+                out.d[s][n] = d;
+                out.c[s][n] = c;
             }
         }
     }
@@ -395,13 +451,15 @@ impl RotationFilter {
         }
     }
 
-    /// One chunk of one channel group (channels `start..start + L`, rows of `W ≥ L` lanes).
+    /// One chunk of one channel group (channels `start..start + L`, rows of `W ≥ L` lanes):
+    /// in place when a frame is exactly one row, else through `buf`.
     #[inline(always)]
     fn chunk_group<const L: usize, const W: usize>(
         &self,
         state: &mut BankState,
         g: usize,
         chunk: &mut [f64],
+        buf: &mut [f64; CHUNK * LANES],
         tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
     ) {
         let nch = state.n_channels;
@@ -412,10 +470,10 @@ impl RotationFilter {
         if L == W && nch == W {
             run(state, chunk);
         } else {
-            let mut rows = Rows::<W>::new();
             let start = g * LANES;
-            run(state, rows.gather::<L>(chunk, nch, start));
-            rows.scatter::<L>(chunk, nch, start);
+            let rows = gather::<L, W>(buf, chunk, nch, start);
+            run(state, rows);
+            scatter::<L, W>(rows, chunk, nch, start);
         }
     }
 
@@ -425,20 +483,21 @@ impl RotationFilter {
         &self,
         state: &mut BankState,
         chunk: &mut [f64],
+        buf: &mut [f64; CHUNK * LANES],
         mut tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
     ) {
         let nch = state.n_channels;
         for g in 0..nch.div_ceil(LANES) {
             let t = tuned.as_mut().map(|(t, c)| (*t, &mut **c));
             match nch - g * LANES {
-                1 => self.chunk_group::<1, 4>(state, g, chunk, t),
-                2 => self.chunk_group::<2, 4>(state, g, chunk, t),
-                3 => self.chunk_group::<3, 4>(state, g, chunk, t),
-                4 => self.chunk_group::<4, 4>(state, g, chunk, t),
-                5 => self.chunk_group::<5, 8>(state, g, chunk, t),
-                6 => self.chunk_group::<6, 8>(state, g, chunk, t),
-                7 => self.chunk_group::<7, 8>(state, g, chunk, t),
-                _ => self.chunk_group::<8, 8>(state, g, chunk, t),
+                1 => self.chunk_group::<1, 4>(state, g, chunk, buf, t),
+                2 => self.chunk_group::<2, 4>(state, g, chunk, buf, t),
+                3 => self.chunk_group::<3, 4>(state, g, chunk, buf, t),
+                4 => self.chunk_group::<4, 4>(state, g, chunk, buf, t),
+                5 => self.chunk_group::<5, 8>(state, g, chunk, buf, t),
+                6 => self.chunk_group::<6, 8>(state, g, chunk, buf, t),
+                7 => self.chunk_group::<7, 8>(state, g, chunk, buf, t),
+                _ => self.chunk_group::<8, 8>(state, g, chunk, buf, t),
             }
         }
     }
@@ -447,8 +506,9 @@ impl RotationFilter {
     #[inline(always)]
     pub(super) fn block_fixed(&self, state: &mut BankState, data: &mut [f64]) {
         let nch = state.n_channels;
+        let mut buf = [0.0; CHUNK * LANES];
         for chunk in data.chunks_mut(CHUNK * nch) {
-            self.chunk_all_groups(state, chunk, None);
+            self.chunk_all_groups(state, chunk, &mut buf, None);
         }
     }
 
@@ -468,9 +528,10 @@ impl RotationFilter {
             d: [[0.0; CHUNK]; PASS],
             c: [[0.0; CHUNK]; PASS],
         };
+        let mut buf = [0.0; CHUNK * LANES];
         for (chunk, r) in data.chunks_mut(CHUNK * nch).zip(rates.chunks(CHUNK)) {
             self.chunk_tuning(r, &mut cur, &mut tuning);
-            self.chunk_all_groups(state, chunk, Some((&tuning, &mut coefs)));
+            self.chunk_all_groups(state, chunk, &mut buf, Some((&tuning, &mut coefs)));
         }
         // Leave the coefficients where frame-by-frame retuning would have left them.
         self.retune(cur);
