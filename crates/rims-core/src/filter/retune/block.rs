@@ -328,6 +328,7 @@ impl RotationFilter {
     /// Coefficients of sections `s0..s0 + S` for every frame of the chunk, as
     /// [`RotationFilter::retune`] computes them (see `retune_pass`).
     #[inline(always)]
+    #[allow(clippy::needless_range_loop)] // one index across frames: the loop vectorises
     fn chunk_coefs<const S: usize>(&self, s0: usize, tuning: &ChunkTuning, out: &mut ChunkCoefs) {
         let mut bases = [&tuning.w; S];
         let (mut alpha, mut k, mut m0) = ([0.0; S], [0.0; S], [0.0; S]);
