@@ -51,6 +51,7 @@ use crate::nav::pipeline::{
     LiveEstimate, LivePipeline, Method, NavBank, NavConfig, NavError, NavInput, Pose, StopAcc,
     ZuptCorrection, TURN_RATE_SMOOTHING_S,
 };
+use crate::nav::platform::AngleSource;
 use crate::nav::rotation_removal::zero_phase_accels;
 use crate::nav::zupt::linear_velocity_correction;
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
@@ -276,6 +277,8 @@ pub struct Pipeline {
     setup: Setup,
     live: LivePipeline,
     estimates: Vec<LiveEstimate>,
+    /// Offline: the front end's output, drained from the live pipeline after every push.
+    fronts: FrontStore,
     /// Offline: the first raw samples, to rerun the causal pipeline when the recording is
     /// too short for the offline stages (`None` once more than [`EARLY_EVENTS`] arrived).
     early: Option<Vec<Event>>,
@@ -301,6 +304,7 @@ impl Pipeline {
             setup: setup.clone(),
             live,
             estimates: Vec::new(),
+            fronts: FrontStore::default(),
             early: (!cfg.causal).then(Vec::new),
             marks: Vec::new(),
             saw_encoder: false,
@@ -312,6 +316,11 @@ impl Pipeline {
     fn collect(&mut self) {
         while let Some(e) = self.live.poll() {
             self.estimates.push(e);
+        }
+        if let Some(log) = &mut self.live.front_log {
+            for f in log.drain(..) {
+                self.fronts.push(&f);
+            }
         }
     }
 
@@ -450,10 +459,10 @@ impl Pipeline {
             warnings.push("no platform samples: platform angles integrated from ω_rot".into());
         }
         self.marks.sort_by_key(|m| m.0);
-        let fronts: Option<Vec<FrontEpoch>> = match self.live.front_log.take() {
-            Some(log) if log.len() >= 4 => {
+        let fronts: Option<FrontStore> = match self.live.front_log.take() {
+            Some(_) if self.fronts.len() >= 4 => {
                 self.early = None;
-                Some(log)
+                Some(std::mem::take(&mut self.fronts))
             }
             Some(_) => {
                 self.rerun_causal()?;
@@ -471,8 +480,14 @@ impl Pipeline {
         let fronts = match fronts {
             Some(f) => f,
             // too short, or causal: the fronts of the causal estimates
-            None if self.cfg.causal || self.estimates.len() < 4 => Vec::new(),
-            None => self.estimates.iter().map(|e| e.input.front).collect(),
+            None if self.cfg.causal || self.estimates.len() < 4 => FrontStore::default(),
+            None => {
+                let mut store = FrontStore::default();
+                for e in &self.estimates {
+                    store.push(&e.input.front);
+                }
+                store
+            }
         };
         let streamed = if fronts.len() < 4 {
             self.stream_causal(&cps, zlog, sink)
@@ -627,36 +642,32 @@ impl Pipeline {
     /// Kalman filter + RTS smoother; results streamed into `sink`.
     fn stream_offline<S: OutputSink>(
         &self,
-        fronts: Vec<FrontEpoch>,
+        fronts: FrontStore,
         cps: &[ControlPoint],
         sink: &mut S,
     ) -> Result<Streamed, NavError> {
         let n = fronts.len();
         let cfg = &self.cfg;
         let fs = cfg.imu_rate_hz.unwrap_or_else(|| {
-            let span = fronts[n - 1].t.seconds_since(fronts[0].t);
+            let span = fronts.t[n - 1].seconds_since(fronts.t[0]);
             (n - 1) as f64 / span.max(1e-9)
         });
-        let mut frames = Vec::with_capacity(4 * n);
-        for f in &fronts {
-            let a = f.accel_trolley_m_s2;
-            frames.extend_from_slice(&[a[0][0], a[0][1], a[1][0], a[1][1]]);
-        }
+        let mut frames = fronts.accel.clone();
         // zero-lag rate track for the zero-phase filter: the raw rate smoothed forward and
         // backward with the live smoother's time constant
-        let mut track: Vec<f64> = fronts.iter().map(|f| f.omega_rot_rad_s).collect();
+        let mut track = fronts.omega_rot.clone();
         let mut sm = OnePole::new(cfg.omega_rot_smoothing_s);
         for (k, w) in track.iter_mut().enumerate() {
-            *w = sm.update(*w, fronts[k].dt_s);
+            *w = sm.update(*w, fronts.dt[k]);
         }
         let mut sm = OnePole::new(cfg.omega_rot_smoothing_s);
         for k in (0..n).rev() {
-            let dt = fronts[(k + 1).min(n - 1)].dt_s;
+            let dt = fronts.dt[(k + 1).min(n - 1)];
             track[k] = sm.update(track[k], dt);
         }
         zero_phase_accels(&cfg.filter, fs, &track, &mut frames)?;
         drop(track);
-        let t0 = fronts[0].t;
+        let t0 = fronts.t[0];
         let mut store = Store {
             fronts: &fronts,
             frames: &frames,
@@ -681,22 +692,22 @@ impl Pipeline {
         drop(bank);
         debug_assert_eq!(flags.len(), n);
         store.flags = &flags;
-        let t: Vec<TimestampNs> = fronts.iter().map(|f| f.t).collect();
-        let stops = stop_intervals(&t, &flags);
-        let motion_start = motion_start(&t, &stops);
-        let plan = Plan::new(&t, &self.marks, cps);
+        let t = &fronts.t;
+        let stops = stop_intervals(t, &flags);
+        let motion_start = motion_start(t, &stops);
+        let plan = Plan::new(t, &self.marks, cps);
         let ctx = Ctx {
             plan: &plan,
-            t: &t,
+            t,
             flags: &flags,
             motion_start,
         };
         sink.begin(&RunInfo {
-            t: &t,
+            t,
             stops: &stops,
             causal: false,
         });
-        let use_enc = fronts.iter().any(|f| f.encoder_m.is_some());
+        let use_enc = fronts.has_encoder();
         let mut zupt = Tracker::new(sink.track(Method::Zupt), &ctx, false);
         let mut single = Tracker::new(sink.track(Method::RimsSingle), &ctx, false);
         let mut pair = Tracker::new(sink.track(Method::RimsPair), &ctx, !use_enc);
@@ -733,8 +744,9 @@ impl Pipeline {
                 z
             });
             // this thread: the stage signals, zupt and rims_single
-            for (k, f) in store.fronts.iter().enumerate() {
+            for k in 0..n {
                 let x = store.input(k);
+                let f = &x.front;
                 sink.epoch(&EpochSignals {
                     t: f.t,
                     omega_z_rad_s: f.omega_z_rad_s,
@@ -767,7 +779,7 @@ impl Pipeline {
             let mut tv = TravelAcc::new(&plan);
             for k in 0..n {
                 let d = if k > 0 {
-                    encoder_step(fronts[k].encoder_m, fronts[k - 1].encoder_m)
+                    encoder_step(fronts.encoder_m(k), fronts.encoder_m(k - 1))
                 } else {
                     0.0
                 };
@@ -823,10 +835,111 @@ struct Streamed {
     stops: Vec<(TimestampNs, TimestampNs)>,
 }
 
+/// The front end's output for every epoch, column by column: the exact [`FrontEpoch`]s in
+/// 121 bytes per epoch instead of 152 (options as flag bits, no padding).
+#[derive(Default)]
+struct FrontStore {
+    t: Vec<TimestampNs>,
+    dt: Vec<f64>,
+    omega_z: Vec<[f64; 2]>,
+    omega_rot: Vec<f64>,
+    omega_rot_smoothed: Vec<f64>,
+    omega_motion: Vec<f64>,
+    omega_single: Vec<f64>,
+    /// Unfiltered trolley-frame accelerations, four per epoch (x, y of IMU1, then IMU2): the
+    /// zero-phase filter's frame layout.
+    accel: Vec<f64>,
+    encoder_m: Vec<f64>,
+    encoder_count: Vec<f64>,
+    rate_steady: Vec<f64>,
+    /// [`FrontStore::SINGLE`], [`FrontStore::ENCODER_M`], [`FrontStore::ENCODER_COUNT`],
+    /// [`FrontStore::STEPS`].
+    bits: Vec<u8>,
+}
+
+impl FrontStore {
+    const SINGLE: u8 = 1;
+    const ENCODER_M: u8 = 2;
+    const ENCODER_COUNT: u8 = 4;
+    const STEPS: u8 = 8;
+
+    fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    fn push(&mut self, f: &FrontEpoch) {
+        let mut bits = 0;
+        let mut opt = |v: Option<f64>, bit: u8| {
+            v.map_or(0.0, |x| {
+                bits |= bit;
+                x
+            })
+        };
+        let single = opt(f.omega_single_rad_s, Self::SINGLE);
+        let enc_m = opt(f.encoder_m, Self::ENCODER_M);
+        let enc_c = opt(f.encoder_count, Self::ENCODER_COUNT);
+        if f.angle_source == AngleSource::Steps {
+            bits |= Self::STEPS;
+        }
+        self.t.push(f.t);
+        self.dt.push(f.dt_s);
+        self.omega_z.push(f.omega_z_rad_s);
+        self.omega_rot.push(f.omega_rot_rad_s);
+        self.omega_rot_smoothed.push(f.omega_rot_smoothed_rad_s);
+        self.omega_motion.push(f.omega_motion_rad_s);
+        self.omega_single.push(single);
+        let a = f.accel_trolley_m_s2;
+        self.accel
+            .extend_from_slice(&[a[0][0], a[0][1], a[1][0], a[1][1]]);
+        self.encoder_m.push(enc_m);
+        self.encoder_count.push(enc_c);
+        self.rate_steady.push(f.rate_steady_s);
+        self.bits.push(bits);
+    }
+
+    #[inline]
+    fn opt(&self, k: usize, bit: u8, v: &[f64]) -> Option<f64> {
+        (self.bits[k] & bit != 0).then(|| v[k])
+    }
+
+    #[inline]
+    fn encoder_m(&self, k: usize) -> Option<f64> {
+        self.opt(k, Self::ENCODER_M, &self.encoder_m)
+    }
+
+    fn has_encoder(&self) -> bool {
+        self.bits.iter().any(|b| b & Self::ENCODER_M != 0)
+    }
+
+    /// Epoch `k` as the front end produced it.
+    #[inline]
+    fn get(&self, k: usize) -> FrontEpoch {
+        let a = &self.accel[4 * k..4 * k + 4];
+        FrontEpoch {
+            t: self.t[k],
+            dt_s: self.dt[k],
+            omega_z_rad_s: self.omega_z[k],
+            omega_rot_rad_s: self.omega_rot[k],
+            omega_rot_smoothed_rad_s: self.omega_rot_smoothed[k],
+            omega_motion_rad_s: self.omega_motion[k],
+            omega_single_rad_s: self.opt(k, Self::SINGLE, &self.omega_single),
+            accel_trolley_m_s2: [[a[0], a[1]], [a[2], a[3]]],
+            encoder_m: self.encoder_m(k),
+            encoder_count: self.opt(k, Self::ENCODER_COUNT, &self.encoder_count),
+            rate_steady_s: self.rate_steady[k],
+            angle_source: if self.bits[k] & Self::STEPS != 0 {
+                AngleSource::Steps
+            } else {
+                AngleSource::IntegratedRate
+            },
+        }
+    }
+}
+
 /// The per-epoch store of the offline stages: the front-end epochs, the zero-phase filtered
 /// accelerations (four per epoch) and the stop flags.
 struct Store<'a> {
-    fronts: &'a [FrontEpoch],
+    fronts: &'a FrontStore,
     frames: &'a [f64],
     flags: &'a [bool],
     cfg: &'a NavConfig,
@@ -837,7 +950,7 @@ impl Store<'_> {
     /// The navigators' input at epoch `k`.
     #[inline]
     fn input(&self, k: usize) -> NavInput {
-        let f = self.fronts[k];
+        let f = self.fronts.get(k);
         let a = &self.frames[4 * k..4 * k + 4];
         NavInput {
             front: f,
@@ -849,7 +962,7 @@ impl Store<'_> {
     /// Seconds since the first epoch.
     #[inline]
     fn ts(&self, k: usize) -> f64 {
-        self.fronts[k].t.seconds_since(self.t0)
+        self.fronts.t[k].seconds_since(self.t0)
     }
 }
 
@@ -931,11 +1044,11 @@ impl EncoderDr {
         }
     }
 
-    fn step(&mut self, fronts: &[FrontEpoch], k: usize, heading: f64) -> Pose {
+    fn step(&mut self, fronts: &FrontStore, k: usize, heading: f64) -> Pose {
         let (d, psi) = if k == 0 {
             (0.0, heading)
         } else {
-            let d = match (fronts[k].encoder_m, fronts[k - 1].encoder_m) {
+            let d = match (fronts.encoder_m(k), fronts.encoder_m(k - 1)) {
                 (Some(a), Some(b)) => a - b,
                 _ => 0.0,
             };
@@ -945,7 +1058,7 @@ impl EncoderDr {
         let dn = trolley_to_nav([d, 0.0], psi);
         self.p[0] += dn[0];
         self.p[1] += dn[1];
-        let dt = fronts[k].dt_s;
+        let dt = fronts.dt[k];
         let v = if dt > 0.0 {
             [dn[0] / dt, dn[1] / dt]
         } else {
@@ -965,7 +1078,7 @@ impl EncoderDr {
 struct PairOut<'x, 'a, T> {
     pair: &'x mut Tracker<'a, T>,
     encoder: Option<(&'x mut Tracker<'a, T>, EncoderDr)>,
-    fronts: &'x [FrontEpoch],
+    fronts: &'x FrontStore,
 }
 
 impl<T: TrackSink> Emit for PairOut<'_, '_, T> {
@@ -1365,7 +1478,7 @@ impl Heading {
     /// Heading at epoch `k` (in order) and the turn rate used there (0 at stops).
     #[inline]
     fn step(&mut self, kind: Kind, st: &Store<'_>, k: usize, e: &HeadingModel<'_>) -> (f64, f64) {
-        let f = &st.fronts[k];
+        let f = &st.fronts.get(k);
         let flags = st.flags;
         let r = method_rate(kind, f).unwrap_or(0.0)
             - e.gyro.at(st.ts(k), &mut self.gi)
@@ -1431,7 +1544,7 @@ fn reintegrate(
         }
         let mut acc = StopAcc::new();
         while k < n && flags[k] {
-            if let Some(r) = method_rate(kind, &st.fronts[k]) {
+            if let Some(r) = method_rate(kind, &st.fronts.get(k)) {
                 let x = st.input(k);
                 let a = method_accel(kind, &x);
                 acc.add(&x, st.ts(k), r, a, cfg.settle_s, cfg.settle_periods);
@@ -1457,11 +1570,11 @@ fn reintegrate(
     let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
     for (k, r) in rate_s.iter_mut().enumerate() {
         let (_, rate) = head.step(kind, st, k, &model);
-        *r = f.update(rate, st.fronts[k].dt_s);
+        *r = f.update(rate, st.fronts.dt[k]);
     }
     let mut f = OnePole::new(TURN_RATE_SMOOTHING_S);
     for k in (0..n).rev() {
-        let dt = st.fronts[(k + 1).min(n - 1)].dt_s;
+        let dt = st.fronts.dt[(k + 1).min(n - 1)];
         rate_s[k] = f.update(rate_s[k], dt);
     }
     // velocity per segment, corrected, position; the heading once more (same arithmetic)
@@ -1549,7 +1662,7 @@ fn reintegrate(
                 let start = seg_p[0];
                 let e = linear_velocity_correction(&seg_ts, &mut seg_v, &mut seg_p, start);
                 let c = ZuptCorrection {
-                    t: st.fronts[k].t,
+                    t: st.fronts.t[k],
                     velocity_error_m_s: e,
                 };
                 // the correction goes first, then the poses it concerns
