@@ -6,32 +6,37 @@
 //!
 //! * [`Pipeline::finish`] returns a [`NavOutput`] with every method's full-rate trajectory
 //!   and the full-rate stage [`Signals`]: convenient for tests and short runs, but its size
-//!   grows with the run (about 380 bytes per epoch on top of the store below).
+//!   grows with the run (about 380 bytes per epoch on top of the store described below).
 //! * [`Pipeline::finish_into`] streams the same per-epoch values, in time order, into an
 //!   [`OutputSink`] (the stage signals through [`OutputSink::epoch`], each method's poses and
 //!   ZUPT corrections through its [`TrackSink`]) and returns a [`NavOutput`] whose
 //!   trajectories and signals are empty. The metrics are the same in both cases: they are
 //!   accumulated while the poses stream past, at full rate (the pose at the epoch nearest
 //!   each control-point mark, heading sums over each straight part), with the same
-//!   arithmetic in the same order as [`compute`](crate::nav::metrics::compute), so they are bit-identical.
+//!   arithmetic in the same order as [`compute`](crate::nav::metrics::compute), so they
+//!   are bit-identical.
 //!   `rims-cli analyze` uses this path and keeps only what it outputs (a decimated
 //!   trajectory, figure curves of a few thousand points, Welch PSD sums).
 //!
 //! # Memory
 //!
-//! While samples are pushed, the offline pipeline keeps one [`FrontEpoch`] per IMU1 epoch
-//! (stages 1–5, 152 bytes): the zero-phase filter runs forward and backward over the whole
-//! run, and the smoothed bias tracks of the ZUPT re-integration need every stop before the
-//! first pose can be computed, so this store is what the offline stages truly need. The
-//! causal mode ([`NavConfig::causal`]) keeps one [`LiveEstimate`] per epoch instead.
-//! [`Pipeline::finish_into`] then adds, per epoch: the filtered accelerations (32 bytes),
-//! the epoch time (8), the stop flag (1), and while the zero-phase filter runs its rate track
-//! (8); each inertial method's re-integration holds its zero-phase turn-rate track (8 bytes
-//! per epoch, at most two methods at a time) and the poses of its current segment between
-//! two stops. The fused filter keeps its per-block smoother records (one per
-//! `KalmanConfig::block_s`) and runs its forward pass twice instead of storing it. Nothing
-//! else grows with the run: about 200 bytes per epoch in all, ≈ 0.75 GB for one hour at
-//! 1 kHz (3.6 M epochs).
+//! While samples are pushed, the offline pipeline keeps the front end's output for every IMU1
+//! epoch (stages 1–5, the exact [`FrontEpoch`] values), column by column: 121 bytes per
+//! epoch. The zero-phase filter runs forward and backward over the whole run, and the smoothed
+//! bias tracks of the ZUPT re-integration need every stop before the first pose can be
+//! computed, so this store is what the offline stages truly need. [`Pipeline::finish_into`]
+//! then adds, per epoch: the filtered accelerations (32 bytes) and the stop flag (1); while
+//! the zero-phase filter runs, the filter tuning along the rate track (8) and the filter's
+//! padded working copy with its rate track (40); while a method is re-integrated, its
+//! zero-phase turn-rate track (8, at most two methods at a time) and the poses of its current
+//! segment between two stops. The fused filter keeps one smoother record per
+//! `KalmanConfig::block_s` block and runs its forward pass twice instead of storing it.
+//! Nothing else grows with the run: about 200 bytes per epoch at the peak (during the
+//! zero-phase filter) and 170 after it — for one hour at 1 kHz (3.6 M epochs) `rims-cli
+//! analyze` peaks at about 0.73 GB resident. The causal mode ([`NavConfig::causal`]) keeps
+//! the live pipeline's [`LiveEstimate`]s instead (about 450 bytes per epoch).
+//! [`Pipeline::finish`] additionally keeps the full-rate trajectories and [`Signals`] (about
+//! 380 bytes per epoch).
 //!
 //! # Threads
 //!
@@ -40,6 +45,7 @@
 //! `encoder` (which needs the pair's heading) and `fused` on the other. Each method's
 //! arithmetic is sequential and unchanged, so the results do not depend on the threads.
 
+use crate::filter::zero_phase;
 use crate::frames::wrap_pi;
 use crate::nav::alignment::{BiasTrack, BiasTracker};
 use crate::nav::fusion::{origin_accel_from_point, pair_mean, OnePole};
@@ -52,7 +58,6 @@ use crate::nav::pipeline::{
     ZuptCorrection, TURN_RATE_SMOOTHING_S,
 };
 use crate::nav::platform::AngleSource;
-use crate::nav::rotation_removal::zero_phase_accels;
 use crate::nav::zupt::linear_velocity_correction;
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::setup::{ControlPoint, Setup};
@@ -665,7 +670,12 @@ impl Pipeline {
             let dt = fronts.dt[(k + 1).min(n - 1)];
             track[k] = sm.update(track[k], dt);
         }
-        zero_phase_accels(&cfg.filter, fs, &track, &mut frames)?;
+        // the filter tuning along the track, in place (what `zero_phase_accels` computes
+        // into a second vector)
+        for w in track.iter_mut() {
+            *w = cfg.filter.f_rot_for(*w);
+        }
+        zero_phase(&cfg.filter.spec(), fs, &track, 4, &mut frames)?;
         drop(track);
         let t0 = fronts.t[0];
         let mut store = Store {
