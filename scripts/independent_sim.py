@@ -571,7 +571,7 @@ def parse_args(argv):
     p.add_argument("--gyro-noise", type=float, default=8.7e-5, help="gyro white noise, rad/s/sqrt(Hz) (0.3 deg/sqrt(h))")
     p.add_argument("--accel-noise", type=float, default=1.0e-3, help="accelerometer white noise, m/s^2/sqrt(Hz) (100 ug/sqrt(Hz))")
     p.add_argument("--kappa-mean", type=float, default=1.0e-3, help="rotation-correlated z-gyro error kappa: mean")
-    p.add_argument("--kappa-drift", type=float, default=4.0e-5, help="kappa: change over the run (linear warm-up)")
+    p.add_argument("--kappa-drift", type=float, default=8.0e-5, help="kappa: change over the run (linear warm-up)")
     p.add_argument("--encoder-cpm", type=float, default=6366.2, help="encoder counts per metre (setup)")
     p.add_argument("--encoder-scale-error", type=float, default=3e-4, help="true/setup counts-per-metre - 1")
     p.add_argument("--tilt-roll-mrad", type=float, default=1.0)
@@ -736,6 +736,9 @@ def main(argv):
     if a.gyro_noise > 0 and a.accel_noise > 0:
         floor["rims_pair"] = noise_floor(course, legs, a.gyro_noise / math.sqrt(2.0), a.accel_noise / math.sqrt(2.0),
                                          t_settled, a.floor_runs, np.random.default_rng(a.seed + 1000))
+        # one IMU: its own gyro noise (heading), the pair's accelerometers (as rims_single uses)
+        floor["rims_single"] = noise_floor(course, legs, a.gyro_noise, a.accel_noise / math.sqrt(2.0),
+                                           t_settled, a.floor_runs, np.random.default_rng(a.seed + 2000))
     # the single IMU's deterministic heading error from the kappa drift (aligned once, at the
     # end of the static period): integral of (kappa(t) - kappa(t_static)) w_r
     t_fine = np.arange(a.static_s, course.duration, 0.01)

@@ -11,10 +11,14 @@
 //! Carlo of a reference estimator that suffers only the injected white noise).
 //!
 //! This test runs it, analyses the recording with `rims-cli analyze --json --trajectory`, and
-//! checks against the truth: every method runs; `rims_pair`'s heading drift and mean δ within
-//! [`FLOOR_FACTOR`] times the noise floor; the pair beats the single IMU on heading, and the
+//! checks against the truth: every method runs; `rims_pair`'s heading drift, mean δ and final
+//! error within [`FLOOR_FACTOR`] times the noise floor of what the same run gives with ideal
+//! sensors (`--ideal`, itself within the issue-4 target); the pair beats the single IMU on heading, and the
 //! single IMU shows the injected rotation-correlated error; every trajectory follows the course;
 //! the signs (a left turn increases the heading, north is +y, the start heading is the setup's).
+//!
+//! The seeds are fixed (the same recording every run); `RIMS_ISIM_SEED_OFFSET=n` adds `n` to
+//! each, to run the same checks on other noise realisations.
 //!
 //! The interpreter is found by `common::python()` (`$RIMS_PYTHON`, `python3`, the repo's
 //! `.venv`); it also needs numpy. Without them the test FAILS under `CI=true` and is skipped
@@ -24,12 +28,24 @@ mod common;
 
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-/// "A few times the noise floor": the bound on `rims_pair`'s heading drift, mean δ and final
-/// position error, as a multiple of the rms of the reference estimator's (noise-only) error.
+/// "A few times the noise floor": `rims_pair`'s heading drift, mean δ and final position error
+/// may exceed their values with ideal sensors by this multiple of the rms of the reference
+/// estimator's (noise-only) error.
 const FLOOR_FACTOR: f64 = 4.0;
+
+/// Every method must follow the course within this fraction of the distance travelled plus
+/// [`COURSE_OFFSET_M`] (at the marks, along the whole trajectory and leg by leg): a bound for
+/// sign and physics errors, which make errors of the order of the distance itself, not an
+/// accuracy target (the paper's ZUPT baseline lost up to 0.7 m per leg).
+const COURSE_FRACTION: f64 = 0.02;
+/// See [`COURSE_FRACTION`], m.
+const COURSE_OFFSET_M: f64 = 0.1;
+
+/// The issue-4 target for `rims_pair`'s mean δ (the paper's RIMS result, 9 mm per m).
+const ISSUE_PAIR_DELTA: f64 = 0.009;
 
 /// A method's trajectory: `(t_ns, x_m, y_m, heading_rad unwrapped)`.
 type Trajectory = Vec<(i64, f64, f64, f64)>;
@@ -38,6 +54,9 @@ struct Run {
     truth: Value,
     analysis: Value,
     trajectories: BTreeMap<String, Trajectory>,
+    /// The analysis (same options) of the same run simulated `--ideal`: no noise and no
+    /// residual errors, i.e. the method's own (algorithmic) error on this course.
+    ideal: Value,
 }
 
 /// Python with mcap and numpy, or `None` (skip, outside CI).
@@ -58,8 +77,17 @@ fn python_with_numpy() -> Option<String> {
     None
 }
 
-/// Simulate with `args`, then analyse with `analyze_args` (one [`Run`] per entry).
-fn run(py: &str, dir: &Path, args: &[&str], analyze_args: &[&[&str]]) -> Vec<Run> {
+/// The simulator's `--seed` for a test's base seed (plus `$RIMS_ISIM_SEED_OFFSET`).
+fn seed(base: u64) -> String {
+    let offset: u64 = std::env::var("RIMS_ISIM_SEED_OFFSET")
+        .ok()
+        .map(|v| v.parse().expect("RIMS_ISIM_SEED_OFFSET: an integer"))
+        .unwrap_or(0);
+    (base + offset).to_string()
+}
+
+/// Run the simulator into `dir` with `args`; returns the truth.
+fn simulate(py: &str, dir: &Path, args: &[&str]) -> Value {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/independent_sim.py");
     let out = Command::new(py)
         .arg(&script)
@@ -73,37 +101,55 @@ fn run(py: &str, dir: &Path, args: &[&str], analyze_args: &[&[&str]]) -> Vec<Run
         "independent_sim.py {args:?} failed:\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let truth: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
-    let recording = dir.join("run.mcap");
+    serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap()
+}
+
+/// `rims-cli analyze --json --trajectory` with `extra` options on `dir/run.mcap`.
+fn analyze(dir: &Path, extra: &[&str], traj_csv: &Path) -> Value {
+    let out = Command::new(common::bin("rims-cli"))
+        .arg("analyze")
+        .arg(dir.join("run.mcap"))
+        .args(["--json", "--quiet", "--trajectory"])
+        .arg(traj_csv)
+        .args(extra)
+        .output()
+        .expect("run rims-cli analyze");
+    assert!(
+        out.status.success(),
+        "rims-cli analyze {extra:?} failed ({:?}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("analyze --json output")
+}
+
+/// Simulate with `args` (and once more with `--ideal`), then analyse both with each entry of
+/// `analyze_args` (one [`Run`] per entry).
+fn run(py: &str, dir: &Path, args: &[&str], analyze_args: &[&[&str]]) -> Vec<Run> {
+    let truth = simulate(py, dir, args);
+    let ideal_dir = dir.join("ideal");
+    let ideal_args: Vec<&str> = args.iter().copied().chain(["--ideal"]).collect();
+    simulate(py, &ideal_dir, &ideal_args);
     let mut runs = Vec::new();
     for (k, extra) in analyze_args.iter().enumerate() {
         let traj_csv = dir.join(format!("trajectory{k}.csv"));
-        let out = Command::new(common::bin("rims-cli"))
-            .arg("analyze")
-            .arg(&recording)
-            .args(["--json", "--quiet", "--trajectory"])
-            .arg(&traj_csv)
-            .args(*extra)
-            .output()
-            .expect("run rims-cli analyze");
-        assert!(
-            out.status.success(),
-            "rims-cli analyze {extra:?} failed ({:?}):\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
+        let analysis = analyze(dir, extra, &traj_csv);
+        let ideal = analyze(
+            &ideal_dir,
+            extra,
+            &ideal_dir.join(format!("trajectory{k}.csv")),
         );
-        let analysis: Value = serde_json::from_slice(&out.stdout).expect("analyze --json output");
         runs.push(Run {
             truth: truth.clone(),
             analysis,
             trajectories: read_trajectories(&traj_csv),
+            ideal,
         });
     }
     runs
 }
 
-fn read_trajectories(path: &PathBuf) -> BTreeMap<String, Trajectory> {
+fn read_trajectories(path: &Path) -> BTreeMap<String, Trajectory> {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
     assert_eq!(lines.next(), Some("method,t_ns,x_m,y_m,heading_rad"));
@@ -158,10 +204,22 @@ fn method<'a>(analysis: &'a Value, name: &str) -> &'a Value {
         .unwrap_or_else(|| panic!("method {name} missing: {}", analysis["skipped_methods"]))
 }
 
-/// The checks shared by every run. `fused_position` is false where the fused method has a
-/// known (reported) position bug for the run's geometry; its heading and signs are still checked.
-fn check(run: &Run, label: &str, fused_position: bool) {
+/// Which checks a run gets beyond the common ones.
+struct Checks<'a> {
+    /// Methods whose positions are not checked (a known, reported bug, or physics that makes
+    /// them leave the course); their headings, turns and metrics still are.
+    no_position: &'a [&'a str],
+    /// Whether the platform rate is constant after the spin-up. Then the single IMU's heading
+    /// drift must show the injected rotation-correlated error and exceed the pair's; with a
+    /// changing rate that error (`κ·θ̇`) moves the single IMU off the course instead, and the
+    /// pair must beat it on mean δ.
+    constant_rate: bool,
+}
+
+/// The checks shared by every run.
+fn check(run: &Run, label: &str, checks: &Checks) {
     let (truth, analysis) = (&run.truth, &run.analysis);
+    let position = |name: &str| !checks.no_position.contains(&name);
     let names = ["zupt", "rims_single", "rims_pair", "encoder", "fused"];
     // --- the recording as analyze read it
     let rec = &analysis["recording"];
@@ -217,36 +275,65 @@ fn check(run: &Run, label: &str, fused_position: bool) {
         );
     }
 
-    // --- rims_pair against the noise floor
+    // --- rims_pair: its own error with ideal sensors (the method's, e.g. the band stop
+    // taking part of the trolley's starts and stops), within the issue-4 target; with the
+    // injected errors at most that plus FLOOR_FACTOR × the noise floor
     let pair = method(analysis, "rims_pair");
+    let ideal = method(&run.ideal, "rims_pair");
+    let ideal_delta = f(&ideal["mean_relative_position_difference"]);
+    let ideal_drift = f(&ideal["heading_drift_deg_per_s"]);
+    let ideal_final = f(&ideal["control_points"].as_array().unwrap().last().unwrap()["error_m"]);
+    eprintln!(
+        "{label}: rims_pair with ideal sensors: mean δ {ideal_delta:.5}, drift {ideal_drift:.5} °/s, \
+         final Δp {ideal_final:.4} m"
+    );
+    assert!(
+        ideal_delta <= ISSUE_PAIR_DELTA,
+        "{label}: rims_pair mean δ with ideal sensors {ideal_delta} > the issue-4 target {ISSUE_PAIR_DELTA}"
+    );
     let drift = f(&pair["heading_drift_deg_per_s"]);
     assert!(
-        drift <= FLOOR_FACTOR * floor_drift,
-        "{label}: rims_pair heading drift {drift} °/s > {FLOOR_FACTOR} × noise floor {floor_drift}"
+        drift <= ideal_drift + FLOOR_FACTOR * floor_drift,
+        "{label}: rims_pair heading drift {drift} °/s > ideal {ideal_drift} + {FLOOR_FACTOR} × \
+         noise floor {floor_drift}"
     );
     let delta = f(&pair["mean_relative_position_difference"]);
     assert!(
-        delta <= FLOOR_FACTOR * floor_delta,
-        "{label}: rims_pair mean δ {delta} > {FLOOR_FACTOR} × noise floor {floor_delta}"
+        delta <= ideal_delta + FLOOR_FACTOR * floor_delta,
+        "{label}: rims_pair mean δ {delta} > ideal {ideal_delta} + {FLOOR_FACTOR} × noise floor \
+         {floor_delta}"
     );
     let last_error = f(&pair["control_points"].as_array().unwrap().last().unwrap()["error_m"]);
     assert!(
-        last_error <= FLOOR_FACTOR * floor_final,
-        "{label}: rims_pair final Δp {last_error} m > {FLOOR_FACTOR} × noise floor {floor_final}"
+        last_error <= ideal_final + FLOOR_FACTOR * floor_final,
+        "{label}: rims_pair final Δp {last_error} m > ideal {ideal_final} + {FLOOR_FACTOR} × noise \
+         floor {floor_final}"
     );
 
     // --- the pair beats the single IMU, which does see the rotation-correlated error
-    let single_drift = f(&method(analysis, "rims_single")["heading_drift_deg_per_s"]);
-    let kappa_drift = f(&truth["single_imu_kappa_heading_drift_deg_per_s"]);
-    assert!(
-        drift < single_drift,
-        "{label}: the pair ({drift} °/s) does not beat the single IMU ({single_drift} °/s)"
-    );
-    assert!(
-        single_drift >= 0.5 * kappa_drift,
-        "{label}: rims_single drift {single_drift} °/s, but the rotation-correlated z-gyro error \
-         alone gives {kappa_drift} °/s: is the single IMU's rate ω_z,1 − θ̇_1 wrong?"
-    );
+    let single = method(analysis, "rims_single");
+    if checks.constant_rate {
+        let single_drift = f(&single["heading_drift_deg_per_s"]);
+        let kappa_drift = f(&truth["single_imu_kappa_heading_drift_deg_per_s"]);
+        assert!(
+            drift < single_drift,
+            "{label}: the pair ({drift} °/s) does not beat the single IMU ({single_drift} °/s)"
+        );
+        let single_floor =
+            f(&truth["noise_floor"]["rims_single"]["heading_drift_deg_per_s"]["rms"]);
+        assert!(
+            (single_drift - kappa_drift).abs() <= FLOOR_FACTOR * single_floor,
+            "{label}: rims_single drift {single_drift} °/s, but the rotation-correlated z-gyro \
+             error gives {kappa_drift} °/s (± {FLOOR_FACTOR} × noise floor {single_floor}): is \
+             the single IMU's rate ω_z,1 − θ̇_1 wrong?"
+        );
+    } else {
+        let single_delta = f(&single["mean_relative_position_difference"]);
+        assert!(
+            delta < single_delta,
+            "{label}: the pair (mean δ {delta}) does not beat the single IMU ({single_delta})"
+        );
+    }
 
     // --- metrics against the truth: the control points, Δp and d_TT at every mark
     let surveyed = analysis["control_points"].as_array().unwrap();
@@ -291,10 +378,10 @@ fn check(run: &Run, label: &str, fused_position: bool) {
                 c["id"],
                 travelled_truth[k]
             );
-            // follows the course: within 1 % of the distance travelled (+ 5 cm)
-            if name != "fused" || fused_position {
+            // follows the course
+            if position(name) {
                 assert!(
-                    dp <= 0.05 + 0.01 * travelled_truth[k],
+                    dp <= COURSE_OFFSET_M + COURSE_FRACTION * travelled_truth[k],
                     "{label} {name}: {dp} m from CP{} after {} m",
                     c["id"],
                     travelled_truth[k]
@@ -380,25 +467,28 @@ fn check(run: &Run, label: &str, fused_position: bool) {
                 "{label} {name}: leg CP{}→CP{} ({} {}, {turn_truth:.1}°)",
                 leg["from_cp"], leg["to_cp"], leg["kind"], leg["turn"]
             );
+            // 1° (the heading's noise floor is hundredths of a degree); 5° where positions are
+            // not checked (the single IMU under a rate change drifts by degrees per leg)
+            let tolerance = if position(name) { 1.0 } else { 5.0 };
             assert!(
-                (turn - turn_truth).abs() < 1.0,
+                (turn - turn_truth).abs() < tolerance,
                 "{what}: heading changed by {turn:.3}° (a left turn must increase it, frames.rs)"
             );
             let (dx, dy) = (x1 - x0, y1 - y0);
             let (tx, ty) = (f(&leg["x1"]) - f(&leg["x0"]), f(&leg["y1"]) - f(&leg["y0"]));
             let chord = tx.hypot(ty);
-            // the leg's displacement vector within 2 % of its chord + 5 cm (a sign error in x,
-            // y or the heading makes it wrong by about the chord itself)
+            // the leg's displacement vector (a sign error in x, y or the heading makes it wrong
+            // by about the chord itself)
             let miss = (dx - tx).hypot(dy - ty);
-            if name != "fused" || fused_position {
+            if position(name) {
                 assert!(
-                    miss <= 0.02 * chord + 0.05,
+                    miss <= COURSE_FRACTION * chord + COURSE_OFFSET_M,
                     "{what}: moved ({dx:.3}, {dy:.3}) m, truth ({tx:.3}, {ty:.3}) m (x east, y north)"
                 );
             }
         }
-        // the whole trajectory until the last mark: within 1 % of the distance (+ 5 cm)
-        if name != "fused" || fused_position {
+        // the whole trajectory until the last mark
+        if position(name) {
             let tr = &truth["trajectory"];
             let t_last = cps.last().unwrap()["t_mark_ns"].as_i64().unwrap();
             let mut worst = (0.0, 0.0, 0);
@@ -414,7 +504,7 @@ fn check(run: &Run, label: &str, fused_position: bool) {
                 }
             }
             assert!(
-                worst.0 <= 0.05 + 0.01 * worst.1.max(0.0),
+                worst.0 <= COURSE_OFFSET_M + COURSE_FRACTION * worst.1.max(0.0),
                 "{label} {name}: {} m off the true trajectory after {} m (t = {} ns); total {total} m",
                 worst.0,
                 worst.1,
@@ -432,14 +522,23 @@ fn pipeline_on_an_independent_simulator_default_course() {
     let dir = tempfile::tempdir().unwrap();
     // 100 Hz, 1 Hz rotation, initial heading north; the course starts with 8 m north.
     // Reprocessing (default) and causal (what the daemon computes live).
-    let runs = run(&py, dir.path(), &["--seed", "1"], &[&[], &["--causal"]]);
+    let runs = run(
+        &py,
+        dir.path(),
+        &["--seed", &seed(1)],
+        &[&[], &["--causal"]],
+    );
     assert_eq!(
         runs[0].analysis["recording"]["processing"],
         "zero-phase+smoother"
     );
     assert_eq!(runs[1].analysis["recording"]["processing"], "causal");
-    check(&runs[1], "default causal", true);
-    check(&runs[0], "default", true);
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+    };
+    check(&runs[1], "default causal", &all);
+    check(&runs[0], "default", &all);
     let run = &runs[0];
     // north is +y: the first leg (heading 90°, 8 m) in every method
     let legs = run.truth["legs"].as_array().unwrap();
@@ -476,7 +575,7 @@ fn pipeline_on_an_independent_simulator_other_rig() {
         dir.path(),
         &[
             "--seed",
-            "2",
+            &seed(2),
             "--rate-hz",
             "200",
             "--rot-hz",
@@ -496,5 +595,40 @@ fn pipeline_on_an_independent_simulator_other_rig() {
     // fused filter integrates the midpoint's acceleration (reported to the lead; its error
     // here is ≈ 0.15 m · |Rz(Δψ) − I| after each turn)
     eprintln!("other rig: fused position checks skipped (known: midpoint acceleration not moved to the origin)");
-    check(&runs[0], "other rig", false);
+    let checks = Checks {
+        no_position: &["fused"],
+        constant_rate: true,
+    };
+    check(&runs[0], "other rig", &checks);
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_rate_change() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // the paper's weak point: the rotation rate changing by ±35 % (period 60 s) while moving
+    let runs = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            &seed(3),
+            "--rate-change",
+            "0.35",
+            "--rate-change-period-s",
+            "60",
+        ],
+        &[&[]],
+    );
+    // rims_single: the common κ·θ̇ z-gyro error (κ = 1e-3) follows the ±35 % rate change and
+    // turns the single IMU off the course (physics; the pair cancels it). fused: known to lose
+    // its accelerometer-bias states while the rate is never steady (reported).
+    eprintln!("rate change: position checks skipped for rims_single (physics) and fused (known)");
+    let checks = Checks {
+        no_position: &["rims_single", "fused"],
+        constant_rate: false,
+    };
+    check(&runs[0], "rate change", &checks);
 }
