@@ -33,12 +33,18 @@
 //! # Cost
 //!
 //! A retune evaluates one `tan` (a rational approximation accurate to about one ulp on the
-//! range in use, [`tan_pade`]) and one division per section; then each sample of each channel
-//! costs twelve additions and multiplications per section (no FMA, so every machine gives
-//! the same bits). State is laid out in groups of [`LANES`] channels, `[section][lane]`, so
-//! the inner loop runs across channels on fixed-width arrays, compiled for AVX-512 or AVX2
-//! when the CPU has them (chosen at run time, bit-identical to the portable code); one
-//! retune is shared by every channel. Numbers: `benches/filter_loop.rs`.
+//! range in use, [`tan_pade`]) and one division per four sections (their `1/(1 + g·(g + k))`
+//! from one reciprocal and prefix products); then each sample of each channel costs seven
+//! floating-point operations per section, five of them fused multiply-adds
+//! ([`f64::mul_add`]: a single rounding, so every machine gives the same bits; on x86 CPUs
+//! without FMA the portable fallback calls the C library's `fma`, correct but slower).
+//! State is laid out in groups of [`LANES`] channels, `[section][lane]`, so the inner loop
+//! runs across channels on fixed-width arrays, compiled for AVX-512 or AVX2 (with FMA) when
+//! the CPU has them (chosen at run time, bit-identical to the portable code); one retune is
+//! shared by every channel. Blocks of frames go through chunked kernels that keep the state
+//! in registers and compute the retuned coefficients of many frames at once, vectorised
+//! across frames ([`RotationFilter::process_block_retuned`]). Numbers:
+//! `benches/filter_loop.rs`.
 
 mod block;
 
@@ -527,15 +533,15 @@ impl RotationFilter {
         self.check(state, nch);
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked on the line above).
+            if simd::has_avx512() {
+                // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_retuned_avx512(self, state, data, f_rot_hz);
                 }
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked on the line above).
+            if simd::has_avx2() {
+                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_retuned_avx2(self, state, data, f_rot_hz);
@@ -554,20 +560,21 @@ impl RotationFilter {
     }
 
     /// Frames with fixed coefficients, on the widest SIMD the CPU has. Every path performs
-    /// the same IEEE operations in the same order (no FMA), so results are bit-identical.
+    /// the same IEEE operations (fused multiply-adds included) in the same order, so results
+    /// are bit-identical.
     #[inline]
     fn frames_fixed(&self, state: &mut BankState, data: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU supports AVX-512F (checked on the line above).
+            if simd::has_avx512() {
+                // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_fixed_avx512(self, state, data);
                 }
             }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU supports AVX2 (checked on the line above).
+            if simd::has_avx2() {
+                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_fixed_avx2(self, state, data);
@@ -714,17 +721,29 @@ impl RotationFilter {
 mod simd {
     use super::{BankState, RotationFilter};
 
-    #[target_feature(enable = "avx512f")]
+    /// AVX-512F and FMA.
+    #[inline]
+    pub(super) fn has_avx512() -> bool {
+        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    /// AVX2 and FMA.
+    #[inline]
+    pub(super) fn has_avx2() -> bool {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+
+    #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn frames_fixed_avx512(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
         f.frames_fixed_portable(s, d)
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn frames_fixed_avx2(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
         f.frames_fixed_portable(s, d)
     }
 
-    #[target_feature(enable = "avx512f")]
+    #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn frames_retuned_avx512(
         f: &mut RotationFilter,
         s: &mut BankState,
@@ -734,7 +753,7 @@ mod simd {
         f.frames_retuned_portable(s, d, r)
     }
 
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn frames_retuned_avx2(
         f: &mut RotationFilter,
         s: &mut BankState,

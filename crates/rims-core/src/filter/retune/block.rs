@@ -39,6 +39,13 @@ pub(super) const MIN_BLOCK_FRAMES: usize = 8;
 
 /// One step of a TPT state-variable section on `W` lanes: input/output `x`, integrator
 /// states `t1` (band) and `t2` (low). Shared by every path so that all give the same bits.
+///
+/// Seven operations, five of them fused multiply-adds ([`f64::mul_add`], one rounding each,
+/// identical on every machine). With `v3 = x − t2` and `v1 = a1·t1 + a2·v3`: output
+/// `t2 + m0·v3 + c·v1`, states `2·v1 − t1` and `t2 + d·v1`. `a1·t1` is formed first (off
+/// the recurrence), so the state recurrence is three dependent operations: subtract, then
+/// two fused multiply-adds. A constant input with the states at rest `(0, x)` gives
+/// `v3 = v1 = 0`, so the output is `x` exactly and the states stay put.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub(super) fn section_step<const W: usize>(
@@ -53,10 +60,10 @@ pub(super) fn section_step<const W: usize>(
 ) {
     for l in 0..W {
         let v3 = x[l] - t2[l];
-        let v1 = a1 * t1[l] + a2 * v3;
-        x[l] = t2[l] + m0 * v3 + c * v1;
-        t1[l] = 2.0 * v1 - t1[l];
-        t2[l] += d * v1;
+        let v1 = a2.mul_add(v3, a1 * t1[l]);
+        x[l] = c.mul_add(v1, m0.mul_add(v3, t2[l]));
+        t1[l] = 2.0f64.mul_add(v1, -t1[l]);
+        t2[l] = d.mul_add(v1, t2[l]);
     }
 }
 
