@@ -16,12 +16,12 @@ fn python() -> Option<String> {
 }
 
 /// Decodes every message of every channel with `mcap_ros2` and prints `{topic: count}` plus
-/// the button marks and the last `/status` state as JSON.
+/// the button marks and the last `/status` state, checksum errors and clock mappings as JSON.
 const DECODE_PY: &str = r#"
 import json, sys
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
-counts, marks, last_state, errors = {}, [], None, {}
+counts, marks, last_state, errors, clock = {}, [], None, {}, {}
 with open(sys.argv[1], "rb") as f:
     reader = make_reader(f, decoder_factories=[DecoderFactory()])
     for schema, channel, message, decoded in reader.iter_decoded_messages():
@@ -31,7 +31,8 @@ with open(sys.argv[1], "rb") as f:
         if channel.topic == "/status":
             last_state = decoded.state
             errors = dict(zip(decoded.ports, decoded.checksum_errors))
-print(json.dumps({"counts": counts, "marks": marks, "last_state": last_state, "checksum_errors": errors}))
+            clock = dict(zip(decoded.ports, zip(decoded.clock_source, decoded.clock_skew_ppm, decoded.clock_offset_ns)))
+print(json.dumps({"counts": counts, "marks": marks, "last_state": last_state, "checksum_errors": errors, "clock": clock}))
 "#;
 
 #[test]
@@ -144,4 +145,19 @@ fn emulator_daemon_twenty_seconds_with_faults_then_cli_and_python_read_it() {
     assert_eq!(py["marks"], serde_json::json!([1, 2]), "{py}");
     assert_eq!(py["last_state"], "stopping", "{py}");
     assert!(py["checksum_errors"]["imu1"].as_u64().unwrap() > 0, "{py}");
+    // The clock mappings decode the same with the independent decoder.
+    for (i, port) in ["imu1", "imu2", "mcu"].iter().enumerate() {
+        let c = &py["clock"][port];
+        assert_eq!(c[0], "device", "{port}: {py}");
+        assert_eq!(
+            c[1].as_f64().unwrap(),
+            last.clock_skew_ppm[i],
+            "{port}: {py}"
+        );
+        assert_eq!(
+            c[2].as_i64().unwrap(),
+            last.clock_offset_ns[i],
+            "{port}: {py}"
+        );
+    }
 }
