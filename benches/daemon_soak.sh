@@ -6,7 +6,10 @@
 #  * daemon CPU in % of one core over the measurement window (READY + 5 s until the end,
 #    from /proc/PID/stat utime+stime), with the per-thread split over the same window;
 #  * p99 latency from frame received (read from the port) to frame queued for the writer,
-#    per stream (the daemon's own 10 µs histogram over the whole run);
+#    per stream (the daemon's own 10 µs histogram over the whole run; bucket upper edges, so
+#    "0.010 ms" means under 10 µs). Before "received", a frame waits in the kernel's tty
+#    buffer for at most the readers' batching pause (READ_BATCH_PAUSE, 2 ms) plus scheduling;
+#    the clock mapping's "latency mean" (device clock → read) shows that whole path;
 #  * the live thread's skipped samples and each stream's clock mapping (control socket);
 #  * the load average and core count, since other processes disturb the numbers.
 # The last line ("closing note: ...") is meant to be pasted into the issue's closing note.
