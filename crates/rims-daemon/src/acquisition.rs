@@ -2,7 +2,9 @@
 //! sans-IO framer from `rims-core`, stamps the frames on the host clock, and queues them on a
 //! bounded channel to the single writer thread. Nothing on this path allocates per sample:
 //! the read buffer is a stack array, frames and messages are `Copy`, and a full queue drops
-//! (and counts) a sample instead of growing.
+//! (and counts) a sample instead of growing (`crates/rims-daemon/tests/no_alloc.rs` proves it
+//! with a counting allocator). Each reader also publishes its port's clock mapping
+//! ([`crate::stamp::ClockSnapshot`]) for `status` every [`CLOCK_PUBLISH_PERIOD_NS`].
 //!
 //! A port that fails (unplugged, hung up) is closed and re-opened every
 //! [`RECONNECT_PERIOD`] until it comes back; the gap is noted in the status record.
