@@ -405,7 +405,7 @@ fn stall_and_missed_steps_are_flagged_and_recording_goes_on() {
         }
     };
     // Platform 1 stalls: the gyros see ω_rot ≈ half the command, the steps the full one.
-    rig.fault("stall 1 1.0 2.5");
+    rig.fault("stall 1 1.0 3");
     let s = wait_fault(true, "stall not flagged");
     assert_eq!(s["state"], "degraded", "{s}");
     let f = platform_fault(&s).unwrap();
@@ -414,7 +414,7 @@ fn stall_and_missed_steps_are_flagged_and_recording_goes_on() {
     let s = wait_fault(false, "stall fault not cleared");
     assert_eq!(s["state"], "ok", "{s}");
     // Platform 2 misses 40 % of its steps: ω_rot 20 % low.
-    rig.fault("stall 2 0.4 2.5");
+    rig.fault("stall 2 0.4 3");
     let s = wait_fault(true, "missed steps not flagged");
     assert!(
         platform_fault(&s)
