@@ -80,7 +80,7 @@ impl Mechanizer {
     }
 
     /// [`trolley_to_nav`] by the current heading.
-    #[inline]
+    #[inline(always)]
     pub fn to_nav(&mut self, v_trolley: [f64; 2]) -> [f64; 2] {
         let (s, c) = self.heading_sin_cos();
         let v = rotate_xy(Vector2::new(v_trolley[0], v_trolley[1]), c, s);
