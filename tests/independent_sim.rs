@@ -214,6 +214,9 @@ struct Checks<'a> {
     /// changing rate that error (`κ·θ̇`) moves the single IMU off the course instead, and the
     /// pair must beat it on mean δ.
     constant_rate: bool,
+    /// `analyze --causal`: the single IMU is aligned causally (forward only), so its drift is
+    /// only compared with the pair's, not with the predicted rotation-correlated error.
+    causal: bool,
 }
 
 /// The checks shared by every run.
@@ -319,14 +322,16 @@ fn check(run: &Run, label: &str, checks: &Checks) {
             drift < single_drift,
             "{label}: the pair ({drift} °/s) does not beat the single IMU ({single_drift} °/s)"
         );
-        let single_floor =
-            f(&truth["noise_floor"]["rims_single"]["heading_drift_deg_per_s"]["rms"]);
-        assert!(
-            (single_drift - kappa_drift).abs() <= FLOOR_FACTOR * single_floor,
-            "{label}: rims_single drift {single_drift} °/s, but the rotation-correlated z-gyro \
-             error gives {kappa_drift} °/s (± {FLOOR_FACTOR} × noise floor {single_floor}): is \
-             the single IMU's rate ω_z,1 − θ̇_1 wrong?"
-        );
+        if !checks.causal {
+            let single_floor =
+                f(&truth["noise_floor"]["rims_single"]["heading_drift_deg_per_s"]["rms"]);
+            assert!(
+                (single_drift - kappa_drift).abs() <= FLOOR_FACTOR * single_floor,
+                "{label}: rims_single drift {single_drift} °/s, but the rotation-correlated z-gyro \
+                 error gives {kappa_drift} °/s (± {FLOOR_FACTOR} × noise floor {single_floor}): \
+                 is the single IMU's rate ω_z,1 − θ̇_1 wrong?"
+            );
+        }
     } else {
         let single_delta = f(&single["mean_relative_position_difference"]);
         assert!(
@@ -536,8 +541,13 @@ fn pipeline_on_an_independent_simulator_default_course() {
     let all = Checks {
         no_position: &[],
         constant_rate: true,
+        causal: false,
     };
-    check(&runs[1], "default causal", &all);
+    let causal = Checks {
+        causal: true,
+        ..all
+    };
+    check(&runs[1], "default causal", &causal);
     check(&runs[0], "default", &all);
     let run = &runs[0];
     // north is +y: the first leg (heading 90°, 8 m) in every method
@@ -598,6 +608,7 @@ fn pipeline_on_an_independent_simulator_other_rig() {
     let checks = Checks {
         no_position: &["fused"],
         constant_rate: true,
+        causal: false,
     };
     check(&runs[0], "other rig", &checks);
 }
@@ -629,6 +640,7 @@ fn pipeline_on_an_independent_simulator_rate_change() {
     let checks = Checks {
         no_position: &["rims_single", "fused"],
         constant_rate: false,
+        causal: false,
     };
     check(&runs[0], "rate change", &checks);
 }
