@@ -114,8 +114,8 @@ fn block_kernels_equal_frame_by_frame_bit_for_bit() {
     for (name, spec) in specs() {
         // Every group shape: 1..=8 lanes (widths 4 and 8), several groups, a full 24.
         for nch in (1..=17).chain([24]) {
-            // Around the block threshold and the chunk length (64 frames).
-            for frames in [0, 1, 7, 8, 9, 63, 64, 65, 130] {
+            // Around the block threshold (8 frames) and the chunk length (128 frames).
+            for frames in [0, 1, 7, 8, 9, 127, 128, 129, 260] {
                 if let Err(e) = check(name, &spec, nch, frames, &mut rng) {
                     panic!("{e}");
                 }

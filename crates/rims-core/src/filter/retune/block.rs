@@ -28,7 +28,7 @@
 use super::{tan_pade_core, BankState, Base, RotationFilter, LANES, TAN_EXACT_ABOVE};
 
 /// Frames per chunk.
-pub(super) const CHUNK: usize = 64;
+pub(super) const CHUNK: usize = 128;
 
 /// Most sections held in registers by one pass.
 pub(super) const PASS: usize = 4;
