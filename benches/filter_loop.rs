@@ -4,6 +4,10 @@
 //! coefficients vs retuned before every frame. `benches/compare_scipy.py` times
 //! `scipy.signal.sosfilt` on the same workload.
 //!
+//! Each timed iteration also copies the 4096-frame input block into the work buffer (so every
+//! iteration filters the same signal, the state carrying on); that copy is part of the
+//! reported time, as scipy's allocation of its output array is part of its number.
+//!
 //! Run: `cargo bench --bench filter_loop -- --measurement-time 3`
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
