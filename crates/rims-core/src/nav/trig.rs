@@ -8,7 +8,8 @@
 //! order. The result is within a few units in the last place of the correctly rounded
 //! values (within one unit of `f64::sin_cos`, checked in the tests) — far below any sensor's noise —
 //! and, being plain arithmetic without table look-ups or branches on data beyond the
-//! quadrant, it is deterministic across runs and several times cheaper than the libm call.
+//! quadrant, it is deterministic across runs; inlined, it costs about 0.7× glibc's `sincos`
+//! (12 vs 17.5 ns in a loop on the development machine).
 //! Arguments outside `|x| < 2²⁰` (and NaN/∞) fall back on `f64::sin_cos`.
 
 // the constants are fdlibm's literals as published (they round to the intended doubles)
