@@ -527,3 +527,113 @@ fn method_result(m: &nav::MethodResult, trajectory: Vec<TrajectoryPoint>) -> Met
 fn rel_s(t: TimestampNs, start_ns: u64) -> f64 {
     t.0 as f64 * 1e-9 - start_ns as f64 * 1e-9
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn figure(stops: &[(TimestampNs, TimestampNs)]) -> ZuptFigure {
+        ZuptFigure {
+            start_ns: 1_000,
+            stops: stops.to_vec(),
+            first_t: None,
+            corrections: VecDeque::new(),
+            pending: VecDeque::new(),
+            poses: 0,
+            dec: Decimator::new(&["a", "b", "c"], PLOT_BUCKETS, 0.01),
+        }
+    }
+
+    /// Figure 5 from the streamed poses equals the whole-trajectory computation, whether the
+    /// corrections come first (causal) or interleaved with the poses (offline: a correction
+    /// before its segment's poses, a stop's poses before the next correction).
+    #[test]
+    fn zupt_figure_streamed_equals_batch() {
+        let t = |k: u64| TimestampNs(1_000 + k * 10_000_000);
+        let n = 3000u64;
+        let stationary = |k: u64| k < 100 || (1000..1200).contains(&k) || k >= 2500;
+        let poses: Vec<(TimestampNs, Pose)> = (0..n)
+            .map(|k| {
+                let s = stationary(k);
+                let x = k as f64 * 0.01;
+                (
+                    t(k),
+                    Pose {
+                        x_m: x,
+                        y_m: 0.0,
+                        heading_rad: 0.3 + 0.001 * x,
+                        vx_m_s: if s { 0.0 } else { 1.0 + 0.1 * x.sin() },
+                        vy_m_s: if s { 0.0 } else { -0.2 * x.cos() },
+                    },
+                )
+            })
+            .collect();
+        let stops = vec![(t(0), t(99)), (t(1000), t(1199)), (t(2500), t(n - 1))];
+        let corrections = [
+            ZuptCorrection {
+                t: t(1000),
+                velocity_error_m_s: [0.01, -0.02],
+            },
+            ZuptCorrection {
+                t: t(2500),
+                velocity_error_m_s: [-0.03, 0.005],
+            },
+        ];
+        // the whole-trajectory computation
+        let mut batch = Decimator::new(&["a", "b", "c"], PLOT_BUCKETS, 0.01);
+        let segments: Vec<(u64, u64, [f64; 2])> = corrections
+            .iter()
+            .map(|c| {
+                let a = stops
+                    .iter()
+                    .filter(|s| s.1 < c.t)
+                    .map(|s| s.1 .0)
+                    .next_back()
+                    .unwrap_or(poses[0].0 .0);
+                (a, c.t.0, c.velocity_error_m_s)
+            })
+            .collect();
+        let mut seg = segments.iter().peekable();
+        for (pt, p) in &poses {
+            while seg.peek().is_some_and(|s| s.1 < pt.0) {
+                seg.next();
+            }
+            let (c, s) = (p.heading_rad.cos(), p.heading_rad.sin());
+            let v = p.vx_m_s * c + p.vy_m_s * s;
+            let ramp = match seg.peek() {
+                Some(&&(a, b, e)) if pt.0 >= a && b > a => {
+                    (e[0] * c + e[1] * s) * ((pt.0 - a) as f64 / (b - a) as f64)
+                }
+                _ => 0.0,
+            };
+            batch.push(rel_s(*pt, 1_000), &[v + ramp, v, ramp]);
+        }
+        let expected = batch.finish();
+        // corrections first
+        let mut f = figure(&stops);
+        for c in &corrections {
+            f.correction(c);
+        }
+        for (pt, p) in &poses {
+            f.pose(*pt, p);
+        }
+        f.resolve(true, 1_000);
+        assert_eq!(f.dec.finish(), expected);
+        // interleaved: each correction just before the poses of its segment
+        let mut f = figure(&stops);
+        for (k, (pt, p)) in poses.iter().enumerate() {
+            if k == 101 {
+                f.correction(&corrections[0]);
+            }
+            if k == 1200 {
+                f.correction(&corrections[1]);
+                // the poses of the stop before it waited for it
+                assert!(f.pending.is_empty());
+            }
+            f.pose(*pt, p);
+        }
+        assert!(!f.pending.is_empty(), "the last stop waits for the end");
+        f.resolve(true, 1_000);
+        assert_eq!(f.dec.finish(), expected);
+    }
+}
