@@ -520,6 +520,11 @@ impl RotationFilter {
     /// Filter a block of interleaved frames in place, retuning before each frame to the
     /// matching entry of `f_rot_hz` (one rate per frame).
     ///
+    /// The result (data, state and final tuning) is bit-identical to calling
+    /// [`RotationFilter::retune`] and [`RotationFilter::process`] frame by frame, but blocks of
+    /// eight frames or more are several times faster: the coefficients of 128 frames at a time
+    /// are computed together, vectorised across frames, and the state stays in registers.
+    ///
     /// # Panics
     /// If `data.len() != f_rot_hz.len() · n_channels`.
     pub fn process_block_retuned(
