@@ -619,7 +619,8 @@ fn pipeline_on_an_independent_simulator_rate_change() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    // the paper's weak point: the rotation rate changing by ±35 % (period 60 s) while moving
+    // the paper's weak point: the rotation rate changing by ±35 % (period 45 s: never steady
+    // for the rate-steadiness detector) while moving
     let runs = run(
         &py,
         dir.path(),
@@ -629,18 +630,27 @@ fn pipeline_on_an_independent_simulator_rate_change() {
             "--rate-change",
             "0.35",
             "--rate-change-period-s",
-            "60",
+            "45",
         ],
         &[&[]],
     );
     // rims_single: the common κ·θ̇ z-gyro error (κ = 1e-3) follows the ±35 % rate change and
-    // turns the single IMU off the course (physics; the pair cancels it). fused: known to lose
-    // its accelerometer-bias states while the rate is never steady (reported).
-    eprintln!("rate change: position checks skipped for rims_single (physics) and fused (known)");
+    // turns the single IMU off the course (physics; the pair cancels it).
+    eprintln!("rate change: position checks skipped for rims_single (physics)");
     let checks = Checks {
-        no_position: &["rims_single", "fused"],
+        no_position: &["rims_single"],
         constant_rate: false,
         causal: false,
     };
     check(&runs[0], "rate change", &checks);
+    // fused keeps its accelerometer-bias states under a rate that is never steady (it used to
+    // reset them every epoch: 37 mm/m on this seed): within the issue-4 target and no worse
+    // than the pair
+    let a = &runs[0].analysis;
+    let fused = f(&method(a, "fused")["mean_relative_position_difference"]);
+    let pair = f(&method(a, "rims_pair")["mean_relative_position_difference"]);
+    assert!(
+        fused <= 0.003 && fused <= pair,
+        "rate change: fused mean δ {fused}, rims_pair {pair}"
+    );
 }

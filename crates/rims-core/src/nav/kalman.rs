@@ -167,7 +167,9 @@ pub struct FusedInput {
     pub stationary: bool,
     /// Whether the platform rate has settled. While it has not (spin-up), the filtered
     /// accelerations carry transients and a standing platform's bias is not averaged out:
-    /// the accelerometer-bias states are then kept uninformed (reset to their prior).
+    /// when the rate settles (this turning true) the accelerometer-bias states are reset to
+    /// their prior once, forgetting what they learnt from the transient. A rate that keeps
+    /// changing (never "settled") does not reset them: the retuned filter tracks it.
     pub rate_settled: bool,
 }
 
@@ -282,6 +284,8 @@ pub struct FusedFilter {
     prev_rate: Option<f64>,
     prev_a_nav: Option<[f64; 2]>,
     last_enc: Option<f64>,
+    /// `rate_settled` of the previous epoch (the reset happens on its rising edge).
+    rate_was_settled: bool,
     history: Option<Vec<BlockRecord>>,
 }
 
@@ -328,6 +332,7 @@ impl FusedFilter {
             prev_rate: None,
             prev_a_nav: None,
             last_enc: None,
+            rate_was_settled: false,
             history: (history_blocks > 0).then(|| Vec::with_capacity(history_blocks)),
         }
     }
@@ -393,7 +398,13 @@ impl FusedFilter {
         if self.history.is_some() {
             e.left_mul(&mut self.phi);
         }
-        if !u.rate_settled {
+        // Reset once, when a rate transient ends. Resetting on every unsettled epoch (as
+        // before) zeroed the bias's cross-covariances each epoch, so under a continuously
+        // changing rate no stop could ever inform the bias again and it leaked into the
+        // velocity and heading (independent simulator, ±35 % over 45 s: 20 mm/m).
+        let reset = u.rate_settled && !self.rate_was_settled;
+        self.rate_was_settled = u.rate_settled;
+        if reset {
             for i in [IBA, IBA + 1] {
                 for j in 0..N {
                     self.p[(i, j)] = 0.0;
@@ -620,6 +631,46 @@ mod tests {
         assert!((s.accel_bias_m_s2[0] - la[0]).abs() < 1e-4, "{s:?}");
         assert!((s.accel_bias_m_s2[1] - la[1]).abs() < 1e-4, "{s:?}");
         assert!(s.p_m[0].abs() < 1e-3 && s.v_m_s[0].abs() < 1e-3);
+    }
+
+    /// A platform rate that keeps changing (never "settled", as under a continuous ±35 %
+    /// modulation) must not keep the accelerometer biases uninformed: the stops still
+    /// estimate them, and a rising edge of `rate_settled` resets them once, to their prior.
+    #[test]
+    fn unsettled_rate_still_estimates_accel_bias_and_settling_resets_once() {
+        let dt = 0.01;
+        let cfg = KalmanConfig::default();
+        let mut f = FusedFilter::new(cfg, [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0);
+        let la = [0.004, -0.002];
+        let step = |f: &mut FusedFilter, settled: bool| {
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: 0.0,
+                omega_rot_rad_s: std::f64::consts::TAU,
+                accel_trolley_m_s2: la,
+                encoder_m: None,
+                stationary: true,
+                rate_settled: settled,
+            })
+        };
+        for _ in 0..3000 {
+            step(&mut f, false);
+        }
+        let s = f.state;
+        assert!((s.accel_bias_m_s2[0] - la[0]).abs() < 2e-4, "{s:?}");
+        assert!((s.accel_bias_m_s2[1] - la[1]).abs() < 2e-4, "{s:?}");
+        assert!(f.p[(IBA, IBA)] < 0.01 * cfg.accel_bias_sigma0.powi(2));
+        // the rate settles: one reset to the prior, then the stops inform the bias again
+        step(&mut f, true);
+        let after_reset = f.p[(IBA, IBA)];
+        assert!(
+            after_reset > 0.5 * cfg.accel_bias_sigma0.powi(2),
+            "{after_reset}"
+        );
+        for _ in 0..1000 {
+            step(&mut f, true);
+        }
+        assert!(f.p[(IBA, IBA)] < 0.01 * after_reset);
     }
 
     /// Driving straight with an encoder that reads 1 % long: the filter with ZUPT at both
