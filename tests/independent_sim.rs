@@ -601,12 +601,10 @@ fn pipeline_on_an_independent_simulator_other_rig() {
         ],
         &[&[]],
     );
-    // fused position excluded: with the platform axes' midpoint off the trolley origin the
-    // fused filter integrates the midpoint's acceleration (reported to the lead; its error
-    // here is ≈ 0.15 m · |Rz(Δψ) − I| after each turn)
-    eprintln!("other rig: fused position checks skipped (known: midpoint acceleration not moved to the origin)");
+    // every method, fused too, navigates the trolley origin (the fused filter used to
+    // integrate the midpoint's acceleration: ≈ 0.15 m · |Rz(Δψ) − I| after each turn)
     let checks = Checks {
-        no_position: &["fused"],
+        no_position: &[],
         constant_rate: true,
         causal: false,
     };

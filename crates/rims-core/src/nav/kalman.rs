@@ -25,6 +25,8 @@
 //! allocates (the history for the smoother is reserved by the caller).
 
 use crate::frames::{rotate_xy, wrap_pi};
+use crate::nav::fusion::{origin_accel_from_point, OnePole};
+use crate::nav::pipeline::TURN_RATE_SMOOTHING_S;
 use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -286,6 +288,12 @@ pub struct FusedFilter {
     last_enc: Option<f64>,
     /// `rate_settled` of the previous epoch (the reset happens on its rising edge).
     rate_was_settled: bool,
+    /// Trolley-frame position of the point whose acceleration the input is (the baseline's
+    /// midpoint), m; its turning terms are removed to navigate the trolley origin.
+    point_m: [f64; 2],
+    /// Smoothed corrected turn rate for those terms, and its previous value.
+    turn_smooth: OnePole,
+    prev_turn: Option<f64>,
     history: Option<Vec<BlockRecord>>,
 }
 
@@ -333,8 +341,20 @@ impl FusedFilter {
             prev_a_nav: None,
             last_enc: None,
             rate_was_settled: false,
+            point_m: [0.0; 2],
+            turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
+            prev_turn: None,
             history: (history_blocks > 0).then(|| Vec::with_capacity(history_blocks)),
         }
+    }
+
+    /// The input acceleration is that of the trolley-frame point `point_m` (the baseline's
+    /// midpoint, [`crate::nav::fusion::pair_mean`]), not of the trolley origin: each epoch
+    /// its turning terms are removed with [`origin_accel_from_point`] (the turn rate
+    /// smoothed as for the other methods), so the filter navigates the origin, like them.
+    pub fn with_point(mut self, point_m: [f64; 2]) -> Self {
+        self.point_m = point_m;
+        self
     }
 
     /// The turn rate with the estimated error removed.
@@ -356,10 +376,17 @@ impl FusedFilter {
         let prev_rate = self.prev_rate.unwrap_or(rate);
         s.heading_rad += 0.5 * (prev_rate + rate) * dt;
         self.prev_rate = Some(rate);
-        let a_t = [
+        let mut a_t = [
             u.accel_trolley_m_s2[0] - s.accel_bias_m_s2[0],
             u.accel_trolley_m_s2[1] - s.accel_bias_m_s2[1],
         ];
+        if self.point_m != [0.0, 0.0] {
+            let rs = self.turn_smooth.update(rate, dt);
+            let prev = self.prev_turn.unwrap_or(rs);
+            let wd = if dt > 0.0 { (rs - prev) / dt } else { 0.0 };
+            self.prev_turn = Some(rs);
+            a_t = origin_accel_from_point(a_t, self.point_m, rs, wd);
+        }
         // one sin/cos of the propagated heading serves the rotation to the navigation frame,
         // the transition and the block statistics (same values as three separate calls)
         let (sn, cs) = crate::nav::trig::sin_cos(s.heading_rad);
@@ -605,6 +632,7 @@ pub fn for_each_epoch_correction(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::nav::fusion::turning_accel_trolley;
 
     /// Standing still with a gyro bias and a platform-rate sensitivity during a spin-up:
     /// ZARU recovers both, ZUPT the accelerometer leakage.
@@ -671,6 +699,37 @@ mod tests {
             step(&mut f, true);
         }
         assert!(f.p[(IBA, IBA)] < 0.01 * after_reset);
+    }
+
+    /// The trolley turns on the spot about its origin; the input is the acceleration of the
+    /// baseline's midpoint 0.15 m ahead, i.e. only its centripetal term `−ψ̇²·P`. With the
+    /// point the filter removes it and the origin stays put (without, it wanders off by
+    /// almost a metre in 10 s).
+    #[test]
+    fn midpoint_turning_terms_are_removed() {
+        let dt = 0.01;
+        let point = [0.15, 0.0];
+        let w = 0.5;
+        let run = |point: [f64; 2]| {
+            let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0)
+                .with_point(point);
+            for _ in 0..1000 {
+                f.step(&FusedInput {
+                    dt_s: dt,
+                    omega_motion_rad_s: w,
+                    omega_rot_rad_s: std::f64::consts::TAU,
+                    accel_trolley_m_s2: turning_accel_trolley([0.15, 0.0], w, 0.0),
+                    encoder_m: None,
+                    stationary: false,
+                    rate_settled: true,
+                });
+            }
+            f.state.p_m[0].hypot(f.state.p_m[1])
+        };
+        let with = run(point);
+        assert!(with < 1e-6, "{with}");
+        let without = run([0.0; 2]);
+        assert!(without > 0.5, "{without}");
     }
 
     /// Driving straight with an encoder that reads 1 % long: the filter with ZUPT at both

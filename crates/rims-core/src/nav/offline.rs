@@ -748,6 +748,7 @@ impl Pipeline {
                         fs,
                         p0,
                         psi0,
+                        point: mid,
                     };
                     fused_track(store, &fc, &mut fused);
                 }
@@ -1395,6 +1396,8 @@ struct FusedCfg {
     fs: f64,
     p0: [f64; 2],
     psi0: f64,
+    /// The baseline's midpoint (trolley frame), whose acceleration the filter gets.
+    point: [f64; 2],
 }
 
 /// `fused`: the forward filter with its block history, the RTS smoother over the blocks,
@@ -1425,6 +1428,7 @@ fn fused_track(st: &Store<'_>, fc: &FusedCfg, out: &mut impl Emit) {
             fc.gyro_noise,
             blocks,
         )
+        .with_point(fc.point)
     };
     let blocks = n / ((fc.kalman.block_s * fc.fs).round() as usize).max(1) + 2;
     let mut f = new(blocks);

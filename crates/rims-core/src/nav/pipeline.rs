@@ -682,6 +682,8 @@ pub(crate) struct NavBank {
     pub(crate) enc_last: Option<f64>,
     pub(crate) fused: Option<FusedFilter>,
     pub(crate) fused_cfg: (KalmanConfig, [f64; 2], f64, f64, f64, usize),
+    /// The point whose acceleration the fused filter gets (the baseline's midpoint).
+    pub(crate) fused_point: [f64; 2],
     pub(crate) t0: Option<TimestampNs>,
     pub(crate) cfg_stop: StopConfig,
     pub(crate) has_pair: bool,
@@ -743,6 +745,7 @@ impl NavBank {
                 gyro_noise,
                 history_blocks,
             ),
+            fused_point: mid,
             t0: None,
             cfg_stop: cfg.stop,
             has_pair: true,
@@ -758,7 +761,8 @@ impl NavBank {
         self.detector = Some(d);
         let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
         if self.live_fused {
-            self.fused = Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb));
+            self.fused =
+                Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb).with_point(self.fused_point));
         }
     }
 
