@@ -652,3 +652,37 @@ fn pipeline_on_an_independent_simulator_rate_change() {
         "rate change: fused mean δ {fused}, rims_pair {pair}"
     );
 }
+
+#[test]
+fn pipeline_on_an_independent_simulator_encoder_gap() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // a 1 s gap in /encoder while moving: the held count must not make a false stop (it did:
+    // zupt, rims_single and rims_pair ≈ 300 mm/m), nor a false encoder standstill for fused
+    let runs = run(
+        &py,
+        dir.path(),
+        &["--seed", &seed(4), "--gap", "/encoder:30:1"],
+        &[&[], &["--causal"]],
+    );
+    // encoder: its dead reckoning stands still during the gap and jumps by the missing
+    // distance after it (≈ 0.5 m off the true trajectory meanwhile; known, not bridged yet);
+    // its marks and metrics are still checked
+    eprintln!("encoder gap: position checks skipped for encoder (known: the gap is not bridged)");
+    let all = Checks {
+        no_position: &["encoder"],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "encoder gap", &all);
+    check(
+        &runs[1],
+        "encoder gap causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+}

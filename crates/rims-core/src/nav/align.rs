@@ -166,6 +166,9 @@ pub struct AlignedEpoch {
     pub commanded_rate_rad_s: Option<[f64; 2]>,
     /// Encoder count at `t` (interpolated, fractional), when encoder data exist.
     pub encoder_count: Option<f64>,
+    /// Whether `encoder_count` is held at the last sample before `t` (the stream is late
+    /// or has a gap) rather than interpolated: a held count says nothing about motion.
+    pub encoder_held: bool,
 }
 
 /// Counters of what the aligner had to discard or patch.
@@ -324,8 +327,10 @@ impl TimeAligner {
             held |= !interp;
             (v, cmd)
         });
+        let mut encoder_held = false;
         let encoder = Self::bracket_scalar(&mut self.encoder, t, r_enc).map(|(v, _, interp)| {
             held |= !interp;
+            encoder_held = !interp;
             v[0]
         });
         if held {
@@ -339,6 +344,7 @@ impl TimeAligner {
             steps: steps.map(|s| s.0),
             commanded_rate_rad_s: steps.map(|s| s.1),
             encoder_count: encoder,
+            encoder_held,
         })
     }
 
@@ -450,7 +456,17 @@ mod tests {
         a.push_imu(ImuId::Imu1, imu(40_000_000, 0.0));
         let e = a.pop(false).unwrap();
         assert_eq!(e.encoder_count, Some(7.0));
+        assert!(e.encoder_held, "a held count is flagged as such");
         assert_eq!(a.stats().held, 1);
+        // bracketed again: interpolated, not held
+        a.push_encoder(EncoderSample {
+            t: TimestampNs(50_000_000),
+            count: 12,
+        });
+        let e = a.pop(false).unwrap();
+        assert_eq!(e.t, TimestampNs(40_000_000));
+        assert!((e.encoder_count.unwrap() - 11.0).abs() < 1e-12);
+        assert!(!e.encoder_held);
     }
 
     /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the

@@ -163,7 +163,8 @@ pub struct FusedInput {
     pub omega_rot_rad_s: f64,
     /// The pair's trolley-frame horizontal acceleration (rotation removed), m/s².
     pub accel_trolley_m_s2: [f64; 2],
-    /// Encoder distance so far, m (`None` without an encoder).
+    /// Encoder distance so far, m (`None` without an encoder, and while it is held at its
+    /// last value: no encoder update is made over a block with such an epoch).
     pub encoder_m: Option<f64>,
     /// Whether the stop detector says the trolley stands.
     pub stationary: bool,
@@ -185,6 +186,8 @@ struct BlockAcc {
     sum_fwd: f64,
     sum_side: f64,
     enc_start: Option<f64>,
+    /// Whether an epoch of the block had no (fresh) encoder distance.
+    enc_gap: bool,
 }
 
 impl BlockAcc {
@@ -198,6 +201,7 @@ impl BlockAcc {
             sum_fwd: 0.0,
             sum_side: 0.0,
             enc_start: enc,
+            enc_gap: false,
         }
     }
 }
@@ -449,6 +453,7 @@ impl FusedFilter {
         a.n += 1;
         a.t_s += dt;
         a.all_still &= u.stationary;
+        a.enc_gap |= u.encoder_m.is_none();
         a.sum_w += u.omega_motion_rad_s;
         a.sum_wrot += u.omega_rot_rad_s;
         a.sum_fwd += u_t[0];
@@ -504,7 +509,9 @@ impl FusedFilter {
             let y = acc.sum_w / n - self.state.gyro_bias_rad_s - self.state.rate_coeff * wrot;
             self.update(&h, y, self.gyro_q / t);
         }
-        if let (Some(e0), Some(e1)) = (acc.enc_start, encoder_m) {
+        // no encoder update over a block with a gap in the encoder (a held distance is not a
+        // standstill)
+        if let (Some(e0), Some(e1), false) = (acc.enc_start, encoder_m, acc.enc_gap) {
             let z = (e1 - e0) / t;
             let k = self.state.encoder_scale;
             let fwd = acc.sum_fwd / n;

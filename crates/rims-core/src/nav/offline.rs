@@ -1413,7 +1413,8 @@ fn fused_track(st: &Store<'_>, fc: &FusedCfg, out: &mut impl Emit) {
             omega_motion_rad_s: x.front.omega_motion_rad_s,
             omega_rot_rad_s: x.front.omega_rot_smoothed_rad_s,
             accel_trolley_m_s2: pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]),
-            encoder_m: x.front.encoder_m,
+            // as `NavInput::fused_input`: no distance while the encoder is held
+            encoder_m: x.front.encoder_count.and(x.front.encoder_m),
             stationary: st.flags[j],
             rate_settled: settled(&x, cfg.settle_s, cfg.settle_periods),
         }

@@ -188,7 +188,8 @@ pub struct FrontEpoch {
     pub accel_trolley_m_s2: [[f64; 2]; 2],
     /// Encoder distance since the first epoch, m (signed, forward positive).
     pub encoder_m: Option<f64>,
-    /// Encoder count (interpolated).
+    /// Encoder count (interpolated); `None` also while the encoder is held at its last
+    /// value (a late stream or a gap), so that a stale count never votes "standing".
     pub encoder_count: Option<f64>,
     /// How long the platform rate has been steady, s.
     pub rate_steady_s: f64,
@@ -323,7 +324,11 @@ impl Frontend {
             omega_single_rad_s: single,
             accel_trolley_m_s2: accel,
             encoder_m,
-            encoder_count: e.encoder_count,
+            encoder_count: if e.encoder_held {
+                None
+            } else {
+                e.encoder_count
+            },
             rate_steady_s: steady,
             angle_source: angles.source,
         }
@@ -386,7 +391,8 @@ impl NavInput {
             omega_motion_rad_s: self.front.omega_motion_rad_s,
             omega_rot_rad_s: self.front.omega_rot_smoothed_rad_s,
             accel_trolley_m_s2: pair_mean(self.accel_filtered_m_s2[0], self.accel_filtered_m_s2[1]),
-            encoder_m: self.front.encoder_m,
+            // `encoder_count` is `None` while the encoder is held: no distance then
+            encoder_m: self.front.encoder_count.and(self.front.encoder_m),
             stationary,
             rate_settled: settled(self, settle_s, settle_periods),
         }
@@ -826,9 +832,14 @@ impl NavBank {
         let t0 = *self.t0.get_or_insert(x.front.t);
         let t_s = x.front.t.seconds_since(t0);
         let before_first_stop = self.navs[2].stops_done == 0;
-        // the mechanised speed decides only when nothing else does
+        // the mechanised speed decides only when nothing else does (the encoder decides only
+        // while it is fresh over the stop detector's windows: a held count is no evidence)
+        let encoder_decides = self
+            .detector
+            .as_ref()
+            .is_some_and(QuietDetector::encoder_decides);
         let stationary = quiet
-            && (self.navs[2].in_stop || before_first_stop || x.front.encoder_count.is_some() || {
+            && (self.navs[2].in_stop || before_first_stop || encoder_decides || {
                 let pair = &mut self.navs[2];
                 let v = pair.mech.state.v_m_s;
                 let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);

@@ -74,7 +74,11 @@ pub struct QuietDetector {
     sum_aa: [f64; 2],
     sum_w: f64,
     unchecked: usize,
+    /// Window samples without a (fresh) encoder count.
+    no_encoder: usize,
     run: usize,
+    /// Consecutive windows the encoder test applied to.
+    encoder_run: usize,
 }
 
 impl QuietDetector {
@@ -92,8 +96,10 @@ impl QuietDetector {
             sum_aa: [0.0; 2],
             sum_w: 0.0,
             unchecked: 0,
+            no_encoder: 0,
             // recordings start at rest: the first quiet window counts at once
             run: 2 * margin,
+            encoder_run: 0,
         }
     }
 
@@ -103,11 +109,20 @@ impl QuietDetector {
         self.half + self.margin
     }
 
+    /// Whether the encoder test applied to every window behind the latest flag (every
+    /// sample in them had a fresh encoder count): then the encoder, not the mechanised
+    /// speed, tells a standing trolley from one cruising smoothly.
+    pub fn encoder_decides(&self) -> bool {
+        self.encoder_run > 2 * self.margin
+    }
+
     /// Push sample `j`; returns whether sample `j − lag()` is stationary (`None` while the
     /// window is still filling). `level` is the current level correction (`None` before the
     /// first stop: then the window's standard deviation is tested instead of its mean);
     /// `check_accel` is false while the platform rate is changing (spin-up), when the
     /// filtered acceleration carries transients; `gyro_error` is the current turn-rate error.
+    /// `encoder_count` is `None` without an encoder and while it is stale (held): a window
+    /// with such a sample gets the IMU criteria only (see [`Self::encoder_decides`]).
     pub fn push(
         &mut self,
         accel_trolley_m_s2: [f64; 2],
@@ -130,6 +145,7 @@ impl QuietDetector {
             }
             self.sum_w -= old.w;
             self.unchecked -= usize::from(!old.check_accel);
+            self.no_encoder -= usize::from(old.enc.is_none());
         }
         for i in 0..2 {
             self.sum_a[i] += s.a[i];
@@ -137,6 +153,7 @@ impl QuietDetector {
         }
         self.sum_w += s.w;
         self.unchecked += usize::from(!s.check_accel);
+        self.no_encoder += usize::from(s.enc.is_none());
         if !self.win.is_full() {
             return None;
         }
@@ -157,12 +174,20 @@ impl QuietDetector {
                 }
             };
         }
-        if let (Some(first), Some(last)) = (
+        let mut encoder_tested = false;
+        if let (0, Some(first), Some(last)) = (
+            self.no_encoder,
             self.win.get_ref(0).and_then(|s| s.enc),
             self.win.last_ref().and_then(|s| s.enc),
         ) {
             quiet &= (last - first).abs() <= self.cfg.encoder_threshold_ticks;
+            encoder_tested = true;
         }
+        self.encoder_run = if encoder_tested {
+            self.encoder_run + 1
+        } else {
+            0
+        };
         self.run = if quiet { self.run + 1 } else { 0 };
         Some(self.run > 2 * self.margin)
     }
@@ -319,5 +344,36 @@ mod tests {
             "{still:?}"
         );
         assert!(still.len() > 100);
+    }
+
+    /// Cruising smoothly (quiet IMU) with a moving encoder: the encoder decides "moving".
+    /// While the encoder is stale (`None`: held during a gap) it neither votes "still" nor
+    /// decides, so the caller falls back to the IMU criteria and the mechanised speed; once
+    /// fresh over whole windows again, it decides again.
+    #[test]
+    fn stale_encoder_does_not_vote_still() {
+        let dt = 0.01;
+        let mut d = QuietDetector::new(StopConfig::default(), dt);
+        let lag = d.lag();
+        let mut out = Vec::new();
+        for k in 0..600usize {
+            // 0.5 m/s at 6366 counts/m; the encoder stale over samples 200..300
+            let enc = (!(200..300).contains(&k)).then(|| k as f64 * dt * 0.5 * 6366.0);
+            if let Some(f) = d.push([0.0, 0.0], 0.0, enc, Some([0.0; 2]), true, 0.0) {
+                out.push((k - lag, f, d.encoder_decides()));
+            }
+        }
+        for &(k, quiet, decides) in &out {
+            // skip the start and the gap's edges (windows and erosion reaching across them)
+            let near = |e: usize| k.abs_diff(e) < 2 * lag;
+            if k < 2 * lag || near(200) || near(300) {
+                continue;
+            }
+            let fresh = !(200..300).contains(&k);
+            assert_eq!(decides, fresh, "sample {k}");
+            // fresh: the encoder says moving; stale: only the (quiet) IMU criteria
+            assert_eq!(quiet, !fresh, "sample {k}");
+        }
+        assert!(out.iter().any(|o| o.1) && out.iter().any(|o| o.2));
     }
 }
