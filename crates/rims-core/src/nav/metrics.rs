@@ -98,6 +98,7 @@ pub struct TrackView<'a> {
     pub travelled_m: &'a [f64],
 }
 
+/// The epoch nearest `at` (ties go to the earlier epoch).
 fn index_at(t: &[TimestampNs], at: TimestampNs) -> Option<usize> {
     if t.is_empty() {
         return None;
@@ -116,42 +117,164 @@ fn index_at(t: &[TimestampNs], at: TimestampNs) -> Option<usize> {
     })
 }
 
-/// Compute all metrics of one trajectory. `marks` are `(time, id)` in time order;
-/// `motion_start` the end of the initial static period.
-pub fn compute(
-    track: &TrackView<'_>,
-    marks: &[(TimestampNs, u32)],
-    control_points: &[ControlPoint],
-    motion_start: TimestampNs,
-) -> MethodMetrics {
+/// Which epochs the metrics look at, fixed before any pose is seen: the epoch of each used
+/// mark and the surveyed direction of each straight candidate. Shared by [`compute`] (whole
+/// trajectory in memory) and the offline pipeline's streamed metrics (poses passing by), so
+/// both apply one definition with the same arithmetic in the same order.
+pub(crate) struct Plan {
+    /// Why there are no metrics at all.
+    early_note: Option<&'static str>,
+    /// Notes about marks that were not used.
+    notes: Vec<String>,
+    /// `(epoch index, surveyed point, mark time)` per used mark, in time order.
+    pub(crate) used: Vec<(usize, ControlPoint, TimestampNs)>,
+    /// Surveyed direction from each used mark's point to the next one's, rad.
+    dirs: Vec<f64>,
+}
+
+impl Plan {
+    /// The plan for epochs at times `t`, marks `(time, id)` in time order, surveyed `cps`.
+    pub(crate) fn new(
+        t: &[TimestampNs],
+        marks: &[(TimestampNs, u32)],
+        cps: &[ControlPoint],
+    ) -> Self {
+        let mut plan = Plan {
+            early_note: None,
+            notes: Vec::new(),
+            used: Vec::new(),
+            dirs: Vec::new(),
+        };
+        if cps.is_empty() {
+            plan.early_note =
+                Some("no surveyed control points in the setup: metrics need a [course]");
+            return plan;
+        }
+        if marks.is_empty() {
+            plan.early_note = Some("no control-point marks in the recording");
+            return plan;
+        }
+        for &(at, id) in marks {
+            let Some(cp) = cps.iter().find(|c| c.id == id) else {
+                plan.notes.push(format!(
+                    "mark for control point {id}, which the setup does not survey"
+                ));
+                continue;
+            };
+            let Some(i) = index_at(t, at) else {
+                continue;
+            };
+            plan.used.push((i, *cp, at));
+        }
+        plan.dirs = plan
+            .used
+            .windows(2)
+            .map(|w| (w[1].1.y - w[0].1.y).atan2(w[1].1.x - w[0].1.x))
+            .collect();
+        plan
+    }
+}
+
+/// One method's metric inputs, accumulated epoch by epoch in time order: the pose at each
+/// used mark's epoch, and per pair of consecutive marks the sums of the heading error and
+/// of the time over the moving epochs between them (both ends included).
+pub(crate) struct MarkAcc {
+    at: Vec<[f64; 3]>,
+    sums: Vec<[f64; 3]>,
+    next_mark: usize,
+    first_window: usize,
+}
+
+impl MarkAcc {
+    /// Nothing accumulated yet.
+    pub(crate) fn new(plan: &Plan) -> Self {
+        Self {
+            at: vec![[0.0; 3]; plan.used.len()],
+            sums: vec![[0.0; 3]; plan.dirs.len()],
+            next_mark: 0,
+            first_window: 0,
+        }
+    }
+
+    /// Epoch `j` (in order) at time `t`: position `x_m`, `y_m`, heading `heading_rad`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub(crate) fn add(
+        &mut self,
+        plan: &Plan,
+        j: usize,
+        [x_m, y_m, heading_rad]: [f64; 3],
+        moving: bool,
+        t: TimestampNs,
+        motion_start: TimestampNs,
+    ) {
+        let u = &plan.used;
+        while self.next_mark < u.len() && u[self.next_mark].0 == j {
+            self.at[self.next_mark] = [x_m, y_m, heading_rad];
+            self.next_mark += 1;
+        }
+        if !moving {
+            return;
+        }
+        let windows = plan.dirs.len();
+        while self.first_window < windows && u[self.first_window + 1].0 < j {
+            self.first_window += 1;
+        }
+        let mut w = self.first_window;
+        while w < windows && u[w].0 <= j {
+            let s = &mut self.sums[w];
+            s[0] += wrap_pi(heading_rad - plan.dirs[w]);
+            s[1] += t.seconds_since(motion_start);
+            s[2] += 1.0;
+            w += 1;
+        }
+    }
+}
+
+/// The travelled length at each used mark's epoch, accumulated epoch by epoch.
+pub(crate) struct TravelAcc {
+    total: f64,
+    /// Travelled length at each used mark, m.
+    pub(crate) at: Vec<f64>,
+    next_mark: usize,
+}
+
+impl TravelAcc {
+    /// Nothing travelled yet.
+    pub(crate) fn new(plan: &Plan) -> Self {
+        Self {
+            total: 0.0,
+            at: vec![0.0; plan.used.len()],
+            next_mark: 0,
+        }
+    }
+
+    /// Epoch `j` (in order), `d` the increment from epoch `j − 1`.
+    #[inline]
+    pub(crate) fn step(&mut self, plan: &Plan, j: usize, d: f64) {
+        if j > 0 {
+            self.total += d;
+        }
+        while self.next_mark < plan.used.len() && plan.used[self.next_mark].0 == j {
+            self.at[self.next_mark] = self.total;
+            self.next_mark += 1;
+        }
+    }
+}
+
+/// The metrics of one method from its accumulated inputs; `travelled` is the travelled
+/// length at each used mark ([`TravelAcc::at`]).
+pub(crate) fn assemble(plan: &Plan, acc: &MarkAcc, travelled: &[f64]) -> MethodMetrics {
     let mut m = MethodMetrics::default();
-    if control_points.is_empty() {
-        m.notes
-            .push("no surveyed control points in the setup: metrics need a [course]".into());
+    if let Some(note) = plan.early_note {
+        m.notes.push(note.into());
         return m;
     }
-    if marks.is_empty() {
-        m.notes
-            .push("no control-point marks in the recording".into());
-        return m;
-    }
-    let mut used: Vec<(usize, ControlPoint, TimestampNs)> = Vec::new();
-    for &(t, id) in marks {
-        let Some(cp) = control_points.iter().find(|c| c.id == id) else {
-            m.notes.push(format!(
-                "mark for control point {id}, which the setup does not survey"
-            ));
-            continue;
-        };
-        let Some(i) = index_at(track.t, t) else {
-            continue;
-        };
-        used.push((i, *cp, t));
-    }
-    for (k, &(i, cp, t)) in used.iter().enumerate() {
-        let est = [track.x_m[i], track.y_m[i]];
+    m.notes.extend(plan.notes.iter().cloned());
+    for (k, &(_, cp, t)) in plan.used.iter().enumerate() {
+        let est = [acc.at[k][0], acc.at[k][1]];
         let err = ((est[0] - cp.x).powi(2) + (est[1] - cp.y).powi(2)).sqrt();
-        let d = track.travelled_m[i];
+        let d = travelled[k];
         m.control_points.push(ControlPointMetric {
             id: cp.id,
             t,
@@ -181,12 +304,11 @@ pub fn compute(
         .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
     // distances and straights
     let mut pts = Vec::new();
-    for w in used.windows(2) {
-        let (i0, c0, _) = w[0];
-        let (i1, c1, _) = w[1];
-        let est = ((track.x_m[i1] - track.x_m[i0]).powi(2)
-            + (track.y_m[i1] - track.y_m[i0]).powi(2))
-        .sqrt();
+    for w in 0..plan.dirs.len() {
+        let (i0, c0, _) = plan.used[w];
+        let (i1, c1, _) = plan.used[w + 1];
+        let (a, b) = (acc.at[w], acc.at[w + 1]);
+        let est = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
         let sur = ((c1.x - c0.x).powi(2) + (c1.y - c0.y).powi(2)).sqrt();
         m.distance_errors.push(DistanceError {
             from_id: c0.id,
@@ -198,19 +320,11 @@ pub fn compute(
         if sur < 1e-6 || i1 <= i0 {
             continue;
         }
-        let turn = (track.heading_rad[i1] - track.heading_rad[i0]).abs();
+        let turn = (b[2] - a[2]).abs();
         if turn >= 10f64.to_radians() {
             continue;
         }
-        let dir = (c1.y - c0.y).atan2(c1.x - c0.x);
-        let (mut sum_e, mut sum_t, mut n) = (0.0, 0.0, 0.0);
-        for j in i0..=i1 {
-            if track.moving[j] {
-                sum_e += wrap_pi(track.heading_rad[j] - dir);
-                sum_t += track.t[j].seconds_since(motion_start);
-                n += 1.0;
-            }
-        }
+        let [sum_e, sum_t, n] = acc.sums[w];
         if n > 0.0 {
             let e = StraightHeadingError {
                 from_id: c0.id,
@@ -236,6 +350,24 @@ pub fn compute(
             .push("fewer than two straight parts between marks: heading drift undefined".into());
     }
     m
+}
+
+/// Compute all metrics of one trajectory. `marks` are `(time, id)` in time order;
+/// `motion_start` the end of the initial static period.
+pub fn compute(
+    track: &TrackView<'_>,
+    marks: &[(TimestampNs, u32)],
+    control_points: &[ControlPoint],
+    motion_start: TimestampNs,
+) -> MethodMetrics {
+    let plan = Plan::new(track.t, marks, control_points);
+    let mut acc = MarkAcc::new(&plan);
+    for (j, &t) in track.t.iter().enumerate() {
+        let pose = [track.x_m[j], track.y_m[j], track.heading_rad[j]];
+        acc.add(&plan, j, pose, track.moving[j], t, motion_start);
+    }
+    let travelled: Vec<f64> = plan.used.iter().map(|u| track.travelled_m[u.0]).collect();
+    assemble(&plan, &acc, &travelled)
 }
 
 #[cfg(test)]

@@ -46,12 +46,11 @@
 //! arithmetic is sequential and unchanged, so the results do not depend on the threads.
 
 use crate::filter::zero_phase;
-use crate::frames::wrap_pi;
 use crate::nav::alignment::{BiasTrack, BiasTracker};
 use crate::nav::fusion::{origin_accel_from_point, pair_mean, OnePole};
 use crate::nav::kalman::{for_each_epoch_correction, rts_smooth, FusedFilter, FusedInput};
 use crate::nav::mechanize::trolley_to_nav;
-use crate::nav::metrics::{ControlPointMetric, DistanceError, MethodMetrics, StraightHeadingError};
+use crate::nav::metrics::{assemble as assemble_metrics, MarkAcc, MethodMetrics, Plan, TravelAcc};
 use crate::nav::pipeline::{
     initial_pose, method_accel, method_rate, settled, stop_update, ErrorState, FrontEpoch, Kind,
     LiveEstimate, LivePipeline, Method, NavBank, NavConfig, NavError, NavInput, Pose, StopAcc,
@@ -1019,8 +1018,14 @@ impl<'a, T: TrackSink> Tracker<'a, T> {
         let j = self.count;
         let c = self.ctx;
         if j < c.t.len() {
-            self.acc
-                .add(c.plan, j, p, !c.flags[j], c.t[j], c.motion_start);
+            self.acc.add(
+                c.plan,
+                j,
+                [p.x_m, p.y_m, p.heading_rad],
+                !c.flags[j],
+                c.t[j],
+                c.motion_start,
+            );
             if let Some(tv) = &mut self.travel {
                 let d = self.prev.as_ref().map_or(0.0, |a| path_step(a, p));
                 tv.step(c.plan, j, d);
@@ -1125,247 +1130,6 @@ fn motion_start(t: &[TimestampNs], stops: &[(TimestampNs, TimestampNs)]) -> Time
         .first()
         .filter(|s| s.0 == first)
         .map_or(first, |s| s.1)
-}
-
-/// The control-point marks against the epochs: which epoch each used mark falls on
-/// (the metrics' definitions: [`crate::nav::metrics`]).
-struct Plan {
-    /// Why there are no metrics at all.
-    early_note: Option<&'static str>,
-    /// Notes about marks that were not used.
-    notes: Vec<String>,
-    /// `(epoch index, surveyed point, mark time)` per used mark, in time order.
-    used: Vec<(usize, ControlPoint, TimestampNs)>,
-    /// Surveyed direction from each used mark's point to the next one's, rad.
-    dirs: Vec<f64>,
-}
-
-/// The epoch nearest `at` (the metrics' rule; ties go to the earlier epoch).
-fn index_at(t: &[TimestampNs], at: TimestampNs) -> Option<usize> {
-    if t.is_empty() {
-        return None;
-    }
-    let i = t.partition_point(|&x| x < at);
-    if i == 0 {
-        return Some(0);
-    }
-    if i >= t.len() {
-        return Some(t.len() - 1);
-    }
-    Some(if at.ns_since(t[i - 1]) <= t[i].ns_since(at) {
-        i - 1
-    } else {
-        i
-    })
-}
-
-impl Plan {
-    fn new(t: &[TimestampNs], marks: &[(TimestampNs, u32)], cps: &[ControlPoint]) -> Self {
-        let mut plan = Plan {
-            early_note: None,
-            notes: Vec::new(),
-            used: Vec::new(),
-            dirs: Vec::new(),
-        };
-        if cps.is_empty() {
-            plan.early_note =
-                Some("no surveyed control points in the setup: metrics need a [course]");
-            return plan;
-        }
-        if marks.is_empty() {
-            plan.early_note = Some("no control-point marks in the recording");
-            return plan;
-        }
-        for &(at, id) in marks {
-            let Some(cp) = cps.iter().find(|c| c.id == id) else {
-                plan.notes.push(format!(
-                    "mark for control point {id}, which the setup does not survey"
-                ));
-                continue;
-            };
-            let Some(i) = index_at(t, at) else {
-                continue;
-            };
-            plan.used.push((i, *cp, at));
-        }
-        plan.dirs = plan
-            .used
-            .windows(2)
-            .map(|w| (w[1].1.y - w[0].1.y).atan2(w[1].1.x - w[0].1.x))
-            .collect();
-        plan
-    }
-}
-
-/// One method's metric inputs, accumulated while its poses stream past: the pose at each
-/// used mark's epoch, and per pair of consecutive marks the sums of the heading error and
-/// of the time over the moving epochs between them (both ends included).
-struct MarkAcc {
-    at: Vec<[f64; 3]>,
-    sums: Vec<[f64; 3]>,
-    next_mark: usize,
-    first_window: usize,
-}
-
-impl MarkAcc {
-    fn new(plan: &Plan) -> Self {
-        Self {
-            at: vec![[0.0; 3]; plan.used.len()],
-            sums: vec![[0.0; 3]; plan.dirs.len()],
-            next_mark: 0,
-            first_window: 0,
-        }
-    }
-
-    #[inline]
-    fn add(
-        &mut self,
-        plan: &Plan,
-        j: usize,
-        p: &Pose,
-        moving: bool,
-        t: TimestampNs,
-        motion_start: TimestampNs,
-    ) {
-        let u = &plan.used;
-        while self.next_mark < u.len() && u[self.next_mark].0 == j {
-            self.at[self.next_mark] = [p.x_m, p.y_m, p.heading_rad];
-            self.next_mark += 1;
-        }
-        if !moving {
-            return;
-        }
-        let windows = plan.dirs.len();
-        while self.first_window < windows && u[self.first_window + 1].0 < j {
-            self.first_window += 1;
-        }
-        let mut w = self.first_window;
-        while w < windows && u[w].0 <= j {
-            let s = &mut self.sums[w];
-            s[0] += wrap_pi(p.heading_rad - plan.dirs[w]);
-            s[1] += t.seconds_since(motion_start);
-            s[2] += 1.0;
-            w += 1;
-        }
-    }
-}
-
-/// The travelled length at each used mark's epoch, accumulated epoch by epoch.
-struct TravelAcc {
-    total: f64,
-    at: Vec<f64>,
-    next_mark: usize,
-}
-
-impl TravelAcc {
-    fn new(plan: &Plan) -> Self {
-        Self {
-            total: 0.0,
-            at: vec![0.0; plan.used.len()],
-            next_mark: 0,
-        }
-    }
-
-    /// Epoch `j` (in order), `d` the increment from epoch `j − 1`.
-    #[inline]
-    fn step(&mut self, plan: &Plan, j: usize, d: f64) {
-        if j > 0 {
-            self.total += d;
-        }
-        while self.next_mark < plan.used.len() && plan.used[self.next_mark].0 == j {
-            self.at[self.next_mark] = self.total;
-            self.next_mark += 1;
-        }
-    }
-}
-
-/// The metrics of one method from its accumulated inputs: the same definitions, arithmetic
-/// and order as [`compute`](crate::nav::metrics::compute) on the full-rate trajectory.
-fn assemble_metrics(plan: &Plan, acc: &MarkAcc, travelled: &[f64]) -> MethodMetrics {
-    let mut m = MethodMetrics::default();
-    if let Some(note) = plan.early_note {
-        m.notes.push(note.into());
-        return m;
-    }
-    m.notes.extend(plan.notes.iter().cloned());
-    for (k, &(_, cp, t)) in plan.used.iter().enumerate() {
-        let est = [acc.at[k][0], acc.at[k][1]];
-        let err = ((est[0] - cp.x).powi(2) + (est[1] - cp.y).powi(2)).sqrt();
-        let d = travelled[k];
-        m.control_points.push(ControlPointMetric {
-            id: cp.id,
-            t,
-            estimated_m: est,
-            surveyed_m: [cp.x, cp.y],
-            error_m: err,
-            travelled_m: d,
-            relative_position_difference: (k > 0 && d > 1e-6).then(|| err / d),
-        });
-    }
-    let deltas: Vec<f64> = m
-        .control_points
-        .iter()
-        .filter_map(|c| c.relative_position_difference)
-        .collect();
-    if deltas.is_empty() {
-        m.notes
-            .push("no control point after the first: mean δ undefined".into());
-    } else {
-        m.mean_relative_position_difference =
-            Some(deltas.iter().sum::<f64>() / deltas.len() as f64);
-    }
-    m.max_error_m = m
-        .control_points
-        .iter()
-        .map(|c| c.error_m)
-        .fold(None, |a: Option<f64>, e| Some(a.map_or(e, |a| a.max(e))));
-    let mut pts = Vec::new();
-    for w in 0..plan.dirs.len() {
-        let (i0, c0, _) = plan.used[w];
-        let (i1, c1, _) = plan.used[w + 1];
-        let (a, b) = (acc.at[w], acc.at[w + 1]);
-        let est = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
-        let sur = ((c1.x - c0.x).powi(2) + (c1.y - c0.y).powi(2)).sqrt();
-        m.distance_errors.push(DistanceError {
-            from_id: c0.id,
-            to_id: c1.id,
-            estimated_m: est,
-            surveyed_m: sur,
-            error_m: est - sur,
-        });
-        if sur < 1e-6 || i1 <= i0 {
-            continue;
-        }
-        let turn = (b[2] - a[2]).abs();
-        if turn >= 10f64.to_radians() {
-            continue;
-        }
-        let [sum_e, sum_t, n] = acc.sums[w];
-        if n > 0.0 {
-            let e = StraightHeadingError {
-                from_id: c0.id,
-                to_id: c1.id,
-                t_since_motion_s: sum_t / n,
-                error_deg: (sum_e / n).to_degrees(),
-            };
-            pts.push((e.t_since_motion_s, e.error_deg));
-            m.heading_errors.push(e);
-        }
-    }
-    if pts.len() >= 2 {
-        let n = pts.len() as f64;
-        let mt = pts.iter().map(|p| p.0).sum::<f64>() / n;
-        let me = pts.iter().map(|p| p.1).sum::<f64>() / n;
-        let stt: f64 = pts.iter().map(|p| (p.0 - mt).powi(2)).sum();
-        let ste: f64 = pts.iter().map(|p| (p.0 - mt) * (p.1 - me)).sum();
-        if stt > 0.0 {
-            m.heading_drift_deg_s = Some((ste / stt).abs());
-        }
-    } else {
-        m.notes
-            .push("fewer than two straight parts between marks: heading drift undefined".into());
-    }
-    m
 }
 
 /// Maximal runs of `stationary` as `(start, end)` times.
