@@ -1,54 +1,16 @@
-//! Proof that the hot paths never allocate: a counting global allocator around the system
-//! allocator, counting per thread so that parallel test threads cannot interfere.
-#![allow(unsafe_code)] // implementing GlobalAlloc is unsafe by definition; it only forwards.
+//! Proof that the hot paths never allocate: `allocation_counter` wraps the system allocator
+//! and counts per thread, so parallel test threads cannot interfere.
 
+use allocation_counter::measure;
 use rims_core::filter::{butter_sos, FilterKind, RotationFilter, RotationFilterSpec};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count() {
-    // `try_with`: the allocator may run while thread-locals are being torn down.
-    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-}
-
-// SAFETY: every call is forwarded unchanged to the system allocator.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(|c| c.get())
-}
 
 #[test]
 fn the_counter_sees_allocations() {
-    let before = allocations();
-    let v: Vec<f64> = std::hint::black_box(vec![1.0; 16]);
-    assert!(allocations() > before);
-    drop(v);
+    let info = measure(|| {
+        let v: Vec<f64> = std::hint::black_box(vec![1.0; 16]);
+        drop(v);
+    });
+    assert!(info.count_total > 0);
 }
 
 #[test]
@@ -64,29 +26,29 @@ fn process_block_and_retune_never_allocate() {
     let mut sos_state = sos.steady_state(9.81);
     let mut sos_block = vec![9.81; 256];
 
-    let before = allocations();
-    state.init_steady(&[9.81, 0.0, 9.81, 0.0]);
-    for (i, x) in block.iter_mut().enumerate() {
-        *x = (i as f64 * 0.37).sin();
-    }
-    for n in 0..1000 {
-        filter.retune(0.25 + (n % 400) as f64 * 0.01);
-        filter.retune_from_rate(2.0 + (n % 7) as f64 * 0.1);
-        let mut frame = [9.81, 0.1, 9.81, -0.1];
-        filter.process(&mut state, &mut frame);
-        std::hint::black_box(frame);
-    }
-    filter.process_block(&mut state, &mut block);
-    filter.process_block_retuned(&mut state, &mut block, &rates);
-    state.reset();
-    let y = sos.process(&mut sos_state, 9.81);
-    sos.process_block(&mut sos_state, &mut sos_block);
-    let after = allocations();
+    let mut y = 0.0;
+    let info = measure(|| {
+        state.init_steady(&[9.81, 0.0, 9.81, 0.0]);
+        for (i, x) in block.iter_mut().enumerate() {
+            *x = (i as f64 * 0.37).sin();
+        }
+        for n in 0..1000 {
+            filter.retune(0.25 + (n % 400) as f64 * 0.01);
+            filter.retune_from_rate(2.0 + (n % 7) as f64 * 0.1);
+            let mut frame = [9.81, 0.1, 9.81, -0.1];
+            filter.process(&mut state, &mut frame);
+            std::hint::black_box(frame);
+        }
+        filter.process_block(&mut state, &mut block);
+        filter.process_block_retuned(&mut state, &mut block, &rates);
+        state.reset();
+        y = sos.process(&mut sos_state, 9.81);
+        sos.process_block(&mut sos_state, &mut sos_block);
+    });
     std::hint::black_box((&block, y, &sos_block));
     assert_eq!(
-        after - before,
-        0,
+        info.count_total, 0,
         "hot paths allocated {} times",
-        after - before
+        info.count_total
     );
 }

@@ -1,44 +1,11 @@
-//! The live per-sample path allocates nothing (counting global allocator), across a static
+//! The live per-sample path allocates nothing (`allocation_counter`, per thread), across a static
 //! period, a drive and a stop, with all five methods running.
-#![allow(unsafe_code)] // implementing GlobalAlloc is unsafe by definition; it only forwards to System.
 
 mod nav_synth;
 
+use allocation_counter::measure;
 use nav_synth::Ev;
 use rims_core::nav::{LivePipeline, NavConfig};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only the test's own thread counts (the harness may allocate on others).
-    static COUNTING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
-}
-
-fn count() {
-    if COUNTING.with(|c| c.get()) {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn live_pipeline_does_not_allocate_per_sample() {
@@ -63,13 +30,11 @@ fn live_pipeline_does_not_allocate_per_sample() {
     for e in &events[..warm] {
         feed(&mut live, e, &mut seen);
     }
-    let before = ALLOCS.load(Ordering::SeqCst);
-    COUNTING.with(|c| c.set(true));
-    for e in &events[warm..] {
-        feed(&mut live, e, &mut seen);
-    }
-    COUNTING.with(|c| c.set(false));
-    let after = ALLOCS.load(Ordering::SeqCst);
+    let info = measure(|| {
+        for e in &events[warm..] {
+            feed(&mut live, e, &mut seen);
+        }
+    });
     assert!(seen > 4000, "estimates seen: {seen}");
-    assert_eq!(after - before, 0, "allocations on the per-sample path");
+    assert_eq!(info.count_total, 0, "allocations on the per-sample path");
 }

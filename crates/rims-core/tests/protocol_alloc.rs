@@ -1,36 +1,13 @@
-//! The framers, encoders and clock mappers never allocate per frame: a counting global
-//! allocator proves it (this test binary has a single test so nothing else allocates
-//! concurrently while counting).
-#![allow(unsafe_code)] // the GlobalAlloc impl below, test-only
+//! The framers, encoders and clock mappers never allocate per frame: `allocation_counter`
+//! (a counting allocator, per thread) proves it.
 
+use allocation_counter::measure;
 use rims_core::clock::{ClockMapper, ReceiveTimeSmoother};
 use rims_core::protocol::framing::{Message, RimsFramer, SeqTracker};
 use rims_core::protocol::mcu::{Action, Command, Status, Telemetry};
 use rims_core::protocol::rims_imu::ImuFrame;
 use rims_core::protocol::witmotion::{kind, RawFrame, WitmotionDecoder};
 use rims_core::time::TimestampNs;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
-
-struct Counting;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn hot_paths_do_not_allocate() {
@@ -52,51 +29,51 @@ fn hot_paths_do_not_allocate() {
     let mut smoother = ReceiveTimeSmoother::new(1000.0);
     let mut sink = 0.0f64;
 
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    wit_dec.feed(&wit, |s| sink += s.accel_body_m_s2[2]);
-    for k in 0..20_000u32 {
-        let host = TimestampNs(
-            1_765_000_000_000_000_000 + k as u64 * 1_000_000 + (k as u64 * 7919) % 3_000_000,
-        );
-        let imu = ImuFrame {
-            seq: k,
-            t_device_us: k.wrapping_mul(1000),
-            accel_body_m_s2: [0.0, 0.0, 9.81],
-            gyro_body_rad_s: [0.0, 0.0, k as f32],
-        };
-        let wire = imu.encode();
-        for &b in wire.as_bytes() {
-            if let Some(Ok(Message::Imu(f))) = rims_rx.push(b) {
-                seq.observe(f.seq);
-                let t = clock.push_us32(f.t_device_us, host);
-                sink += f.to_imu_sample(t).gyro_body_rad_s.z;
+    let info = measure(|| {
+        wit_dec.feed(&wit, |s| sink += s.accel_body_m_s2[2]);
+        for k in 0..20_000u32 {
+            let host = TimestampNs(
+                1_765_000_000_000_000_000 + k as u64 * 1_000_000 + (k as u64 * 7919) % 3_000_000,
+            );
+            let imu = ImuFrame {
+                seq: k,
+                t_device_us: k.wrapping_mul(1000),
+                accel_body_m_s2: [0.0, 0.0, 9.81],
+                gyro_body_rad_s: [0.0, 0.0, k as f32],
+            };
+            let wire = imu.encode();
+            for &b in wire.as_bytes() {
+                if let Some(Ok(Message::Imu(f))) = rims_rx.push(b) {
+                    seq.observe(f.seq);
+                    let t = clock.push_us32(f.t_device_us, host);
+                    sink += f.to_imu_sample(t).gyro_body_rad_s.z;
+                }
             }
+            let tel = Telemetry {
+                seq: k,
+                t_device_us: k.wrapping_mul(1000),
+                encoder_count: k as i32,
+                steps: [k as i32, -(k as i32)],
+                milli_steps_per_s: [1, -1],
+                status: Status(Status::MOTORS_ENABLED),
+                marker_count: 0,
+                last_command_seq: 0,
+            };
+            let cmd = Command {
+                seq: k,
+                action: Action::SetRates {
+                    milli_steps_per_s: [k as i32, -(k as i32)],
+                },
+            };
+            for wire in [tel.encode(), cmd.encode()] {
+                mcu_rx.feed(wire.as_bytes(), |m| sink += m.seq() as f64);
+            }
+            sink += smoother.push(host).0 as f64;
         }
-        let tel = Telemetry {
-            seq: k,
-            t_device_us: k.wrapping_mul(1000),
-            encoder_count: k as i32,
-            steps: [k as i32, -(k as i32)],
-            milli_steps_per_s: [1, -1],
-            status: Status(Status::MOTORS_ENABLED),
-            marker_count: 0,
-            last_command_seq: 0,
-        };
-        let cmd = Command {
-            seq: k,
-            action: Action::SetRates {
-                milli_steps_per_s: [k as i32, -(k as i32)],
-            },
-        };
-        for wire in [tel.encode(), cmd.encode()] {
-            mcu_rx.feed(wire.as_bytes(), |m| sink += m.seq() as f64);
-        }
-        sink += smoother.push(host).0 as f64;
-    }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
+    });
     assert!(sink.is_finite());
     assert_eq!(rims_rx.stats().messages, 20_000);
     assert_eq!(mcu_rx.stats().messages, 40_000);
     assert_eq!(wit_dec.stats().samples, 500);
-    assert_eq!(after - before, 0, "allocations in the hot path");
+    assert_eq!(info.count_total, 0, "allocations in the hot path");
 }

@@ -1,9 +1,8 @@
 //! The readers' per-frame path never allocates: framing, clock stamping, the health counters,
 //! the latency histogram, the periodic clock publication for `status`, and the queue to the
-//! writer. A counting global allocator proves it (this test binary has a single test, so
-//! nothing else allocates while counting).
-#![allow(unsafe_code)] // the GlobalAlloc impl below, test-only
+//! writer. `allocation_counter` (a counting allocator, per thread) proves it.
 
+use allocation_counter::measure;
 use rims_core::protocol::rims_imu::ImuFrame;
 use rims_core::sample::{ImuId, ImuSample};
 use rims_core::time::TimestampNs;
@@ -12,28 +11,7 @@ use rims_daemon::config::Protocol;
 use rims_daemon::framing::{DeviceFrame, Framer};
 use rims_daemon::stamp::Stamper;
 use rims_daemon::status::{Health, PortId};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
-
-struct Counting;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
+use std::sync::atomic::Ordering;
 
 #[test]
 fn reader_path_does_not_allocate() {
@@ -55,35 +33,35 @@ fn reader_path_does_not_allocate() {
     let mut stamper = Stamper::new(1000.0);
     let mut frames = 0u64;
 
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    for (chunk_no, chunk) in bytes.chunks(97).enumerate() {
-        let rx_mono = 1_000_000_000 + chunk_no as u64 * 2_000_000;
-        framer.feed(chunk, |frame| {
-            let DeviceFrame::Imu(f) = frame else {
-                return;
-            };
-            stats.frames.fetch_add(1, Ordering::Relaxed);
-            stats.last_frame_mono_ns.store(rx_mono, Ordering::Relaxed);
-            let t = TimestampNs(stamper.stamp(rx_mono, f.device_time_us));
-            let msg = Msg::Imu {
-                imu: ImuId::Imu1,
-                sample: ImuSample {
-                    t,
-                    gyro_body_rad_s: f.gyro_body_rad_s.into(),
-                    accel_body_m_s2: f.accel_body_m_s2.into(),
-                },
-            };
-            if tx.try_send(msg).is_ok() {
-                stats.record_latency_ns(7_000);
+    let info = measure(|| {
+        for (chunk_no, chunk) in bytes.chunks(97).enumerate() {
+            let rx_mono = 1_000_000_000 + chunk_no as u64 * 2_000_000;
+            framer.feed(chunk, |frame| {
+                let DeviceFrame::Imu(f) = frame else {
+                    return;
+                };
+                stats.frames.fetch_add(1, Ordering::Relaxed);
+                stats.last_frame_mono_ns.store(rx_mono, Ordering::Relaxed);
+                let t = TimestampNs(stamper.stamp(rx_mono, f.device_time_us));
+                let msg = Msg::Imu {
+                    imu: ImuId::Imu1,
+                    sample: ImuSample {
+                        t,
+                        gyro_body_rad_s: f.gyro_body_rad_s.into(),
+                        accel_body_m_s2: f.accel_body_m_s2.into(),
+                    },
+                };
+                if tx.try_send(msg).is_ok() {
+                    stats.record_latency_ns(7_000);
+                }
+                frames += 1;
+            });
+            if chunk_no % 100 == 0 {
+                stats.publish_clock(stamper.snapshot());
             }
-            frames += 1;
-        });
-        if chunk_no % 100 == 0 {
-            stats.publish_clock(stamper.snapshot());
         }
-    }
-    let after = ALLOCATIONS.load(Ordering::SeqCst);
-    assert_eq!(after - before, 0, "allocations on the reader path");
+    });
+    assert_eq!(info.count_total, 0, "allocations on the reader path");
     assert_eq!(frames, 5_000);
     assert_eq!(rx.len(), 5_000);
     assert!(stats.clock().source.is_some());

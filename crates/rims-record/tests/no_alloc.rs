@@ -1,44 +1,11 @@
 //! The hot paths do not allocate: CDR encode/decode of IMU messages into reused buffers, and
-//! the reader's per-message path (only per-chunk buffer growth is allowed). Proved with a
-//! counting global allocator.
+//! the reader's per-message path (only per-chunk buffer growth is allowed). Proved with
+//! `allocation_counter` (a counting allocator, per thread).
 
+use allocation_counter::measure;
 use rims_core::sample::{ImuId, ImuSample};
 use rims_core::time::TimestampNs;
 use rims_record::{msg, ReadOptions, Record, RecordingReader, RecordingWriter, WriterOptions};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
-struct Counting;
-
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; only counts calls on the current thread.
-#[allow(unsafe_code)]
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocs() -> u64 {
-    ALLOCS.with(|c| c.get())
-}
 
 fn sample(i: u64) -> ImuSample {
     let x = i as f64;
@@ -52,14 +19,15 @@ fn sample(i: u64) -> ImuSample {
 #[test]
 fn cdr_imu_encode_decode_allocate_nothing() {
     let mut buf = Vec::with_capacity(512);
-    let before = allocs();
     let mut acc = 0.0;
-    for i in 0..10_000 {
-        msg::encode_imu(&mut buf, ImuId::Imu1, &sample(i));
-        let (s, frame) = msg::decode_imu(&buf).unwrap();
-        acc += s.gyro_body_rad_s.x + frame.len() as f64;
-    }
-    assert_eq!(allocs() - before, 0);
+    let info = measure(|| {
+        for i in 0..10_000 {
+            msg::encode_imu(&mut buf, ImuId::Imu1, &sample(i));
+            let (s, frame) = msg::decode_imu(&buf).unwrap();
+            acc += s.gyro_body_rad_s.x + frame.len() as f64;
+        }
+    });
+    assert_eq!(info.count_total, 0);
     assert!(acc > 0.0);
 }
 
@@ -73,13 +41,14 @@ fn writer_and_reader_per_message_paths_do_not_allocate() {
         ..WriterOptions::default()
     };
     let mut w = RecordingWriter::create(&path, "", options).unwrap();
-    let before = allocs();
-    for i in 0..n {
-        let s = sample(i);
-        w.write_imu(ImuId::Imu1, &s, s.t).unwrap();
-        w.write_imu(ImuId::Imu2, &s, s.t).unwrap();
-    }
-    let writer_allocs = allocs() - before;
+    let writer_allocs = measure(|| {
+        for i in 0..n {
+            let s = sample(i);
+            w.write_imu(ImuId::Imu1, &s, s.t).unwrap();
+            w.write_imu(ImuId::Imu2, &s, s.t).unwrap();
+        }
+    })
+    .count_total;
     w.finish().unwrap();
     let chunks = RecordingReader::open_with(&path, ReadOptions::lenient())
         .unwrap()
@@ -87,14 +56,15 @@ fn writer_and_reader_per_message_paths_do_not_allocate() {
         .unwrap()
         .chunk_count as u64;
     let mut r = RecordingReader::open_with(&path, ReadOptions::lenient()).unwrap();
-    let before = allocs();
     let mut count = 0u64;
-    for rec in r.by_ref() {
-        if let Record::Imu { sample, .. } = rec.unwrap() {
-            count += (sample.accel_body_m_s2.z > 0.0) as u64;
+    let used = measure(|| {
+        for rec in r.by_ref() {
+            if let Record::Imu { sample, .. } = rec.unwrap() {
+                count += (sample.accel_body_m_s2.z > 0.0) as u64;
+            }
         }
-    }
-    let used = allocs() - before;
+    })
+    .count_total;
     eprintln!("writer: {writer_allocs} allocations, reader: {used}, {chunks} chunks");
     assert_eq!(count, 2 * n);
     // The writer's only growth is the mcap crate's per-chunk message index (amortised).

@@ -358,7 +358,7 @@ mod tests {
         let mut out = Vec::new();
         for k in 0..600usize {
             // 0.5 m/s at 6366 counts/m; the encoder stale over samples 200..300
-            let enc = (!(200..300).contains(&k)).then(|| k as f64 * dt * 0.5 * 6366.0);
+            let enc = (!(200..300).contains(&k)).then_some(k as f64 * dt * 0.5 * 6366.0);
             if let Some(f) = d.push([0.0, 0.0], 0.0, enc, Some([0.0; 2]), true, 0.0) {
                 out.push((k - lag, f, d.encoder_decides()));
             }
