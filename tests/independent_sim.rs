@@ -686,3 +686,43 @@ fn pipeline_on_an_independent_simulator_encoder_gap() {
         },
     );
 }
+
+#[test]
+fn pipeline_on_an_independent_simulator_platforms_gap() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // a 1 s gap in /platforms while moving: the step-derived angles are extrapolated (frozen
+    // angles made the single IMU's heading rate ω_z,1 − 0: rims_single ≈ 1900 mm/m), and the
+    // gap is reported with its length
+    let runs = run(
+        &py,
+        dir.path(),
+        &["--seed", &seed(5), "--gap", "/platforms:30:1"],
+        &[&[], &["--causal"]],
+    );
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "platforms gap", &all);
+    check(
+        &runs[1],
+        "platforms gap causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+    let warned = runs[0].analysis["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| {
+            w.as_str()
+                .is_some_and(|w| w.contains("gap(s) in /platforms (longest 1.0"))
+        });
+    assert!(warned, "{}", runs[0].analysis["warnings"]);
+}

@@ -162,6 +162,9 @@ pub struct AlignedEpoch {
     pub imu2_present: bool,
     /// Platform step counts at `t` (interpolated, fractional), when platform data exist.
     pub steps: Option<[f64; 2]>,
+    /// Whether `steps` are held at the last platform sample before `t` (the stream is late
+    /// or has a gap) rather than interpolated: the platforms kept turning meanwhile.
+    pub steps_held: bool,
     /// Commanded platform rates (rad/s) of the latest platform sample at or before `t`.
     pub commanded_rate_rad_s: Option<[f64; 2]>,
     /// Encoder count at `t` (interpolated, fractional), when encoder data exist.
@@ -180,6 +183,13 @@ pub struct AlignStats {
     pub held: u64,
     /// Samples dropped because a buffer overflowed.
     pub overflow: u64,
+    /// Gaps in `/platforms`: intervals over three times the shortest one seen (the angles
+    /// are extrapolated across them, see [`AlignedEpoch::steps_held`]).
+    pub platform_gaps: u64,
+    /// The longest of those gaps, ns.
+    pub platform_gap_longest_ns: i64,
+    /// Their total length, ns.
+    pub platform_gap_total_ns: i64,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -200,6 +210,8 @@ pub struct TimeAligner {
     stats: AlignStats,
     last_t: [Option<TimestampNs>; 4],
     first_imu1: Option<TimestampNs>,
+    /// The shortest `/platforms` interval seen, ns (gap detection).
+    platform_min_interval_ns: i64,
     /// `1/interval` per interpolated stream (IMU2, platforms, encoder): intervals repeat.
     inv_interval: [Recip; 3],
 }
@@ -221,6 +233,7 @@ impl TimeAligner {
             stats: AlignStats::default(),
             last_t: [None; 4],
             first_imu1: None,
+            platform_min_interval_ns: i64::MAX,
             inv_interval: [Recip::new(); 3],
         }
     }
@@ -260,8 +273,20 @@ impl TimeAligner {
 
     /// Push a platform sample.
     pub fn push_platforms(&mut self, s: PlatformSample) {
+        let last = self.last_t[2];
         if !self.accept(2, s.t) {
             return;
+        }
+        if let Some(l) = last {
+            let d = s.t.ns_since(l);
+            if self.platform_min_interval_ns < i64::MAX / 3 && d > 3 * self.platform_min_interval_ns
+            {
+                let st = &mut self.stats;
+                st.platform_gaps += 1;
+                st.platform_gap_longest_ns = st.platform_gap_longest_ns.max(d);
+                st.platform_gap_total_ns += d;
+            }
+            self.platform_min_interval_ns = self.platform_min_interval_ns.min(d);
         }
         let v = Scalar2 {
             t: s.t,
@@ -323,8 +348,10 @@ impl TimeAligner {
             None => (s1, false),
         };
         let imu2_present = self.last_t[1].is_some();
+        let mut steps_held = false;
         let steps = Self::bracket_scalar(&mut self.platforms, t, r_plat).map(|(v, cmd, interp)| {
             held |= !interp;
+            steps_held = !interp;
             (v, cmd)
         });
         let mut encoder_held = false;
@@ -342,6 +369,7 @@ impl TimeAligner {
             imu2_interpolated,
             imu2_present,
             steps: steps.map(|s| s.0),
+            steps_held,
             commanded_rate_rad_s: steps.map(|s| s.1),
             encoder_count: encoder,
             encoder_held,

@@ -456,6 +456,15 @@ impl Pipeline {
                 st.held
             ));
         }
+        if st.platform_gaps > 0 {
+            warnings.push(format!(
+                "{} gap(s) in /platforms (longest {:.3} s, {:.3} s in all): platform angles \
+                 extrapolated at the commanded rate meanwhile",
+                st.platform_gaps,
+                st.platform_gap_longest_ns as f64 * 1e-9,
+                st.platform_gap_total_ns as f64 * 1e-9
+            ));
+        }
         if !self.saw_imu2 {
             warnings.push("no IMU2 samples: only rims_single can run".into());
         }

@@ -254,15 +254,17 @@ impl Frontend {
         } else {
             (f64::NAN, f64::NAN, f64::NAN)
         };
-        let angles = self.platform.update(
-            e.steps,
-            if omega_rot.is_finite() {
-                omega_rot
-            } else {
-                0.0
-            },
-            dt,
-        );
+        let omega_rot_or_0 = if omega_rot.is_finite() {
+            omega_rot
+        } else {
+            0.0
+        };
+        let angles = if e.steps_held {
+            self.platform
+                .extrapolate(e.steps, e.commanded_rate_rad_s, omega_rot_or_0, dt)
+        } else {
+            self.platform.update(e.steps, omega_rot_or_0, dt)
+        };
         let step_rate = angles.dtheta_steps_rad.map(|d| {
             if dt > 0.0 {
                 d[0] * inv_dt

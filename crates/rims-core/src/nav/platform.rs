@@ -115,6 +115,10 @@ pub enum AngleSource {
 pub struct PlatformTracker {
     scale: StepScale,
     last_steps: Option<[f64; 2]>,
+    /// The last measured step increments and their interval, s (the last step-derived rate,
+    /// kept without a per-sample division, for extrapolating over a gap).
+    last_delta_steps: [f64; 2],
+    last_dt_s: f64,
     integrated_rad: [f64; 2],
 }
 
@@ -136,8 +140,50 @@ impl PlatformTracker {
         Self {
             scale: StepScale::new(steps_per_revolution),
             last_steps: None,
+            last_delta_steps: [0.0; 2],
+            last_dt_s: 0.0,
             integrated_rad: [0.0; 2],
         }
+    }
+
+    /// Angles at an epoch whose step counts are held (a gap or a late `/platforms`
+    /// stream): the steps are extrapolated from the previous epoch's over `dt_s` at the
+    /// commanded rates (rad/s, when given and non-zero) or else at the last step-derived
+    /// rates, instead of freezing the angles (a frozen angle makes the single IMU's heading
+    /// rate `ω_z,1 − 0`). Without earlier steps it is [`Self::update`] with `held_steps`.
+    pub fn extrapolate(
+        &mut self,
+        held_steps: Option<[f64; 2]>,
+        commanded_rate_rad_s: Option<[f64; 2]>,
+        omega_rot_rad_s: f64,
+        dt_s: f64,
+    ) -> PlatformAngles {
+        let Some(l) = self.last_steps else {
+            return self.update(held_steps, omega_rot_rad_s, dt_s);
+        };
+        let inv_k = self.scale.per_rev / TAU;
+        let mut rate = if self.last_dt_s > 0.0 {
+            let inv = 1.0 / self.last_dt_s;
+            [
+                self.last_delta_steps[0] * inv,
+                self.last_delta_steps[1] * inv,
+            ]
+        } else {
+            [0.0; 2]
+        };
+        if let Some(c) = commanded_rate_rad_s {
+            for i in 0..2 {
+                if c[i].is_finite() && c[i] != 0.0 {
+                    rate[i] = c[i] * inv_k;
+                }
+            }
+        }
+        let est = [l[0] + rate[0] * dt_s, l[1] + rate[1] * dt_s];
+        let measured = (self.last_delta_steps, self.last_dt_s);
+        let angles = self.update(Some(est), omega_rot_rad_s, dt_s);
+        // keep the measured rate for the next extrapolation
+        (self.last_delta_steps, self.last_dt_s) = measured;
+        angles
     }
 
     /// Angles at this epoch from its step counts, or (without steps) by integrating
@@ -154,6 +200,10 @@ impl PlatformTracker {
                 let d = self
                     .last_steps
                     .map(|l| [(s[0] - l[0]) * k, (s[1] - l[1]) * k]);
+                if let Some(l) = self.last_steps {
+                    self.last_delta_steps = [s[0] - l[0], s[1] - l[1]];
+                    self.last_dt_s = dt_s;
+                }
                 self.last_steps = Some(s);
                 let theta = [self.scale.angle(s[0]), self.scale.angle(s[1])];
                 self.integrated_rad = theta;
@@ -181,6 +231,31 @@ impl PlatformTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Over held steps (a `/platforms` gap) the angles advance at the commanded rate, or at
+    /// the last step-derived rate without a command, instead of freezing.
+    #[test]
+    fn held_steps_are_extrapolated() {
+        let spr = 6400;
+        let dt = 0.01;
+        let w = TAU; // 1 rev/s: 64 steps per epoch
+        for cmd in [Some([w, -w]), None] {
+            let mut p = PlatformTracker::new(spr);
+            let mut last = [0.0; 2];
+            for k in 0..10 {
+                let s = k as f64 * 64.0;
+                last = [s, -s];
+                p.update(Some(last), 0.0, dt);
+            }
+            for j in 1..=20 {
+                let a = p.extrapolate(Some(last), cmd, 0.0, dt);
+                let d = a.dtheta_steps_rad.unwrap();
+                assert!((d[0] - w * dt).abs() < 1e-12 && (d[1] + w * dt).abs() < 1e-12);
+                let want = angle_from_fractional_steps(last[0] + 64.0 * j as f64, spr);
+                assert!((a.theta_rad[0] - want).abs() < 1e-9, "{cmd:?} {j}");
+            }
+        }
+    }
     use crate::frames::{platform_angle_from_steps, trolley_from_body};
     use nalgebra::Vector3;
 
