@@ -8,6 +8,14 @@
 //! stream is held at its last value). Decisions depend on sample timestamps only, never on a
 //! clock, so the same input always gives the same epochs.
 //!
+//! IMU2 turns with its platform (about 2π·f_rot·h rad between two samples `h` apart), so its
+//! horizontal components are interpolated rotation-aware: both neighbouring samples are
+//! rotated to the body orientation at `t` by the angle the body turns meanwhile (IMU2's own
+//! z gyro, the mean of the two samples, [`crate::frames`] conventions), then interpolated. A
+//! vector fixed outside the body (the trolley's acceleration, gravity leakage) is then
+//! interpolated exactly; a plain linear interpolation of the body components shrinks it by
+//! `α(1−α)(ωh)²/2` (0.37 % at 4 Hz, 100 Hz sampling, IMU2 3.7 ms late).
+//!
 //! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
 
 use crate::nav::pipeline::Recip;
@@ -388,13 +396,29 @@ impl TimeAligner {
         let a = ring.get_ref(0)?;
         match ring.get_ref(1) {
             Some(b) if a.t <= t && b.t > t => {
-                let w = t.ns_since(a.t) as f64 * inv.of(b.t.ns_since(a.t) as f64);
+                let h_ns = b.t.ns_since(a.t) as f64;
+                let w = t.ns_since(a.t) as f64 * inv.of(h_ns);
+                // the body turns by φ = ω_z·h between the samples (mean z rate): seen from
+                // the body at t, an outside vector sampled at a is rotated by −w·φ, one
+                // sampled at b by +(1 − w)·φ
+                let phi = 0.5 * (a.gyro_body_rad_s.z + b.gyro_body_rad_s.z) * (h_ns * 1e-9);
+                let (sa, ca) = crate::nav::trig::sin_cos(-w * phi);
+                let (sb, cb) = crate::nav::trig::sin_cos((1.0 - w) * phi);
+                let lerp_rot = |va: &nalgebra::Vector3<f64>, vb: &nalgebra::Vector3<f64>| {
+                    let ax = ca * va.x - sa * va.y;
+                    let ay = sa * va.x + ca * va.y;
+                    let bx = cb * vb.x - sb * vb.y;
+                    let by = sb * vb.x + cb * vb.y;
+                    nalgebra::Vector3::new(
+                        ax + (bx - ax) * w,
+                        ay + (by - ay) * w,
+                        va.z + (vb.z - va.z) * w,
+                    )
+                };
                 let s = ImuSample {
                     t,
-                    gyro_body_rad_s: a.gyro_body_rad_s
-                        + (b.gyro_body_rad_s - a.gyro_body_rad_s) * w,
-                    accel_body_m_s2: a.accel_body_m_s2
-                        + (b.accel_body_m_s2 - a.accel_body_m_s2) * w,
+                    gyro_body_rad_s: lerp_rot(&a.gyro_body_rad_s, &b.gyro_body_rad_s),
+                    accel_body_m_s2: lerp_rot(&a.accel_body_m_s2, &b.accel_body_m_s2),
                 };
                 Some((s, true))
             }
@@ -495,6 +519,42 @@ mod tests {
         assert_eq!(e.t, TimestampNs(40_000_000));
         assert!((e.encoder_count.unwrap() - 11.0).abs() < 1e-12);
         assert!(!e.encoder_held);
+    }
+
+    /// IMU2 turning at 4 Hz, sampled at 100 Hz 3.7 ms after IMU1, sees a trolley-fixed
+    /// horizontal vector rotating in its body frame: the rotation-aware interpolation gives
+    /// it exactly (a linear one is 0.37 % short: `α(1−α)(ωh)²/2`).
+    #[test]
+    fn imu2_is_interpolated_rotation_aware() {
+        let w = -std::f64::consts::TAU * 4.0; // platform 2 turns clockwise
+        let body = |t_ns: u64| {
+            let th = w * t_ns as f64 * 1e-9;
+            ImuSample {
+                t: TimestampNs(t_ns),
+                gyro_body_rad_s: Vector3::new(0.0, 0.0, w),
+                // Rz(−θ)·(0.3, −0.1): a trolley-frame vector seen from the body
+                accel_body_m_s2: Vector3::new(
+                    th.cos() * 0.3 + th.sin() * -0.1,
+                    -th.sin() * 0.3 + th.cos() * -0.1,
+                    9.8,
+                ),
+            }
+        };
+        let mut a = TimeAligner::new(16, 25_000_000);
+        for k in 0..6u64 {
+            a.push_imu(ImuId::Imu1, imu(10_000_000 * k + 3_700_000, 0.0));
+            a.push_imu(ImuId::Imu2, body(10_000_000 * k));
+        }
+        let mut n = 0;
+        while let Some(e) = a.pop(false) {
+            let want = body(e.t.0).accel_body_m_s2;
+            let got = e.imu[1].accel_body_m_s2;
+            assert!(e.imu2_interpolated);
+            assert!((got - want).norm() < 1e-12, "{got:?} vs {want:?}");
+            assert!((e.imu[1].gyro_body_rad_s.z - w).abs() < 1e-12);
+            n += 1;
+        }
+        assert!(n >= 4);
     }
 
     /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the
