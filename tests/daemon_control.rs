@@ -180,10 +180,15 @@ fn status_and_mark_against_the_emulator() {
     assert_eq!(late.status.code(), Some(6));
 }
 
-/// How close the reported skew must come to the injected one after ≥ 10 s of fit. Under a
-/// load of 4 on 2 cores we measured errors of 0.0–9 ppm (the envelope's floor then wanders by
-/// tens of µs between 1 s bins, and the error is that over the fit's span).
-const SKEW_TOLERANCE_PPM: f64 = 12.0;
+/// How close the reported skew must come to the injected one after [`SKEW_BINS`] s of fit.
+/// Under a load of 4 on 2 cores we measured errors of 0.0–9 ppm after 10 bins, and 15 ppm
+/// once in CI's parallel test run (the envelope's floor then wanders by tens of µs between
+/// 1 s bins, and the error is that over the fit's span). 20 ppm still tells +50, −30 and 0
+/// apart; after the full 64 s window the soak shows |error| < 1 ppm.
+const SKEW_TOLERANCE_PPM: f64 = 20.0;
+
+/// Complete 1 s bins in every stream's clock fit before the skews are checked.
+const SKEW_BINS: u64 = 15;
 
 /// Issue 7: `status` reports each stream's clock mapping. With the emulator's device clocks
 /// running 50 ppm fast (imu1) and 30 ppm slow (imu2), and the MCU's true, the reported skews
@@ -218,10 +223,10 @@ fn status_reports_clock_offsets_and_skews() {
         .as_array()
         .unwrap()
         .iter()
-        .all(|st| st["clock"]["bins"].as_u64().unwrap_or(0) >= 10)
+        .all(|st| st["clock"]["bins"].as_u64().unwrap_or(0) >= SKEW_BINS)
     {
         assert!(
-            start.elapsed() < Duration::from_secs(30),
+            start.elapsed() < Duration::from_secs(45),
             "clock fits not settled: {s}"
         );
         std::thread::sleep(Duration::from_millis(250));
