@@ -5,27 +5,15 @@
 
 mod common;
 
+use common::{run_cli, text};
 use rims_record::{RecordingWriter, WriterOptions};
 use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan};
 use rims_sim::{Scenario, SimEvent};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-/// The `rims-cli` binary of this build.
-fn cli() -> PathBuf {
-    common::bin("rims-cli")
-}
+use std::process::Output;
 
 fn allan(args: &[&str]) -> Output {
-    Command::new(cli())
-        .arg("allan")
-        .args(args)
-        .output()
-        .expect("run rims-cli")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    run_cli(&[&["allan"], args].concat())
 }
 
 /// A 10-minute static recording of both IMUs (the trolley stands, platforms still).

@@ -3,28 +3,16 @@
 
 mod common;
 
+use common::{run_cli, text};
 use rims_record::{RecordingWriter, WriterOptions};
 use rims_sim::{Scenario, SimEvent, Simulator};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::sync::OnceLock;
-
-/// The `rims-cli` binary of this build.
-fn cli() -> PathBuf {
-    common::bin("rims-cli")
-}
 
 /// `rims-cli analyze ARGS...`
 fn run(args: &[&str]) -> Output {
-    Command::new(cli())
-        .arg("analyze")
-        .args(args)
-        .output()
-        .expect("run rims-cli")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    run_cli(&[&["analyze"], args].concat())
 }
 
 /// What to leave out of or change in a simulated recording.

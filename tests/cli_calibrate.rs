@@ -5,28 +5,16 @@
 
 mod common;
 
+use common::{run_cli, text};
 use rims_core::setup::ErrorModel;
 use rims_record::{RecordingWriter, WriterOptions};
 use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan, CalibrationRun};
 use rims_sim::{Scenario, SimEvent};
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-/// The `rims-cli` binary of this build.
-fn cli() -> PathBuf {
-    common::bin("rims-cli")
-}
+use std::path::Path;
+use std::process::Output;
 
 fn calibrate(args: &[&str]) -> Output {
-    Command::new(cli())
-        .arg("calibrate")
-        .args(args)
-        .output()
-        .expect("run rims-cli")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    run_cli(&[&["calibrate"], args].concat())
 }
 
 /// The default scenario with the slow sensor dynamics (bias random walk, warm-up drift,

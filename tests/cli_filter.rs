@@ -3,24 +3,11 @@
 
 mod common;
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
-
-/// The `rims-cli` binary of this build.
-fn cli() -> PathBuf {
-    common::bin("rims-cli")
-}
+use common::{run_cli, text};
+use std::process::Output;
 
 fn filter(args: &[&str]) -> Output {
-    Command::new(cli())
-        .arg("filter")
-        .args(args)
-        .output()
-        .expect("run rims-cli")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
+    run_cli(&[&["filter"], args].concat())
 }
 
 /// scipy.signal.butter(4, [0.8, 1.25], 'bandstop', fs=100, output='sos')

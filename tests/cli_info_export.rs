@@ -4,29 +4,13 @@
 
 mod common;
 
+use common::{run_cli as run, text};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::time::TimestampNs;
 use rims_record::schema::*;
 use rims_record::{msg, RecordingWriter, WriterOptions};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use std::time::Duration;
-
-/// The `rims-cli` binary of this build.
-fn cli() -> PathBuf {
-    common::bin("rims-cli")
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(cli())
-        .args(args)
-        .output()
-        .expect("run rims-cli")
-}
-
-fn text(b: &[u8]) -> String {
-    String::from_utf8_lossy(b).into_owned()
-}
 
 /// The example rig (`rims_core::setup::EXAMPLE_SETUP_TOML`) with a two-point course.
 fn setup() -> String {

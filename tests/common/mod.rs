@@ -5,7 +5,7 @@
 //! binary (or `.ci/run`'s pre-build), the build is a no-op.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 /// Path of the workspace binary `name` (`rims-cli`, `rims-daemon`, `rims-emulator`) of this
@@ -30,6 +30,27 @@ pub fn bin(name: &str) -> PathBuf {
         profile_dir
     });
     dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
+}
+
+/// The `rims-cli` binary of this build.
+#[allow(dead_code)] // not every test binary runs rims-cli
+pub fn cli() -> PathBuf {
+    bin("rims-cli")
+}
+
+/// Run `rims-cli ARGS...` to completion.
+#[allow(dead_code)] // not every test binary runs rims-cli
+pub fn run_cli(args: &[&str]) -> Output {
+    Command::new(cli())
+        .args(args)
+        .output()
+        .expect("run rims-cli")
+}
+
+/// A process's stdout or stderr as text (lossy UTF-8).
+#[allow(dead_code)] // not every test binary reads process output
+pub fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
 }
 
 /// The Python interpreter with `mcap` and `mcap_ros2`, or `None` (skip) outside CI.
