@@ -244,21 +244,30 @@ class Course:
         x, y, psi = start_xy[0], start_xy[1], heading0
         dist = 0.0
         self.stops = [(0.0, t_static)]  # (start, end) of every stop
+        odo = 0.0
         for kind, par in segments:
-            if kind == "line":
+            # "back" / "backarc": the trolley pushed backwards (trolley -x), heading kept /
+            # changed by the arc's turn; s below is the signed distance along trolley +x
+            direction = -1.0 if kind in ("back", "backarc") else 1.0
+            if kind in ("line", "back"):
                 length = float(par)
                 kappa = 0.0
                 turn = 0.0
-            else:
+            elif kind in ("arc", "backarc"):
                 radius, turn_deg = par
                 turn = math.radians(turn_deg)
                 length = abs(turn) * radius
-                kappa = math.copysign(1.0 / radius, turn)
+                # heading change = kappa * signed distance = turn
+                kappa = turn / (direction * length)
+            else:
+                raise ValueError(f"unknown segment kind {kind!r}")
             dur, v, tr = ramp_profile(length, v_max, t_ramp)
-            seg = dict(kind=kind, t0=t, dur=dur, v=v, tr=tr, length=length, kappa=kappa,
-                       x0=x, y0=y, psi0=psi, dist0=dist, turn=turn)
+            seg = dict(kind="line" if kappa == 0.0 else "arc", t0=t, dur=dur, v=v, tr=tr, length=length,
+                       kappa=kappa, x0=x, y0=y, psi0=psi, dist0=dist, odo0=odo, turn=turn,
+                       direction=direction)
             self.segs.append(seg)
-            x, y, psi = self._pose_at(seg, length)
+            x, y, psi = self._pose_at(seg, direction * length)
+            odo += direction * length
             seg["x1"], seg["y1"], seg["psi1"] = x, y, psi
             dist += length
             t += dur
@@ -281,7 +290,8 @@ class Course:
         return cx + math.sin(psi) / k, cy - math.cos(psi) / k, psi
 
     def state(self, t):
-        """Vectorised truth at times t (s): x, y, psi, psi', psi'', acc_x, acc_y (nav), dist."""
+        """Vectorised truth at times t (s): x, y, psi, psi', psi'', acc_x, acc_y (nav), dist (path
+        length), odo (signed distance along trolley +x, what the encoder counts), speed (signed)."""
         n = len(t)
         x = np.full(n, self.segs[0]["x0"])
         y = np.full(n, self.segs[0]["y0"])
@@ -291,16 +301,23 @@ class Course:
         ax = np.zeros(n)
         ay = np.zeros(n)
         dist = np.zeros(n)
+        odo = np.zeros(n)
+        speed = np.zeros(n)
         for seg in self.segs:
             after = t >= seg["t0"]
             # at rest after the segment: its end pose
             done = t >= seg["t0"] + seg["dur"]
             x[done], y[done], psi[done] = seg["x1"], seg["y1"], seg["psi1"]
             dist[done] = seg["dist0"] + seg["length"]
+            odo[done] = seg["odo0"] + seg["direction"] * seg["length"]
             m = after & ~done
             if not m.any():
                 continue
             s, sd, sdd = profile_eval(t[m] - seg["t0"], seg["dur"], seg["v"], seg["tr"])
+            dist[m] = seg["dist0"] + s
+            s, sd, sdd = seg["direction"] * s, seg["direction"] * sd, seg["direction"] * sdd
+            odo[m] = seg["odo0"] + s
+            speed[m] = sd
             k = seg["kappa"]
             p0 = seg["psi0"]
             if k == 0.0:
@@ -323,27 +340,37 @@ class Course:
                 # p'' = s'' t + s' psi' n, t = (cos, sin), n = (-sin, cos)
                 ax[m] = sdd * c - sd * psid[m] * sn
                 ay[m] = sdd * sn + sd * psid[m] * c
-            dist[m] = seg["dist0"] + s
-        return dict(x=x, y=y, psi=psi, psid=psid, psidd=psidd, ax=ax, ay=ay, dist=dist)
+        return dict(x=x, y=y, psi=psi, psid=psid, psidd=psidd, ax=ax, ay=ay, dist=dist, odo=odo, speed=speed)
 
 
 class PlatformRate:
     """w_r(t) of IMU1 (IMU2 turns at -w_r): 0 until t_on, raised-cosine spin-up over t_spin to
-    w0, then w0 (1 + A sin(2 pi (t - t_mod) / P)) from t_mod on. theta, theta', theta''."""
+    w0, then w0 (1 + A sin(2 pi (t - t_mod) / P)) from t_mod on, plus raised-cosine steps
+    `steps` = [(t_start, new_rate_rad_s, ramp_s)] (each from the rate the previous steps
+    reached). theta, theta', theta'' in closed form (a sum of raised-cosine steps)."""
 
-    def __init__(self, w0, t_on, t_spin, amp, period, t_mod):
-        self.w0, self.t_on, self.t_spin = w0, t_on, t_spin
-        self.amp, self.period, self.t_mod = amp, period, t_mod
+    def __init__(self, w0, t_on, t_spin, amp, period, t_mod, steps=()):
+        self.w0, self.amp, self.period, self.t_mod = w0, amp, period, t_mod
+        self.ramps = [(t_on, w0, t_spin)]  # (start, rate change, duration)
+        level = w0
+        for t_s, w_new, r_s in steps:
+            self.ramps.append((t_s, w_new - level, r_s))
+            level = w_new
 
     def eval(self, t):
-        w0, T = self.w0, self.t_spin
-        u = np.clip(t - self.t_on, 0.0, None)
-        k = math.pi / T
-        in_ramp = u < T
-        th = np.where(in_ramp, 0.5 * w0 * (u - np.sin(k * np.minimum(u, T)) / k), 0.5 * w0 * T + w0 * (u - T))
-        w = np.where(in_ramp, 0.5 * w0 * (1.0 - np.cos(k * np.minimum(u, T))), w0)
-        wd = np.where(in_ramp & (u > 0.0), 0.5 * w0 * k * np.sin(k * np.minimum(u, T)), 0.0)
+        th = np.zeros_like(t)
+        w = np.zeros_like(t)
+        wd = np.zeros_like(t)
+        for t_s, dw, r_s in self.ramps:
+            u = np.clip(t - t_s, 0.0, None)
+            k = math.pi / r_s
+            in_ramp = u < r_s
+            um = np.minimum(u, r_s)
+            th += dw * np.where(in_ramp, 0.5 * (u - np.sin(k * um) / k), 0.5 * r_s + (u - r_s))
+            w += dw * np.where(in_ramp, 0.5 * (1.0 - np.cos(k * um)), 1.0)
+            wd += dw * np.where(in_ramp & (u > 0.0), 0.5 * k * np.sin(k * um), 0.0)
         if self.amp != 0.0:
+            w0 = self.w0
             v = np.clip(t - self.t_mod, 0.0, None)
             om = 2.0 * math.pi / self.period
             th = th + w0 * self.amp * (1.0 - np.cos(om * v)) / om
@@ -394,7 +421,7 @@ def sensor_truth(tr, theta, thetad, thetadd, plat_xy, lever, g, tilt, omega_nav)
     return (np.stack([fbx, fby, f_plat[:, 2]], axis=1), np.stack([obx, oby, om_plat[:, 2]], axis=1))
 
 
-def check_kinematics(course, rate, plat_xy, lever):
+def check_kinematics(course, rate, plat_xy, lever, sense, theta0):
     """The analytic sensor acceleration against a numerical second derivative of the sensor
     position (level, no gravity, no Earth rate)."""
     t = np.linspace(course.stops[0][1] - 1.0, course.duration - 1.0, 3001)
@@ -403,12 +430,12 @@ def check_kinematics(course, rate, plat_xy, lever):
     def pos(tt, sign):
         tr = course.state(tt)
         th, _, _ = rate.eval(tt)
-        th = sign * th
+        th = theta0 + sign * th
         rx, ry = rot_z_apply(th, lever[0], lever[1])
         qx, qy = rot_z_apply(tr["psi"], plat_xy[0] + rx, plat_xy[1] + ry)
         return tr["x"] + qx, tr["y"] + qy, tr["psi"] + th
 
-    for sign in (1.0, -1.0):
+    for sign in (sense,):
         xm, ym, _ = pos(t - h, sign)
         x0, y0, phi = pos(t, sign)
         xp, yp, _ = pos(t + h, sign)
@@ -416,7 +443,7 @@ def check_kinematics(course, rate, plat_xy, lever):
         ay_num = (yp - 2 * y0 + ym) / h**2
         tr = course.state(t)
         th, w, wd = rate.eval(t)
-        f, _ = sensor_truth(tr, sign * th, sign * w, sign * wd, plat_xy, lever, 0.0, np.eye(3), (0.0, 0.0, 0.0))
+        f, _ = sensor_truth(tr, theta0 + sign * th, sign * w, sign * wd, plat_xy, lever, 0.0, np.eye(3), (0.0, 0.0, 0.0))
         # body -> nav: Rz(psi + theta)
         ax_an, ay_an = rot_z_apply(phi, f[:, 0], f[:, 1])
         err = max(np.abs(ax_an - ax_num).max(), np.abs(ay_an - ay_num).max())
@@ -464,7 +491,7 @@ def noise_floor(course, legs, n_g_pair, n_a_pair, t_settled, runs, rng):
     drift = drift_metric(t, e_psi, legs, t_start)
     # position: cross-track from heading error, along-track from the ZUPT bridge per leg
     speed = np.zeros(nt)
-    speed[1:] = np.diff(tr["dist"]) / dt
+    speed[1:] = np.diff(tr["odo"]) / dt  # signed: backwards is -
     vx = speed * np.cos(tr["psi"])
     vy = speed * np.sin(tr["psi"])
     # small heading error e: velocity error = e * J v
@@ -551,6 +578,7 @@ def parse_args(argv):
     p.add_argument("--rate-hz", type=float, default=100.0, help="IMU sample rate")
     p.add_argument("--imu2-offset-ms", type=float, default=3.7, help="IMU2 sampled this much after IMU1")
     p.add_argument("--platform-rate-hz", type=float, default=50.0, help="/platforms message rate")
+    p.add_argument("--platform-offset-ms", type=float, default=1.1, help="/platforms sampled this much after IMU1")
     p.add_argument("--encoder-rate-hz", type=float, default=50.0, help="/encoder message rate")
     p.add_argument("--rot-hz", type=float, default=1.0, help="platform rotation frequency f_rot")
     p.add_argument("--rate-change", type=float, default=0.0, help="relative amplitude of a sinusoidal rotation-rate change after the static period (0.35 = +-35 %%)")
@@ -583,6 +611,19 @@ def parse_args(argv):
     p.add_argument("--gap", action="append", default=[], metavar="TOPIC:START_S:LEN_S",
                    help="drop the messages of TOPIC stamped in [START_S, START_S + LEN_S) (repeatable)")
     p.add_argument("--floor-runs", type=int, default=4000, help="Monte Carlo runs for the noise floor")
+    p.add_argument("--reverse-rotation", action="store_true",
+                   help="IMU1 turns clockwise (-w_r), IMU2 counter-clockwise (the commanded rates and steps say so)")
+    p.add_argument("--theta0-deg", default="0,0", help="platform angles at the start (steps since homing), IMU1,IMU2")
+    p.add_argument("--rate-step", action="append", default=[], metavar="T_S:F_HZ:RAMP_S",
+                   help="a raised-cosine change of the rotation rate to F_HZ starting at T_S over RAMP_S (repeatable)")
+    p.add_argument("--imu2-skew-ppm", type=float, default=0.0, help="IMU2's sample interval is (1 + skew) times IMU1's")
+    p.add_argument("--platform-y-m", type=float, default=0.0, help="the baseline's midpoint left of the trolley origin")
+    p.add_argument("--lever1", default="[0.011, 0.004, 0.002]", help="IMU1 lever arm (body frame, m), JSON")
+    p.add_argument("--lever2", default="[-0.009, 0.006, -0.001]", help="IMU2 lever arm (body frame, m), JSON")
+    p.add_argument("--cal-gain", type=float, default=1.0,
+                   help="scale the calibrated static model's deviation from identity (matrices - I, biases)")
+    p.add_argument("--close-on-cp1", action="store_true",
+                   help="the course returns to its start and the last stop is marked as CP1 again (no new id)")
     a = p.parse_args(argv)
     if a.ideal:
         a.gyro_noise = a.accel_noise = a.kappa_mean = a.kappa_drift = 0.0
@@ -600,19 +641,27 @@ def main(argv):
     course = Course(segments, (a.start_x, a.start_y), math.radians(a.heading0_deg), a.speed, a.ramp_s,
                     a.static_s, a.stop_s, a.final_s)
     w0 = 2.0 * math.pi * a.rot_hz
-    rate = PlatformRate(w0, a.spin_on_s, a.spin_up_s, a.rate_change, a.rate_change_period_s, a.static_s)
-    plat = [(a.platform_x_m, 0.5 * a.baseline_m), (a.platform_x_m, -0.5 * a.baseline_m)]
+    steps_r = [tuple(float(v) for v in st.split(":")) for st in a.rate_step]
+    rate = PlatformRate(w0, a.spin_on_s, a.spin_up_s, a.rate_change, a.rate_change_period_s, a.static_s,
+                        [(t_s, 2.0 * math.pi * f_hz, r_s) for t_s, f_hz, r_s in steps_r])
+    plat = [(a.platform_x_m, a.platform_y_m + 0.5 * a.baseline_m), (a.platform_x_m, a.platform_y_m - 0.5 * a.baseline_m)]
+    # rotation sense of each platform (+1: counter-clockwise about +z) and initial angles
+    senses = (-1.0, 1.0) if a.reverse_rotation else (1.0, -1.0)
+    theta0 = [math.radians(float(v)) for v in a.theta0_deg.split(",")]
     ideal = a.ideal
 
     def calib(scale_z, gb, ab):
         # calibrated static model (SPSE, in the setup): raw = matrix true + bias
         gm = np.array([[1.0005, 0.0004, -0.0002], [-0.0003, 0.9994, 0.0005], [0.0002, -0.0004, scale_z]])
         am = np.array([[0.998, 0.002, 0.001], [-0.0015, 1.003, -0.002], [0.001, 0.0005, 1.001]])
-        return dict(gyro_matrix=gm, gyro_bias_cal=np.array(gb), accel_matrix=am, accel_bias_cal=np.array(ab))
+        k = a.cal_gain
+        gm = np.eye(3) + k * (gm - np.eye(3))
+        am = np.eye(3) + k * (am - np.eye(3))
+        return dict(gyro_matrix=gm, gyro_bias_cal=k * np.array(gb), accel_matrix=am, accel_bias_cal=k * np.array(ab))
 
     imus = [
-        dict(lever=np.array([0.011, 0.004, 0.002]), **calib(1.003, [0.002, -0.001, 0.0035], [0.08, -0.05, 0.12])),
-        dict(lever=np.array([-0.009, 0.006, -0.001]), **calib(0.9965, [-0.0015, 0.0025, -0.004], [-0.06, 0.09, -0.1])),
+        dict(lever=np.array(json.loads(a.lever1), dtype=float), **calib(1.003, [0.002, -0.001, 0.0035], [0.08, -0.05, 0.12])),
+        dict(lever=np.array(json.loads(a.lever2), dtype=float), **calib(0.9965, [-0.0015, 0.0025, -0.004], [-0.06, 0.09, -0.1])),
     ]
     # residual (uncalibrated) constant errors, in the "true" domain
     resid = [
@@ -628,12 +677,18 @@ def main(argv):
     cps = [dict(id=1, x=course.segs[0]["x0"], y=course.segs[0]["y0"])]
     for i, seg in enumerate(course.segs):
         cps.append(dict(id=i + 2, x=seg["x1"], y=seg["y1"]))
+    if a.close_on_cp1:
+        end = cps[-1]
+        miss = math.hypot(end["x"] - cps[0]["x"], end["y"] - cps[0]["y"])
+        assert miss < 1e-6, f"--close-on-cp1: the course ends {miss} m from its start"
+        cps[-1] = dict(cps[0])  # the last stop is marked as CP1 again
     mark_times = [0.5 * (s0 + s1) if k else 0.5 * (a.spin_on_s + a.spin_up_s + s1) for k, (s0, s1) in enumerate(course.stops)]
 
     # (the same course from (0, 0): finite differences stay exact in large grid coordinates)
     course_local = Course(segments, (0.0, 0.0), math.radians(a.heading0_deg), a.speed, a.ramp_s,
                           a.static_s, a.stop_s, a.final_s)
-    check_kinematics(course_local, rate, plat[0], imus[0]["lever"])
+    for i in range(2):
+        check_kinematics(course_local, rate, plat[i], imus[i]["lever"], senses[i], theta0[i])
 
     dt = 1.0 / a.rate_hz
     n = int(course.duration * a.rate_hz)
@@ -643,12 +698,16 @@ def main(argv):
     t_run = course.duration
 
     messages = []  # (log_time, topic, stamp, payload)
-    for i, sign in enumerate((1.0, -1.0)):
-        ns = np.arange(n, dtype=np.int64) * round(dt * 1e9) + (round(a.imu2_offset_ms * 1e6) if i == 1 else 0)
+    for i, sign in enumerate(senses):
+        if i == 0:
+            ns = np.arange(n, dtype=np.int64) * round(dt * 1e9)
+        else:
+            ns = np.round(np.arange(n) * (dt * 1e9 * (1.0 + a.imu2_skew_ppm * 1e-6))).astype(np.int64)
+            ns += round(a.imu2_offset_ms * 1e6)
         t = ns.astype(float) * 1e-9
         tr = course.state(t)
         th, w, wd = rate.eval(t)
-        f, om = sensor_truth(tr, sign * th, sign * w, sign * wd, plat[i], imus[i]["lever"], a.gravity, tilt, omega_nav)
+        f, om = sensor_truth(tr, theta0[i] + sign * th, sign * w, sign * wd, plat[i], imus[i]["lever"], a.gravity, tilt, omega_nav)
         kappa = a.kappa_mean + a.kappa_drift * t / t_run
         om[:, 2] += kappa * sign * w  # rotation-correlated: opposite sign on the two IMUs
         om += resid[i]["gyro"][None, :]
@@ -664,20 +723,21 @@ def main(argv):
             stamp = T0_NS + int(ns[k])
             messages.append((stamp + lat_ns, topic, stamp, cdr_imu(stamp, frame, raw_om[k], raw_f[k])))
 
-    # platforms: own instants, offset 1.1 ms
+    # platforms: own instants (offset --platform-offset-ms)
     npl = int(course.duration * a.platform_rate_hz)
-    ns = np.arange(npl, dtype=np.int64) * round(1e9 / a.platform_rate_hz) + 1_100_000
+    ns = np.arange(npl, dtype=np.int64) * round(1e9 / a.platform_rate_hz) + round(a.platform_offset_ms * 1e6)
     th, w, _ = rate.eval(ns.astype(float) * 1e-9)
-    steps1 = np.round(th * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
-    steps2 = np.round(-th * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
+    steps1 = np.round((theta0[0] + senses[0] * th) * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
+    steps2 = np.round((theta0[1] + senses[1] * th) * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
     for k in range(npl):
         stamp = T0_NS + int(ns[k])
-        messages.append((stamp + 800_000, "/platforms", stamp, cdr_platforms(stamp, w[k], -w[k], steps1[k], steps2[k])))
+        messages.append((stamp + 800_000, "/platforms", stamp,
+                         cdr_platforms(stamp, senses[0] * w[k], senses[1] * w[k], steps1[k], steps2[k])))
 
     # encoder: own instants, offset 2.3 ms
     nen = int(course.duration * a.encoder_rate_hz)
     ns = np.arange(nen, dtype=np.int64) * round(1e9 / a.encoder_rate_hz) + 2_300_000
-    dist = course.state(ns.astype(float) * 1e-9)["dist"]
+    dist = course.state(ns.astype(float) * 1e-9)["odo"]
     counts = np.floor(dist * a.encoder_cpm * (1.0 + a.encoder_scale_error) + 1e-9).astype(np.int64)
     for k in range(nen):
         stamp = T0_NS + int(ns[k])
@@ -693,7 +753,7 @@ def main(argv):
         hi = lo + round(float(length) * 1e9)
         messages = [m for m in messages if not (m[1] == topic and lo <= m[2] < hi)]
     messages.sort(key=lambda m: (m[0], m[1]))
-    setup_text = setup_toml(a, plat, imus, cps)
+    setup_text = setup_toml(a, plat, imus, cps[:-1] if a.close_on_cp1 else cps)
     path = os.path.join(a.out_dir, "run.mcap")
     with open(path, "wb") as fh:
         wr = Writer(fh, compression=CompressionType.ZSTD)
@@ -720,13 +780,14 @@ def main(argv):
     legs = []
     for i, seg in enumerate(course.segs):
         legs.append(dict(
-            kind=seg["kind"], from_cp=i + 1, to_cp=i + 2,
+            kind=seg["kind"], from_cp=cps[i]["id"], to_cp=cps[i + 1]["id"],
             t_start_s=seg["t0"], t_end_s=seg["t0"] + seg["dur"],
             t_start_ns=T0_NS + round(seg["t0"] * 1e9), t_end_ns=T0_NS + round((seg["t0"] + seg["dur"]) * 1e9),
             length_m=seg["length"], dist_end_m=seg["dist0"] + seg["length"],
             x0=seg["x0"], y0=seg["y0"], x1=seg["x1"], y1=seg["y1"],
             heading_start_deg=math.degrees(seg["psi0"]), heading_end_deg=math.degrees(seg["psi1"]),
             turn_deg=math.degrees(seg["turn"]),
+            direction=seg["direction"],
             turn="left" if seg["turn"] > 0 else ("right" if seg["turn"] < 0 else "none"),
         ))
     t10 = np.arange(0.0, course.duration, 0.1)
@@ -744,7 +805,7 @@ def main(argv):
     t_fine = np.arange(a.static_s, course.duration, 0.01)
     _, w_f, _ = rate.eval(t_fine)
     k_f = a.kappa_drift * (t_fine - a.static_s) / t_run
-    e_single = np.cumsum(k_f * w_f) * 0.01
+    e_single = np.cumsum(k_f * senses[0] * w_f) * 0.01
     single_drift = drift_metric(t_fine, e_single, legs, a.static_s)
     truth = dict(
         generator="scripts/independent_sim.py",
