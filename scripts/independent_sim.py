@@ -14,12 +14,16 @@ heading psi counter-clockwise from east, nav_from_trolley = Rz(psi); platform an
 counter-clockwise from trolley x to body x, trolley_from_body = Rz(theta_i); IMU1 turns at
 +w_r, IMU2 at -w_r; specific force f = a - g, +g on z at rest):
 
-* Trolley on a planar course: straight legs and circular arcs (left or right), stopping at
+* Trolley on a planar course: straight legs and circular arcs (left or right), driven forwards
+  or pushed backwards ("back", "backarc": trolley -x, negative encoder counts), stopping at
   every junction; the trolley frame's origin is the point that stands on a control point.
-  Speed profile per segment: raised-cosine ramps (continuous acceleration), cruise.
-* Platforms at `platform_positions_m` (here (x_off, +b/2) for IMU1, (x_off, -b/2) for IMU2),
-  spun up from rest during the initial static period (raised-cosine rate ramp), optionally
-  with a sinusoidal rate change afterwards; steps = round(theta * steps_per_rev / 2 pi).
+  Speed profile per segment: raised-cosine ramps (continuous acceleration), cruise. A closed
+  course may be marked on CP1 again at its end (--close-on-cp1).
+* Platforms at `platform_positions_m` (here (x_off, y_off + b/2) for IMU1, (x_off, y_off - b/2)
+  for IMU2), spun up from rest during the initial static period (raised-cosine rate ramp),
+  optionally with a sinusoidal rate change afterwards and raised-cosine rate steps; IMU1 at
+  +w_r and IMU2 at -w_r, or reversed (--reverse-rotation); initial angles theta0_i (steps
+  since homing); steps = round(theta * steps_per_rev / 2 pi).
 * Sensor point: p + Rz(psi) (P_i + Rz(theta_i) r_i). Its acceleration in the level trolley
   frame, exactly: Rz(-psi) p'' + q'' + 2 psi' J q' + psi'' J q - psi'^2 q, with
   q = P_i + Rz(theta_i) r_i, q' = theta' J Rz(theta) r, q'' = theta'' J Rz(theta) r
@@ -35,7 +39,8 @@ counter-clockwise from trolley x to body x, trolley_from_body = Rz(theta_i); IMU
   counter-rotating IMUs (the dynamic error the pair cancels, paper section 3);
   then the calibrated static model raw = matrix * true + bias (the setup's SPSE).
 * Encoder: floor(distance * counts_per_metre * (1 + scale_error)), positive forward.
-* IMU2 sampled at an offset from IMU1; platforms and encoder at their own instants;
+* IMU2 sampled at an offset from IMU1 (its interval optionally skewed by some ppm); platforms
+  and encoder at their own instants;
   log_time = stamp + a per-stream latency; control-point marks in the middle of each stop.
 
 truth.json: the parameters, the control points with their mark times, the legs (times,
