@@ -17,6 +17,15 @@
 //! `α(1−α)(ωh)²/2` (0.37 % at 4 Hz, 100 Hz sampling, IMU2 3.7 ms late).
 //!
 //! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
+//!
+//! **Cost.** [`TimeAligner::pop`] is called after every pushed sample and usually finds
+//! nothing to release: that test is inlined and compares IMU1's oldest time with one
+//! precomputed gate per stream (no per-stream `Option`s, see `TimeAligner::gate`). The two
+//! rotation angles of the IMU2 interpolation are below `π/4` at any rate that occurs
+//! (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their sines and cosines come from the
+//! polynomial kernel of [`crate::nav::trig`] without its argument reduction — the same
+//! operations, so the same bits, as [`crate::nav::trig::sin_cos`] there — with `sin_cos`
+//! itself as the fallback.
 
 use crate::nav::pipeline::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
@@ -47,14 +56,19 @@ impl<T: Copy> Ring<T> {
         }
     }
 
-    #[inline]
-    fn slot(&self, i: usize) -> usize {
-        let idx = self.head + i;
-        if idx >= self.cap {
-            idx - self.cap
+    /// `i` wrapped into `0..cap`, for `i < 2·cap`.
+    #[inline(always)]
+    fn wrap(&self, i: usize) -> usize {
+        if i >= self.cap {
+            i - self.cap
         } else {
-            idx
+            i
         }
+    }
+
+    #[inline(always)]
+    fn slot(&self, i: usize) -> usize {
+        self.wrap(self.head + i)
     }
 
     /// Number of items held.
@@ -78,21 +92,22 @@ impl<T: Copy> Ring<T> {
     /// Append; when full, the oldest item is dropped and returned.
     #[inline]
     pub fn push(&mut self, v: T) -> Option<T> {
-        let dropped = if self.len == self.cap {
-            self.pop()
-        } else {
-            None
-        };
+        if self.len == self.cap {
+            // full (so every slot has been written): the oldest slot becomes the newest
+            let old = std::mem::replace(&mut self.buf[self.head], v);
+            self.head = self.wrap(self.head + 1);
+            return Some(old);
+        }
         // slots are written in order 0, 1, …, cap − 1, 0, …: the first pass appends into
         // the reserved storage (never reallocating), later passes overwrite
         let idx = self.slot(self.len);
-        if idx == self.buf.len() {
-            self.buf.push(v);
-        } else {
+        if idx < self.buf.len() {
             self.buf[idx] = v;
+        } else {
+            self.buf.push(v);
         }
         self.len += 1;
-        dropped
+        None
     }
 
     /// Remove and return the oldest item.
@@ -131,14 +146,20 @@ impl<T: Copy> Ring<T> {
         Some(&self.buf[self.slot(i)])
     }
 
-    /// The newest item.
+    /// The oldest item, by reference (what [`Ring::pop`] would return, without copying it).
     #[inline]
-    pub fn last(&self) -> Option<T> {
+    pub fn front(&self) -> Option<&T> {
         if self.len == 0 {
             None
         } else {
-            self.get(self.len - 1)
+            Some(&self.buf[self.head])
         }
+    }
+
+    /// The newest item.
+    #[inline]
+    pub fn last(&self) -> Option<T> {
+        self.last_ref().copied()
     }
 
     /// The newest item, by reference.
@@ -147,13 +168,41 @@ impl<T: Copy> Ring<T> {
         if self.len == 0 {
             None
         } else {
-            self.get_ref(self.len - 1)
+            Some(&self.buf[self.slot(self.len - 1)])
         }
     }
 
     /// Remove everything.
     pub fn clear(&mut self) {
-        while self.pop().is_some() {}
+        self.head = 0;
+        self.len = 0;
+    }
+
+    /// Drop items while the second-oldest is at or before `t` (by `time`); then the oldest
+    /// item and, if held, the next one (which is after `t`). `None` when empty.
+    #[inline(always)]
+    fn seek(
+        &mut self,
+        t: TimestampNs,
+        time: impl Fn(&T) -> TimestampNs,
+    ) -> Option<(&T, Option<&T>)> {
+        if self.len == 0 {
+            return None;
+        }
+        let mut head = self.head;
+        let mut next = self.wrap(head + 1);
+        while self.len >= 2 && time(&self.buf[next]) <= t {
+            head = next;
+            next = self.wrap(head + 1);
+            self.len -= 1;
+        }
+        self.head = head;
+        let b = if self.len >= 2 {
+            Some(&self.buf[next])
+        } else {
+            None
+        };
+        Some((&self.buf[head], b))
     }
 }
 
@@ -201,32 +250,98 @@ pub struct AlignStats {
 }
 
 #[derive(Clone, Copy, Debug)]
-struct Scalar2 {
+struct PlatformState {
     t: TimestampNs,
-    v: [f64; 2],
+    steps: [f64; 2],
     cmd: [f64; 2],
 }
+
+#[derive(Clone, Copy, Debug)]
+struct EncoderState {
+    t: TimestampNs,
+    count: f64,
+}
+
+/// Stream indices (IMU1, IMU2, platforms, encoder).
+const IMU2: usize = 1;
+const PLATFORMS: usize = 2;
+const ENCODER: usize = 3;
 
 /// The stage-1 aligner (see the module docs).
 #[derive(Clone, Debug)]
 pub struct TimeAligner {
     imu1: Ring<ImuSample>,
     imu2: Ring<ImuSample>,
-    platforms: Ring<Scalar2>,
-    encoder: Ring<Scalar2>,
+    platforms: Ring<PlatformState>,
+    encoder: Ring<EncoderState>,
     max_wait_ns: i64,
     stats: AlignStats,
-    last_t: [Option<TimestampNs>; 4],
+    /// Per stream, one past the last accepted time (0: nothing accepted yet): a sample
+    /// earlier than this is out of order.
+    next_t: [u64; 4],
+    /// Per other stream (IMU2, platforms, encoder): IMU1 times below the gate are ready for
+    /// that stream. One past its last time once it has data; before that 0 (waited for)
+    /// while IMU1 is less than `max_wait_ns` past its first sample, then `u64::MAX`
+    /// (taken to be absent until it shows up).
+    gate: [u64; 3],
+    /// Whether the first `max_wait_ns` of IMU1 data are not over yet.
+    waiting: bool,
     first_imu1: Option<TimestampNs>,
+    /// The newest IMU1 time accepted.
+    newest_imu1: TimestampNs,
     /// The shortest `/platforms` interval seen, ns (gap detection).
     platform_min_interval_ns: i64,
     /// `1/interval` per interpolated stream (IMU2, platforms, encoder): intervals repeat.
     inv_interval: [Recip; 3],
 }
 
+#[inline(always)]
 fn lerp(a: f64, b: f64, w: f64) -> f64 {
     a + (b - a) * w
 }
+
+/// fdlibm's `__kernel_sin`/`__kernel_cos` coefficients, as in [`crate::nav::trig`].
+#[allow(clippy::excessive_precision)]
+mod kernel {
+    pub const S1: f64 = -1.666_666_666_666_663_243_48e-1;
+    pub const S2: f64 = 8.333_333_333_322_489_461_24e-3;
+    pub const S3: f64 = -1.984_126_982_985_794_931_34e-4;
+    pub const S4: f64 = 2.755_731_370_707_006_767_89e-6;
+    pub const S5: f64 = -2.505_076_025_340_686_341_95e-8;
+    pub const S6: f64 = 1.589_690_995_211_550_102_21e-10;
+    pub const C1: f64 = 4.166_666_666_666_660_190_37e-2;
+    pub const C2: f64 = -1.388_888_888_887_410_957_49e-3;
+    pub const C3: f64 = 2.480_158_728_947_672_941_78e-5;
+    pub const C4: f64 = -2.755_731_435_139_066_330_35e-7;
+    pub const C5: f64 = 2.087_572_321_298_174_827_90e-9;
+    pub const C6: f64 = -1.135_964_755_778_819_482_65e-11;
+}
+
+/// Sines and cosines of two angles below `π/4` in magnitude: [`crate::nav::trig`]'s
+/// kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) lane by lane. With `|x| < π/4`
+/// `trig::sin_cos` reduces by `k = 0` (exactly `r = x`), so this gives its very bits
+/// (checked in the tests).
+#[inline(always)]
+fn sin_cos_small2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    use kernel::*;
+    let mut s = [0.0; 2];
+    let mut c = [0.0; 2];
+    for i in 0..2 {
+        let r = x[i];
+        let z = r * r;
+        let ps = S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)));
+        s[i] = r + r * z * (S1 + z * ps);
+        let pc = z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))));
+        let hz = 0.5 * z;
+        let head = 1.0 - hz;
+        c[i] = head + (((1.0 - head) - hz) + z * pc);
+    }
+    (s, c)
+}
+
+/// Below this `|ω·h|` (a little under `π/4`, so that `trig::sin_cos` takes `k = 0`) the
+/// rotation angles use [`sin_cos_small2`].
+const SMALL_ANGLE: f64 = 0.78;
 
 impl TimeAligner {
     /// An aligner whose buffers hold `capacity` samples per stream, waiting at most
@@ -239,8 +354,11 @@ impl TimeAligner {
             encoder: Ring::with_capacity(capacity),
             max_wait_ns,
             stats: AlignStats::default(),
-            last_t: [None; 4],
+            next_t: [0; 4],
+            gate: [0; 3],
+            waiting: true,
             first_imu1: None,
+            newest_imu1: TimestampNs(0),
             platform_min_interval_ns: i64::MAX,
             inv_interval: [Recip::new(); 3],
         }
@@ -251,42 +369,73 @@ impl TimeAligner {
         self.stats
     }
 
+    /// Whether a sample at `t` on `stream` is in order; if so, it is recorded as the
+    /// stream's newest.
+    #[inline(always)]
     fn accept(&mut self, stream: usize, t: TimestampNs) -> bool {
-        if let Some(last) = self.last_t[stream] {
-            if t <= last {
-                self.stats.out_of_order += 1;
-                return false;
-            }
+        if t.0 < self.next_t[stream] {
+            self.stats.out_of_order += 1;
+            return false;
         }
-        self.last_t[stream] = Some(t);
+        // (a sample at u64::MAX ns, year 2554, would let a second one at the same time in)
+        let next = t.0.saturating_add(1);
+        self.next_t[stream] = next;
+        if stream > 0 {
+            self.gate[stream - 1] = next;
+        }
         true
     }
 
     /// Push an IMU sample.
+    #[inline]
     pub fn push_imu(&mut self, imu: ImuId, s: ImuSample) {
-        if !self.accept(imu.index(), s.t) {
-            return;
-        }
-        if imu == ImuId::Imu1 && self.first_imu1.is_none() {
-            self.first_imu1 = Some(s.t);
-        }
         let ring = match imu {
-            ImuId::Imu1 => &mut self.imu1,
-            ImuId::Imu2 => &mut self.imu2,
+            ImuId::Imu1 => {
+                if !self.accept(0, s.t) {
+                    return;
+                }
+                self.newest_imu1 = s.t;
+                if self.waiting {
+                    self.start_wait(s.t);
+                }
+                &mut self.imu1
+            }
+            ImuId::Imu2 => {
+                if !self.accept(IMU2, s.t) {
+                    return;
+                }
+                &mut self.imu2
+            }
         };
         if ring.push(s).is_some() {
             self.stats.overflow += 1;
         }
     }
 
+    /// The first `max_wait_ns` of IMU1 data: streams without data are waited for; after
+    /// that they are taken to be absent (until they show up).
+    #[cold]
+    fn start_wait(&mut self, t: TimestampNs) {
+        let first = *self.first_imu1.get_or_insert(t);
+        if t.ns_since(first) > self.max_wait_ns {
+            self.waiting = false;
+            for s in 1..4 {
+                if self.next_t[s] == 0 {
+                    self.gate[s - 1] = u64::MAX;
+                }
+            }
+        }
+    }
+
     /// Push a platform sample.
+    #[inline]
     pub fn push_platforms(&mut self, s: PlatformSample) {
-        let last = self.last_t[2];
-        if !self.accept(2, s.t) {
+        let next = self.next_t[PLATFORMS];
+        if !self.accept(PLATFORMS, s.t) {
             return;
         }
-        if let Some(l) = last {
-            let d = s.t.ns_since(l);
+        if next != 0 {
+            let d = s.t.ns_since(TimestampNs(next - 1));
             if self.platform_min_interval_ns < i64::MAX / 3 && d > 3 * self.platform_min_interval_ns
             {
                 let st = &mut self.stats;
@@ -296,9 +445,9 @@ impl TimeAligner {
             }
             self.platform_min_interval_ns = self.platform_min_interval_ns.min(d);
         }
-        let v = Scalar2 {
+        let v = PlatformState {
             t: s.t,
-            v: [s.steps[0] as f64, s.steps[1] as f64],
+            steps: [s.steps[0] as f64, s.steps[1] as f64],
             cmd: s.commanded_rate_rad_s,
         };
         if self.platforms.push(v).is_some() {
@@ -307,145 +456,174 @@ impl TimeAligner {
     }
 
     /// Push an encoder sample.
+    #[inline]
     pub fn push_encoder(&mut self, s: EncoderSample) {
-        if !self.accept(3, s.t) {
+        if !self.accept(ENCODER, s.t) {
             return;
         }
-        let v = Scalar2 {
+        let v = EncoderState {
             t: s.t,
-            v: [s.count as f64, 0.0],
-            cmd: [0.0; 2],
+            count: s.count as f64,
         };
         if self.encoder.push(v).is_some() {
             self.stats.overflow += 1;
         }
     }
 
-    fn stream_ready(&self, stream: usize, t: TimestampNs, newest_imu1: TimestampNs) -> bool {
-        match self.last_t[stream] {
-            // A stream not seen yet is waited for during the first `max_wait_ns` of IMU1
-            // data only; after that it is taken to be absent (until it shows up).
-            None => self
-                .first_imu1
-                .is_some_and(|f| newest_imu1.ns_since(f) > self.max_wait_ns),
-            Some(last) => last >= t || newest_imu1.ns_since(t) > self.max_wait_ns,
-        }
-    }
-
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
     /// With `flush`, release it even if other streams have not caught up (end of input).
+    #[inline]
     pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
-        let t = self.imu1.get_ref(0)?.t;
-        let newest = self.imu1.last_ref().map_or(t, |s| s.t);
-        let ready = flush
+        let t = self.imu1.front()?.t;
+        let [g2, gp, ge] = self.gate;
+        let ready = t.0 < g2.min(gp).min(ge)
+            || flush
             || self.imu1.is_full()
-            || (self.stream_ready(1, t, newest)
-                && self.stream_ready(2, t, newest)
-                && self.stream_ready(3, t, newest));
+            || self.newest_imu1.ns_since(t) > self.max_wait_ns;
         if !ready {
             return None;
         }
-        let s1 = self.imu1.pop()?;
-        let mut held = false;
-        let [r_imu2, r_plat, r_enc] = &mut self.inv_interval;
-        let (imu2, imu2_interpolated) = match Self::bracket_imu(&mut self.imu2, t, r_imu2) {
-            Some((s, interp)) => {
-                held |= !interp;
-                (s, interp)
-            }
-            None => (s1, false),
-        };
-        let imu2_present = self.last_t[1].is_some();
-        let mut steps_held = false;
-        let steps = Self::bracket_scalar(&mut self.platforms, t, r_plat).map(|(v, cmd, interp)| {
-            held |= !interp;
-            steps_held = !interp;
-            (v, cmd)
-        });
-        let mut encoder_held = false;
-        let encoder = Self::bracket_scalar(&mut self.encoder, t, r_enc).map(|(v, _, interp)| {
-            held |= !interp;
-            encoder_held = !interp;
-            v[0]
-        });
-        if held {
-            self.stats.held += 1;
-        }
-        Some(AlignedEpoch {
-            t,
-            imu: [s1, imu2],
-            imu2_interpolated,
-            imu2_present,
-            steps: steps.map(|s| s.0),
-            steps_held,
-            commanded_rate_rad_s: steps.map(|s| s.1),
-            encoder_count: encoder,
-            encoder_held,
-        })
+        Some(self.release())
     }
 
-    /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t`.
+    /// Release IMU1's oldest sample (there is one) as an epoch.
+    #[inline(never)]
+    fn release(&mut self) -> AlignedEpoch {
+        let mut e = AlignedEpoch {
+            t: TimestampNs(0),
+            imu: [self.imu1.buf[self.imu1.head]; 2],
+            imu2_interpolated: false,
+            imu2_present: self.next_t[IMU2] != 0,
+            steps: None,
+            steps_held: false,
+            commanded_rate_rad_s: None,
+            encoder_count: None,
+            encoder_held: false,
+        };
+        self.imu1.discard();
+        let t = e.imu[0].t;
+        e.t = t;
+        let [r_imu2, r_plat, r_enc] = &mut self.inv_interval;
+        let mut held = false;
+        if let Some(interp) = Self::bracket_imu(&mut self.imu2, t, r_imu2, &mut e.imu[1]) {
+            e.imu2_interpolated = interp;
+            held |= !interp;
+        }
+        if let Some((a, b)) = self.platforms.seek(t, |s| s.t) {
+            let interp = match b {
+                Some(b) if a.t <= t => {
+                    let w = t.ns_since(a.t) as f64 * r_plat.of(b.t.ns_since(a.t) as f64);
+                    e.steps = Some([
+                        lerp(a.steps[0], b.steps[0], w),
+                        lerp(a.steps[1], b.steps[1], w),
+                    ]);
+                    true
+                }
+                _ => {
+                    e.steps = Some(a.steps);
+                    a.t == t
+                }
+            };
+            e.commanded_rate_rad_s = Some(a.cmd);
+            e.steps_held = !interp;
+            held |= !interp;
+        }
+        if let Some((a, b)) = self.encoder.seek(t, |s| s.t) {
+            let interp = match b {
+                Some(b) if a.t <= t => {
+                    let w = t.ns_since(a.t) as f64 * r_enc.of(b.t.ns_since(a.t) as f64);
+                    e.encoder_count = Some(lerp(a.count, b.count, w));
+                    true
+                }
+                _ => {
+                    e.encoder_count = Some(a.count);
+                    a.t == t
+                }
+            };
+            e.encoder_held = !interp;
+            held |= !interp;
+        }
+        self.stats.held += u64::from(held);
+        e
+    }
+
+    /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t` into `out`
+    /// (untouched when there are no samples): whether interpolated.
+    #[inline(always)]
     fn bracket_imu(
         ring: &mut Ring<ImuSample>,
         t: TimestampNs,
         inv: &mut Recip,
-    ) -> Option<(ImuSample, bool)> {
-        while ring.get_ref(1).is_some_and(|s| s.t <= t) {
-            ring.discard();
-        }
-        let a = ring.get_ref(0)?;
-        match ring.get_ref(1) {
-            Some(b) if a.t <= t && b.t > t => {
-                let h_ns = b.t.ns_since(a.t) as f64;
-                let w = t.ns_since(a.t) as f64 * inv.of(h_ns);
-                // the body turns by φ = ω_z·h between the samples (mean z rate): seen from
-                // the body at t, an outside vector sampled at a is rotated by −w·φ, one
-                // sampled at b by +(1 − w)·φ
-                let phi = 0.5 * (a.gyro_body_rad_s.z + b.gyro_body_rad_s.z) * (h_ns * 1e-9);
-                let (sa, ca) = crate::nav::trig::sin_cos(-w * phi);
-                let (sb, cb) = crate::nav::trig::sin_cos((1.0 - w) * phi);
-                let lerp_rot = |va: &nalgebra::Vector3<f64>, vb: &nalgebra::Vector3<f64>| {
-                    let ax = ca * va.x - sa * va.y;
-                    let ay = sa * va.x + ca * va.y;
-                    let bx = cb * vb.x - sb * vb.y;
-                    let by = sb * vb.x + cb * vb.y;
-                    nalgebra::Vector3::new(
-                        ax + (bx - ax) * w,
-                        ay + (by - ay) * w,
-                        va.z + (vb.z - va.z) * w,
-                    )
-                };
-                let s = ImuSample {
-                    t,
-                    gyro_body_rad_s: lerp_rot(&a.gyro_body_rad_s, &b.gyro_body_rad_s),
-                    accel_body_m_s2: lerp_rot(&a.accel_body_m_s2, &b.accel_body_m_s2),
-                };
-                Some((s, true))
+        out: &mut ImuSample,
+    ) -> Option<bool> {
+        let (a, b) = ring.seek(t, |s| s.t)?;
+        let b = match b {
+            Some(b) if a.t <= t => b,
+            _ => {
+                *out = ImuSample { t, ..*a };
+                return Some(a.t == t);
             }
-            _ => Some((ImuSample { t, ..*a }, a.t == t)),
-        }
+        };
+        let h_ns = b.t.ns_since(a.t) as f64;
+        let w = t.ns_since(a.t) as f64 * inv.of(h_ns);
+        // the body turns by φ = ω_z·h between the samples (mean z rate): seen from the body
+        // at t, an outside vector sampled at a is rotated by −w·φ, one sampled at b by
+        // +(1 − w)·φ
+        let phi = 0.5 * (a.gyro_body_rad_s.z + b.gyro_body_rad_s.z) * (h_ns * 1e-9);
+        *out = interp_rotated(a, b, t, w, phi);
+        Some(true)
     }
+}
 
-    fn bracket_scalar(
-        ring: &mut Ring<Scalar2>,
-        t: TimestampNs,
-        inv: &mut Recip,
-    ) -> Option<([f64; 2], [f64; 2], bool)> {
-        while ring.get_ref(1).is_some_and(|s| s.t <= t) {
-            ring.discard();
-        }
-        let a = ring.get_ref(0)?;
-        match ring.get_ref(1) {
-            Some(b) if a.t <= t && b.t > t => {
-                let w = t.ns_since(a.t) as f64 * inv.of(b.t.ns_since(a.t) as f64);
-                Some((
-                    [lerp(a.v[0], b.v[0], w), lerp(a.v[1], b.v[1], w)],
-                    a.cmd,
-                    true,
-                ))
-            }
-            _ => Some((a.v, a.cmd, a.t == t)),
-        }
+/// [`crate::nav::trig::sin_cos`] of two angles (fast turns, NaN).
+#[cold]
+fn sin_cos_large(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let (s0, c0) = crate::nav::trig::sin_cos(x[0]);
+    let (s1, c1) = crate::nav::trig::sin_cos(x[1]);
+    ([s0, s1], [c0, c1])
+}
+
+/// IMU2 at `t`, a fraction `w` (in `[0, 1)`) of the way from `a` to `b`, with `a`'s
+/// horizontal components first rotated by `−w·φ` and `b`'s by `(1 − w)·φ` (about z,
+/// [`crate::frames`] conventions).
+#[inline(always)]
+fn interp_rotated(a: &ImuSample, b: &ImuSample, t: TimestampNs, w: f64, phi: f64) -> ImuSample {
+    let angles = [-w * phi, (1.0 - w) * phi];
+    // both angles are at most |φ| in magnitude (0 ≤ w < 1, rounding is monotonic)
+    let small = phi.abs() < SMALL_ANGLE;
+    let (s, c) = if small {
+        sin_cos_small2(angles)
+    } else {
+        sin_cos_large(angles)
+    };
+    interp_rotated_scalar(a, b, t, w, s, c)
+}
+
+/// [`interp_rotated`] given the sines and cosines of the two angles.
+#[inline(always)]
+fn interp_rotated_scalar(
+    a: &ImuSample,
+    b: &ImuSample,
+    t: TimestampNs,
+    w: f64,
+    [sa, sb]: [f64; 2],
+    [ca, cb]: [f64; 2],
+) -> ImuSample {
+    let lerp_rot = |va: &nalgebra::Vector3<f64>, vb: &nalgebra::Vector3<f64>| {
+        let ax = ca * va.x - sa * va.y;
+        let ay = sa * va.x + ca * va.y;
+        let bx = cb * vb.x - sb * vb.y;
+        let by = sb * vb.x + cb * vb.y;
+        nalgebra::Vector3::new(
+            ax + (bx - ax) * w,
+            ay + (by - ay) * w,
+            va.z + (vb.z - va.z) * w,
+        )
+    };
+    ImuSample {
+        t,
+        gyro_body_rad_s: lerp_rot(&a.gyro_body_rad_s, &b.gyro_body_rad_s),
+        accel_body_m_s2: lerp_rot(&a.accel_body_m_s2, &b.accel_body_m_s2),
     }
 }
 
@@ -600,5 +778,432 @@ mod tests {
         a.push_imu(ImuId::Imu1, imu(10, 0.0));
         a.push_imu(ImuId::Imu1, imu(5, 0.0));
         assert_eq!(a.stats().out_of_order, 1);
+    }
+
+    /// The small-angle kernel gives `trig::sin_cos`'s very bits below the bound, and so the
+    /// interpolation is the one with `trig::sin_cos`.
+    #[test]
+    fn small_angle_kernel_matches_trig_bitwise() {
+        let mut x = 0.271_828_183_f64;
+        let mut next = move || {
+            x = (x * 7919.0 + 0.618_033_988_7).fract();
+            x
+        };
+        for k in 0..100_000 {
+            let u = next();
+            let scale = [SMALL_ANGLE, 0.3, 1e-3, 1e-9][k % 4];
+            let a = [(u - 0.5) * 2.0 * scale, (0.5 - u) * 1.3 * scale];
+            let (s, c) = sin_cos_small2(a);
+            for i in 0..2 {
+                let (s0, c0) = crate::nav::trig::sin_cos(a[i]);
+                let want = (s0.to_bits(), c0.to_bits());
+                assert_eq!((s[i].to_bits(), c[i].to_bits()), want);
+            }
+        }
+        for a in [0.0, -0.0, SMALL_ANGLE, -SMALL_ANGLE, f64::MIN_POSITIVE] {
+            let (s, c) = sin_cos_small2([a, a]);
+            let (s0, c0) = crate::nav::trig::sin_cos(a);
+            assert_eq!(
+                (s[0].to_bits(), c[1].to_bits()),
+                (s0.to_bits(), c0.to_bits())
+            );
+        }
+        for k in 0..20_000 {
+            let mut v = || Vector3::new(next() - 0.5, 20.0 * (next() - 0.5), 9.8 * next());
+            let (a, b) = (
+                ImuSample {
+                    t: TimestampNs(0),
+                    gyro_body_rad_s: v(),
+                    accel_body_m_s2: v(),
+                },
+                ImuSample {
+                    t: TimestampNs(10),
+                    gyro_body_rad_s: v(),
+                    accel_body_m_s2: v(),
+                },
+            );
+            let w = [next(), 0.0, 0.5][k % 3];
+            let phi = (next() - 0.5) * 2.0 * SMALL_ANGLE;
+            let angles = [-w * phi, (1.0 - w) * phi];
+            let s2 = interp_rotated(&a, &b, TimestampNs(3), w, phi);
+            let s = angles.map(|x| crate::nav::trig::sin_cos(x).0);
+            let c = angles.map(|x| crate::nav::trig::sin_cos(x).1);
+            let s1 = interp_rotated_scalar(&a, &b, TimestampNs(3), w, s, c);
+            let bits =
+                |i: &ImuSample| [i.gyro_body_rad_s, i.accel_body_m_s2].map(|v| v.map(f64::to_bits));
+            assert_eq!(bits(&s1), bits(&s2));
+            assert_eq!(s2.t, TimestampNs(3));
+        }
+    }
+
+    /// The aligner as it was before the gates and the two-lane kernel (session 3), kept as
+    /// the reference the current one must reproduce bit for bit.
+    mod reference {
+        use super::super::{AlignStats, AlignedEpoch, Ring};
+        use crate::nav::pipeline::Recip;
+        use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
+        use crate::time::TimestampNs;
+
+        #[derive(Clone, Copy, Debug)]
+        struct Scalar2 {
+            t: TimestampNs,
+            v: [f64; 2],
+            cmd: [f64; 2],
+        }
+
+        pub struct OldAligner {
+            imu1: Ring<ImuSample>,
+            imu2: Ring<ImuSample>,
+            platforms: Ring<Scalar2>,
+            encoder: Ring<Scalar2>,
+            max_wait_ns: i64,
+            pub stats: AlignStats,
+            last_t: [Option<TimestampNs>; 4],
+            first_imu1: Option<TimestampNs>,
+            platform_min_interval_ns: i64,
+            inv_interval: [Recip; 3],
+        }
+
+        fn lerp(a: f64, b: f64, w: f64) -> f64 {
+            a + (b - a) * w
+        }
+
+        impl OldAligner {
+            pub fn new(capacity: usize, max_wait_ns: i64) -> Self {
+                Self {
+                    imu1: Ring::with_capacity(capacity),
+                    imu2: Ring::with_capacity(capacity),
+                    platforms: Ring::with_capacity(capacity),
+                    encoder: Ring::with_capacity(capacity),
+                    max_wait_ns,
+                    stats: AlignStats::default(),
+                    last_t: [None; 4],
+                    first_imu1: None,
+                    platform_min_interval_ns: i64::MAX,
+                    inv_interval: [Recip::new(); 3],
+                }
+            }
+
+            fn accept(&mut self, stream: usize, t: TimestampNs) -> bool {
+                if let Some(last) = self.last_t[stream] {
+                    if t <= last {
+                        self.stats.out_of_order += 1;
+                        return false;
+                    }
+                }
+                self.last_t[stream] = Some(t);
+                true
+            }
+
+            pub fn push_imu(&mut self, imu: ImuId, s: ImuSample) {
+                if !self.accept(imu.index(), s.t) {
+                    return;
+                }
+                if imu == ImuId::Imu1 && self.first_imu1.is_none() {
+                    self.first_imu1 = Some(s.t);
+                }
+                let ring = match imu {
+                    ImuId::Imu1 => &mut self.imu1,
+                    ImuId::Imu2 => &mut self.imu2,
+                };
+                if ring.push(s).is_some() {
+                    self.stats.overflow += 1;
+                }
+            }
+
+            pub fn push_platforms(&mut self, s: PlatformSample) {
+                let last = self.last_t[2];
+                if !self.accept(2, s.t) {
+                    return;
+                }
+                if let Some(l) = last {
+                    let d = s.t.ns_since(l);
+                    if self.platform_min_interval_ns < i64::MAX / 3
+                        && d > 3 * self.platform_min_interval_ns
+                    {
+                        let st = &mut self.stats;
+                        st.platform_gaps += 1;
+                        st.platform_gap_longest_ns = st.platform_gap_longest_ns.max(d);
+                        st.platform_gap_total_ns += d;
+                    }
+                    self.platform_min_interval_ns = self.platform_min_interval_ns.min(d);
+                }
+                let v = Scalar2 {
+                    t: s.t,
+                    v: [s.steps[0] as f64, s.steps[1] as f64],
+                    cmd: s.commanded_rate_rad_s,
+                };
+                if self.platforms.push(v).is_some() {
+                    self.stats.overflow += 1;
+                }
+            }
+
+            pub fn push_encoder(&mut self, s: EncoderSample) {
+                if !self.accept(3, s.t) {
+                    return;
+                }
+                let v = Scalar2 {
+                    t: s.t,
+                    v: [s.count as f64, 0.0],
+                    cmd: [0.0; 2],
+                };
+                if self.encoder.push(v).is_some() {
+                    self.stats.overflow += 1;
+                }
+            }
+
+            fn stream_ready(&self, stream: usize, t: TimestampNs, newest: TimestampNs) -> bool {
+                match self.last_t[stream] {
+                    None => self
+                        .first_imu1
+                        .is_some_and(|f| newest.ns_since(f) > self.max_wait_ns),
+                    Some(last) => last >= t || newest.ns_since(t) > self.max_wait_ns,
+                }
+            }
+
+            pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
+                let t = self.imu1.get_ref(0)?.t;
+                let newest = self.imu1.last_ref().map_or(t, |s| s.t);
+                let ready = flush
+                    || self.imu1.is_full()
+                    || (self.stream_ready(1, t, newest)
+                        && self.stream_ready(2, t, newest)
+                        && self.stream_ready(3, t, newest));
+                if !ready {
+                    return None;
+                }
+                let s1 = self.imu1.pop()?;
+                let mut held = false;
+                let [r_imu2, r_plat, r_enc] = &mut self.inv_interval;
+                let (imu2, imu2_interpolated) = match Self::bracket_imu(&mut self.imu2, t, r_imu2) {
+                    Some((s, interp)) => {
+                        held |= !interp;
+                        (s, interp)
+                    }
+                    None => (s1, false),
+                };
+                let imu2_present = self.last_t[1].is_some();
+                let mut steps_held = false;
+                let steps =
+                    Self::bracket_scalar(&mut self.platforms, t, r_plat).map(|(v, cmd, interp)| {
+                        held |= !interp;
+                        steps_held = !interp;
+                        (v, cmd)
+                    });
+                let mut encoder_held = false;
+                let encoder =
+                    Self::bracket_scalar(&mut self.encoder, t, r_enc).map(|(v, _, interp)| {
+                        held |= !interp;
+                        encoder_held = !interp;
+                        v[0]
+                    });
+                if held {
+                    self.stats.held += 1;
+                }
+                Some(AlignedEpoch {
+                    t,
+                    imu: [s1, imu2],
+                    imu2_interpolated,
+                    imu2_present,
+                    steps: steps.map(|s| s.0),
+                    steps_held,
+                    commanded_rate_rad_s: steps.map(|s| s.1),
+                    encoder_count: encoder,
+                    encoder_held,
+                })
+            }
+
+            fn bracket_imu(
+                ring: &mut Ring<ImuSample>,
+                t: TimestampNs,
+                inv: &mut Recip,
+            ) -> Option<(ImuSample, bool)> {
+                while ring.get_ref(1).is_some_and(|s| s.t <= t) {
+                    ring.discard();
+                }
+                let a = ring.get_ref(0)?;
+                match ring.get_ref(1) {
+                    Some(b) if a.t <= t && b.t > t => {
+                        let h_ns = b.t.ns_since(a.t) as f64;
+                        let w = t.ns_since(a.t) as f64 * inv.of(h_ns);
+                        let phi = 0.5 * (a.gyro_body_rad_s.z + b.gyro_body_rad_s.z) * (h_ns * 1e-9);
+                        let (sa, ca) = crate::nav::trig::sin_cos(-w * phi);
+                        let (sb, cb) = crate::nav::trig::sin_cos((1.0 - w) * phi);
+                        let lerp_rot =
+                            |va: &nalgebra::Vector3<f64>, vb: &nalgebra::Vector3<f64>| {
+                                let ax = ca * va.x - sa * va.y;
+                                let ay = sa * va.x + ca * va.y;
+                                let bx = cb * vb.x - sb * vb.y;
+                                let by = sb * vb.x + cb * vb.y;
+                                nalgebra::Vector3::new(
+                                    ax + (bx - ax) * w,
+                                    ay + (by - ay) * w,
+                                    va.z + (vb.z - va.z) * w,
+                                )
+                            };
+                        let s = ImuSample {
+                            t,
+                            gyro_body_rad_s: lerp_rot(&a.gyro_body_rad_s, &b.gyro_body_rad_s),
+                            accel_body_m_s2: lerp_rot(&a.accel_body_m_s2, &b.accel_body_m_s2),
+                        };
+                        Some((s, true))
+                    }
+                    _ => Some((ImuSample { t, ..*a }, a.t == t)),
+                }
+            }
+
+            fn bracket_scalar(
+                ring: &mut Ring<Scalar2>,
+                t: TimestampNs,
+                inv: &mut Recip,
+            ) -> Option<([f64; 2], [f64; 2], bool)> {
+                while ring.get_ref(1).is_some_and(|s| s.t <= t) {
+                    ring.discard();
+                }
+                let a = ring.get_ref(0)?;
+                match ring.get_ref(1) {
+                    Some(b) if a.t <= t && b.t > t => {
+                        let w = t.ns_since(a.t) as f64 * inv.of(b.t.ns_since(a.t) as f64);
+                        Some((
+                            [lerp(a.v[0], b.v[0], w), lerp(a.v[1], b.v[1], w)],
+                            a.cmd,
+                            true,
+                        ))
+                    }
+                    _ => Some((a.v, a.cmd, a.t == t)),
+                }
+            }
+        }
+    }
+
+    /// Randomised streams (jittered rates, late and missing streams, gaps, repeated and
+    /// backwards timestamps, overflows, fast turns beyond the small-angle bound, flushes):
+    /// every epoch and every counter equals the reference aligner's, bit for bit.
+    #[test]
+    fn matches_the_reference_aligner_bitwise() {
+        let mut x = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut rnd = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut epochs = 0;
+        for case in 0..60 {
+            let cap = [4, 6, 16, 64][case % 4];
+            let wait = [0, 5_000_000, 25_000_000, 200_000_000][(case / 4) % 4];
+            let mut new = TimeAligner::new(cap, wait);
+            let mut old = reference::OldAligner::new(cap, wait);
+            // per stream: period (ns), start offset, presence
+            let present = [true, case % 5 != 1, case % 7 != 2, case % 3 != 0];
+            let period: Vec<u64> = (0..4)
+                .map(|s| {
+                    if s == 0 {
+                        10_000_000
+                    } else {
+                        [10_000_000, 7_000_000, 20_000_000][(case + s) % 3]
+                    }
+                })
+                .collect();
+            let mut next = [0u64; 4];
+            // some cases put the other streams exactly 1 ns before, at and after IMU1
+            let lockstep = case % 6 == 5;
+            for (s, n) in next.iter_mut().enumerate() {
+                *n = 1_000_000_000 + (rnd() * 30_000_000.0) as u64;
+                if lockstep {
+                    // IMU1 at +1; IMU2 at +1, platforms at +2, the encoder at +0
+                    *n = 1_000_000_000 + if s == 0 { 1 } else { s as u64 % 3 };
+                }
+            }
+            let rate = if case % 2 == 0 { 25.0 } else { 120.0 }; // |ω·h| beyond 0.78 when 120
+            let mut step = 0i64;
+            for _ in 0..400 {
+                // the stream with the earliest next sample, delivered with some disorder
+                let s = (0..4)
+                    .filter(|&s| present[s])
+                    .min_by_key(|&s| next[s])
+                    .unwrap_or(0);
+                let mut t = next[s];
+                let jitter = rnd();
+                next[s] += if lockstep {
+                    10_000_000
+                } else {
+                    period[s] + (jitter * 2e5) as u64
+                };
+                if rnd() < 0.03 {
+                    next[s] += 80_000_000; // a gap
+                }
+                if rnd() < 0.03 {
+                    t -= period[s] + 1; // backwards (repeated IMU samples below)
+                }
+                let ts = TimestampNs(t);
+                match s {
+                    0 | 1 => {
+                        let th = t as f64 * 1e-9;
+                        let w = if s == 1 {
+                            rate * (1.0 + 0.1 * (th * 3.0).sin())
+                        } else {
+                            0.1
+                        };
+                        let smp = ImuSample {
+                            t: ts,
+                            gyro_body_rad_s: Vector3::new(rnd() - 0.5, rnd() - 0.5, w),
+                            accel_body_m_s2: Vector3::new(
+                                (w * th).cos() * 0.3 + rnd() * 1e-3,
+                                -(w * th).sin() * 0.3,
+                                9.8 + rnd() * 1e-2,
+                            ),
+                        };
+                        let id = if s == 0 { ImuId::Imu1 } else { ImuId::Imu2 };
+                        new.push_imu(id, smp);
+                        old.push_imu(id, smp);
+                        if rnd() < 0.02 {
+                            new.push_imu(id, smp);
+                            old.push_imu(id, smp);
+                        }
+                    }
+                    2 => {
+                        step += 37;
+                        let p = PlatformSample {
+                            t: ts,
+                            commanded_rate_rad_s: [rnd(), -rnd()],
+                            steps: [step, -2 * step],
+                        };
+                        new.push_platforms(p);
+                        old.push_platforms(p);
+                    }
+                    _ => {
+                        let e = EncoderSample {
+                            t: ts,
+                            count: (t / 1_000_000) as i64 % 1000,
+                        };
+                        new.push_encoder(e);
+                        old.push_encoder(e);
+                    }
+                }
+                let flush = rnd() < 0.01;
+                loop {
+                    let (a, b) = (new.pop(flush), old.pop(flush));
+                    assert_eq!(a, b, "case {case}");
+                    if let (Some(a), Some(b)) = (a, b) {
+                        let bits = |e: &AlignedEpoch| {
+                            let i = &e.imu[1];
+                            [i.gyro_body_rad_s, i.accel_body_m_s2].map(|v| v.map(f64::to_bits))
+                        };
+                        assert_eq!(bits(&a), bits(&b));
+                        epochs += 1;
+                    } else {
+                        break;
+                    }
+                }
+                assert_eq!(new.stats(), old.stats, "case {case}");
+            }
+            while let Some(a) = new.pop(true) {
+                assert_eq!(Some(a), old.pop(true));
+            }
+            assert_eq!(old.pop(true), None);
+            assert_eq!(new.stats(), old.stats);
+        }
+        assert!(epochs > 5_000, "{epochs}");
     }
 }

@@ -57,11 +57,24 @@ impl Default for StopConfig {
 struct WinSample {
     a: [f64; 2],
     w: f64,
-    enc: Option<f64>,
+    /// The encoder count when `has_enc` (else 0).
+    enc: f64,
+    has_enc: bool,
     check_accel: bool,
 }
 
+/// The window's running sums are recomputed from the window every this many samples, so
+/// that the rounding of the add-newest/subtract-oldest updates cannot accumulate (a drift
+/// of at most a few thousand ulp of the sums, far below any threshold); deterministic, as
+/// it depends on the sample count only.
+const REBASE_EVERY: u32 = 4096;
+
 /// Streaming quietness detector with a centred window (see the module docs).
+///
+/// Per sample it costs O(1): running sums over the window (newest added, oldest
+/// subtracted, periodically recomputed, see `REBASE_EVERY`), counts of the samples
+/// without an accelerometer test or without an encoder count, and the encoder test on the
+/// window's first and last count.
 #[derive(Clone, Debug)]
 pub struct QuietDetector {
     cfg: StopConfig,
@@ -73,6 +86,8 @@ pub struct QuietDetector {
     sum_a: [f64; 2],
     sum_aa: [f64; 2],
     sum_w: f64,
+    /// Samples since the sums were last recomputed.
+    since_rebase: u32,
     unchecked: usize,
     /// Window samples without a (fresh) encoder count.
     no_encoder: usize,
@@ -95,6 +110,7 @@ impl QuietDetector {
             sum_a: [0.0; 2],
             sum_aa: [0.0; 2],
             sum_w: 0.0,
+            since_rebase: 0,
             unchecked: 0,
             no_encoder: 0,
             // recordings start at rest: the first quiet window counts at once
@@ -112,6 +128,7 @@ impl QuietDetector {
     /// Whether the encoder test applied to every window behind the latest flag (every
     /// sample in them had a fresh encoder count): then the encoder, not the mechanised
     /// speed, tells a standing trolley from one cruising smoothly.
+    #[inline]
     pub fn encoder_decides(&self) -> bool {
         self.encoder_run > 2 * self.margin
     }
@@ -123,6 +140,7 @@ impl QuietDetector {
     /// filtered acceleration carries transients; `gyro_error` is the current turn-rate error.
     /// `encoder_count` is `None` without an encoder and while it is stale (held): a window
     /// with such a sample gets the IMU criteria only (see [`Self::encoder_decides`]).
+    #[inline(always)]
     pub fn push(
         &mut self,
         accel_trolley_m_s2: [f64; 2],
@@ -135,28 +153,52 @@ impl QuietDetector {
         let s = WinSample {
             a: accel_trolley_m_s2,
             w: turn_rate_rad_s,
-            enc: encoder_count,
+            enc: encoder_count.unwrap_or(0.0),
+            has_enc: encoder_count.is_some(),
             check_accel,
         };
-        if let Some(old) = self.win.push(s) {
-            for i in 0..2 {
-                self.sum_a[i] -= old.a[i];
-                self.sum_aa[i] -= old.a[i] * old.a[i];
+        let a = s.a;
+        match self.win.push(s) {
+            Some(old) => {
+                for (i, (&x, &o)) in a.iter().zip(&old.a).enumerate() {
+                    self.sum_a[i] += x - o;
+                    self.sum_aa[i] += x * x - o * o;
+                }
+                self.sum_w += s.w - old.w;
+                // counts of `!check_accel` and `!has_enc`: + the oldest's flag − the newest's
+                self.unchecked =
+                    self.unchecked + usize::from(old.check_accel) - usize::from(s.check_accel);
+                self.no_encoder =
+                    self.no_encoder + usize::from(old.has_enc) - usize::from(s.has_enc);
+                self.since_rebase += 1;
+                if self.since_rebase >= REBASE_EVERY {
+                    self.rebase();
+                }
             }
-            self.sum_w -= old.w;
-            self.unchecked -= usize::from(!old.check_accel);
-            self.no_encoder -= usize::from(old.enc.is_none());
+            None => {
+                for (i, &x) in a.iter().enumerate() {
+                    self.sum_a[i] += x;
+                    self.sum_aa[i] += x * x;
+                }
+                self.sum_w += s.w;
+                self.unchecked += usize::from(!s.check_accel);
+                self.no_encoder += usize::from(!s.has_enc);
+                if !self.win.is_full() {
+                    return None;
+                }
+            }
         }
-        for i in 0..2 {
-            self.sum_a[i] += s.a[i];
-            self.sum_aa[i] += s.a[i] * s.a[i];
-        }
-        self.sum_w += s.w;
-        self.unchecked += usize::from(!s.check_accel);
-        self.no_encoder += usize::from(s.enc.is_none());
-        if !self.win.is_full() {
-            return None;
-        }
+        Some(self.verdict(s, level_m_s2, gyro_error_rad_s))
+    }
+
+    /// The tests on the full window whose newest sample is `newest`.
+    #[inline(always)]
+    fn verdict(
+        &mut self,
+        newest: WinSample,
+        level_m_s2: Option<[f64; 2]>,
+        gyro_error_rad_s: f64,
+    ) -> bool {
         let inv_n = self.inv_len;
         let w = self.sum_w * inv_n - gyro_error_rad_s;
         let mut quiet = w.abs() < self.cfg.gyro_threshold_rad_s;
@@ -174,22 +216,37 @@ impl QuietDetector {
                 }
             };
         }
-        let mut encoder_tested = false;
-        if let (0, Some(first), Some(last)) = (
-            self.no_encoder,
-            self.win.get_ref(0).and_then(|s| s.enc),
-            self.win.last_ref().and_then(|s| s.enc),
-        ) {
-            quiet &= (last - first).abs() <= self.cfg.encoder_threshold_ticks;
-            encoder_tested = true;
-        }
-        self.encoder_run = if encoder_tested {
-            self.encoder_run + 1
+        // every window sample has a fresh count: the encoder must not have moved
+        let encoder_tested = self.no_encoder == 0;
+        if encoder_tested {
+            let first = self.win.front().map_or(newest.enc, |s| s.enc);
+            quiet &= (newest.enc - first).abs() <= self.cfg.encoder_threshold_ticks;
+            self.encoder_run += 1;
         } else {
-            0
-        };
+            self.encoder_run = 0;
+        }
         self.run = if quiet { self.run + 1 } else { 0 };
-        Some(self.run > 2 * self.margin)
+        self.run > 2 * self.margin
+    }
+
+    /// Recompute the running sums from the window (oldest to newest).
+    #[cold]
+    #[inline(never)]
+    fn rebase(&mut self) {
+        self.since_rebase = 0;
+        let (mut sa, mut saa, mut sw) = ([0.0; 2], [0.0; 2], 0.0);
+        for i in 0..self.win.len() {
+            if let Some(s) = self.win.get_ref(i) {
+                for k in 0..2 {
+                    sa[k] += s.a[k];
+                    saa[k] += s.a[k] * s.a[k];
+                }
+                sw += s.w;
+            }
+        }
+        self.sum_a = sa;
+        self.sum_aa = saa;
+        self.sum_w = sw;
     }
 }
 
@@ -375,5 +432,202 @@ mod tests {
             assert_eq!(quiet, !fresh, "sample {k}");
         }
         assert!(out.iter().any(|o| o.1) && out.iter().any(|o| o.2));
+    }
+
+    /// The detector as it was before the session-3 rework (plain running sums, `Option`
+    /// counts in the window), kept as the reference for the flags.
+    struct OldDetector {
+        cfg: StopConfig,
+        margin: usize,
+        win: Ring<(WinSample, Option<f64>)>,
+        inv_len: f64,
+        sum_a: [f64; 2],
+        sum_aa: [f64; 2],
+        sum_w: f64,
+        unchecked: usize,
+        no_encoder: usize,
+        run: usize,
+        encoder_run: usize,
+    }
+
+    impl OldDetector {
+        fn new(cfg: StopConfig, dt_s: f64) -> Self {
+            let half = ((cfg.half_window_s / dt_s).round() as usize).max(1);
+            let margin = (cfg.margin_s / dt_s).round() as usize;
+            Self {
+                cfg,
+                margin,
+                win: Ring::with_capacity(2 * half + 1),
+                inv_len: 1.0 / (2 * half + 1) as f64,
+                sum_a: [0.0; 2],
+                sum_aa: [0.0; 2],
+                sum_w: 0.0,
+                unchecked: 0,
+                no_encoder: 0,
+                run: 2 * margin,
+                encoder_run: 0,
+            }
+        }
+
+        fn push(
+            &mut self,
+            a: [f64; 2],
+            w: f64,
+            enc: Option<f64>,
+            level: Option<[f64; 2]>,
+            check_accel: bool,
+            gyro_error: f64,
+        ) -> Option<(bool, bool)> {
+            let s = WinSample {
+                a,
+                w,
+                enc: 0.0,
+                has_enc: false,
+                check_accel,
+            };
+            if let Some((old, old_enc)) = self.win.push((s, enc)) {
+                for i in 0..2 {
+                    self.sum_a[i] -= old.a[i];
+                    self.sum_aa[i] -= old.a[i] * old.a[i];
+                }
+                self.sum_w -= old.w;
+                self.unchecked -= usize::from(!old.check_accel);
+                self.no_encoder -= usize::from(old_enc.is_none());
+            }
+            for i in 0..2 {
+                self.sum_a[i] += s.a[i];
+                self.sum_aa[i] += s.a[i] * s.a[i];
+            }
+            self.sum_w += s.w;
+            self.unchecked += usize::from(!s.check_accel);
+            self.no_encoder += usize::from(enc.is_none());
+            if !self.win.is_full() {
+                return None;
+            }
+            let inv_n = self.inv_len;
+            let w = self.sum_w * inv_n - gyro_error;
+            let mut quiet = w.abs() < self.cfg.gyro_threshold_rad_s;
+            if self.unchecked == 0 {
+                let m = [self.sum_a[0] * inv_n, self.sum_a[1] * inv_n];
+                quiet &= match level {
+                    Some(l) => {
+                        let (ax, ay) = (m[0] - l[0], m[1] - l[1]);
+                        (ax * ax + ay * ay).sqrt() < self.cfg.accel_threshold_m_s2
+                    }
+                    None => {
+                        let var = (self.sum_aa[0] * inv_n - m[0] * m[0]).max(0.0)
+                            + (self.sum_aa[1] * inv_n - m[1] * m[1]).max(0.0);
+                        var.sqrt() < self.cfg.accel_std_threshold_m_s2
+                    }
+                };
+            }
+            let mut encoder_tested = false;
+            if let (0, Some(first), Some(last)) = (
+                self.no_encoder,
+                self.win.get_ref(0).and_then(|s| s.1),
+                self.win.last_ref().and_then(|s| s.1),
+            ) {
+                quiet &= (last - first).abs() <= self.cfg.encoder_threshold_ticks;
+                encoder_tested = true;
+            }
+            self.encoder_run = if encoder_tested {
+                self.encoder_run + 1
+            } else {
+                0
+            };
+            self.run = if quiet { self.run + 1 } else { 0 };
+            Some((
+                self.run > 2 * self.margin,
+                self.encoder_run > 2 * self.margin,
+            ))
+        }
+    }
+
+    fn xorshift(mut x: u64) -> impl FnMut() -> f64 {
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Random stop-and-go input (noise, accelerating and cruising phases, spin-ups, stale
+    /// and absent encoder, level known or not): the same flags, sample for sample, as the
+    /// reference detector, through many rebasings of the sums.
+    #[test]
+    fn detector_matches_the_reference() {
+        let mut rnd = xorshift(0x2545_f491_4f6c_dd1d);
+        let mut flags = [0usize; 2];
+        for case in 0..4 {
+            let dt = [0.01, 0.005, 0.02, 0.01][case];
+            let mut new = QuietDetector::new(StopConfig::default(), dt);
+            let mut old = OldDetector::new(StopConfig::default(), dt);
+            let (mut phase, mut left, mut count) = (0usize, 0usize, 0.0f64);
+            for _ in 0..30_000 {
+                if left == 0 {
+                    phase = (rnd() * 5.0) as usize;
+                    left = 20 + (rnd() * 400.0) as usize;
+                }
+                left -= 1;
+                // 0 standing, 1 accelerating, 2 cruising, 3 turning, 4 standing, encoder stale
+                let noise = [0.01, 0.02, 0.01, 0.01, 0.01][phase];
+                let base = [0.0, 0.2, 0.0, 0.05, 0.0][phase];
+                let a = [base + noise * (rnd() - 0.5), noise * (rnd() - 0.5)];
+                let w = if phase == 3 {
+                    0.3
+                } else {
+                    0.002 * (rnd() - 0.5)
+                };
+                if phase == 1 || phase == 2 {
+                    count += 30.0;
+                }
+                let enc = match case {
+                    1 => None,
+                    _ if phase == 4 => None,
+                    _ => Some(count + if rnd() < 0.1 { 1.0 } else { 0.0 }),
+                };
+                let level = (case != 2).then_some([0.001, -0.002]);
+                let check = rnd() > 0.002;
+                let ge = 1e-4 * (rnd() - 0.5);
+                let f_new = new.push(a, w, enc, level, check, ge);
+                let f_old = old.push(a, w, enc, level, check, ge);
+                assert_eq!(f_new.map(|f| (f, new.encoder_decides())), f_old);
+                if let Some((f, d)) = f_old {
+                    flags[0] += usize::from(f);
+                    flags[1] += usize::from(d);
+                }
+            }
+        }
+        assert!(flags[0] > 10_000 && flags[1] > 10_000, "{flags:?}");
+    }
+
+    /// The running sums stay within a few ulp (relative to the values summed) of the
+    /// window's sums recomputed afresh, over a long run of large, cancelling values.
+    #[test]
+    fn running_sums_do_not_drift() {
+        let mut rnd = xorshift(0x9e37_79b9_7f4a_7c15);
+        let mut d = QuietDetector::new(StopConfig::default(), 0.01);
+        let mut worst: f64 = 0.0;
+        for k in 0..400_000 {
+            let big = if (k / 1000) % 2 == 0 { 1.0e3 } else { 1.0 };
+            let a = [big * (rnd() - 0.3), rnd() - 0.5];
+            d.push(a, big * (rnd() - 0.5), None, None, true, 0.0);
+            if k % 997 == 0 {
+                let (mut sa, mut saa, mut sw) = (0.0, 0.0, 0.0);
+                for i in 0..d.win.len() {
+                    let s = d.win.get_ref(i).unwrap();
+                    sa += s.a[0];
+                    saa += s.a[0] * s.a[0];
+                    sw += s.w;
+                }
+                // relative to the scale of the values summed (51 samples up to ~1e3)
+                worst = worst
+                    .max((d.sum_a[0] - sa).abs() / 5e4)
+                    .max((d.sum_aa[0] - saa).abs() / 5e7)
+                    .max((d.sum_w - sw).abs() / 5e4);
+            }
+        }
+        assert!(worst < 64.0 * f64::EPSILON, "{worst:e}");
     }
 }
