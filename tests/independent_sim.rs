@@ -17,6 +17,15 @@
 //! single IMU shows the injected rotation-correlated error; every trajectory follows the course;
 //! the signs (a left turn increases the heading, north is +y, the start heading is the setup's).
 //!
+//! With ideal sensors every method's heading at every mark must be the truth's. Round 2 adds
+//! rigs and courses the first cases did not reach: IMU1 turning clockwise, platforms homed at
+//! non-zero angles, heading 200°, UTM-like coordinates and a 10× calibrated static model (SPSE
+//! convention); 400 Hz with IMU2 at 40 % of the interval and a 200 ppm clock skew, 4 Hz
+//! rotation, unequal lever arms and a baseline off the trolley origin in x and y; a closed loop
+//! marked on CP1 again with 2 s stops. Three cases are `#[ignore]`d until the pipeline bugs
+//! they expose are fixed (see each `ignore` reason): a trolley pushed backwards, platform-rate
+//! steps (rims_single's heading), and an initial static period without settled samples.
+//!
 //! The seeds are fixed (the same recording every run); `RIMS_ISIM_SEED_OFFSET=n` adds `n` to
 //! each, to run the same checks on other noise realisations.
 //!
@@ -57,6 +66,8 @@ struct Run {
     /// The analysis (same options) of the same run simulated `--ideal`: no noise and no
     /// residual errors, i.e. the method's own (algorithmic) error on this course.
     ideal: Value,
+    /// The trajectories of the `--ideal` analysis.
+    ideal_trajectories: BTreeMap<String, Trajectory>,
 }
 
 /// Python with mcap and numpy, or `None` (skip, outside CI).
@@ -134,16 +145,14 @@ fn run(py: &str, dir: &Path, args: &[&str], analyze_args: &[&[&str]]) -> Vec<Run
     for (k, extra) in analyze_args.iter().enumerate() {
         let traj_csv = dir.join(format!("trajectory{k}.csv"));
         let analysis = analyze(dir, extra, &traj_csv);
-        let ideal = analyze(
-            &ideal_dir,
-            extra,
-            &ideal_dir.join(format!("trajectory{k}.csv")),
-        );
+        let ideal_csv = ideal_dir.join(format!("trajectory{k}.csv"));
+        let ideal = analyze(&ideal_dir, extra, &ideal_csv);
         runs.push(Run {
             truth: truth.clone(),
             analysis,
             trajectories: read_trajectories(&traj_csv),
             ideal,
+            ideal_trajectories: read_trajectories(&ideal_csv),
         });
     }
     runs
@@ -234,6 +243,7 @@ fn check(run: &Run, label: &str, checks: &Checks) {
     let n = truth["imu_samples"].as_u64().unwrap();
     assert_eq!(rec["imu_messages"]["imu1"].as_u64(), Some(n), "{label}");
     assert_eq!(rec["imu_messages"]["imu2"].as_u64(), Some(n), "{label}");
+    // the marks, in time order (a closed course marks CP1 again at its end)
     let cps = truth["control_points"].as_array().unwrap();
     assert_eq!(
         rec["control_point_marks"].as_u64(),
@@ -342,9 +352,15 @@ fn check(run: &Run, label: &str, checks: &Checks) {
 
     // --- metrics against the truth: the control points, Δp and d_TT at every mark
     let surveyed = analysis["control_points"].as_array().unwrap();
-    assert_eq!(surveyed.len(), cps.len(), "{label}");
-    for (s, c) in surveyed.iter().zip(cps) {
-        assert_eq!(s["id"], c["id"], "{label}");
+    let mut ids: Vec<u64> = cps.iter().map(|c| c["id"].as_u64().unwrap()).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert_eq!(surveyed.len(), ids.len(), "{label}");
+    for s in surveyed {
+        let c = cps
+            .iter()
+            .find(|c| c["id"] == s["id"])
+            .unwrap_or_else(|| panic!("{label}: surveyed {s} is not one of the truth's"));
         assert!(
             (f(&s["x_m"]) - f(&c["x"])).abs() < 1e-9,
             "{label}: {s} vs {c}"
@@ -419,7 +435,11 @@ fn check(run: &Run, label: &str, checks: &Checks) {
                 leg["t_start_ns"].as_i64().unwrap(),
                 leg["t_end_ns"].as_i64().unwrap(),
             );
-            let dir = (f(&leg["y1"]) - f(&leg["y0"])).atan2(f(&leg["x1"]) - f(&leg["x0"]));
+            // the trolley's heading on a straight: the chord's direction, or its opposite when
+            // it was pushed backwards
+            let backwards = leg["direction"].as_f64() == Some(-1.0);
+            let dir = (f(&leg["y1"]) - f(&leg["y0"])).atan2(f(&leg["x1"]) - f(&leg["x0"]))
+                + if backwards { std::f64::consts::PI } else { 0.0 };
             let part: Vec<_> = traj.iter().filter(|p| p.0 >= t0 && p.0 <= t1).collect();
             let k = part.len() as f64;
             es.push(part.iter().map(|p| wrap_pi(p.3 - dir)).sum::<f64>() / k);
@@ -448,6 +468,14 @@ fn check(run: &Run, label: &str, checks: &Checks) {
              truth's straight legs {mine} °/s"
         );
     }
+
+    // --- with ideal sensors every method's heading at every mark is the truth's (the trolley
+    // stands there; the headings' algorithmic error is thousandths of a degree). Under a
+    // changing platform rate rims_single is exempt until its step-rate timing is fixed (see
+    // `pipeline_on_an_independent_simulator_rate_steps`).
+    check_ideal_headings(run, label, |name| {
+        name != "rims_single" || checks.constant_rate
+    });
 
     // --- trajectories: signs and shape, leg by leg (up to the last mark)
     let heading0 = f(&truth["args"]["heading0_deg"]).to_radians();
@@ -514,6 +542,46 @@ fn check(run: &Run, label: &str, checks: &Checks) {
                 worst.0,
                 worst.1,
                 worst.2
+            );
+        }
+    }
+}
+
+/// Largest heading error of a method with ideal sensors at the marks, °.
+const IDEAL_HEADING_DEG: f64 = 0.05;
+
+/// The truth's heading at `t_ns` (nearest sample of its 10 Hz trajectory; used at the marks,
+/// where the trolley stands).
+fn truth_heading(truth: &Value, t_ns: i64) -> f64 {
+    let tr = &truth["trajectory"];
+    let ts = tr["t_ns"].as_array().unwrap();
+    let k = ts.partition_point(|t| t.as_i64().unwrap() < t_ns);
+    let k = if k == ts.len()
+        || (k > 0 && t_ns - ts[k - 1].as_i64().unwrap() < ts[k].as_i64().unwrap() - t_ns)
+    {
+        k - 1
+    } else {
+        k
+    };
+    f(&tr["heading_rad"][k])
+}
+
+/// With ideal sensors, the heading of every method selected by `which` at every mark within
+/// [`IDEAL_HEADING_DEG`] of the truth.
+fn check_ideal_headings(run: &Run, label: &str, which: impl Fn(&str) -> bool) {
+    let cps = run.truth["control_points"].as_array().unwrap();
+    for (name, traj) in &run.ideal_trajectories {
+        if !which(name) {
+            continue;
+        }
+        for c in cps {
+            let t = c["t_mark_ns"].as_i64().unwrap();
+            let (_, _, h) = at(traj, t);
+            let e = wrap_pi(h - truth_heading(&run.truth, t)).to_degrees();
+            assert!(
+                e.abs() <= IDEAL_HEADING_DEG,
+                "{label} {name} (ideal sensors): heading {e:.4}° off the truth at CP{}",
+                c["id"]
             );
         }
     }
@@ -725,4 +793,281 @@ fn pipeline_on_an_independent_simulator_platforms_gap() {
                 .is_some_and(|w| w.contains("gap(s) in /platforms (longest 1.0"))
         });
     assert!(warned, "{}", runs[0].analysis["warnings"]);
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_reversed_rotation_far_grid() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // IMU1 turning clockwise and IMU2 counter-clockwise (the commanded rates and steps say so),
+    // the platforms homed at 37° and −123° (steps ≠ 0 at the start), heading 200° (third
+    // quadrant), UTM-like coordinates (x = 500 km, y = 5400 km: no precision loss), and a
+    // calibrated static model ten times the usual one (misalignments 4–20 mrad, scale errors up
+    // to 3.5 %, biases up to 1.2 m/s²: SPSE must be true = M⁻¹·(raw − bias) to stay at the
+    // noise floor)
+    let course =
+        r#"[["line", 6], ["arc", [1.5, 90]], ["line", 4], ["arc", [1.5, -90]], ["line", 5]]"#;
+    let runs = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            &seed(6),
+            "--reverse-rotation",
+            "--theta0-deg",
+            "37,-123",
+            "--heading0-deg",
+            "200",
+            "--start-x",
+            "500000",
+            "--start-y",
+            "5400000",
+            "--cal-gain",
+            "10",
+            "--course",
+            course,
+        ],
+        &[&[], &["--causal"]],
+    );
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "reversed rotation", &all);
+    check(
+        &runs[1],
+        "reversed rotation causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_fast_rotation_and_sampling() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // 400 Hz with IMU2 sampled 1 ms (40 % of the interval) after IMU1 and its clock 200 ppm
+    // slow (the offset drifts by 28 µs over the run), 4 Hz rotation, lever arms of different
+    // sizes (36 mm and 2 mm), the baseline's midpoint 0.1 m behind and 0.07 m left of the
+    // trolley origin, a 120° right turn
+    let course =
+        r#"[["line", 6], ["arc", [1.2, -120]], ["line", 5], ["arc", [1.5, 60]], ["line", 4]]"#;
+    let runs = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            &seed(7),
+            "--rate-hz",
+            "400",
+            "--imu2-offset-ms",
+            "1.0",
+            "--imu2-skew-ppm",
+            "200",
+            "--rot-hz",
+            "4",
+            "--lever1",
+            "[0.03, -0.02, 0.01]",
+            "--lever2",
+            "[0.002, 0.001, 0.0]",
+            "--platform-x-m",
+            "-0.1",
+            "--platform-y-m",
+            "0.07",
+            "--course",
+            course,
+        ],
+        &[&[], &["--causal"]],
+    );
+    // rims_single: the rotation-correlated z-gyro error grows with the rate (κ drift 8e-5 ×
+    // 25 rad/s = 2 mrad/s over the run, ≈ 5°): it leaves the course (physics; the pair cancels
+    // it); its heading drift is still checked against that error
+    eprintln!("fast: position checks skipped for rims_single (physics at 4 Hz)");
+    let all = Checks {
+        no_position: &["rims_single"],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "fast", &all);
+    check(
+        &runs[1],
+        "fast causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+}
+
+#[test]
+fn pipeline_on_an_independent_simulator_closed_loop_short_stops() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // a closed loop of four left turns back onto CP1, marked as CP1 again (no new id), stops
+    // of only 2 s on the way and a long one (30 s) at the end
+    let course = r#"[["line", 5], ["arc", [1, 90]], ["line", 3], ["arc", [1, 90]], ["line", 5], ["arc", [1, 90]], ["line", 3], ["arc", [1, 90]]]"#;
+    let runs = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            &seed(8),
+            "--heading0-deg",
+            "0",
+            "--close-on-cp1",
+            "--stop-s",
+            "2",
+            "--final-s",
+            "30",
+            "--course",
+            course,
+        ],
+        &[&[], &["--causal"]],
+    );
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "closed loop", &all);
+    // causal zupt: its live trajectory is corrected only at the next stop, and with 2 s stops
+    // the level is measured over about one rotation period (the rotating residual biases do
+    // not average out): 0.1–0.2 m off per 5 m leg before the correction (its marks are checked)
+    eprintln!("closed loop causal: position checks skipped for zupt (uncorrected between stops)");
+    check(
+        &runs[1],
+        "closed loop causal",
+        &Checks {
+            causal: true,
+            no_position: &["zupt"],
+            ..all
+        },
+    );
+    // the last mark is CP1 again: the loop's closure error is the final Δp
+    let marks = method(&runs[0].analysis, "rims_pair")["control_points"]
+        .as_array()
+        .unwrap();
+    assert_eq!(marks.first().unwrap()["id"], 1);
+    assert_eq!(marks.last().unwrap()["id"], 1);
+}
+
+#[test]
+#[ignore = "pipeline bug F-R2-1: the heading-drift metric compares a straight driven backwards \
+            with its chord direction (≈180° error; nav/metrics.rs Plan::dirs)"]
+fn pipeline_on_an_independent_simulator_pushed_backwards() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // the trolley pushed backwards for a straight and for an arc (negative encoder counts)
+    let course =
+        r#"[["line", 6], ["back", 3], ["arc", [1.5, 90]], ["backarc", [1.5, -90]], ["line", 4]]"#;
+    let runs = run(
+        &py,
+        dir.path(),
+        &["--seed", &seed(9), "--course", course],
+        &[&[], &["--causal"]],
+    );
+    // with ideal sensors the headings are exact, so is the drift metric
+    for (k, r) in runs.iter().enumerate() {
+        for name in ["zupt", "rims_single", "rims_pair", "encoder", "fused"] {
+            let d = f(&method(&r.ideal, name)["heading_drift_deg_per_s"]);
+            assert!(
+                d < 1e-3,
+                "pushed backwards ({k}): {name} heading drift {d} °/s with ideal sensors"
+            );
+        }
+    }
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "pushed backwards", &all);
+    check(
+        &runs[1],
+        "pushed backwards causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+}
+
+#[test]
+#[ignore = "pipeline bug F-R2-2: rims_single's heading is off by Δω_r·dt/2 after each platform \
+            rate change (backward-difference step rate paired with the instantaneous gyro, \
+            nav/pipeline.rs)"]
+fn pipeline_on_an_independent_simulator_rate_steps() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // the platform rate stepped while moving: 1 → 1.5 Hz in 1 s at 30 s, → 0.7 Hz in 2 s at 60 s
+    let runs = run(
+        &py,
+        dir.path(),
+        &[
+            "--seed",
+            &seed(10),
+            "--rate-step",
+            "30:1.5:1",
+            "--rate-step",
+            "60:0.7:2",
+        ],
+        &[&[], &["--causal"]],
+    );
+    // with ideal sensors rims_single's heading must be exact too (it was 0.99° off after the
+    // first step: +Δω·dt/2 = +0.9°)
+    check_ideal_headings(&runs[0], "rate steps", |name| name == "rims_single");
+    check_ideal_headings(&runs[1], "rate steps causal", |name| name == "rims_single");
+    // rims_single's positions: the common κ·θ̇ z-gyro error follows the rate steps (physics)
+    let all = Checks {
+        no_position: &["rims_single"],
+        constant_rate: false,
+        causal: false,
+    };
+    check(&runs[0], "rate steps", &all);
+    check(
+        &runs[1],
+        "rate steps causal",
+        &Checks {
+            causal: true,
+            ..all
+        },
+    );
+}
+
+#[test]
+#[ignore = "pipeline bug F-R2-3: an initial static period without settled samples (6 s at a \
+            steady rate after the spin-up) silently leaves rims_single unaligned (0.34 °/s)"]
+fn pipeline_on_an_independent_simulator_short_initial_static() {
+    let Some(py) = python_with_numpy() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // the static period ends 6 s after the spin-up (the rate is only 'settled' ≈ 3 s after it
+    // is steady plus 3 periods): rims_single must then be aligned at the next stop (or the run
+    // refused with a warning), not carry the whole κ·ω_r z-gyro error
+    let runs = run(
+        &py,
+        dir.path(),
+        &["--seed", &seed(11), "--static-s", "11"],
+        &[&[]],
+    );
+    let all = Checks {
+        no_position: &[],
+        constant_rate: true,
+        causal: false,
+    };
+    check(&runs[0], "short static", &all);
 }
