@@ -735,12 +735,11 @@ fn pipeline_on_an_independent_simulator_encoder_gap() {
         &["--seed", &seed(4), "--gap", "/encoder:30:1"],
         &[&[], &["--causal"]],
     );
-    // encoder: its dead reckoning stands still during the gap and jumps by the missing
-    // distance after it (≈ 0.5 m off the true trajectory meanwhile; known, not bridged yet);
-    // its marks and metrics are still checked
-    eprintln!("encoder gap: position checks skipped for encoder (known: the gap is not bridged)");
+    // encoder: the gap is bridged (nav::encoder; it used to stand still during the gap and
+    // jump by the missing distance after it, ≈ 0.5 m off the true trajectory meanwhile), so
+    // its positions are checked like every other method's
     let all = Checks {
-        no_position: &["encoder"],
+        no_position: &[],
         constant_rate: true,
         causal: false,
     };

@@ -83,6 +83,7 @@
 
 pub mod align;
 pub mod alignment;
+pub mod encoder;
 pub mod fusion;
 pub mod kalman;
 pub mod mechanize;

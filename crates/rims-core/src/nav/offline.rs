@@ -47,6 +47,7 @@
 
 use crate::filter::zero_phase;
 use crate::nav::alignment::{BiasTrack, BiasTracker};
+use crate::nav::encoder::GapDistributor;
 use crate::nav::fusion::{origin_accel_from_point, pair_mean, OnePole};
 use crate::nav::kalman::{for_each_epoch_correction, rts_smooth, FusedFilter, FusedInput};
 use crate::nav::mechanize::trolley_to_nav;
@@ -745,10 +746,14 @@ impl Pipeline {
                 if saw_imu2 {
                     let mut out = PairOut {
                         pair: &mut pair,
-                        encoder: saw_encoder.then(|| (&mut encoder, EncoderDr::new(p0))),
+                        encoder: saw_encoder.then(|| (&mut encoder, GapDistributor::new(p0))),
                         fronts: store.fronts,
                     };
                     z = reintegrate(Kind::Pair, store, p0, psi0, mid, &mut out);
+                    // a gap in /encoder at the end of the run
+                    if let Some((tr, dr)) = &mut out.encoder {
+                        dr.finish(&mut |j, e| Emit::pose(*tr, j, e));
+                    }
                     let fc = FusedCfg {
                         kalman: kcfg,
                         accel_noise: an,
@@ -926,6 +931,12 @@ impl FrontStore {
         self.opt(k, Self::ENCODER_M, &self.encoder_m)
     }
 
+    /// Whether the encoder count at epoch `k` is fresh (not held).
+    #[inline]
+    fn encoder_fresh(&self, k: usize) -> bool {
+        self.bits[k] & Self::ENCODER_COUNT != 0
+    }
+
     fn has_encoder(&self) -> bool {
         self.bits.iter().any(|b| b & Self::ENCODER_M != 0)
     }
@@ -1055,54 +1066,10 @@ impl<T: TrackSink> Emit for Tracker<'_, T> {
     }
 }
 
-/// Encoder dead reckoning along the pair's (smoothed) heading, one epoch at a time.
-struct EncoderDr {
-    p: [f64; 2],
-    prev_heading: f64,
-}
-
-impl EncoderDr {
-    fn new(p0: [f64; 2]) -> Self {
-        Self {
-            p: p0,
-            prev_heading: 0.0,
-        }
-    }
-
-    fn step(&mut self, fronts: &FrontStore, k: usize, heading: f64) -> Pose {
-        let (d, psi) = if k == 0 {
-            (0.0, heading)
-        } else {
-            let d = match (fronts.encoder_m(k), fronts.encoder_m(k - 1)) {
-                (Some(a), Some(b)) => a - b,
-                _ => 0.0,
-            };
-            (d, 0.5 * (heading + self.prev_heading))
-        };
-        self.prev_heading = heading;
-        let dn = trolley_to_nav([d, 0.0], psi);
-        self.p[0] += dn[0];
-        self.p[1] += dn[1];
-        let dt = fronts.dt[k];
-        let v = if dt > 0.0 {
-            [dn[0] / dt, dn[1] / dt]
-        } else {
-            [0.0; 2]
-        };
-        Pose {
-            x_m: self.p[0],
-            y_m: self.p[1],
-            heading_rad: heading,
-            vx_m_s: v[0],
-            vy_m_s: v[1],
-        }
-    }
-}
-
 /// The pair's poses, also driving the encoder method.
 struct PairOut<'x, 'a, T> {
     pair: &'x mut Tracker<'a, T>,
-    encoder: Option<(&'x mut Tracker<'a, T>, EncoderDr)>,
+    encoder: Option<(&'x mut Tracker<'a, T>, GapDistributor)>,
     fronts: &'x FrontStore,
 }
 
@@ -1110,8 +1077,16 @@ impl<T: TrackSink> Emit for PairOut<'_, '_, T> {
     fn pose(&mut self, k: usize, p: &Pose) {
         Emit::pose(self.pair, k, p);
         if let Some((tr, dr)) = &mut self.encoder {
-            let e = dr.step(self.fronts, k, p.heading_rad);
-            Emit::pose(*tr, k, &e);
+            let f = self.fronts;
+            dr.step(
+                k,
+                f.encoder_m(k),
+                f.encoder_fresh(k),
+                f.dt[k],
+                p.heading_rad,
+                [p.x_m, p.y_m],
+                &mut |j, e| Emit::pose(*tr, j, e),
+            );
         }
     }
     fn zupt(&mut self, c: &ZuptCorrection) {
