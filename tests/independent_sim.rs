@@ -1011,13 +1011,17 @@ fn pipeline_on_an_independent_simulator_rate_steps() {
         return;
     };
     let dir = tempfile::tempdir().unwrap();
-    // the platform rate stepped while moving: 1 → 1.5 Hz in 1 s at 30 s, → 0.7 Hz in 2 s at 60 s
+    // the platform rate stepped while moving: 1 → 1.5 Hz in 1 s at 30 s, → 0.7 Hz in 2 s at 60 s;
+    // 51200 microsteps per revolution, so that the steps' ±½-step rounding (which changes with
+    // the rate: up to 0.11° at 3200 steps) stays far below the heading bound
     let runs = run(
         &py,
         dir.path(),
         &[
             "--seed",
             &seed(10),
+            "--steps-per-rev",
+            "51200",
             "--rate-step",
             "30:1.5:1",
             "--rate-step",
@@ -1025,8 +1029,8 @@ fn pipeline_on_an_independent_simulator_rate_steps() {
         ],
         &[&[], &["--causal"]],
     );
-    // with ideal sensors rims_single's heading must be exact too (it was 0.99° off after the
-    // first step: +Δω·dt/2 = +0.9°)
+    // with ideal sensors rims_single's heading must be exact too (it was 0.9° off after the
+    // first step: +Δω·dt/2)
     check_ideal_headings(&runs[0], "rate steps", |name| name == "rims_single");
     check_ideal_headings(&runs[1], "rate steps causal", |name| name == "rims_single");
     // rims_single's positions: the common κ·θ̇ z-gyro error follows the rate steps (physics)
