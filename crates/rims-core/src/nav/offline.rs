@@ -33,8 +33,20 @@
 //! `KalmanConfig::block_s` block and runs its forward pass twice instead of storing it.
 //! Nothing else grows with the run: about 200 bytes per epoch at the peak (during the
 //! zero-phase filter) and 170 after it — for one hour at 1 kHz (3.6 M epochs) `rims-cli
-//! analyze` peaks at about 0.73 GB resident. The causal mode ([`NavConfig::causal`]) keeps
-//! the live pipeline's [`LiveEstimate`]s instead (about 450 bytes per epoch).
+//! analyze` peaks at about 0.73 GB resident.
+//!
+//! The causal mode ([`NavConfig::causal`]) streams too, by running the live pipeline twice
+//! instead of keeping its [`LiveEstimate`]s (about 460 bytes per epoch): while samples are
+//! pushed, a first pass (without the fused filter, which feeds nothing back into the stop
+//! detector or the other methods) keeps each epoch's time and stop flag (9 bytes), the ZUPT
+//! corrections, and the samples themselves in arrival order, column by column (a kind byte
+//! per sample, 56 bytes per IMU sample: about 115 bytes per epoch for the two IMUs, plus the
+//! encoder and platform samples at their own rates); [`Pipeline::finish_into`] then knows
+//! what the sink and the metrics need first (the epoch times, the stops), pushes the samples
+//! through a second, complete live pipeline in the same order and streams each estimate to
+//! the sink as it comes. Same code, same inputs, same order: the same estimates, bit for bit.
+//! About 140 bytes per epoch measured (1 kHz, encoder and platforms at 100 Hz): one hour
+//! `rims-cli analyze --causal` peaks at 525 MB resident instead of 1678 MB.
 //! [`Pipeline::finish`] additionally keeps the full-rate trajectories and [`Signals`] (about
 //! 380 bytes per epoch).
 //!
@@ -281,7 +293,10 @@ pub struct Pipeline {
     cfg: NavConfig,
     setup: Setup,
     live: LivePipeline,
-    estimates: Vec<LiveEstimate>,
+    /// Causal mode: the samples as pushed and what the first causal pass keeps.
+    causal: Option<CausalRun>,
+    /// The causal estimates of a recording too short for the offline stages.
+    short: Vec<LiveEstimate>,
     /// Offline: the front end's output, drained from the live pipeline after every push.
     fronts: FrontStore,
     /// Offline: the first raw samples, to rerun the causal pipeline when the recording is
@@ -296,7 +311,14 @@ pub struct Pipeline {
 impl Pipeline {
     /// A pipeline for this rig.
     pub fn new(setup: &Setup, cfg: &NavConfig) -> Result<Self, NavError> {
-        let mut live = LivePipeline::new(setup, cfg)?;
+        // causal: a first pass for the epoch times, stop flags and ZUPT corrections (the fused
+        // filter does not feed back into them: it is left out), the estimates themselves
+        // recomputed in `finish_into` from the samples kept meanwhile
+        let first_pass = NavConfig {
+            live_fused: false,
+            ..cfg.clone()
+        };
+        let mut live = LivePipeline::new(setup, if cfg.causal { &first_pass } else { cfg })?;
         if cfg.causal {
             live.zupt_log = Some([Vec::new(), Vec::new(), Vec::new()]);
         } else {
@@ -308,7 +330,8 @@ impl Pipeline {
             cfg: cfg.clone(),
             setup: setup.clone(),
             live,
-            estimates: Vec::new(),
+            causal: cfg.causal.then(CausalRun::default),
+            short: Vec::new(),
             fronts: FrontStore::default(),
             early: (!cfg.causal).then(Vec::new),
             marks: Vec::new(),
@@ -320,7 +343,14 @@ impl Pipeline {
 
     fn collect(&mut self) {
         while let Some(e) = self.live.poll() {
-            self.estimates.push(e);
+            match &mut self.causal {
+                Some(c) => {
+                    c.t.push(e.t);
+                    c.flags.push(e.stationary);
+                    c.use_enc |= e.input.front.encoder_m.is_some();
+                }
+                None => self.short.push(e),
+            }
         }
         if let Some(log) = &mut self.live.front_log {
             for f in log.drain(..) {
@@ -343,6 +373,9 @@ impl Pipeline {
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
         self.saw_imu2 |= imu == ImuId::Imu2;
         self.keep(Event::Imu(imu, *s));
+        if let Some(c) = &mut self.causal {
+            c.events.push(Event::Imu(imu, *s));
+        }
         self.live.push_imu(imu, s);
         self.collect();
     }
@@ -351,6 +384,9 @@ impl Pipeline {
     pub fn push_encoder(&mut self, s: &EncoderSample) {
         self.saw_encoder = true;
         self.keep(Event::Encoder(*s));
+        if let Some(c) = &mut self.causal {
+            c.events.push(Event::Encoder(*s));
+        }
         self.live.push_encoder(s);
         self.collect();
     }
@@ -359,6 +395,9 @@ impl Pipeline {
     pub fn push_platforms(&mut self, s: &PlatformSample) {
         self.saw_platforms = true;
         self.keep(Event::Platforms(*s));
+        if let Some(c) = &mut self.causal {
+            c.events.push(Event::Platforms(*s));
+        }
         self.live.push_platforms(s);
         self.collect();
     }
@@ -367,6 +406,9 @@ impl Pipeline {
     pub fn push_control_point(&mut self, s: &ControlPointMark) {
         self.marks.push((s.t, s.id));
         self.keep(Event::ControlPoint(*s));
+        if let Some(c) = &mut self.causal {
+            c.events.push(Event::ControlPoint(*s));
+        }
         self.live.push_control_point(s);
     }
 
@@ -394,7 +436,7 @@ impl Pipeline {
         while let Some(x) = live.poll() {
             out.push(x);
         }
-        self.estimates = out;
+        self.short = out;
         self.live.zupt_log = live.zupt_log.take();
         Ok(())
     }
@@ -494,17 +536,44 @@ impl Pipeline {
         let fronts = match fronts {
             Some(f) => f,
             // too short, or causal: the fronts of the causal estimates
-            None if self.cfg.causal || self.estimates.len() < 4 => FrontStore::default(),
+            None if self.cfg.causal || self.short.len() < 4 => FrontStore::default(),
             None => {
                 let mut store = FrontStore::default();
-                for e in &self.estimates {
+                for e in &self.short {
                     store.push(&e.input.front);
                 }
                 store
             }
         };
         let streamed = if fronts.len() < 4 {
-            self.stream_causal(&cps, zlog, sink)
+            match self.causal.take() {
+                Some(run) => {
+                    let CausalRun {
+                        t,
+                        flags,
+                        use_enc,
+                        events,
+                    } = run;
+                    // the causal estimates again, now with the fused filter, straight to the sink
+                    let mut live = LivePipeline::new(&self.setup, &self.cfg)?;
+                    let (marks, causal) = (&self.marks, self.cfg.causal);
+                    let first = (t, flags, use_enc);
+                    stream_causal(marks, causal, &cps, zlog, first, sink, |f| {
+                        events.replay(&mut live, f)
+                    })
+                }
+                None => {
+                    let est = std::mem::take(&mut self.short);
+                    let first = (
+                        est.iter().map(|e| e.input.front.t).collect(),
+                        est.iter().map(|e| e.stationary).collect(),
+                        est.iter().any(|e| e.input.front.encoder_m.is_some()),
+                    );
+                    stream_causal(&self.marks, self.cfg.causal, &cps, zlog, first, sink, |f| {
+                        est.iter().for_each(f)
+                    })
+                }
+            }
         } else {
             self.stream_offline(fronts, &cps, sink)?
         };
@@ -552,104 +621,6 @@ impl Pipeline {
             marks: self.marks,
             warnings,
         })
-    }
-
-    /// Causal (or too short for the offline stages): what the live pipeline produced.
-    fn stream_causal<S: OutputSink>(
-        &mut self,
-        cps: &[ControlPoint],
-        zlog: [Vec<ZuptCorrection>; 3],
-        sink: &mut S,
-    ) -> Streamed {
-        let est = std::mem::take(&mut self.estimates);
-        let n = est.len();
-        let t: Vec<TimestampNs> = est.iter().map(|e| e.input.front.t).collect();
-        let flags: Vec<bool> = est.iter().map(|e| e.stationary).collect();
-        let stops = stop_intervals(&t, &flags);
-        let motion_start = motion_start(&t, &stops);
-        let plan = Plan::new(&t, &self.marks, cps);
-        sink.begin(&RunInfo {
-            t: &t,
-            stops: &stops,
-            causal: self.cfg.causal,
-        });
-        let mut tracks: Vec<S::Track> = Method::ALL.iter().map(|&m| sink.track(m)).collect();
-        for e in &est {
-            let f = &e.input.front;
-            sink.epoch(&EpochSignals {
-                t: f.t,
-                omega_z_rad_s: f.omega_z_rad_s,
-                omega_rot_rad_s: f.omega_rot_rad_s,
-                omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
-                omega_motion_rad_s: f.omega_motion_rad_s,
-                omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
-                f_rot_hz: e.input.f_rot_hz,
-                accel_trolley_m_s2: f.accel_trolley_m_s2,
-                accel_filtered_m_s2: e.input.accel_filtered_m_s2,
-                stationary: e.stationary,
-                encoder_m: f.encoder_m,
-            });
-        }
-        let use_enc = est.iter().any(|e| e.input.front.encoder_m.is_some());
-        let ctx = Ctx {
-            plan: &plan,
-            t: &t,
-            flags: &flags,
-            motion_start,
-        };
-        let mut zupts: [Vec<ZuptCorrection>; 5] = Default::default();
-        zupts[..3].clone_from_slice(&zlog);
-        let mut counts = [0usize; 5];
-        let mut accs: [MarkAcc; 5] = std::array::from_fn(|_| MarkAcc::new(&plan));
-        let mut travelled = vec![0.0; plan.used.len()];
-        let mut done = Vec::with_capacity(5);
-        for (mi, sink_track) in tracks.drain(..).enumerate() {
-            let pair = mi == Method::RimsPair.index();
-            let mut tr = Tracker::new(sink_track, &ctx, pair && !use_enc);
-            for c in &zupts[mi] {
-                tr.sink.zupt(c);
-            }
-            for e in &est {
-                if let Some(p) = e.poses[mi] {
-                    tr.pose(e.t, &p);
-                }
-            }
-            if pair && !use_enc && tr.count == n {
-                if let Some(tv) = &tr.travel {
-                    travelled.clone_from(&tv.at);
-                }
-            }
-            counts[mi] = tr.count;
-            accs[mi] = std::mem::replace(&mut tr.acc, MarkAcc::new(&plan));
-            done.push(tr.sink);
-        }
-        if use_enc {
-            let mut tv = TravelAcc::new(&plan);
-            for k in 0..n {
-                let d = if k > 0 {
-                    encoder_step(
-                        est[k].input.front.encoder_m,
-                        est[k - 1].input.front.encoder_m,
-                    )
-                } else {
-                    0.0
-                };
-                tv.step(&plan, k, d);
-            }
-            travelled = tv.at;
-        }
-        for (m, track) in Method::ALL.into_iter().zip(done) {
-            sink.end_track(m, track);
-        }
-        Streamed {
-            n,
-            counts,
-            accs,
-            zupts,
-            travelled,
-            plan,
-            stops,
-        }
     }
 
     /// Offline stages: zero-phase filter, smoothed error tracks, exact ZUPT re-integration,
@@ -845,6 +816,204 @@ impl Pipeline {
             stops,
         })
     }
+}
+
+/// Causal (or too short for the offline stages): what the live pipeline produced. `first`
+/// holds what the sink and the metrics need before the first estimate (every epoch's time
+/// and stop flag, and whether any epoch has an encoder distance); `replay` then hands the
+/// estimates over in time order, each streamed straight to the sink.
+fn stream_causal<S: OutputSink>(
+    marks: &[(TimestampNs, u32)],
+    causal: bool,
+    cps: &[ControlPoint],
+    zlog: [Vec<ZuptCorrection>; 3],
+    first: (Vec<TimestampNs>, Vec<bool>, bool),
+    sink: &mut S,
+    replay: impl FnOnce(&mut dyn FnMut(&LiveEstimate)),
+) -> Streamed {
+    let (t, flags, use_enc) = first;
+    let n = t.len();
+    let stops = stop_intervals(&t, &flags);
+    let motion_start = motion_start(&t, &stops);
+    let plan = Plan::new(&t, marks, cps);
+    sink.begin(&RunInfo {
+        t: &t,
+        stops: &stops,
+        causal,
+    });
+    let ctx = Ctx {
+        plan: &plan,
+        t: &t,
+        flags: &flags,
+        motion_start,
+    };
+    let mut zupts: [Vec<ZuptCorrection>; 5] = Default::default();
+    zupts[..3].clone_from_slice(&zlog);
+    let mut tracks: Vec<Tracker<'_, S::Track>> = Method::ALL
+        .iter()
+        .enumerate()
+        .map(|(mi, &m)| {
+            let pair = mi == Method::RimsPair.index();
+            let mut tr = Tracker::new(sink.track(m), &ctx, pair && !use_enc);
+            for c in &zupts[mi] {
+                tr.sink.zupt(c);
+            }
+            tr
+        })
+        .collect();
+    let mut tv = use_enc.then(|| TravelAcc::new(&plan));
+    let mut k = 0usize;
+    let mut prev_enc: Option<f64> = None;
+    replay(&mut |e: &LiveEstimate| {
+        debug_assert!(k < n && t[k] == e.t && flags[k] == e.stationary);
+        let f = &e.input.front;
+        sink.epoch(&EpochSignals {
+            t: f.t,
+            omega_z_rad_s: f.omega_z_rad_s,
+            omega_rot_rad_s: f.omega_rot_rad_s,
+            omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
+            omega_motion_rad_s: f.omega_motion_rad_s,
+            omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
+            f_rot_hz: e.input.f_rot_hz,
+            accel_trolley_m_s2: f.accel_trolley_m_s2,
+            accel_filtered_m_s2: e.input.accel_filtered_m_s2,
+            stationary: e.stationary,
+            encoder_m: f.encoder_m,
+        });
+        for (tr, p) in tracks.iter_mut().zip(&e.poses) {
+            if let Some(p) = p {
+                tr.pose(e.t, p);
+            }
+        }
+        if let Some(tv) = &mut tv {
+            let d = if k > 0 {
+                encoder_step(f.encoder_m, prev_enc)
+            } else {
+                0.0
+            };
+            tv.step(&plan, k, d);
+        }
+        prev_enc = f.encoder_m;
+        k += 1;
+    });
+    debug_assert_eq!(k, n, "the replay gives the first pass's epochs");
+    let mut counts = [0usize; 5];
+    let mut accs: [MarkAcc; 5] = std::array::from_fn(|_| MarkAcc::new(&plan));
+    let mut travelled = vec![0.0; plan.used.len()];
+    let mut done = Vec::with_capacity(5);
+    for (mi, mut tr) in tracks.drain(..).enumerate() {
+        if mi == Method::RimsPair.index() && !use_enc && tr.count == n {
+            if let Some(tv) = &tr.travel {
+                travelled.clone_from(&tv.at);
+            }
+        }
+        counts[mi] = tr.count;
+        accs[mi] = std::mem::replace(&mut tr.acc, MarkAcc::new(&plan));
+        done.push(tr.sink);
+    }
+    if let Some(tv) = tv {
+        travelled = tv.at;
+    }
+    for (m, track) in Method::ALL.into_iter().zip(done) {
+        sink.end_track(m, track);
+    }
+    Streamed {
+        n,
+        counts,
+        accs,
+        zupts,
+        travelled,
+        plan,
+        stops,
+    }
+}
+
+/// The samples of a causal run, as pushed (arrival order), column by column: a kind byte per
+/// sample and one column per kind (an IMU sample is 56 bytes plus its kind byte).
+#[derive(Default)]
+struct EventLog {
+    /// 0 IMU1, 1 IMU2, 2 encoder, 3 platforms, 4 control-point mark.
+    kinds: Vec<u8>,
+    imu: Vec<ImuSample>,
+    encoder: Vec<EncoderSample>,
+    platforms: Vec<PlatformSample>,
+    marks: Vec<ControlPointMark>,
+}
+
+impl EventLog {
+    fn push(&mut self, e: Event) {
+        let kind = match e {
+            Event::Imu(id, s) => {
+                self.imu.push(s);
+                u8::from(id == ImuId::Imu2)
+            }
+            Event::Encoder(s) => {
+                self.encoder.push(s);
+                2
+            }
+            Event::Platforms(s) => {
+                self.platforms.push(s);
+                3
+            }
+            Event::ControlPoint(s) => {
+                self.marks.push(s);
+                4
+            }
+        };
+        self.kinds.push(kind);
+    }
+
+    /// Push every sample into `live` in the original order, handing each estimate to `f`
+    /// (polled after every push, as the first pass did, then flushed).
+    fn replay(self, live: &mut LivePipeline, f: &mut dyn FnMut(&LiveEstimate)) {
+        let (mut imu, mut enc) = (self.imu.iter(), self.encoder.iter());
+        let (mut plat, mut marks) = (self.platforms.iter(), self.marks.iter());
+        for &kind in &self.kinds {
+            match kind {
+                0 | 1 => {
+                    if let Some(s) = imu.next() {
+                        let id = if kind == 0 { ImuId::Imu1 } else { ImuId::Imu2 };
+                        live.push_imu(id, s);
+                    }
+                }
+                2 => {
+                    if let Some(s) = enc.next() {
+                        live.push_encoder(s);
+                    }
+                }
+                3 => {
+                    if let Some(s) = plat.next() {
+                        live.push_platforms(s);
+                    }
+                }
+                _ => {
+                    if let Some(s) = marks.next() {
+                        live.push_control_point(s);
+                    }
+                }
+            }
+            while let Some(e) = live.poll() {
+                f(&e);
+            }
+        }
+        live.flush();
+        while let Some(e) = live.poll() {
+            f(&e);
+        }
+    }
+}
+
+/// What the first causal pass keeps over the whole run.
+#[derive(Default)]
+struct CausalRun {
+    /// Every epoch's time …
+    t: Vec<TimestampNs>,
+    /// … and stop flag.
+    flags: Vec<bool>,
+    /// Whether any epoch has an encoder distance.
+    use_enc: bool,
+    /// The samples, to compute the estimates again at the end.
+    events: EventLog,
 }
 
 /// What the streaming stages hand back for the metrics and the output.
