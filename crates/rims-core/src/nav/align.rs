@@ -122,6 +122,19 @@ impl<T: Copy> Ring<T> {
         Some(v)
     }
 
+    /// Remove the oldest item and return it by reference (no copy out: for large items).
+    /// The reference is to its slot, which stays untouched until the next push.
+    #[inline]
+    pub fn pop_ref(&mut self) -> Option<&T> {
+        if self.len == 0 {
+            return None;
+        }
+        let i = self.head;
+        self.head = self.slot(1);
+        self.len -= 1;
+        Some(&self.buf[i])
+    }
+
     /// Drop the oldest item (nothing when empty).
     #[inline]
     pub fn discard(&mut self) {
@@ -755,7 +768,12 @@ mod tests {
                 }
                 d.push_back(k);
             } else if (x >> 40).is_multiple_of(2) {
-                assert_eq!(r.pop(), d.pop_front());
+                assert_eq!(r.front().copied(), d.front().copied());
+                if (x >> 45).is_multiple_of(2) {
+                    assert_eq!(r.pop(), d.pop_front());
+                } else {
+                    assert_eq!(r.pop_ref().copied(), d.pop_front());
+                }
             } else {
                 r.discard();
                 d.pop_front();
