@@ -556,6 +556,120 @@ impl RotationFilter {
         self.frames_retuned_portable(state, data, f_rot_hz)
     }
 
+    /// Retune to `f_rot_hz` (as [`RotationFilter::retune`]) and filter one frame of exactly
+    /// four channels in place (as [`RotationFilter::process`]): the live pipeline's per-sample
+    /// call (x and y of both IMUs). Bit-identical to `retune` then `process`, with the whole
+    /// step in one call on the CPU's widest kernels and the four lanes held in registers.
+    ///
+    /// # Panics
+    /// If the state does not have four channels, or was made by a filter of another spec.
+    #[inline]
+    pub fn retune_process4(&mut self, f_rot_hz: f64, state: &mut BankState, frame: &mut [f64; 4]) {
+        self.check(state, 4);
+        #[cfg(target_arch = "x86_64")]
+        {
+            if simd::has_avx2() {
+                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::retune_process4_avx2(self, f_rot_hz, state, frame);
+                }
+            }
+        }
+        self.retune_process4_portable(f_rot_hz, state, frame)
+    }
+
+    /// [`RotationFilter::retune_process4`] in portable code.
+    #[inline(always)]
+    fn retune_process4_portable(
+        &mut self,
+        f_rot_hz: f64,
+        state: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
+        if self.one_poles.is_empty() {
+            // the usual specs: up to one pass of sections, unrolled with their count known
+            match self.protos.len() {
+                1 => return self.retune_process4_sections::<1>(f_rot_hz, state, frame),
+                2 => return self.retune_process4_sections::<2>(f_rot_hz, state, frame),
+                3 => return self.retune_process4_sections::<3>(f_rot_hz, state, frame),
+                4 => return self.retune_process4_sections::<4>(f_rot_hz, state, frame),
+                _ => {}
+            }
+        }
+        self.retune(f_rot_hz);
+        let mut x = *frame;
+        let ns = self.protos.len();
+        let coeffs = self
+            .a1
+            .iter()
+            .zip(&self.a2)
+            .zip(&self.d)
+            .zip(&self.m0)
+            .zip(&self.c);
+        let states = state.s1[..ns * LANES]
+            .chunks_exact_mut(LANES)
+            .zip(state.s2[..ns * LANES].chunks_exact_mut(LANES));
+        for (((((&a1, &a2), &d), &m0), &c), (s1, s2)) in coeffs.zip(states) {
+            let t1: &mut [f64; 4] = (&mut s1[..4]).try_into().expect("four lanes");
+            let t2: &mut [f64; 4] = (&mut s2[..4]).try_into().expect("four lanes");
+            section_step(&mut x, t1, t2, a1, a2, d, m0, c);
+        }
+        let np = self.one_poles.len();
+        for (&gg, p) in self
+            .op_g
+            .iter()
+            .zip(state.p[..np * LANES].chunks_exact_mut(LANES))
+        {
+            let t: &mut [f64; 4] = (&mut p[..4]).try_into().expect("four lanes");
+            one_pole_step(&mut x, t, gg);
+        }
+        *frame = x;
+    }
+
+    /// [`RotationFilter::retune_process4`] for `S ≤ PASS` sections and no one-pole: the same
+    /// operations as [`RotationFilter::retune`] (one pass of `S` sections) and
+    /// [`RotationFilter::process`], with the section count known at compile time.
+    #[inline(always)]
+    fn retune_process4_sections<const S: usize>(
+        &mut self,
+        f_rot_hz: f64,
+        state: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
+        if f_rot_hz.is_finite() {
+            let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
+            self.f_rot_hz = f;
+            let w = tan_pade(f * self.pi_over_fs);
+            let w2 = if self.spec.second_harmonic.is_some() {
+                double_angle(w)
+            } else {
+                w
+            };
+            self.retune_pass::<S>(0, w, w2);
+        }
+        let coeff = |v: &[f64]| -> [f64; S] { v[..S].try_into().expect("S sections") };
+        let (a1, a2, d, m0, c) = (
+            coeff(&self.a1),
+            coeff(&self.a2),
+            coeff(&self.d),
+            coeff(&self.m0),
+            coeff(&self.c),
+        );
+        let mut x = *frame;
+        let (s1, s2) = (&mut state.s1[..S * LANES], &mut state.s2[..S * LANES]);
+        for i in 0..S {
+            let t1: &mut [f64; 4] = (&mut s1[i * LANES..i * LANES + 4])
+                .try_into()
+                .expect("four lanes");
+            let t2: &mut [f64; 4] = (&mut s2[i * LANES..i * LANES + 4])
+                .try_into()
+                .expect("four lanes");
+            section_step(&mut x, t1, t2, a1[i], a2[i], d[i], m0[i], c[i]);
+        }
+        *frame = x;
+    }
+
     fn check(&self, state: &BankState, n: usize) {
         assert_eq!(n, state.n_channels, "one value per channel");
         assert!(
@@ -748,6 +862,16 @@ mod simd {
         f.frames_fixed_portable(s, d)
     }
 
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn retune_process4_avx2(
+        f: &mut RotationFilter,
+        f_rot_hz: f64,
+        s: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
+        f.retune_process4_portable(f_rot_hz, s, frame)
+    }
+
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn frames_retuned_avx512(
         f: &mut RotationFilter,
@@ -849,6 +973,36 @@ mod tests {
             }
         }
         assert!(worst < 1e-15, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn retune_process4_equals_retune_then_process() {
+        let specs = [
+            RotationFilterSpec::bandstop(2, [0.95, 1.0526]),
+            RotationFilterSpec::bandstop(4, [0.8, 1.25]).with_second_harmonic(2, [0.9, 1.1]),
+            RotationFilterSpec::bandstop(3, [0.8, 1.25]).with_lowpass(3, 0.5),
+        ];
+        for spec in specs {
+            let mut a = RotationFilter::new(&spec, 100.0, 1.0).unwrap();
+            let mut b = a.clone();
+            let (mut sa, mut sb) = (a.new_state(4), b.new_state(4));
+            for n in 0..3000 {
+                let t = n as f64 * 0.01;
+                let rate = match n {
+                    500 => f64::NAN,
+                    900 => 1e9,
+                    _ => 0.3 + 3.0 * (0.37 * t).sin().abs(),
+                };
+                let x = [(7.0 * t).sin(), (3.1 * t).cos() + 9.81, -t, 0.5];
+                let mut fa = x;
+                a.retune(rate);
+                a.process(&mut sa, &mut fa);
+                let mut fb = x;
+                b.retune_process4(rate, &mut sb, &mut fb);
+                assert_eq!(fa.map(f64::to_bits), fb.map(f64::to_bits), "frame {n}");
+                assert_eq!(a.f_rot_hz().to_bits(), b.f_rot_hz().to_bits());
+            }
+        }
     }
 
     #[test]

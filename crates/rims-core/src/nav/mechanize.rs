@@ -98,6 +98,16 @@ impl Mechanizer {
         self.prev_rate = Some(rate_rad_s);
     }
 
+    /// Take the heading (and its cached sine and cosine) of another mechaniser that
+    /// integrates the same turn rate, instead of integrating it again (the `zupt` method
+    /// shares the pair's heading).
+    #[inline]
+    pub fn follow_heading(&mut self, other: &Mechanizer) {
+        self.state.heading_rad = other.state.heading_rad;
+        self.prev_rate = other.prev_rate;
+        self.sin_cos = other.sin_cos;
+    }
+
     /// Integrate velocity and position over `dt_s` with the trolley-frame horizontal
     /// acceleration of the origin (m/s²), rotated by the current heading.
     #[inline]

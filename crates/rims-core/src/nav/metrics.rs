@@ -223,11 +223,24 @@ impl MarkAcc {
         let mut w = self.first_window;
         while w < windows && u[w].0 <= j {
             let s = &mut self.sums[w];
-            s[0] += wrap_pi(heading_rad - plan.dirs[w]);
+            s[0] += heading_error_along(heading_rad, plan.dirs[w]);
             s[1] += t.seconds_since(motion_start);
             s[2] += 1.0;
             w += 1;
         }
+    }
+}
+
+/// Heading error on a straight part whose surveyed chord points along `chord_rad`: the
+/// estimated heading minus the chord's direction, or minus its opposite when the trolley
+/// is pushed backwards along it (heading nearer the reverse of the chord), in (−π/2, π/2].
+#[inline]
+pub(crate) fn heading_error_along(heading_rad: f64, chord_rad: f64) -> f64 {
+    let e = wrap_pi(heading_rad - chord_rad);
+    if e.abs() > std::f64::consts::FRAC_PI_2 {
+        wrap_pi(e - std::f64::consts::PI)
+    } else {
+        e
     }
 }
 
@@ -373,6 +386,19 @@ pub fn compute(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn heading_error_folds_a_part_driven_backwards() {
+        let chord = 0.3;
+        // forwards, 0.01 rad off
+        assert!((heading_error_along(chord + 0.01, chord) - 0.01).abs() < 1e-15);
+        // backwards (heading = chord + π), 0.01 rad off either way, across the ±π seam
+        for e in [0.01, -0.01] {
+            let h = chord + std::f64::consts::PI + e;
+            assert!((heading_error_along(h, chord) - e).abs() < 1e-12, "{e}");
+            assert!((heading_error_along(h - 8.0 * std::f64::consts::PI, chord) - e).abs() < 1e-12);
+        }
+    }
 
     #[test]
     fn closed_form_metrics_on_a_synthetic_square() {

@@ -14,7 +14,7 @@
 //!    levelling) and zero angular-rate updates at stops;
 //! 7. [`mechanize`] — planar mechanisation from CP1 and `initial_heading_deg`;
 //! 8. [`zupt`] — stop detection and the paper's linear velocity-error correction;
-//! 9. encoder dead reckoning with the pair's heading (in [`pipeline`]);
+//! 9. encoder dead reckoning with the pair's heading, gaps in `/encoder` bridged ([`encoder`]);
 //! 10. [`kalman`] — error-state Kalman filter and RTS smoother (`fused`).
 //!
 //! [`metrics`] computes `δ` per control point, distance errors and heading drift.

@@ -182,7 +182,9 @@ pub struct FrontEpoch {
     pub omega_rot_smoothed_rad_s: f64,
     /// `ω_motion = ω_z,1 − ω_rot`, rad/s.
     pub omega_motion_rad_s: f64,
-    /// `ω_z,1 − θ̇_1` (steps), rad/s, when step counts exist.
+    /// `ω_z,1 − θ̇_1` (steps), rad/s, when step counts exist: the single-IMU turn rate over
+    /// the interval since the previous epoch (`θ̇_1` the step difference over `dt`, `ω_z,1`
+    /// the mean of the two samples).
     pub omega_single_rad_s: Option<f64>,
     /// Trolley-frame horizontal specific force of IMU1 and IMU2, m/s², unfiltered.
     pub accel_trolley_m_s2: [[f64; 2]; 2],
@@ -208,6 +210,7 @@ struct Frontend {
     enc0: Option<f64>,
     lever_m: Option<[[f64; 2]; 2]>,
     last_wz: [Option<f64>; 2],
+    last_w1: Option<f64>,
 }
 
 /// Specific force of a sensor at body-frame lever arm `r` (xy) on a body turning about z at
@@ -233,6 +236,7 @@ impl Frontend {
                 [l(0), l(1)]
             }),
             last_wz: [None; 2],
+            last_w1: None,
         })
     }
 
@@ -308,7 +312,16 @@ impl Frontend {
         if !e.imu2_present {
             accel[1] = accel[0];
         }
-        let single = step_rate.map(|r| w1 - r);
+        // the step-derived rate is the platform's mean rate over (t − dt, t]: pair it with
+        // IMU1's mean rate over the same interval (trapezoid of the two samples), not with
+        // the rate at t, or every platform-rate change leaves a lasting heading offset of
+        // Δθ̇·dt/2 in the integrated single-IMU heading
+        let w1_mean = match self.last_w1 {
+            Some(p) if dt > 0.0 => 0.5 * (p + w1),
+            _ => w1,
+        };
+        self.last_w1 = Some(w1);
+        let single = step_rate.map(|r| w1_mean - r);
         if self.enc0.is_none() {
             self.enc0 = e.encoder_count;
         }
@@ -484,6 +497,24 @@ impl StopAcc {
         }
     }
 
+    /// [`StopAcc::add`] for the level only (a navigator whose turn rate is another's).
+    pub(crate) fn add_level(
+        &mut self,
+        x: &NavInput,
+        t_s: f64,
+        accel: [f64; 2],
+        settle_s: f64,
+        settle_periods: f64,
+    ) {
+        if settled(x, settle_s, settle_periods) {
+            self.level.add(accel);
+            self.t_sum += t_s;
+            self.n += 1.0;
+        } else {
+            self.level = Leveling::default();
+        }
+    }
+
     pub(crate) fn new() -> Self {
         Self {
             reg: RateRegression::default(),
@@ -504,11 +535,18 @@ pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru
         return;
     }
     let t = acc.t_sum / acc.n;
-    if first {
+    if first || !err.gyro.is_initialised() {
+        // the initial alignment; when the first stop had no settled sample (a short initial
+        // static period) it happens at the first stop that has some; without a rate
+        // sensitivity fit (the rate-correlated error then stays in the bias) when the
+        // platform rate did not vary enough there
         if let Some(fit) = acc.reg.fit(0.5) {
             err.slope = fit.slope;
             let r = (fit.residual_std.powi(2) / fit.count).max(1e-16);
             err.gyro.update(t, fit.bias, r, RATE_SIGMA0);
+        } else if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
+            let r = (s * s / acc.reg.count()).max(1e-16);
+            err.gyro.update(t, m, r, RATE_SIGMA0);
         }
     } else if zaru {
         if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
@@ -535,6 +573,8 @@ struct InertialNav {
     seg: SegmentAccumulator,
     acc: StopAcc,
     prev_rate: Option<f64>,
+    /// The smoothed turn rate of the previous epoch as this epoch's turning terms used it.
+    turn_prev: f64,
     turn_smooth: OnePole,
     point_m: [f64; 2],
     settle_s: f64,
@@ -598,6 +638,7 @@ impl InertialNav {
             seg: SegmentAccumulator::default(),
             acc: StopAcc::new(),
             prev_rate: None,
+            turn_prev: 0.0,
             turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             point_m,
             settle_s: cfg.settle_s,
@@ -617,7 +658,19 @@ impl InertialNav {
         ]
     }
 
-    fn step(&mut self, x: &NavInput, t_s: f64, inv_dt: f64, stationary: bool) -> Option<Pose> {
+    /// One epoch. `lead`: the pair's navigator, already stepped at this epoch, when this
+    /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
+    /// gyro error model fed the same stop data — so that the heading and the turning terms
+    /// are taken from it instead of being computed again (bit for bit the same values).
+    #[inline]
+    fn step(
+        &mut self,
+        x: &NavInput,
+        t_s: f64,
+        inv_dt: f64,
+        stationary: bool,
+        lead: Option<&InertialNav>,
+    ) -> Option<Pose> {
         let rate_raw = method_rate(self.kind, &x.front)?;
         let a_raw = method_accel(self.kind, x);
         let dt = x.front.dt_s;
@@ -638,12 +691,23 @@ impl InertialNav {
                 self.in_stop = true;
                 self.acc = StopAcc::new();
             }
-            self.acc
-                .add(x, t_s, rate_raw, a_raw, self.settle_s, self.settle_periods);
-            let hold = self.zaru || self.stops_done == 0;
-            let rate = rate_raw - self.gyro_error(t_s, wrot);
-            self.mech.heading_step(rate, dt, hold);
-            self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
+            match lead {
+                Some(l) => {
+                    // the turn rate's stop statistics are the lead's
+                    self.acc
+                        .add_level(x, t_s, a_raw, self.settle_s, self.settle_periods);
+                    self.mech.follow_heading(&l.mech);
+                    self.prev_rate = l.prev_rate;
+                }
+                None => {
+                    self.acc
+                        .add(x, t_s, rate_raw, a_raw, self.settle_s, self.settle_periods);
+                    let hold = self.zaru || self.stops_done == 0;
+                    let rate = rate_raw - self.gyro_error(t_s, wrot);
+                    self.mech.heading_step(rate, dt, hold);
+                    self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
+                }
+            }
             self.mech.hold_still([0.0; 2]);
         } else {
             if self.in_stop {
@@ -653,18 +717,28 @@ impl InertialNav {
                 self.in_stop = false;
                 self.seg.start();
             }
-            let rate = rate_raw - self.gyro_error(t_s, wrot);
-            self.mech.heading_step(rate, dt, false);
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
-            // turning terms from a smoothed rate: a step-derived platform rate is quantised
-            // (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would rectify that noise
-            let rs = self.turn_smooth.update(rate, dt);
+            let (rs, prev) = match lead {
+                Some(l) => {
+                    self.mech.follow_heading(&l.mech);
+                    (l.prev_rate.unwrap_or(0.0), l.turn_prev)
+                }
+                None => {
+                    let rate = rate_raw - self.gyro_error(t_s, wrot);
+                    self.mech.heading_step(rate, dt, false);
+                    // turning terms from a smoothed rate: a step-derived platform rate is
+                    // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
+                    // rectify that noise
+                    let rs = self.turn_smooth.update(rate, dt);
+                    (rs, self.prev_rate.unwrap_or(rs))
+                }
+            };
             if self.point_m != [0.0, 0.0] {
-                let prev = self.prev_rate.unwrap_or(rs);
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
+            self.turn_prev = prev;
             self.prev_rate = Some(rs);
             self.mech.accel_step(a, dt);
             self.seg.step(dt);
@@ -686,8 +760,7 @@ pub(crate) struct NavBank {
     pub(crate) delay: Ring<NavInput>,
     pub(crate) flag_seen: bool,
     navs: [InertialNav; 3],
-    pub(crate) enc_pos: [f64; 2],
-    pub(crate) enc_last: Option<f64>,
+    pub(crate) encoder: crate::nav::encoder::LiveEncoder,
     pub(crate) fused: Option<FusedFilter>,
     pub(crate) fused_cfg: (KalmanConfig, [f64; 2], f64, f64, f64, usize),
     /// The point whose acceleration the fused filter gets (the baseline's midpoint).
@@ -742,8 +815,7 @@ impl NavBank {
                 InertialNav::new(Kind::Single, p0, psi0, [p1.x, p1.y], cfg, history),
                 InertialNav::new(Kind::Pair, p0, psi0, mid, cfg, history),
             ],
-            enc_pos: p0,
-            enc_last: None,
+            encoder: crate::nav::encoder::LiveEncoder::new(p0),
             fused: None,
             fused_cfg: (
                 cfg.kalman,
@@ -778,7 +850,7 @@ impl NavBank {
     pub(crate) fn push(
         &mut self,
         x: NavInput,
-        out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3]),
+        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
     ) {
         let Some(det) = &mut self.detector else {
             return;
@@ -817,7 +889,7 @@ impl NavBank {
 
     pub(crate) fn flush(
         &mut self,
-        out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3]),
+        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
     ) {
         let last = self.navs[2].in_stop;
         while let Some(y) = self.delay.pop() {
@@ -829,7 +901,7 @@ impl NavBank {
         &mut self,
         x: NavInput,
         quiet: bool,
-        out: &mut impl FnMut(LiveEstimate, [Option<ZuptCorrection>; 3]),
+        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
     ) {
         let t0 = *self.t0.get_or_insert(x.front.t);
         let t_s = x.front.t.seconds_since(t0);
@@ -854,12 +926,16 @@ impl NavBank {
         let mut corr = [None; 3];
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
-        for (i, nav) in self.navs.iter_mut().enumerate() {
-            if flags_only && i != 2 {
-                continue;
-            }
-            poses[i] = nav.step(&x, t_s, inv_dt, stationary);
-            corr[i] = nav.last_correction;
+        // the pair first: `zupt` takes its heading and turning terms
+        let [zupt, single, pair] = &mut self.navs;
+        poses[2] = pair.step(&x, t_s, inv_dt, stationary, None);
+        corr[2] = pair.last_correction;
+        if !flags_only {
+            let lead = poses[2].is_some().then_some(&*pair);
+            poses[0] = zupt.step(&x, t_s, inv_dt, stationary, lead);
+            corr[0] = zupt.last_correction;
+            poses[1] = single.step(&x, t_s, inv_dt, stationary, None);
+            corr[1] = single.last_correction;
         }
         if !self.has_pair {
             poses[0] = None;
@@ -868,27 +944,22 @@ impl NavBank {
         if x.front.angle_source != AngleSource::Steps {
             poses[1] = None;
         }
-        // encoder: distance increments along the pair's heading
+        // encoder: distance increments along the pair's heading, gaps in /encoder bridged
+        // with the pair's along-track speed (nav::encoder)
         if let Some(e) = x.front.encoder_m {
-            let d = e - self.enc_last.unwrap_or(e);
-            self.enc_last = Some(e);
-            let psi = self.navs[2].mech.state.heading_rad;
-            let dn = self.navs[2].mech.to_nav([d, 0.0]);
-            self.enc_pos[0] += dn[0];
-            self.enc_pos[1] += dn[1];
-            let v = if x.front.dt_s > 0.0 {
-                [dn[0] * inv_dt, dn[1] * inv_dt]
-            } else {
-                [0.0; 2]
-            };
+            let pair = &mut self.navs[2];
+            let p = self.encoder.step(&crate::nav::encoder::LiveEncoderEpoch {
+                encoder_m: e,
+                fresh: x.front.encoder_count.is_some(),
+                dt_s: x.front.dt_s,
+                inv_dt,
+                heading_rad: pair.mech.state.heading_rad,
+                heading_unit: pair.mech.to_nav([1.0, 0.0]),
+                velocity_m_s: pair.mech.state.v_m_s,
+                stationary,
+            });
             if self.has_pair {
-                poses[3] = Some(Pose {
-                    x_m: self.enc_pos[0],
-                    y_m: self.enc_pos[1],
-                    heading_rad: psi,
-                    vx_m_s: v[0],
-                    vy_m_s: v[1],
-                });
+                poses[3] = Some(p);
             }
         }
         if let (Some(f), true) = (&mut self.fused, self.has_pair) {
@@ -907,13 +978,13 @@ impl NavBank {
             });
         }
         out(
-            LiveEstimate {
+            &LiveEstimate {
                 t: x.front.t,
                 stationary,
                 poses,
                 input: x,
             },
-            corr,
+            &corr,
         );
     }
 }
@@ -1016,8 +1087,8 @@ impl LivePipeline {
         let log = &mut self.zupt_log;
         if let Some(b) = &mut self.bank {
             b.flush(&mut |e, c| {
-                Self::record(log, &c);
-                pending.push(e);
+                Self::record(log, c);
+                pending.push(*e);
             });
         }
     }
@@ -1103,8 +1174,8 @@ impl LivePipeline {
         let log = &mut self.zupt_log;
         if let Some(b) = &mut self.bank {
             b.push(x, &mut |e, c| {
-                Self::record(log, &c);
-                pending.push(e);
+                Self::record(log, c);
+                pending.push(*e);
             });
         }
     }

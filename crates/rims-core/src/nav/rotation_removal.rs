@@ -99,13 +99,16 @@ impl RotationRemover {
     /// the smoothed measured rate. The first frame initialises the state at rest on itself.
     #[inline]
     pub fn process(&mut self, omega_rot_smoothed_rad_s: f64, frame: &mut [f64; 4]) {
-        self.filter
-            .retune(self.cfg.f_rot_for(omega_rot_smoothed_rad_s));
         if !self.started {
             self.state.init_steady(frame);
             self.started = true;
         }
-        self.filter.process(&mut self.state, frame);
+        // retune + one frame in a single call (bit-identical to `retune` then `process`)
+        self.filter.retune_process4(
+            self.cfg.f_rot_for(omega_rot_smoothed_rad_s),
+            &mut self.state,
+            frame,
+        );
     }
 
     /// The frequency the filter is currently tuned to, Hz.
