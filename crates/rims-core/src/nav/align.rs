@@ -487,16 +487,24 @@ impl TimeAligner {
     /// With `flush`, release it even if other streams have not caught up (end of input).
     #[inline]
     pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
-        let t = self.imu1.front()?.t;
-        let [g2, gp, ge] = self.gate;
-        let ready = t.0 < g2.min(gp).min(ge)
-            || flush
-            || self.imu1.is_full()
-            || self.newest_imu1.ns_since(t) > self.max_wait_ns;
-        if !ready {
+        if !self.ready(flush) {
             return None;
         }
         Some(self.release())
+    }
+
+    /// Whether [`Self::pop`] would release an epoch now: a few inlined instructions, so a
+    /// caller can skip its draining loop after the (most) pushes that release nothing.
+    #[inline]
+    pub fn ready(&self, flush: bool) -> bool {
+        let Some(s) = self.imu1.front() else {
+            return false;
+        };
+        let [g2, gp, ge] = self.gate;
+        s.t.0 < g2.min(gp).min(ge)
+            || flush
+            || self.imu1.is_full()
+            || self.newest_imu1.ns_since(s.t) > self.max_wait_ns
     }
 
     /// Release IMU1's oldest sample (there is one) as an epoch.
@@ -1201,7 +1209,9 @@ mod tests {
                 }
                 let flush = rnd() < 0.01;
                 loop {
+                    let ready = new.ready(flush);
                     let (a, b) = (new.pop(flush), old.pop(flush));
+                    assert_eq!(ready, a.is_some());
                     assert_eq!(a, b, "case {case}");
                     if let (Some(a), Some(b)) = (a, b) {
                         let bits = |e: &AlignedEpoch| {
