@@ -812,6 +812,15 @@ def main(argv):
     k_f = a.kappa_drift * (t_fine - a.static_s) / t_run
     e_single = np.cumsum(k_f * senses[0] * w_f) * 0.01
     single_drift = drift_metric(t_fine, e_single, legs, a.static_s)
+    # the same when the single IMU is aligned at a later stop k instead (its gyro bias measured
+    # in the middle of that stop, the heading free from its end): for an initial static period
+    # too short to align in
+    single_drift_by_stop = []
+    for s0, s1 in course.stops:
+        t_align = a.static_s if s0 == 0.0 else 0.5 * (s0 + s1)
+        e_k = np.cumsum(np.where(t_fine >= s1, a.kappa_drift * (t_fine - t_align) / t_run * senses[0] * w_f, 0.0)) * 0.01
+        d_k = drift_metric(t_fine, e_k, legs, a.static_s)
+        single_drift_by_stop.append(None if d_k is None else float(d_k))
     truth = dict(
         generator="scripts/independent_sim.py",
         args=vars(a),
@@ -835,6 +844,7 @@ def main(argv):
         # heading-drift metric of that error alone
         single_imu_kappa_heading_error_end_deg=float(np.degrees(e_single[-1])) if len(e_single) else 0.0,
         single_imu_kappa_heading_drift_deg_per_s=None if single_drift is None else float(single_drift),
+        single_imu_kappa_heading_drift_deg_per_s_aligned_at_stop=single_drift_by_stop,
     )
     with open(os.path.join(a.out_dir, "truth.json"), "w") as fh:
         json.dump(truth, fh, indent=1)

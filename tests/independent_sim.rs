@@ -1059,14 +1059,20 @@ fn pipeline_on_an_independent_simulator_short_initial_static() {
     };
     let dir = tempfile::tempdir().unwrap();
     // the static period ends 6 s after the spin-up (the rate is only 'settled' ≈ 3 s after it
-    // is steady plus 3 periods): rims_single must then be aligned at the next stop (or the run
-    // refused with a warning), not carry the whole κ·ω_r z-gyro error
-    let runs = run(
+    // is steady plus 3 periods): rims_single must then be aligned at the next stop, not carry
+    // the whole κ·ω_r z-gyro error
+    let mut runs = run(
         &py,
         dir.path(),
         &["--seed", &seed(11), "--static-s", "11"],
         &[&[]],
     );
+    // rims_single is aligned at CP2 (the first stop with settled samples), so the
+    // rotation-correlated error it shows is the one accumulated from there on
+    let truth = &mut runs[0].truth;
+    let at_cp2 = truth["single_imu_kappa_heading_drift_deg_per_s_aligned_at_stop"][1].clone();
+    assert!(at_cp2.is_number(), "{at_cp2}");
+    truth["single_imu_kappa_heading_drift_deg_per_s"] = at_cp2;
     let all = Checks {
         no_position: &[],
         constant_rate: true,
