@@ -22,9 +22,11 @@
 //! non-zero angles, heading 200°, UTM-like coordinates and a 10× calibrated static model (SPSE
 //! convention); 400 Hz with IMU2 at 40 % of the interval and a 200 ppm clock skew, 4 Hz
 //! rotation, unequal lever arms and a baseline off the trolley origin in x and y; a closed loop
-//! marked on CP1 again with 2 s stops. Three cases are `#[ignore]`d until the pipeline bugs
-//! they expose are fixed (see each `ignore` reason): a trolley pushed backwards, platform-rate
-//! steps (rims_single's heading), and an initial static period without settled samples.
+//! marked on CP1 again with 2 s stops. Three cases exposed pipeline bugs, now fixed and
+//! checked here: a trolley pushed backwards (the heading-drift metric compared the part with
+//! its chord direction), platform-rate steps (rims_single paired the step rate with the
+//! instantaneous gyro), and an initial static period without settled samples (rims_single
+//! was never aligned).
 //!
 //! The seeds are fixed (the same recording every run); `RIMS_ISIM_SEED_OFFSET=n` adds `n` to
 //! each, to run the same checks on other noise realisations.
@@ -960,8 +962,6 @@ fn pipeline_on_an_independent_simulator_closed_loop_short_stops() {
 }
 
 #[test]
-#[ignore = "pipeline bug F-R2-1: the heading-drift metric compares a straight driven backwards \
-            with its chord direction (≈180° error; nav/metrics.rs Plan::dirs)"]
 fn pipeline_on_an_independent_simulator_pushed_backwards() {
     let Some(py) = python_with_numpy() else {
         return;
@@ -1003,9 +1003,6 @@ fn pipeline_on_an_independent_simulator_pushed_backwards() {
 }
 
 #[test]
-#[ignore = "pipeline bug F-R2-2: rims_single's heading is off by Δω_r·dt/2 after each platform \
-            rate change (backward-difference step rate paired with the instantaneous gyro, \
-            nav/pipeline.rs)"]
 fn pipeline_on_an_independent_simulator_rate_steps() {
     let Some(py) = python_with_numpy() else {
         return;
@@ -1051,8 +1048,6 @@ fn pipeline_on_an_independent_simulator_rate_steps() {
 }
 
 #[test]
-#[ignore = "pipeline bug F-R2-3: an initial static period without settled samples (6 s at a \
-            steady rate after the spin-up) silently leaves rims_single unaligned (0.34 °/s)"]
 fn pipeline_on_an_independent_simulator_short_initial_static() {
     let Some(py) = python_with_numpy() else {
         return;
