@@ -637,7 +637,17 @@ impl RotationFilter {
         state: &mut BankState,
         frame: &mut [f64; 4],
     ) {
+        // one length check per array, then fixed-size arrays (no per-element checks)
+        let fixed = |v: &[f64]| -> [f64; S] { v[..S].try_into().expect("S sections") };
+        let (mut a1, mut a2, mut d, mut c) = (
+            fixed(&self.a1),
+            fixed(&self.a2),
+            fixed(&self.d),
+            fixed(&self.c),
+        );
+        let m0 = fixed(&self.m0);
         if f_rot_hz.is_finite() {
+            // `retune` for one pass of `S` sections, the same operations in the same order
             let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
             self.f_rot_hz = f;
             let w = tan_pade(f * self.pi_over_fs);
@@ -646,25 +656,34 @@ impl RotationFilter {
             } else {
                 w
             };
-            self.retune_pass::<S>(0, w, w2);
+            let protos: &[Proto; S] = self.protos[..S].try_into().expect("S sections");
+            let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
+            for s in 0..S {
+                let p = &protos[s];
+                let base = match p.base {
+                    Base::Rot => w,
+                    Base::Harmonic => w2,
+                };
+                g[s] = p.alpha * base;
+                (gk[s], den[s]) = section_denominator(g[s], p.k);
+            }
+            a1 = recip(&den, self.recip);
+            for s in 0..S {
+                (a2[s], d[s], c[s]) = section_finish(g[s], gk[s], m0[s], a1[s]);
+            }
+            self.g[..S].copy_from_slice(&g);
+            self.a1[..S].copy_from_slice(&a1);
+            self.a2[..S].copy_from_slice(&a2);
+            self.d[..S].copy_from_slice(&d);
+            self.c[..S].copy_from_slice(&c);
         }
-        let coeff = |v: &[f64]| -> [f64; S] { v[..S].try_into().expect("S sections") };
-        let (a1, a2, d, m0, c) = (
-            coeff(&self.a1),
-            coeff(&self.a2),
-            coeff(&self.d),
-            coeff(&self.m0),
-            coeff(&self.c),
-        );
         let mut x = *frame;
-        let (s1, s2) = (&mut state.s1[..S * LANES], &mut state.s2[..S * LANES]);
-        for i in 0..S {
-            let t1: &mut [f64; 4] = (&mut s1[i * LANES..i * LANES + 4])
-                .try_into()
-                .expect("four lanes");
-            let t2: &mut [f64; 4] = (&mut s2[i * LANES..i * LANES + 4])
-                .try_into()
-                .expect("four lanes");
+        let states = state.s1[..S * LANES]
+            .chunks_exact_mut(LANES)
+            .zip(state.s2[..S * LANES].chunks_exact_mut(LANES));
+        for (i, (s1, s2)) in states.enumerate() {
+            let t1 = s1.first_chunk_mut::<4>().expect("four lanes");
+            let t2 = s2.first_chunk_mut::<4>().expect("four lanes");
             section_step(&mut x, t1, t2, a1[i], a2[i], d[i], m0[i], c[i]);
         }
         *frame = x;
