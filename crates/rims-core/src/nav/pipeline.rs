@@ -2,7 +2,7 @@
 //! ([`Pipeline`](crate::nav::Pipeline), in `nav::offline`), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
 
 use crate::frames::TAU;
-use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
+use crate::nav::align::{AlignStats, AlignedEpoch, TimeAligner};
 use crate::nav::alignment::{BiasModel, BiasTracker, Leveling, RateRegression};
 use crate::nav::fusion::{
     origin_accel_from_point, pair_mean, split_counter_rotation, OnePole, RateSteadiness,
@@ -240,6 +240,7 @@ impl Frontend {
         })
     }
 
+    #[inline(always)]
     fn process(&mut self, e: &AlignedEpoch) -> FrontEpoch {
         let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
         self.last_t = Some(e.t);
@@ -754,10 +755,165 @@ impl InertialNav {
     }
 }
 
+/// A fixed-capacity FIFO whose slots are written and read in place (no copy of the item in
+/// or out), for the large per-epoch items ([`NavInput`], [`LiveEstimate`]). The storage is
+/// allocated and filled once; when full, a push drops the oldest item (as `Ring::push`).
+pub(crate) struct SlotRing<T: Copy> {
+    buf: Vec<T>,
+    head: usize,
+    len: usize,
+}
+
+impl<T: Copy> SlotRing<T> {
+    /// A ring of `capacity` (at least 2) slots, each initialised to `fill` (allocates).
+    pub(crate) fn new(capacity: usize, fill: T) -> Self {
+        Self {
+            buf: vec![fill; capacity.max(2)],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    /// A ring without storage (does not allocate; only to be replaced).
+    fn empty() -> Self {
+        Self {
+            buf: Vec::new(),
+            head: 0,
+            len: 0,
+        }
+    }
+
+    /// Number of items held.
+    #[inline]
+    pub(crate) fn len(&self) -> usize {
+        self.len
+    }
+
+    #[inline(always)]
+    fn wrap(&self, i: usize) -> usize {
+        if i >= self.buf.len() {
+            i - self.buf.len()
+        } else {
+            i
+        }
+    }
+
+    /// Append an item and return its slot to be written (it holds a stale item); when
+    /// full, the oldest item is dropped.
+    #[inline]
+    pub(crate) fn push_slot(&mut self) -> &mut T {
+        if self.len == self.buf.len() {
+            self.head = self.wrap(self.head + 1);
+            self.len -= 1;
+        }
+        let i = self.wrap(self.head + self.len);
+        self.len += 1;
+        &mut self.buf[i]
+    }
+
+    /// Remove the oldest item and return it by reference (the slot stays untouched until
+    /// the next push).
+    #[inline]
+    pub(crate) fn pop_ref(&mut self) -> Option<&T> {
+        if self.len == 0 {
+            return None;
+        }
+        let i = self.head;
+        self.head = self.wrap(i + 1);
+        self.len -= 1;
+        Some(&self.buf[i])
+    }
+
+    /// Remove and return the oldest item.
+    #[inline]
+    pub(crate) fn pop(&mut self) -> Option<T> {
+        self.pop_ref().copied()
+    }
+}
+
+/// Where [`NavBank`] writes its estimates: a slot per estimate, then the epoch's ZUPT
+/// corrections once the slot is complete.
+pub(crate) trait EstimateSink {
+    /// The slot for the next estimate (every field is overwritten).
+    fn slot(&mut self) -> &mut LiveEstimate;
+    /// The estimate in the last slot is complete; these are its corrections.
+    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]);
+}
+
+/// A sink that hands each estimate to a closure.
+struct ClosureSink<F> {
+    est: LiveEstimate,
+    f: F,
+}
+
+impl<F: FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3])> EstimateSink for ClosureSink<F> {
+    #[inline]
+    fn slot(&mut self) -> &mut LiveEstimate {
+        &mut self.est
+    }
+    #[inline]
+    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]) {
+        (self.f)(&self.est, corr)
+    }
+}
+
+/// The live pipeline's sink: estimates written in place into the `pending` queue.
+struct PendingSink<'a> {
+    pending: &'a mut SlotRing<LiveEstimate>,
+    log: &'a mut Option<[Vec<ZuptCorrection>; 3]>,
+}
+
+impl EstimateSink for PendingSink<'_> {
+    #[inline]
+    fn slot(&mut self) -> &mut LiveEstimate {
+        self.pending.push_slot()
+    }
+    #[inline]
+    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]) {
+        LivePipeline::record(self.log, corr);
+    }
+}
+
+impl NavInput {
+    /// A placeholder (storage fill; never navigated).
+    pub(crate) fn blank() -> Self {
+        Self {
+            front: FrontEpoch {
+                t: TimestampNs(0),
+                dt_s: 0.0,
+                omega_z_rad_s: [0.0; 2],
+                omega_rot_rad_s: 0.0,
+                omega_rot_smoothed_rad_s: 0.0,
+                omega_motion_rad_s: 0.0,
+                omega_single_rad_s: None,
+                accel_trolley_m_s2: [[0.0; 2]; 2],
+                encoder_m: None,
+                encoder_count: None,
+                rate_steady_s: 0.0,
+                angle_source: AngleSource::Steps,
+            },
+            accel_filtered_m_s2: [[0.0; 2]; 2],
+            f_rot_hz: 0.0,
+        }
+    }
+}
+
+impl LiveEstimate {
+    /// A placeholder (storage fill).
+    pub(crate) fn blank() -> Self {
+        Self {
+            t: TimestampNs(0),
+            stationary: false,
+            poses: [None; 5],
+            input: NavInput::blank(),
+        }
+    }
+}
+
 /// The causal navigators behind the stop detector's delay line.
 pub(crate) struct NavBank {
     pub(crate) detector: Option<QuietDetector>,
-    pub(crate) delay: Ring<NavInput>,
+    pub(crate) delay: SlotRing<NavInput>,
     pub(crate) flag_seen: bool,
     navs: [InertialNav; 3],
     pub(crate) encoder: crate::nav::encoder::LiveEncoder,
@@ -808,7 +964,7 @@ impl NavBank {
         });
         Self {
             detector: None,
-            delay: Ring::with_capacity(2),
+            delay: SlotRing::new(2, NavInput::blank()),
             flag_seen: false,
             navs: [
                 InertialNav::new(Kind::Zupt, p0, psi0, mid, cfg, history),
@@ -837,7 +993,7 @@ impl NavBank {
 
     pub(crate) fn init(&mut self, dt_s: f64) {
         let d = QuietDetector::new(self.cfg_stop, dt_s);
-        self.delay = Ring::with_capacity(2 * d.lag() + 4);
+        self.delay = SlotRing::new(2 * d.lag() + 4, NavInput::blank());
         self.detector = Some(d);
         let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
         if self.live_fused {
@@ -852,16 +1008,36 @@ impl NavBank {
         x: NavInput,
         out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
     ) {
+        let mut sink = ClosureSink {
+            est: LiveEstimate::blank(),
+            f: out,
+        };
+        self.push_with(|slot| *slot = x, &mut sink);
+    }
+
+    /// [`NavBank::push`] with the input written by `write` straight into its slot of the
+    /// delay line, and the estimates into `sink`'s slots.
+    #[inline]
+    pub(crate) fn push_with(
+        &mut self,
+        write: impl FnOnce(&mut NavInput),
+        sink: &mut impl EstimateSink,
+    ) {
         let Some(det) = &mut self.detector else {
+            let mut x = NavInput::blank();
+            write(&mut x);
             return;
         };
+        let x = self.delay.push_slot();
+        write(x);
+        let x = &*x;
         let pair = &self.navs[2];
         let t_s = self.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
         let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
         // the level is known after the first stop; before, the detector tests the window's
         // spread instead of its mean
         let level = (pair.stops_done > 0).then(|| pair.level(t_s));
-        let check_accel = settled(&x, pair.settle_s, pair.settle_periods);
+        let check_accel = settled(x, pair.settle_s, pair.settle_periods);
         let flag = det.push(
             a,
             x.front.omega_motion_rad_s,
@@ -870,20 +1046,15 @@ impl NavBank {
             check_accel,
             pair.gyro_error(t_s, x.front.omega_rot_smoothed_rad_s),
         );
-        self.delay.push(x);
         if let Some(f) = flag {
             if !self.flag_seen {
                 self.flag_seen = true;
                 let lag = self.detector.as_ref().map_or(0, |d| d.lag());
                 while self.delay.len() > lag + 1 {
-                    if let Some(y) = self.delay.pop() {
-                        self.emit(y, f, out);
-                    }
+                    self.emit_oldest(f, sink);
                 }
             }
-            if let Some(y) = self.delay.pop() {
-                self.emit(y, f, out);
-            }
+            self.emit_oldest(f, sink);
         }
     }
 
@@ -891,18 +1062,35 @@ impl NavBank {
         &mut self,
         out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
     ) {
+        let mut sink = ClosureSink {
+            est: LiveEstimate::blank(),
+            f: out,
+        };
+        self.flush_with(&mut sink);
+    }
+
+    /// [`NavBank::flush`] into `sink`.
+    pub(crate) fn flush_with(&mut self, sink: &mut impl EstimateSink) {
         let last = self.navs[2].in_stop;
-        while let Some(y) = self.delay.pop() {
-            self.emit(y, last, out);
+        while self.delay.len() > 0 {
+            self.emit_oldest(last, sink);
         }
     }
 
-    pub(crate) fn emit(
-        &mut self,
-        x: NavInput,
-        quiet: bool,
-        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
-    ) {
+    /// Emit the oldest input of the delay line (if any), read in place.
+    #[inline]
+    fn emit_oldest(&mut self, quiet: bool, sink: &mut impl EstimateSink) {
+        // the delay line is moved out for the call (no allocation, no copy of its items)
+        let mut delay = std::mem::replace(&mut self.delay, SlotRing::empty());
+        if let Some(x) = delay.pop_ref() {
+            self.emit(x, quiet, sink);
+        }
+        self.delay = delay;
+    }
+
+    /// One estimate of input `x`, written into the next slot of `sink`.
+    #[inline]
+    pub(crate) fn emit(&mut self, x: &NavInput, quiet: bool, sink: &mut impl EstimateSink) {
         let t0 = *self.t0.get_or_insert(x.front.t);
         let t_s = x.front.t.seconds_since(t0);
         let before_first_stop = self.navs[2].stops_done == 0;
@@ -922,19 +1110,24 @@ impl NavBank {
                 let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
                 (v1[0] * v1[0] + v1[1] * v1[1]).sqrt() < self.cfg_stop.speed_threshold_m_s
             });
-        let mut poses = [None; 5];
+        let est = sink.slot();
+        est.t = x.front.t;
+        est.stationary = stationary;
+        est.input = *x;
+        let poses = &mut est.poses;
+        *poses = [None; 5];
         let mut corr = [None; 3];
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
-        poses[2] = pair.step(&x, t_s, inv_dt, stationary, None);
+        poses[2] = pair.step(x, t_s, inv_dt, stationary, None);
         corr[2] = pair.last_correction;
         if !flags_only {
             let lead = poses[2].is_some().then_some(&*pair);
-            poses[0] = zupt.step(&x, t_s, inv_dt, stationary, lead);
+            poses[0] = zupt.step(x, t_s, inv_dt, stationary, lead);
             corr[0] = zupt.last_correction;
-            poses[1] = single.step(&x, t_s, inv_dt, stationary, None);
+            poses[1] = single.step(x, t_s, inv_dt, stationary, None);
             corr[1] = single.last_correction;
         }
         if !self.has_pair {
@@ -977,15 +1170,7 @@ impl NavBank {
                 vy_m_s: s.v_m_s[1],
             });
         }
-        out(
-            &LiveEstimate {
-                t: x.front.t,
-                stationary,
-                poses,
-                input: x,
-            },
-            &corr,
-        );
+        sink.done(&corr);
     }
 }
 
@@ -1010,7 +1195,7 @@ pub struct LivePipeline {
     remover: Option<RotationRemover>,
     bank: Option<NavBank>,
     first_t: Option<TimestampNs>,
-    pending: Ring<LiveEstimate>,
+    pending: SlotRing<LiveEstimate>,
     pending_first: Option<AlignedEpoch>,
     start_pose: Option<([f64; 2], f64)>,
     first_mark: Option<u32>,
@@ -1035,7 +1220,7 @@ impl LivePipeline {
             remover: None,
             bank: None,
             first_t: None,
-            pending: Ring::with_capacity(cfg.align_capacity),
+            pending: SlotRing::new(cfg.align_capacity, LiveEstimate::blank()),
             pending_first: None,
             start_pose: None,
             first_mark: None,
@@ -1083,12 +1268,10 @@ impl LivePipeline {
     /// End of input: release everything still buffered.
     pub fn flush(&mut self) {
         self.drain(true);
-        let pending = &mut self.pending;
-        let log = &mut self.zupt_log;
         if let Some(b) = &mut self.bank {
-            b.flush(&mut |e, c| {
-                Self::record(log, c);
-                pending.push(*e);
+            b.flush_with(&mut PendingSink {
+                pending: &mut self.pending,
+                log: &mut self.zupt_log,
             });
         }
     }
@@ -1149,34 +1332,38 @@ impl LivePipeline {
     }
 
     fn process(&mut self, e: &AlignedEpoch) {
-        let f = self.front.process(e);
         if let Some(log) = &mut self.front_log {
-            log.push(f);
+            log.push(self.front.process(e));
             return;
         }
-        let mut fr = [
-            f.accel_trolley_m_s2[0][0],
-            f.accel_trolley_m_s2[0][1],
-            f.accel_trolley_m_s2[1][0],
-            f.accel_trolley_m_s2[1][1],
-        ];
-        let mut f_rot = 0.0;
-        if let Some(r) = &mut self.remover {
-            r.process(f.omega_rot_smoothed_rad_s, &mut fr);
-            f_rot = r.f_rot_hz();
-        }
-        let x = NavInput {
-            front: f,
-            accel_filtered_m_s2: [[fr[0], fr[1]], [fr[2], fr[3]]],
-            f_rot_hz: f_rot,
+        let Some(b) = &mut self.bank else {
+            return;
         };
-        let pending = &mut self.pending;
-        let log = &mut self.zupt_log;
-        if let Some(b) = &mut self.bank {
-            b.push(x, &mut |e, c| {
-                Self::record(log, c);
-                pending.push(*e);
-            });
-        }
+        let (front, remover) = (&mut self.front, &mut self.remover);
+        // stages 1–5 and the rotation filter write the navigators' input in place
+        let write = |x: &mut NavInput| {
+            x.front = front.process(e);
+            let f = &x.front;
+            let mut fr = [
+                f.accel_trolley_m_s2[0][0],
+                f.accel_trolley_m_s2[0][1],
+                f.accel_trolley_m_s2[1][0],
+                f.accel_trolley_m_s2[1][1],
+            ];
+            let mut f_rot = 0.0;
+            if let Some(r) = remover {
+                r.process(f.omega_rot_smoothed_rad_s, &mut fr);
+                f_rot = r.f_rot_hz();
+            }
+            x.accel_filtered_m_s2 = [[fr[0], fr[1]], [fr[2], fr[3]]];
+            x.f_rot_hz = f_rot;
+        };
+        b.push_with(
+            write,
+            &mut PendingSink {
+                pending: &mut self.pending,
+                log: &mut self.zupt_log,
+            },
+        );
     }
 }
