@@ -1074,4 +1074,14 @@ fn pipeline_on_an_independent_simulator_short_initial_static() {
         causal: false,
     };
     check(&runs[0], "short static", &all);
+    // and the user is told why the first leg went unaligned
+    let warned = runs[0].analysis["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|w| {
+            w.as_str()
+                .is_some_and(|w| w.contains("initial static period") && w.contains("settled"))
+        });
+    assert!(warned, "{}", runs[0].analysis["warnings"]);
 }

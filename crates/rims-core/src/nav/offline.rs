@@ -577,6 +577,7 @@ impl Pipeline {
         } else {
             self.stream_offline(fronts, &cps, sink)?
         };
+        warnings.extend(streamed.notes.iter().cloned());
         let n = streamed.n;
         let mut methods = Vec::new();
         for (m, (count, (acc, zupts))) in Method::ALL.into_iter().zip(
@@ -685,6 +686,7 @@ impl Pipeline {
         let t = &fronts.t;
         let stops = stop_intervals(t, &flags);
         let motion_start = motion_start(t, &stops);
+        let notes = initial_static_notes(&store, &stops, cfg);
         let plan = Plan::new(t, &self.marks, cps);
         let ctx = Ctx {
             plan: &plan,
@@ -814,6 +816,7 @@ impl Pipeline {
             travelled,
             plan,
             stops,
+            notes,
         })
     }
 }
@@ -925,6 +928,7 @@ fn stream_causal<S: OutputSink>(
         travelled,
         plan,
         stops,
+        notes: Vec::new(),
     }
 }
 
@@ -1026,6 +1030,8 @@ struct Streamed {
     travelled: Vec<f64>,
     plan: Plan,
     stops: Vec<(TimestampNs, TimestampNs)>,
+    /// Warnings found while streaming.
+    notes: Vec<String>,
 }
 
 /// The front end's output for every epoch, column by column: the exact [`FrontEpoch`]s in
@@ -1261,6 +1267,39 @@ impl<T: TrackSink> Emit for PairOut<'_, '_, T> {
     fn zupt(&mut self, c: &ZuptCorrection) {
         self.pair.sink.zupt(c);
     }
+}
+
+/// A warning when the run starts standing but the platform rate never settles during that
+/// initial static period (too short after the spin-up): the initial alignment (gyro bias,
+/// rate sensitivity, level) then waits for the next stop whose rate has settled, and the
+/// estimates before it go without.
+fn initial_static_notes(
+    st: &Store<'_>,
+    stops: &[(TimestampNs, TimestampNs)],
+    cfg: &NavConfig,
+) -> Vec<String> {
+    let t = &st.fronts.t;
+    let Some(&(a, b)) = stops.first() else {
+        return Vec::new();
+    };
+    if t.is_empty() || a != t[0] {
+        return Vec::new();
+    }
+    let mut k = 0;
+    while k < t.len() && t[k] <= b {
+        if settled(&st.input(k), cfg.settle_s, cfg.settle_periods) {
+            return Vec::new();
+        }
+        k += 1;
+    }
+    vec![format!(
+        "the initial static period ({:.1} s) ended before the platform rate had settled (steady \
+         for {} s and {} rotation periods): the initial alignment waits for the next stop with \
+         a settled rate; start moving later after the spin-up",
+        b.seconds_since(a),
+        cfg.settle_s,
+        cfg.settle_periods
+    )]
 }
 
 /// Travelled-length increment from the encoder between two epochs.
