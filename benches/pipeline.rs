@@ -71,21 +71,12 @@ fn events() -> (Setup, Vec<SimEvent>) {
     (setup, ev)
 }
 
+mod common;
+
 /// Push every event and poll every estimate (the daemon's loop); returns a checksum.
 fn run(live: &mut LivePipeline, events: &[SimEvent]) -> usize {
     let mut n = 0usize;
-    for ev in events {
-        match ev {
-            SimEvent::Imu(id, s) => live.push_imu(*id, s),
-            SimEvent::Encoder(s) => live.push_encoder(s),
-            SimEvent::Platforms(s) => live.push_platforms(s),
-            SimEvent::ControlPoint(s) => live.push_control_point(s),
-            SimEvent::Truth(_) => {}
-        }
-        while let Some(e) = live.poll() {
-            n += e.stationary as usize;
-        }
-    }
+    common::feed::feed(live, events, |e| n += e.stationary as usize);
     n
 }
 
@@ -120,21 +111,12 @@ fn build_inputs() -> Inputs {
     let mut live = LivePipeline::new(&setup, &live_cfg).expect("pipeline");
     let mut inputs: Vec<FusedInput> = Vec::with_capacity(epochs);
     let mut dt = 0.01;
-    for ev in &events {
-        match ev {
-            SimEvent::Imu(id, s) => live.push_imu(*id, s),
-            SimEvent::Encoder(s) => live.push_encoder(s),
-            SimEvent::Platforms(s) => live.push_platforms(s),
-            SimEvent::ControlPoint(s) => live.push_control_point(s),
-            SimEvent::Truth(_) => {}
+    common::feed::feed(&mut live, &events, |e| {
+        if e.input.front.dt_s > 0.0 {
+            dt = e.input.front.dt_s;
         }
-        while let Some(e) = live.poll() {
-            if e.input.front.dt_s > 0.0 {
-                dt = e.input.front.dt_s;
-            }
-            inputs.push(e.input.fused_input(e.stationary, &live_cfg));
-        }
-    }
+        inputs.push(e.input.fused_input(e.stationary, &live_cfg));
+    });
     let noise = |a: Option<f64>, b: Option<f64>, d: f64| match (a, b) {
         (Some(a), Some(b)) => 0.5 * (a * a + b * b).sqrt(),
         _ => d,

@@ -19,21 +19,13 @@ use rims_core::sample::ImuId;
 use rims_sim::{Scenario, SimEvent, Simulator};
 use std::time::Instant;
 
+#[path = "../benches/common/feed.rs"]
+mod feed;
+
 #[inline(never)]
 fn run_once(live: &mut LivePipeline, events: &[SimEvent]) -> usize {
     let mut n = 0usize;
-    for ev in events {
-        match ev {
-            SimEvent::Imu(id, s) => live.push_imu(*id, s),
-            SimEvent::Encoder(s) => live.push_encoder(s),
-            SimEvent::Platforms(s) => live.push_platforms(s),
-            SimEvent::ControlPoint(s) => live.push_control_point(s),
-            SimEvent::Truth(_) => {}
-        }
-        while let Some(e) = live.poll() {
-            n += e.stationary as usize;
-        }
-    }
+    feed::feed(live, events, |e| n += e.stationary as usize);
     n
 }
 
@@ -61,25 +53,16 @@ fn main() {
         *h ^= v;
         *h = h.wrapping_mul(0x0100_0000_01b3);
     };
-    for ev in &events {
-        match ev {
-            SimEvent::Imu(id, s) => live.push_imu(*id, s),
-            SimEvent::Encoder(s) => live.push_encoder(s),
-            SimEvent::Platforms(s) => live.push_platforms(s),
-            SimEvent::ControlPoint(s) => live.push_control_point(s),
-            SimEvent::Truth(_) => {}
-        }
-        while let Some(e) = live.poll() {
-            mix(&mut hash[5], e.stationary as u64);
-            for (h, p) in hash.iter_mut().zip(&e.poses) {
-                if let Some(p) = p {
-                    for v in [p.x_m, p.y_m, p.heading_rad, p.vx_m_s, p.vy_m_s] {
-                        mix(h, v.to_bits());
-                    }
+    feed::feed(&mut live, &events, |e| {
+        mix(&mut hash[5], e.stationary as u64);
+        for (h, p) in hash.iter_mut().zip(&e.poses) {
+            if let Some(p) = p {
+                for v in [p.x_m, p.y_m, p.heading_rad, p.vx_m_s, p.vy_m_s] {
+                    mix(h, v.to_bits());
                 }
             }
         }
-    }
+    });
     println!(
         "hash zupt {:016x} single {:016x} pair {:016x} encoder {:016x} flags {:016x}",
         hash[0], hash[1], hash[2], hash[3], hash[5]

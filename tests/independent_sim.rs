@@ -589,6 +589,16 @@ fn check_ideal_headings(run: &Run, label: &str, which: impl Fn(&str) -> bool) {
     }
 }
 
+/// `analyze` warned with a message containing every one of `needles`.
+fn assert_warned(run: &Run, needles: &[&str]) {
+    let warnings = &run.analysis["warnings"];
+    let warned = warnings.as_array().unwrap().iter().any(|w| {
+        w.as_str()
+            .is_some_and(|w| needles.iter().all(|n| w.contains(n)))
+    });
+    assert!(warned, "no warning with {needles:?}: {warnings}");
+}
+
 #[test]
 fn pipeline_on_an_independent_simulator_default_course() {
     let Some(py) = python_with_numpy() else {
@@ -785,15 +795,7 @@ fn pipeline_on_an_independent_simulator_platforms_gap() {
             ..all
         },
     );
-    let warned = runs[0].analysis["warnings"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|w| {
-            w.as_str()
-                .is_some_and(|w| w.contains("gap(s) in /platforms (longest 1.0"))
-        });
-    assert!(warned, "{}", runs[0].analysis["warnings"]);
+    assert_warned(&runs[0], &["gap(s) in /platforms (longest 1.0"]);
 }
 
 #[test]
@@ -1075,13 +1077,5 @@ fn pipeline_on_an_independent_simulator_short_initial_static() {
     };
     check(&runs[0], "short static", &all);
     // and the user is told why the first leg went unaligned
-    let warned = runs[0].analysis["warnings"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|w| {
-            w.as_str()
-                .is_some_and(|w| w.contains("initial static period") && w.contains("settled"))
-        });
-    assert!(warned, "{}", runs[0].analysis["warnings"]);
+    assert_warned(&runs[0], &["initial static period", "settled"]);
 }
