@@ -51,7 +51,11 @@ pub fn pair_mean(a1: [f64; 2], a2: [f64; 2]) -> [f64; 2] {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OnePole {
     tau_s: f64,
-    y: Option<f64>,
+    y: f64,
+    /// Whether `y` holds a sample.
+    started: bool,
+    /// Started and `tau_s > 0`: the next sample is smoothed (one test per sample).
+    smoothing: bool,
     // coefficient cache: `exp` only when the sample interval changes
     last_dt: f64,
     last_a: f64,
@@ -62,7 +66,9 @@ impl OnePole {
     pub fn new(tau_s: f64) -> Self {
         Self {
             tau_s: tau_s.max(0.0),
-            y: None,
+            y: 0.0,
+            started: false,
+            smoothing: false,
             last_dt: f64::NAN,
             last_a: 1.0,
         }
@@ -71,24 +77,25 @@ impl OnePole {
     /// Feed one sample taken `dt_s` after the previous one.
     #[inline]
     pub fn update(&mut self, x: f64, dt_s: f64) -> f64 {
-        let y = match self.y {
-            None => x,
-            Some(y) if self.tau_s > 0.0 => {
-                if dt_s != self.last_dt {
-                    self.last_dt = dt_s;
-                    self.last_a = 1.0 - (-dt_s / self.tau_s).exp();
-                }
-                y + (x - y) * self.last_a
+        let y = if self.smoothing {
+            if dt_s != self.last_dt {
+                self.last_dt = dt_s;
+                self.last_a = 1.0 - (-dt_s / self.tau_s).exp();
             }
-            Some(_) => x,
+            self.y + (x - self.y) * self.last_a
+        } else {
+            // the first sample, or no smoothing (τ = 0): pass through
+            self.started = true;
+            self.smoothing = self.tau_s > 0.0;
+            x
         };
-        self.y = Some(y);
+        self.y = y;
         y
     }
 
     /// The current output.
     pub fn value(&self) -> Option<f64> {
-        self.y
+        self.started.then_some(self.y)
     }
 }
 
