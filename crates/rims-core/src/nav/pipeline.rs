@@ -293,8 +293,9 @@ impl Frontend {
         let smoothed = self.smooth.update(omega_rot, dt);
         let steady = self.steady.update(omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
+        let (sin_t, cos_t) = crate::nav::trig::sin_cos2(angles.theta_rad);
         for (i, c) in [c1, c2].iter().enumerate() {
-            let (s, co) = crate::nav::trig::sin_cos(angles.theta_rad[i]);
+            let (s, co) = (sin_t[i], cos_t[i]);
             let mut f = c.accel_xy_m_s2;
             if let Some(lever) = self.lever_m {
                 // the sensor turns with the body at ω_z (platform and trolley together):
@@ -663,7 +664,7 @@ impl InertialNav {
     /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
     /// gyro error model fed the same stop data — so that the heading and the turning terms
     /// are taken from it instead of being computed again (bit for bit the same values).
-    #[inline]
+    #[inline(always)]
     fn step(
         &mut self,
         x: &NavInput,

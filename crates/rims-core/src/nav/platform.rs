@@ -22,6 +22,8 @@ struct StepScale {
     per_rev: f64,
     inv_per_rev: f64,
     rad_per_step: f64,
+    /// `2⁵² / per_rev`: quotients from here on take the library `rem_euclid`.
+    q_max: f64,
 }
 
 impl StepScale {
@@ -31,13 +33,14 @@ impl StepScale {
             per_rev,
             inv_per_rev: 1.0 / per_rev,
             rad_per_step: TAU / per_rev,
+            q_max: 2f64.powi(52) / per_rev,
         }
     }
 
     /// The angle in `[0, 2π)` of fractional cumulative `steps`.
     #[inline]
     fn angle(&self, steps: f64) -> f64 {
-        let r = rem_euclid_by_integer(steps, self.per_rev, self.inv_per_rev);
+        let r = rem_euclid_by_integer_bounded(steps, self.per_rev, self.inv_per_rev, self.q_max);
         // r < per_rev, so the product stays below 2π (or rounds to it: wrap)
         let a = r * self.rad_per_step;
         if a >= TAU {
@@ -52,13 +55,19 @@ impl StepScale {
 /// without the (slow, software) `fmod` or a division: `x − n·y` with `n = trunc(x · inv_y)`
 /// is exact (an integer product, and a difference on `x`'s grid below `2y`), and a quotient
 /// rounded across an integer is fixed by one more exact step.
-#[inline]
+#[cfg(test)]
 fn rem_euclid_by_integer(x: f64, y: f64, inv_y: f64) -> f64 {
+    rem_euclid_by_integer_bounded(x, y, inv_y, 2f64.powi(52) / y)
+}
+
+/// [`rem_euclid_by_integer`] with its quotient bound `q_max = 2⁵² / y` precomputed.
+#[inline(always)]
+fn rem_euclid_by_integer_bounded(x: f64, y: f64, inv_y: f64, q_max: f64) -> f64 {
     if !x.is_finite() {
         return x.rem_euclid(y);
     }
     let q = x * inv_y;
-    if q.abs() >= 2f64.powi(52) / y {
+    if q.abs() >= q_max {
         return x.rem_euclid(y);
     }
     // trunc(q) without the libm call (|q| < 2⁵² converts exactly)
@@ -188,6 +197,7 @@ impl PlatformTracker {
 
     /// Angles at this epoch from its step counts, or (without steps) by integrating
     /// `omega_rot_rad_s` over `dt_s`.
+    #[inline(always)]
     pub fn update(
         &mut self,
         steps: Option<[f64; 2]>,

@@ -15,18 +15,19 @@
 // the constants are fdlibm's literals as published (they round to the intended doubles)
 #![allow(clippy::excessive_precision)]
 
+const FRAC_2_PI: f64 = std::f64::consts::FRAC_2_PI;
+// π/2 = PIO2_HI + PIO2_LO, PIO2_HI with 33 significant bits (fdlibm's pio2_1, pio2_1t)
+const PIO2_HI: f64 = 1.570_796_326_734_125_614_17e0;
+const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
+// round to nearest without the libm call: adding 1.5·2⁵² leaves the integer part
+const ROUND: f64 = 6_755_399_441_055_744.0;
+
 /// `(sin x, cos x)` (see the module docs for accuracy).
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
     if x.is_nan() || x.abs() >= 1_048_576.0 {
         return x.sin_cos();
     }
-    const FRAC_2_PI: f64 = std::f64::consts::FRAC_2_PI;
-    // π/2 = PIO2_HI + PIO2_LO, PIO2_HI with 33 significant bits (fdlibm's pio2_1, pio2_1t)
-    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17e0;
-    const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
-    // round to nearest without the libm call: adding 1.5·2⁵² leaves the integer part
-    const ROUND: f64 = 6_755_399_441_055_744.0;
     let kf = (x * FRAC_2_PI + ROUND) - ROUND;
     let r = (x - kf * PIO2_HI) - kf * PIO2_LO;
     let (s, c) = kernel(r);
@@ -36,6 +37,51 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         2 => (-s, -c),
         _ => (-c, s),
     }
+}
+
+/// [`sin_cos`] of two angles, `([sin x₀, sin x₁], [cos x₀, cos x₁])`: the same operations
+/// lane by lane (so the very same bits), written so that the two lanes share vector
+/// instructions (the two platform angles of an epoch).
+#[inline]
+pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    if x[0].is_nan() || x[1].is_nan() || x[0].abs() >= 1_048_576.0 || x[1].abs() >= 1_048_576.0 {
+        let (s0, c0) = sin_cos(x[0]);
+        let (s1, c1) = sin_cos(x[1]);
+        return ([s0, s1], [c0, c1]);
+    }
+    let mut kf = [0.0; 2];
+    let mut r = [0.0; 2];
+    for l in 0..2 {
+        kf[l] = (x[l] * FRAC_2_PI + ROUND) - ROUND;
+        r[l] = (x[l] - kf[l] * PIO2_HI) - kf[l] * PIO2_LO;
+    }
+    let (s, c) = kernel2(r);
+    let (mut so, mut co) = ([0.0; 2], [0.0; 2]);
+    const SIGN: u64 = 1 << 63;
+    for l in 0..2 {
+        // quadrant q: (s, c), (c, −s), (−s, −c), (−c, s); a negation flips the sign bit
+        let q = (kf[l] as i64) & 3;
+        let (a, b) = if q & 1 == 0 {
+            (s[l], c[l])
+        } else {
+            (c[l], s[l])
+        };
+        let neg_a = if q & 2 != 0 { SIGN } else { 0 };
+        let neg_b = if q == 1 || q == 2 { SIGN } else { 0 };
+        so[l] = f64::from_bits(a.to_bits() ^ neg_a);
+        co[l] = f64::from_bits(b.to_bits() ^ neg_b);
+    }
+    (so, co)
+}
+
+/// [`kernel`] on two lanes.
+#[inline(always)]
+fn kernel2(r: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let (mut s, mut c) = ([0.0; 2], [0.0; 2]);
+    for l in 0..2 {
+        (s[l], c[l]) = kernel(r[l]);
+    }
+    (s, c)
 }
 
 /// fdlibm's `__kernel_sin(r, 0, 0)` and `__kernel_cos(r, 0)` for `|r| ≤ π/4`.
@@ -98,6 +144,27 @@ mod tests {
         }
         assert!(worst < 2.0, "{worst} ulps");
         assert!(worst_abs < 2.3e-16, "{worst_abs}");
+    }
+
+    /// The two-lane version gives `sin_cos`'s bits, lane by lane (all quadrants, NaN, big).
+    #[test]
+    fn sin_cos2_is_sin_cos_bit_for_bit() {
+        let mut x = 0.271_828_f64;
+        let mut vals = vec![0.0, -0.0, f64::NAN, 3.0e7, -2.0e6, f64::INFINITY];
+        for k in 0..40_000 {
+            x = (x * 7919.0 + 0.618_033_988_7).fract();
+            vals.push((x - 0.5) * [2.0, 7.0, 100.0, 1.0e6][k % 4]);
+        }
+        for k in -64..=64 {
+            vals.push(k as f64 * std::f64::consts::FRAC_PI_4);
+        }
+        let bits = |v: (f64, f64)| (v.0.to_bits(), v.1.to_bits());
+        for w in vals.windows(2) {
+            let (s, c) = sin_cos2([w[0], w[1]]);
+            for l in 0..2 {
+                assert_eq!(bits((s[l], c[l])), bits(sin_cos(w[l])), "{}", w[l]);
+            }
+        }
     }
 
     #[test]
