@@ -16,8 +16,8 @@ pub fn feed(live: &mut LivePipeline, events: &[SimEvent], mut each: impl FnMut(&
             SimEvent::ControlPoint(s) => live.push_control_point(s),
             SimEvent::Truth(_) => {}
         }
-        while let Some(e) = live.poll() {
-            each(&e);
+        while let Some(e) = live.poll_ref() {
+            each(e);
         }
     }
 }

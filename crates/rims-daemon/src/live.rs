@@ -308,7 +308,7 @@ fn run(
                 LiveIn::Platforms(s) => nav.push_platforms(&s),
                 LiveIn::Mark(m) => nav.push_control_point(&m),
             }
-            while let Some(e) = nav.poll() {
+            while let Some(e) = nav.poll_ref() {
                 shared.estimates.fetch_add(1, Ordering::Relaxed);
                 if next_pub.is_some_and(|n| e.t.0 < n) {
                     continue;

@@ -1238,19 +1238,28 @@ impl LivePipeline {
     /// Push an IMU sample.
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
         self.aligner.push_imu(imu, *s);
-        self.drain(false);
+        // most pushes release nothing: skip the drain's set-up then
+        if self.aligner.ready(false) {
+            self.drain(false);
+        }
     }
 
     /// Push an encoder sample.
     pub fn push_encoder(&mut self, s: &EncoderSample) {
         self.aligner.push_encoder(*s);
-        self.drain(false);
+        // most pushes release nothing: skip the drain's set-up then
+        if self.aligner.ready(false) {
+            self.drain(false);
+        }
     }
 
     /// Push a platform sample.
     pub fn push_platforms(&mut self, s: &PlatformSample) {
         self.aligner.push_platforms(*s);
-        self.drain(false);
+        // most pushes release nothing: skip the drain's set-up then
+        if self.aligner.ready(false) {
+            self.drain(false);
+        }
     }
 
     /// A control-point mark (the first one fixes the start position when it comes before
@@ -1264,6 +1273,13 @@ impl LivePipeline {
     /// The next estimate, if any.
     pub fn poll(&mut self) -> Option<LiveEstimate> {
         self.pending.pop()
+    }
+
+    /// The next estimate, if any, borrowed from the pipeline's queue instead of copied out
+    /// (the same sequence as [`LivePipeline::poll`]; valid until the next call on the
+    /// pipeline).
+    pub fn poll_ref(&mut self) -> Option<&LiveEstimate> {
+        self.pending.pop_ref()
     }
 
     /// End of input: release everything still buffered.
