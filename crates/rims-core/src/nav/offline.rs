@@ -181,6 +181,26 @@ pub struct EpochSignals {
     pub encoder_m: Option<f64>,
 }
 
+impl EpochSignals {
+    /// The signals of one epoch's stage inputs, with the stop detector's verdict.
+    fn of(x: &NavInput, stationary: bool) -> Self {
+        let f = &x.front;
+        Self {
+            t: f.t,
+            omega_z_rad_s: f.omega_z_rad_s,
+            omega_rot_rad_s: f.omega_rot_rad_s,
+            omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
+            omega_motion_rad_s: f.omega_motion_rad_s,
+            omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
+            f_rot_hz: x.f_rot_hz,
+            accel_trolley_m_s2: f.accel_trolley_m_s2,
+            accel_filtered_m_s2: x.accel_filtered_m_s2,
+            stationary,
+            encoder_m: f.encoder_m,
+        }
+    }
+}
+
 /// What the offline stages know before they stream their results.
 #[derive(Clone, Copy, Debug)]
 pub struct RunInfo<'a> {
@@ -742,21 +762,7 @@ impl Pipeline {
             });
             // this thread: the stage signals, zupt and rims_single
             for k in 0..n {
-                let x = store.input(k);
-                let f = &x.front;
-                sink.epoch(&EpochSignals {
-                    t: f.t,
-                    omega_z_rad_s: f.omega_z_rad_s,
-                    omega_rot_rad_s: f.omega_rot_rad_s,
-                    omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
-                    omega_motion_rad_s: f.omega_motion_rad_s,
-                    omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
-                    f_rot_hz: x.f_rot_hz,
-                    accel_trolley_m_s2: f.accel_trolley_m_s2,
-                    accel_filtered_m_s2: x.accel_filtered_m_s2,
-                    stationary: store.flags[k],
-                    encoder_m: f.encoder_m,
-                });
+                sink.epoch(&EpochSignals::of(&store.input(k), store.flags[k]));
             }
             if saw_imu2 {
                 zupts[Method::Zupt.index()] =
@@ -869,20 +875,7 @@ fn stream_causal<S: OutputSink>(
     let mut prev_enc: Option<f64> = None;
     replay(&mut |e: &LiveEstimate| {
         debug_assert!(k < n && t[k] == e.t && flags[k] == e.stationary);
-        let f = &e.input.front;
-        sink.epoch(&EpochSignals {
-            t: f.t,
-            omega_z_rad_s: f.omega_z_rad_s,
-            omega_rot_rad_s: f.omega_rot_rad_s,
-            omega_rot_smoothed_rad_s: f.omega_rot_smoothed_rad_s,
-            omega_motion_rad_s: f.omega_motion_rad_s,
-            omega_single_rad_s: f.omega_single_rad_s.unwrap_or(f64::NAN),
-            f_rot_hz: e.input.f_rot_hz,
-            accel_trolley_m_s2: f.accel_trolley_m_s2,
-            accel_filtered_m_s2: e.input.accel_filtered_m_s2,
-            stationary: e.stationary,
-            encoder_m: f.encoder_m,
-        });
+        sink.epoch(&EpochSignals::of(&e.input, e.stationary));
         for (tr, p) in tracks.iter_mut().zip(&e.poses) {
             if let Some(p) = p {
                 tr.pose(e.t, p);
@@ -890,13 +883,13 @@ fn stream_causal<S: OutputSink>(
         }
         if let Some(tv) = &mut tv {
             let d = if k > 0 {
-                encoder_step(f.encoder_m, prev_enc)
+                encoder_step(e.input.front.encoder_m, prev_enc)
             } else {
                 0.0
             };
             tv.step(&plan, k, d);
         }
-        prev_enc = f.encoder_m;
+        prev_enc = e.input.front.encoder_m;
         k += 1;
     });
     debug_assert_eq!(k, n, "the replay gives the first pass's epochs");
