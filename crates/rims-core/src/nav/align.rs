@@ -56,6 +56,17 @@ impl<T: Copy> Ring<T> {
         }
     }
 
+    /// An empty ring that owns no storage: a placeholder while a ring is moved out for a
+    /// call (making it allocates nothing; pushing into it would).
+    pub(crate) fn unallocated() -> Self {
+        Self {
+            buf: Vec::new(),
+            cap: 2,
+            head: 0,
+            len: 0,
+        }
+    }
+
     /// `i` wrapped into `0..cap`, for `i < 2·cap`.
     #[inline(always)]
     fn wrap(&self, i: usize) -> usize {
@@ -108,6 +119,24 @@ impl<T: Copy> Ring<T> {
         }
         self.len += 1;
         None
+    }
+
+    /// Append an item written in place: returns its slot, which holds a stale item (on the
+    /// first pass through the storage, `fill()`) to be overwritten. When full, the oldest item
+    /// is dropped. For large items, which [`Ring::push`] would copy in.
+    #[inline]
+    pub fn push_slot(&mut self, fill: impl FnOnce() -> T) -> &mut T {
+        if self.len == self.cap {
+            self.head = self.wrap(self.head + 1);
+            self.len -= 1;
+        }
+        let idx = self.slot(self.len);
+        if idx >= self.buf.len() {
+            // first pass: slots are reached in order, within the reserved storage
+            self.buf.push(fill());
+        }
+        self.len += 1;
+        &mut self.buf[idx]
     }
 
     /// Remove and return the oldest item.

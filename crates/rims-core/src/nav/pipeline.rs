@@ -2,7 +2,7 @@
 //! ([`Pipeline`](crate::nav::Pipeline), in `nav::offline`), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
 
 use crate::frames::TAU;
-use crate::nav::align::{AlignStats, AlignedEpoch, TimeAligner};
+use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
 use crate::nav::alignment::{BiasModel, BiasTracker, Leveling, RateRegression};
 use crate::nav::fusion::{
     origin_accel_from_point, pair_mean, split_counter_rotation, OnePole, RateSteadiness,
@@ -756,82 +756,6 @@ impl InertialNav {
     }
 }
 
-/// A fixed-capacity FIFO whose slots are written and read in place (no copy of the item in
-/// or out), for the large per-epoch items ([`NavInput`], [`LiveEstimate`]). The storage is
-/// allocated and filled once; when full, a push drops the oldest item (as `Ring::push`).
-pub(crate) struct SlotRing<T: Copy> {
-    buf: Vec<T>,
-    head: usize,
-    len: usize,
-}
-
-impl<T: Copy> SlotRing<T> {
-    /// A ring of `capacity` (at least 2) slots, each initialised to `fill` (allocates).
-    pub(crate) fn new(capacity: usize, fill: T) -> Self {
-        Self {
-            buf: vec![fill; capacity.max(2)],
-            head: 0,
-            len: 0,
-        }
-    }
-
-    /// A ring without storage (does not allocate; only to be replaced).
-    fn empty() -> Self {
-        Self {
-            buf: Vec::new(),
-            head: 0,
-            len: 0,
-        }
-    }
-
-    /// Number of items held.
-    #[inline]
-    pub(crate) fn len(&self) -> usize {
-        self.len
-    }
-
-    #[inline(always)]
-    fn wrap(&self, i: usize) -> usize {
-        if i >= self.buf.len() {
-            i - self.buf.len()
-        } else {
-            i
-        }
-    }
-
-    /// Append an item and return its slot to be written (it holds a stale item); when
-    /// full, the oldest item is dropped.
-    #[inline]
-    pub(crate) fn push_slot(&mut self) -> &mut T {
-        if self.len == self.buf.len() {
-            self.head = self.wrap(self.head + 1);
-            self.len -= 1;
-        }
-        let i = self.wrap(self.head + self.len);
-        self.len += 1;
-        &mut self.buf[i]
-    }
-
-    /// Remove the oldest item and return it by reference (the slot stays untouched until
-    /// the next push).
-    #[inline]
-    pub(crate) fn pop_ref(&mut self) -> Option<&T> {
-        if self.len == 0 {
-            return None;
-        }
-        let i = self.head;
-        self.head = self.wrap(i + 1);
-        self.len -= 1;
-        Some(&self.buf[i])
-    }
-
-    /// Remove and return the oldest item.
-    #[inline]
-    pub(crate) fn pop(&mut self) -> Option<T> {
-        self.pop_ref().copied()
-    }
-}
-
 /// Where [`NavBank`] writes its estimates: a slot per estimate, then the epoch's ZUPT
 /// corrections once the slot is complete.
 pub(crate) trait EstimateSink {
@@ -860,14 +784,14 @@ impl<F: FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3])> EstimateSink for Clo
 
 /// The live pipeline's sink: estimates written in place into the `pending` queue.
 struct PendingSink<'a> {
-    pending: &'a mut SlotRing<LiveEstimate>,
+    pending: &'a mut Ring<LiveEstimate>,
     log: &'a mut Option<[Vec<ZuptCorrection>; 3]>,
 }
 
 impl EstimateSink for PendingSink<'_> {
     #[inline]
     fn slot(&mut self) -> &mut LiveEstimate {
-        self.pending.push_slot()
+        self.pending.push_slot(LiveEstimate::blank)
     }
     #[inline]
     fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]) {
@@ -914,7 +838,7 @@ impl LiveEstimate {
 /// The causal navigators behind the stop detector's delay line.
 pub(crate) struct NavBank {
     pub(crate) detector: Option<QuietDetector>,
-    pub(crate) delay: SlotRing<NavInput>,
+    pub(crate) delay: Ring<NavInput>,
     pub(crate) flag_seen: bool,
     navs: [InertialNav; 3],
     pub(crate) encoder: crate::nav::encoder::LiveEncoder,
@@ -965,7 +889,7 @@ impl NavBank {
         });
         Self {
             detector: None,
-            delay: SlotRing::new(2, NavInput::blank()),
+            delay: Ring::with_capacity(2),
             flag_seen: false,
             navs: [
                 InertialNav::new(Kind::Zupt, p0, psi0, mid, cfg, history),
@@ -994,7 +918,7 @@ impl NavBank {
 
     pub(crate) fn init(&mut self, dt_s: f64) {
         let d = QuietDetector::new(self.cfg_stop, dt_s);
-        self.delay = SlotRing::new(2 * d.lag() + 4, NavInput::blank());
+        self.delay = Ring::with_capacity(2 * d.lag() + 4);
         self.detector = Some(d);
         let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
         if self.live_fused {
@@ -1029,7 +953,7 @@ impl NavBank {
             write(&mut x);
             return;
         };
-        let x = self.delay.push_slot();
+        let x = self.delay.push_slot(NavInput::blank);
         write(x);
         let x = &*x;
         let pair = &self.navs[2];
@@ -1073,7 +997,7 @@ impl NavBank {
     /// [`NavBank::flush`] into `sink`.
     pub(crate) fn flush_with(&mut self, sink: &mut impl EstimateSink) {
         let last = self.navs[2].in_stop;
-        while self.delay.len() > 0 {
+        while !self.delay.is_empty() {
             self.emit_oldest(last, sink);
         }
     }
@@ -1082,7 +1006,7 @@ impl NavBank {
     #[inline]
     fn emit_oldest(&mut self, quiet: bool, sink: &mut impl EstimateSink) {
         // the delay line is moved out for the call (no allocation, no copy of its items)
-        let mut delay = std::mem::replace(&mut self.delay, SlotRing::empty());
+        let mut delay = std::mem::replace(&mut self.delay, Ring::unallocated());
         if let Some(x) = delay.pop_ref() {
             self.emit(x, quiet, sink);
         }
@@ -1196,7 +1120,7 @@ pub struct LivePipeline {
     remover: Option<RotationRemover>,
     bank: Option<NavBank>,
     first_t: Option<TimestampNs>,
-    pending: SlotRing<LiveEstimate>,
+    pending: Ring<LiveEstimate>,
     pending_first: Option<AlignedEpoch>,
     start_pose: Option<([f64; 2], f64)>,
     first_mark: Option<u32>,
@@ -1221,7 +1145,7 @@ impl LivePipeline {
             remover: None,
             bank: None,
             first_t: None,
-            pending: SlotRing::new(cfg.align_capacity, LiveEstimate::blank()),
+            pending: Ring::with_capacity(cfg.align_capacity),
             pending_first: None,
             start_pose: None,
             first_mark: None,
