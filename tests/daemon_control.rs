@@ -286,7 +286,9 @@ fn connect(sock: &Path) -> UnixStream {
 
 fn ask(sock: &Path, line: &[u8]) -> Value {
     let mut s = connect(sock);
-    s.write_all(line).unwrap();
+    // A refused connection gets its reply at once and is closed, so the write may meet a
+    // broken pipe; the reply is still there to read.
+    let _ = s.write_all(line);
     let mut reply = String::new();
     BufReader::new(&s).read_line(&mut reply).unwrap();
     serde_json::from_str(reply.trim()).unwrap_or_else(|e| panic!("{reply:?}: {e}"))
@@ -310,6 +312,17 @@ fn misbehaving_clients_never_block_acquisition() {
     let busy = ask(&sock, b"{\"cmd\":\"status\"}\n");
     assert_eq!(busy["ok"], false);
     assert!(busy["error"].as_str().unwrap().contains("busy"), "{busy}");
+    // `rims-cli status` shows the daemon's reason, whether or not its write met the
+    // closed connection.
+    for _ in 0..2 {
+        let o = cli(&["status"], &sock);
+        assert!(!o.status.success());
+        assert!(
+            stderr(&o).contains("busy: 4 clients already connected"),
+            "{}",
+            stderr(&o)
+        );
+    }
     // The stalled clients are told and dropped after the timeout.
     let t0 = Instant::now();
     let mut reply = String::new();

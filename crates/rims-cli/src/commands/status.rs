@@ -75,17 +75,22 @@ impl Client {
         };
         let mut line = request.to_string();
         line.push('\n');
-        self.reader
-            .get_mut()
-            .write_all(line.as_bytes())
-            .map_err(lost)?;
+        // A daemon that refuses the connection (too many clients) replies at once and
+        // closes, so the write can fail with a broken pipe while its reply waits to be
+        // read: read first, and report the write error only when there is no reply.
+        let written = self.reader.get_mut().write_all(line.as_bytes());
         let mut reply = String::new();
-        let n = self.reader.read_line(&mut reply).map_err(lost)?;
-        if n == 0 {
-            return Err(fail(
-                Failure::Daemon,
-                format!("{p}: the daemon closed the connection without a reply"),
-            ));
+        let read = self.reader.read_line(&mut reply);
+        match (written, read) {
+            (_, Ok(n)) if n > 0 => {}
+            (Err(e), _) => return Err(lost(e)),
+            (Ok(()), Err(e)) => return Err(lost(e)),
+            (Ok(()), Ok(_)) => {
+                return Err(fail(
+                    Failure::Daemon,
+                    format!("{p}: the daemon closed the connection without a reply"),
+                ))
+            }
         }
         let v: Value = serde_json::from_str(reply.trim()).map_err(|e| {
             fail(
