@@ -696,9 +696,9 @@ impl Pipeline {
         bank.init(1.0 / fs);
         let mut flags = Vec::with_capacity(n);
         for k in 0..n {
-            bank.push(store.input(k), &mut |e, _| flags.push(e.stationary));
+            bank.push(store.input(k), &mut |e| flags.push(e.stationary));
         }
-        bank.flush(&mut |e, _| flags.push(e.stationary));
+        bank.flush(&mut |e| flags.push(e.stationary));
         let (kcfg, _, _, an, gn, _) = bank.fused_cfg;
         drop(bank);
         debug_assert_eq!(flags.len(), n);

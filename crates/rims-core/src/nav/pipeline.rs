@@ -209,8 +209,10 @@ struct Frontend {
     last_t: Option<TimestampNs>,
     enc0: Option<f64>,
     lever_m: Option<[[f64; 2]; 2]>,
-    last_wz: [Option<f64>; 2],
-    last_w1: Option<f64>,
+    /// The previous epoch's calibrated z rates (read only when `dt > 0`, i.e. from the
+    /// second epoch on, when they are set).
+    last_wz: [f64; 2],
+    last_w1: f64,
 }
 
 /// Specific force of a sensor at body-frame lever arm `r` (xy) on a body turning about z at
@@ -235,8 +237,8 @@ impl Frontend {
                 let l = |i: usize| [setup.imu(i).lever_arm_m[0], setup.imu(i).lever_arm_m[1]];
                 [l(0), l(1)]
             }),
-            last_wz: [None; 2],
-            last_w1: None,
+            last_wz: [0.0; 2],
+            last_w1: 0.0,
         })
     }
 
@@ -301,11 +303,12 @@ impl Frontend {
                 // the sensor turns with the body at ω_z (platform and trolley together):
                 // remove its centripetal and tangential specific force about the axis
                 let w = c.gyro_z_rad_s;
-                let wd = match self.last_wz[i] {
-                    Some(p) if dt > 0.0 => (w - p) * inv_dt,
-                    _ => 0.0,
+                let wd = if dt > 0.0 {
+                    (w - self.last_wz[i]) * inv_dt
+                } else {
+                    0.0
                 };
-                self.last_wz[i] = Some(w);
+                self.last_wz[i] = w;
                 let l = lever_arm_accel_body(lever[i], w, wd);
                 f = [f[0] - l[0], f[1] - l[1]];
             }
@@ -318,11 +321,12 @@ impl Frontend {
         // IMU1's mean rate over the same interval (trapezoid of the two samples), not with
         // the rate at t, or every platform-rate change leaves a lasting heading offset of
         // Δθ̇·dt/2 in the integrated single-IMU heading
-        let w1_mean = match self.last_w1 {
-            Some(p) if dt > 0.0 => 0.5 * (p + w1),
-            _ => w1,
+        let w1_mean = if dt > 0.0 {
+            0.5 * (self.last_w1 + w1)
+        } else {
+            w1
         };
-        self.last_w1 = Some(w1);
+        self.last_w1 = w1;
         let single = step_rate.map(|r| w1_mean - r);
         if self.enc0.is_none() {
             self.enc0 = e.encoder_count;
@@ -579,6 +583,8 @@ struct InertialNav {
     turn_prev: f64,
     turn_smooth: OnePole,
     point_m: [f64; 2],
+    /// `point_m` is off the trolley origin (turning terms to remove).
+    off_origin: bool,
     settle_s: f64,
     settle_periods: f64,
     last_correction: Option<ZuptCorrection>,
@@ -643,6 +649,7 @@ impl InertialNav {
             turn_prev: 0.0,
             turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             point_m,
+            off_origin: point_m != [0.0, 0.0],
             settle_s: cfg.settle_s,
             settle_periods: cfg.settle_periods,
             last_correction: None,
@@ -736,7 +743,7 @@ impl InertialNav {
                     (rs, self.prev_rate.unwrap_or(rs))
                 }
             };
-            if self.point_m != [0.0, 0.0] {
+            if self.off_origin {
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
@@ -756,29 +763,34 @@ impl InertialNav {
     }
 }
 
-/// Where [`NavBank`] writes its estimates: a slot per estimate, then the epoch's ZUPT
-/// corrections once the slot is complete.
+/// Where [`NavBank`] writes its estimates: a slot per estimate, then the ZUPT corrections
+/// of that epoch (rare: at the start of a stop), then the slot is complete.
 pub(crate) trait EstimateSink {
     /// The slot for the next estimate (every field is overwritten).
     fn slot(&mut self) -> &mut LiveEstimate;
-    /// The estimate in the last slot is complete; these are its corrections.
-    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]);
+    /// A ZUPT correction method `index` (0 `zupt`, 1 `rims_single`, 2 `rims_pair`)
+    /// applied at this epoch.
+    fn correction(&mut self, index: usize, c: ZuptCorrection);
+    /// The estimate in the last slot is complete.
+    fn done(&mut self);
 }
 
-/// A sink that hands each estimate to a closure.
+/// A sink that hands each estimate to a closure (and drops the corrections).
 struct ClosureSink<F> {
     est: LiveEstimate,
     f: F,
 }
 
-impl<F: FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3])> EstimateSink for ClosureSink<F> {
+impl<F: FnMut(&LiveEstimate)> EstimateSink for ClosureSink<F> {
     #[inline]
     fn slot(&mut self) -> &mut LiveEstimate {
         &mut self.est
     }
     #[inline]
-    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]) {
-        (self.f)(&self.est, corr)
+    fn correction(&mut self, _: usize, _: ZuptCorrection) {}
+    #[inline]
+    fn done(&mut self) {
+        (self.f)(&self.est)
     }
 }
 
@@ -794,9 +806,13 @@ impl EstimateSink for PendingSink<'_> {
         self.pending.push_slot(LiveEstimate::blank)
     }
     #[inline]
-    fn done(&mut self, corr: &[Option<ZuptCorrection>; 3]) {
-        LivePipeline::record(self.log, corr);
+    fn correction(&mut self, index: usize, c: ZuptCorrection) {
+        if let Some(l) = self.log {
+            l[index].push(c);
+        }
     }
+    #[inline]
+    fn done(&mut self) {}
 }
 
 impl NavInput {
@@ -928,11 +944,7 @@ impl NavBank {
     }
 
     /// Push one input; emits zero or more delayed outputs through `out`.
-    pub(crate) fn push(
-        &mut self,
-        x: NavInput,
-        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
-    ) {
+    pub(crate) fn push(&mut self, x: NavInput, out: &mut impl FnMut(&LiveEstimate)) {
         let mut sink = ClosureSink {
             est: LiveEstimate::blank(),
             f: out,
@@ -983,10 +995,7 @@ impl NavBank {
         }
     }
 
-    pub(crate) fn flush(
-        &mut self,
-        out: &mut impl FnMut(&LiveEstimate, &[Option<ZuptCorrection>; 3]),
-    ) {
+    pub(crate) fn flush(&mut self, out: &mut impl FnMut(&LiveEstimate)) {
         let mut sink = ClosureSink {
             est: LiveEstimate::blank(),
             f: out,
@@ -1040,20 +1049,18 @@ impl NavBank {
         est.stationary = stationary;
         est.input = *x;
         let poses = &mut est.poses;
-        *poses = [None; 5];
-        let mut corr = [None; 3];
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
         poses[2] = pair.step(x, t_s, inv_dt, stationary, None);
-        corr[2] = pair.last_correction;
         if !flags_only {
             let lead = poses[2].is_some().then_some(&*pair);
             poses[0] = zupt.step(x, t_s, inv_dt, stationary, lead);
-            corr[0] = zupt.last_correction;
             poses[1] = single.step(x, t_s, inv_dt, stationary, None);
-            corr[1] = single.last_correction;
+        } else {
+            poses[0] = None;
+            poses[1] = None;
         }
         if !self.has_pair {
             poses[0] = None;
@@ -1076,10 +1083,11 @@ impl NavBank {
                 velocity_m_s: pair.mech.state.v_m_s,
                 stationary,
             });
-            if self.has_pair {
-                poses[3] = Some(p);
-            }
+            poses[3] = self.has_pair.then_some(p);
+        } else {
+            poses[3] = None;
         }
+        poses[4] = None;
         if let (Some(f), true) = (&mut self.fused, self.has_pair) {
             f.step(&x.fused_input_with(
                 stationary,
@@ -1095,7 +1103,13 @@ impl NavBank {
                 vy_m_s: s.v_m_s[1],
             });
         }
-        sink.done(&corr);
+        // a correction happens only where a stop starts
+        for (i, n) in self.navs.iter().enumerate() {
+            if let Some(c) = n.last_correction {
+                sink.correction(i, c);
+            }
+        }
+        sink.done();
     }
 }
 
@@ -1220,16 +1234,6 @@ impl LivePipeline {
     /// Alignment counters.
     pub fn align_stats(&self) -> AlignStats {
         self.aligner.stats()
-    }
-
-    fn record(log: &mut Option<[Vec<ZuptCorrection>; 3]>, c: &[Option<ZuptCorrection>; 3]) {
-        if let Some(l) = log {
-            for i in 0..3 {
-                if let Some(z) = c[i] {
-                    l[i].push(z);
-                }
-            }
-        }
     }
 
     fn fs_hz(&self, second: TimestampNs) -> f64 {
