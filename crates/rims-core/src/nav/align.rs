@@ -56,17 +56,6 @@ impl<T: Copy> Ring<T> {
         }
     }
 
-    /// An empty ring that owns no storage: a placeholder while a ring is moved out for a
-    /// call (making it allocates nothing; pushing into it would).
-    pub(crate) fn unallocated() -> Self {
-        Self {
-            buf: Vec::new(),
-            cap: 2,
-            head: 0,
-            len: 0,
-        }
-    }
-
     /// `i` wrapped into `0..cap`, for `i < 2·cap`.
     #[inline(always)]
     fn wrap(&self, i: usize) -> usize {
@@ -186,6 +175,16 @@ impl<T: Copy> Ring<T> {
             return None;
         }
         Some(&self.buf[self.slot(i)])
+    }
+
+    /// The `i`-th oldest item, mutably.
+    #[inline]
+    pub fn get_mut(&mut self, i: usize) -> Option<&mut T> {
+        if i >= self.len {
+            return None;
+        }
+        let k = self.slot(i);
+        Some(&mut self.buf[k])
     }
 
     /// The oldest item, by reference (what [`Ring::pop`] would return, without copying it).

@@ -689,17 +689,17 @@ impl Pipeline {
         // Causal pass over the zero-phase inputs: stop flags.
         let (p0, psi0) = initial_pose(&self.setup, self.marks.first().map(|m| m.1));
         let mut bank = NavBank::new(&self.setup, cfg, p0, psi0, false, 0);
-        bank.has_pair = self.saw_imu2;
+        bank.core.has_pair = self.saw_imu2;
         // this pass only needs the stop flags: the fused filter runs below, with its smoother
-        bank.live_fused = false;
-        bank.flags_only = true;
-        bank.init(1.0 / fs);
+        bank.core.live_fused = false;
+        bank.core.flags_only = true;
+        bank.init(1.0 / fs, 0);
         let mut flags = Vec::with_capacity(n);
         for k in 0..n {
             bank.push(store.input(k), &mut |e| flags.push(e.stationary));
         }
         bank.flush(&mut |e| flags.push(e.stationary));
-        let (kcfg, _, _, an, gn, _) = bank.fused_cfg;
+        let (kcfg, _, _, an, gn, _) = bank.core.fused_cfg;
         drop(bank);
         debug_assert_eq!(flags.len(), n);
         store.flags = &flags;

@@ -763,48 +763,39 @@ impl InertialNav {
     }
 }
 
-/// Where [`NavBank`] writes its estimates: a slot per estimate, then the ZUPT corrections
-/// of that epoch (rare: at the start of a stop), then the slot is complete.
+/// What [`NavBank`] does with its estimates: the ZUPT corrections of an epoch (rare: at
+/// the start of a stop), then the completed estimate, which the sink either takes at once or
+/// leaves in the bank's delay line for [`NavBank::take_ref`].
 pub(crate) trait EstimateSink {
-    /// The slot for the next estimate (every field is overwritten).
-    fn slot(&mut self) -> &mut LiveEstimate;
     /// A ZUPT correction method `index` (0 `zupt`, 1 `rims_single`, 2 `rims_pair`)
     /// applied at this epoch.
     fn correction(&mut self, index: usize, c: ZuptCorrection);
-    /// The estimate in the last slot is complete.
-    fn done(&mut self);
+    /// The estimate is complete: whether the bank keeps it for taking later.
+    fn done(&mut self, est: &LiveEstimate) -> bool;
 }
 
 /// A sink that hands each estimate to a closure (and drops the corrections).
 struct ClosureSink<F> {
-    est: LiveEstimate,
     f: F,
 }
 
 impl<F: FnMut(&LiveEstimate)> EstimateSink for ClosureSink<F> {
     #[inline]
-    fn slot(&mut self) -> &mut LiveEstimate {
-        &mut self.est
-    }
-    #[inline]
     fn correction(&mut self, _: usize, _: ZuptCorrection) {}
     #[inline]
-    fn done(&mut self) {
-        (self.f)(&self.est)
+    fn done(&mut self, est: &LiveEstimate) -> bool {
+        (self.f)(est);
+        false
     }
 }
 
-/// The live pipeline's sink: estimates written in place into the `pending` queue.
+/// The live pipeline's sink: estimates stay in the bank until polled; corrections go to
+/// the log, if one is kept.
 struct PendingSink<'a> {
-    pending: &'a mut Ring<LiveEstimate>,
     log: &'a mut Option<[Vec<ZuptCorrection>; 3]>,
 }
 
 impl EstimateSink for PendingSink<'_> {
-    #[inline]
-    fn slot(&mut self) -> &mut LiveEstimate {
-        self.pending.push_slot(LiveEstimate::blank)
-    }
     #[inline]
     fn correction(&mut self, index: usize, c: ZuptCorrection) {
         if let Some(l) = self.log {
@@ -812,7 +803,9 @@ impl EstimateSink for PendingSink<'_> {
         }
     }
     #[inline]
-    fn done(&mut self) {}
+    fn done(&mut self, _: &LiveEstimate) -> bool {
+        true
+    }
 }
 
 impl NavInput {
@@ -852,10 +845,25 @@ impl LiveEstimate {
 }
 
 /// The causal navigators behind the stop detector's delay line.
+///
+/// The delay line holds estimate slots: each epoch's input is written into the `input` of a
+/// new slot, and the slot is completed in place once the detector's verdict for it is
+/// known. A sink that keeps estimates (the live pipeline's queue) leaves the completed ones
+/// at the front of the line until they are taken ([`NavBank::take_ref`]), so an estimate is
+/// never copied between the input, the navigators and the caller.
 pub(crate) struct NavBank {
-    pub(crate) detector: Option<QuietDetector>,
-    pub(crate) delay: Ring<NavInput>,
+    delay: Ring<LiveEstimate>,
+    /// Completed estimates at the front of `delay`, not taken yet.
+    ready: usize,
+    /// Room for completed estimates left untaken (older ones are dropped beyond that).
+    keep_capacity: usize,
     pub(crate) flag_seen: bool,
+    pub(crate) core: NavCore,
+}
+
+/// Everything of [`NavBank`] but its delay line: what completing an estimate changes.
+pub(crate) struct NavCore {
+    pub(crate) detector: Option<QuietDetector>,
     navs: [InertialNav; 3],
     pub(crate) encoder: crate::nav::encoder::LiveEncoder,
     pub(crate) fused: Option<FusedFilter>,
@@ -903,10 +911,8 @@ impl NavBank {
                 _ => 1e-4,
             }
         });
-        Self {
+        let core = NavCore {
             detector: None,
-            delay: Ring::with_capacity(2),
-            flag_seen: false,
             navs: [
                 InertialNav::new(Kind::Zupt, p0, psi0, mid, cfg, history),
                 InertialNav::new(Kind::Single, p0, psi0, [p1.x, p1.y], cfg, history),
@@ -929,47 +935,71 @@ impl NavBank {
             live_fused: cfg.live_fused,
             flags_only: false,
             inv_dt: Recip::new(),
+        };
+        Self {
+            delay: Ring::with_capacity(2),
+            ready: 0,
+            keep_capacity: 0,
+            flag_seen: false,
+            core,
         }
     }
 
-    pub(crate) fn init(&mut self, dt_s: f64) {
-        let d = QuietDetector::new(self.cfg_stop, dt_s);
-        self.delay = Ring::with_capacity(2 * d.lag() + 4);
-        self.detector = Some(d);
-        let (k, p0, psi0, an, gn, hb) = self.fused_cfg;
-        if self.live_fused {
-            self.fused =
-                Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb).with_point(self.fused_point));
+    /// Ready the bank for samples `dt_s` apart, keeping up to `keep` completed estimates
+    /// for a sink that keeps them.
+    pub(crate) fn init(&mut self, dt_s: f64, keep: usize) {
+        let c = &mut self.core;
+        let d = QuietDetector::new(c.cfg_stop, dt_s);
+        self.delay = Ring::with_capacity(2 * d.lag() + 4 + keep);
+        self.keep_capacity = keep;
+        c.detector = Some(d);
+        let (k, p0, psi0, an, gn, hb) = c.fused_cfg;
+        if c.live_fused {
+            c.fused =
+                Some(FusedFilter::new(k, p0, psi0, dt_s, an, gn, hb).with_point(c.fused_point));
         }
+    }
+
+    /// The oldest completed estimate not taken yet, if any (valid until the next push).
+    #[inline]
+    pub(crate) fn take_ref(&mut self) -> Option<&LiveEstimate> {
+        if self.ready == 0 {
+            return None;
+        }
+        self.ready -= 1;
+        self.delay.pop_ref()
     }
 
     /// Push one input; emits zero or more delayed outputs through `out`.
     pub(crate) fn push(&mut self, x: NavInput, out: &mut impl FnMut(&LiveEstimate)) {
-        let mut sink = ClosureSink {
-            est: LiveEstimate::blank(),
-            f: out,
-        };
-        self.push_with(|slot| *slot = x, &mut sink);
+        self.push_with(|slot| *slot = x, &mut ClosureSink { f: out });
     }
 
     /// [`NavBank::push`] with the input written by `write` straight into its slot of the
-    /// delay line, and the estimates into `sink`'s slots.
+    /// delay line, and the estimates completed there and handed to `sink`.
     #[inline]
     pub(crate) fn push_with(
         &mut self,
         write: impl FnOnce(&mut NavInput),
         sink: &mut impl EstimateSink,
     ) {
-        let Some(det) = &mut self.detector else {
+        let c = &mut self.core;
+        let Some(det) = &mut c.detector else {
             let mut x = NavInput::blank();
             write(&mut x);
             return;
         };
-        let x = self.delay.push_slot(NavInput::blank);
+        if self.delay.is_full() {
+            // completed estimates nobody took: the oldest goes (the line never fills with
+            // pending ones: it holds the detector's look-ahead plus `keep_capacity`)
+            debug_assert!(self.ready > 0);
+            self.ready = self.ready.saturating_sub(1);
+        }
+        let x = &mut self.delay.push_slot(LiveEstimate::blank).input;
         write(x);
         let x = &*x;
-        let pair = &self.navs[2];
-        let t_s = self.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
+        let pair = &c.navs[2];
+        let t_s = c.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
         let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
         // the level is known after the first stop; before, the detector tests the window's
         // spread instead of its mean
@@ -986,8 +1016,8 @@ impl NavBank {
         if let Some(f) = flag {
             if !self.flag_seen {
                 self.flag_seen = true;
-                let lag = self.detector.as_ref().map_or(0, |d| d.lag());
-                while self.delay.len() > lag + 1 {
+                let lag = det.lag();
+                while self.delay.len() - self.ready > lag + 1 {
                     self.emit_oldest(f, sink);
                 }
             }
@@ -996,35 +1026,55 @@ impl NavBank {
     }
 
     pub(crate) fn flush(&mut self, out: &mut impl FnMut(&LiveEstimate)) {
-        let mut sink = ClosureSink {
-            est: LiveEstimate::blank(),
-            f: out,
-        };
-        self.flush_with(&mut sink);
+        self.flush_with(&mut ClosureSink { f: out });
     }
 
     /// [`NavBank::flush`] into `sink`.
     pub(crate) fn flush_with(&mut self, sink: &mut impl EstimateSink) {
-        let last = self.navs[2].in_stop;
-        while !self.delay.is_empty() {
+        let last = self.core.navs[2].in_stop;
+        while self.delay.len() > self.ready {
             self.emit_oldest(last, sink);
         }
     }
 
-    /// Emit the oldest input of the delay line (if any), read in place.
+    /// Complete the oldest pending estimate of the delay line (if any) in place.
     #[inline]
     fn emit_oldest(&mut self, quiet: bool, sink: &mut impl EstimateSink) {
-        // the delay line is moved out for the call (no allocation, no copy of its items)
-        let mut delay = std::mem::replace(&mut self.delay, Ring::unallocated());
-        if let Some(x) = delay.pop_ref() {
-            self.emit(x, quiet, sink);
+        let Some(est) = self.delay.get_mut(self.ready) else {
+            return;
+        };
+        self.core.emit(est, quiet, sink);
+        if sink.done(est) {
+            self.ready += 1;
+            if self.ready > self.keep_capacity {
+                // nobody takes them: the oldest goes
+                self.ready -= 1;
+                self.delay.discard();
+            }
+        } else {
+            // handed over: the slot is free (it is the front one: nothing is kept)
+            self.delay.discard();
         }
-        self.delay = delay;
     }
+}
 
-    /// One estimate of input `x`, written into the next slot of `sink`.
+impl NavCore {
+    /// Complete estimate `est` of its input in place; its ZUPT corrections go to `sink`.
     #[inline]
-    pub(crate) fn emit(&mut self, x: &NavInput, quiet: bool, sink: &mut impl EstimateSink) {
+    pub(crate) fn emit(
+        &mut self,
+        est: &mut LiveEstimate,
+        quiet: bool,
+        sink: &mut impl EstimateSink,
+    ) {
+        // disjoint borrows: the input is read while the rest is written
+        let LiveEstimate {
+            t: est_t,
+            stationary: est_stationary,
+            poses,
+            input: x,
+        } = est;
+        let x = &*x;
         let t0 = *self.t0.get_or_insert(x.front.t);
         let t_s = x.front.t.seconds_since(t0);
         let before_first_stop = self.navs[2].stops_done == 0;
@@ -1044,11 +1094,6 @@ impl NavBank {
                 let v1 = [v[0] + an[0] * x.front.dt_s, v[1] + an[1] * x.front.dt_s];
                 (v1[0] * v1[0] + v1[1] * v1[1]).sqrt() < self.cfg_stop.speed_threshold_m_s
             });
-        let est = sink.slot();
-        est.t = x.front.t;
-        est.stationary = stationary;
-        est.input = *x;
-        let poses = &mut est.poses;
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
         // the pair first: `zupt` takes its heading and turning terms
@@ -1103,13 +1148,14 @@ impl NavBank {
                 vy_m_s: s.v_m_s[1],
             });
         }
+        *est_t = x.front.t;
+        *est_stationary = stationary;
         // a correction happens only where a stop starts
         for (i, n) in self.navs.iter().enumerate() {
             if let Some(c) = n.last_correction {
                 sink.correction(i, c);
             }
         }
-        sink.done();
     }
 }
 
@@ -1134,7 +1180,6 @@ pub struct LivePipeline {
     remover: Option<RotationRemover>,
     bank: Option<NavBank>,
     first_t: Option<TimestampNs>,
-    pending: Ring<LiveEstimate>,
     pending_first: Option<AlignedEpoch>,
     start_pose: Option<([f64; 2], f64)>,
     first_mark: Option<u32>,
@@ -1159,7 +1204,6 @@ impl LivePipeline {
             remover: None,
             bank: None,
             first_t: None,
-            pending: Ring::with_capacity(cfg.align_capacity),
             pending_first: None,
             start_pose: None,
             first_mark: None,
@@ -1210,14 +1254,14 @@ impl LivePipeline {
 
     /// The next estimate, if any.
     pub fn poll(&mut self) -> Option<LiveEstimate> {
-        self.pending.pop()
+        self.bank.as_mut()?.take_ref().copied()
     }
 
     /// The next estimate, if any, borrowed from the pipeline's queue instead of copied out
     /// (the same sequence as [`LivePipeline::poll`]; valid until the next call on the
     /// pipeline).
     pub fn poll_ref(&mut self) -> Option<&LiveEstimate> {
-        self.pending.pop_ref()
+        self.bank.as_mut()?.take_ref()
     }
 
     /// End of input: release everything still buffered.
@@ -1225,7 +1269,6 @@ impl LivePipeline {
         self.drain(true);
         if let Some(b) = &mut self.bank {
             b.flush_with(&mut PendingSink {
-                pending: &mut self.pending,
                 log: &mut self.zupt_log,
             });
         }
@@ -1262,8 +1305,9 @@ impl LivePipeline {
                             .start_pose
                             .unwrap_or_else(|| initial_pose(&self.setup, self.first_mark));
                         let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
-                        bank.has_pair = e.imu2_present;
-                        bank.init(1.0 / fs);
+                        bank.core.has_pair = e.imu2_present;
+                        // completed estimates wait in the bank until polled
+                        bank.init(1.0 / fs, self.cfg.align_capacity);
                         self.bank = Some(bank);
                         self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
                         if let Some(first) = self.pending_first {
@@ -1306,7 +1350,6 @@ impl LivePipeline {
         b.push_with(
             write,
             &mut PendingSink {
-                pending: &mut self.pending,
                 log: &mut self.zupt_log,
             },
         );
