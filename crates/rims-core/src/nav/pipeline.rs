@@ -1218,6 +1218,7 @@ impl LivePipeline {
     }
 
     /// Push an IMU sample.
+    #[inline]
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
         self.aligner.push_imu(imu, *s);
         // most pushes release nothing: skip the drain's set-up then
@@ -1227,6 +1228,7 @@ impl LivePipeline {
     }
 
     /// Push an encoder sample.
+    #[inline]
     pub fn push_encoder(&mut self, s: &EncoderSample) {
         self.aligner.push_encoder(*s);
         // most pushes release nothing: skip the drain's set-up then
@@ -1236,6 +1238,7 @@ impl LivePipeline {
     }
 
     /// Push a platform sample.
+    #[inline]
     pub fn push_platforms(&mut self, s: &PlatformSample) {
         self.aligner.push_platforms(*s);
         // most pushes release nothing: skip the drain's set-up then
@@ -1253,6 +1256,7 @@ impl LivePipeline {
     }
 
     /// The next estimate, if any.
+    #[inline]
     pub fn poll(&mut self) -> Option<LiveEstimate> {
         self.bank.as_mut()?.take_ref().copied()
     }
@@ -1260,6 +1264,7 @@ impl LivePipeline {
     /// The next estimate, if any, borrowed from the pipeline's queue instead of copied out
     /// (the same sequence as [`LivePipeline::poll`]; valid until the next call on the
     /// pipeline).
+    #[inline]
     pub fn poll_ref(&mut self) -> Option<&LiveEstimate> {
         self.bank.as_mut()?.take_ref()
     }
