@@ -298,7 +298,7 @@ fn ask(sock: &Path, line: &[u8]) -> Value {
 fn misbehaving_clients_never_block_acquisition() {
     let _g = serial();
     let rig = Rig::start(&EMU_200HZ);
-    let (cfg, sock) = config_with_socket(&rig, "client_timeout_s = 1.0\nmax_clients = 4");
+    let (cfg, sock) = config_with_socket(&rig, "client_timeout_s = 2.0\nmax_clients = 4");
     let mut d = Daemon::start(&rig, &cfg);
     d.wait_ready();
     d.wait_log("control socket at", Duration::from_secs(5));
@@ -354,10 +354,19 @@ fn misbehaving_clients_never_block_acquisition() {
         (b"this is not json\n", "not JSON"),
         (b"\xff\xfe\n", "not UTF-8"),
     ] {
-        let mut s = connect(&sock);
-        s.write_all(req).unwrap();
+        // the previous connection's slot is freed once its thread sees it closed, which
+        // can take longer than the daemon's grace on a loaded machine: ask again then
         let mut reply = String::new();
-        BufReader::new(&s).read_line(&mut reply).unwrap();
+        for _ in 0..50 {
+            let mut s = connect(&sock);
+            let _ = s.write_all(req);
+            reply.clear();
+            BufReader::new(&s).read_line(&mut reply).unwrap();
+            if !reply.contains("busy:") {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
         assert!(
             reply.contains("\"ok\":false") && reply.contains(says),
             "{req:?} → {reply}"

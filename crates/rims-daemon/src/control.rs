@@ -47,6 +47,8 @@ const MARK_REPLY_TIMEOUT: Duration = Duration::from_secs(2);
 /// Longest wait of the accept loop for a connection (also its stop latency); a client is
 /// accepted as soon as it connects.
 const ACCEPT_POLL: Duration = Duration::from_millis(200);
+/// How long a connection over `max_clients` waits for a slot before it is refused.
+const BUSY_GRACE: Duration = Duration::from_millis(100);
 /// Minimum window of the stream-rate estimate.
 const RATE_WINDOW: Duration = Duration::from_secs(1);
 
@@ -352,6 +354,15 @@ fn accept_loop(
         match listener.accept() {
             Ok((stream, _)) => {
                 next_client += 1;
+                // a client that just hung up may still hold its slot for a moment (its
+                // thread has yet to see the end of the stream): give it a short grace
+                // before refusing, so that clients connecting one after another are served
+                let grace = std::time::Instant::now() + BUSY_GRACE;
+                while clients.load(Ordering::Relaxed) >= max_clients
+                    && std::time::Instant::now() < grace
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
                 if clients.load(Ordering::Relaxed) >= max_clients {
                     let _ = stream.set_nonblocking(true);
                     let _ = (&stream).write_all(
