@@ -294,6 +294,23 @@ fn ask(sock: &Path, line: &[u8]) -> Value {
     serde_json::from_str(reply.trim()).unwrap_or_else(|e| panic!("{reply:?}: {e}"))
 }
 
+/// Send `req` on a new connection and read one reply line; a `busy` refusal is asked again
+/// (the previous connection's slot is freed once its daemon thread sees it closed, which on
+/// a loaded machine can take longer than the daemon's grace).
+fn ask_line_when_served(sock: &Path, req: &[u8]) -> (UnixStream, String) {
+    for _ in 0..50 {
+        let mut s = connect(sock);
+        let _ = s.write_all(req);
+        let mut reply = String::new();
+        BufReader::new(&s).read_line(&mut reply).unwrap();
+        if !reply.contains("busy:") {
+            return (s, reply);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("the daemon stayed busy for 5 s");
+}
+
 #[test]
 fn misbehaving_clients_never_block_acquisition() {
     let _g = serial();
@@ -354,34 +371,19 @@ fn misbehaving_clients_never_block_acquisition() {
         (b"this is not json\n", "not JSON"),
         (b"\xff\xfe\n", "not UTF-8"),
     ] {
-        // the previous connection's slot is freed once its thread sees it closed, which
-        // can take longer than the daemon's grace on a loaded machine: ask again then
-        let mut reply = String::new();
-        for _ in 0..50 {
-            let mut s = connect(&sock);
-            let _ = s.write_all(req);
-            reply.clear();
-            BufReader::new(&s).read_line(&mut reply).unwrap();
-            if !reply.contains("busy:") {
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        let reply = ask_line_when_served(&sock, req).1;
         assert!(
             reply.contains("\"ok\":false") && reply.contains(says),
             "{req:?} → {reply}"
         );
     }
     // An oversized line: an error reply, then the connection is closed.
-    let mut s = connect(&sock);
-    let big = vec![b'x'; 64 * 1024];
-    let _ = s.write_all(&big);
-    let mut reply = String::new();
-    BufReader::new(&s).read_line(&mut reply).unwrap();
+    let reply = ask_line_when_served(&sock, &vec![b'x'; 64 * 1024]).1;
     assert!(reply.contains("longer than 4096 bytes"), "{reply}");
 
     // Several requests on one connection still work, and the daemon is healthy.
-    let mut s = connect(&sock);
+    let (mut s, first) = ask_line_when_served(&sock, b"{\"cmd\":\"ping\"}\n");
+    assert!(first.contains("\"ok\":true"), "{first}");
     let mut r = BufReader::new(s.try_clone().unwrap());
     for _ in 0..3 {
         s.write_all(b"{\"cmd\":\"ping\"}\n").unwrap();
