@@ -295,7 +295,7 @@ impl Frontend {
         let smoothed = self.smooth.update(omega_rot, dt);
         let steady = self.steady.update(omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
-        let (sin_t, cos_t) = crate::nav::trig::sin_cos2(angles.theta_rad);
+        let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
         for (i, c) in [c1, c2].iter().enumerate() {
             let (s, co) = (sin_t[i], cos_t[i]);
             let mut f = c.accel_xy_m_s2;

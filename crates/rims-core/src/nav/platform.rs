@@ -24,6 +24,10 @@ struct StepScale {
     rad_per_step: f64,
     /// `2⁵² / per_rev`: quotients from here on take the library `rem_euclid`.
     q_max: f64,
+    /// A quarter turn in steps and its reciprocal, when it is a whole number of steps
+    /// (`steps_per_revolution` divisible by 4): then sines and cosines come straight from
+    /// the steps ([`StepScale::sin_cos2`]).
+    quarter: Option<(f64, f64)>,
 }
 
 impl StepScale {
@@ -34,7 +38,39 @@ impl StepScale {
             inv_per_rev: 1.0 / per_rev,
             rad_per_step: TAU / per_rev,
             q_max: 2f64.powi(52) / per_rev,
+            quarter: (steps_per_revolution % 4 == 0 && steps_per_revolution > 0)
+                .then(|| (per_rev / 4.0, 4.0 / per_rev)),
         }
+    }
+
+    /// `(sin θ, cos θ)` of both platform angles at these (fractional) steps, `θ` as
+    /// [`StepScale::angle`] gives it.
+    ///
+    /// With a whole number of steps per quarter turn, the reduction is done in steps:
+    /// `steps = k·quarter + r` with `k` the nearest integer, exactly (`k·quarter` is an
+    /// integer below 2⁵³ and the difference of two close doubles is exact), then
+    /// `θ = k·π/2 + r·2π/per_rev` with `|r·2π/per_rev| ≤ π/4`, and
+    /// [`crate::nav::trig`]'s kernels take it from there. This is more exact than reducing
+    /// the angle in radians (a rounded multiple of π/2), and cheaper than
+    /// [`StepScale::angle`] followed by [`crate::nav::trig::sin_cos2`], which is the fallback
+    /// (other step counts, non-finite or huge steps).
+    #[inline]
+    fn sin_cos2(&self, steps: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+        use crate::nav::trig::{sin_cos2_reduced, ROUND};
+        if let Some((quarter, inv_quarter)) = self.quarter {
+            let q = [steps[0] * inv_quarter, steps[1] * inv_quarter];
+            // |q| < 2⁵⁰: the rounding trick gives the nearest integer (NaN fails the test)
+            if q[0].abs() < 1.0e15 && q[1].abs() < 1.0e15 {
+                let mut kf = [0.0; 2];
+                let mut r = [0.0; 2];
+                for l in 0..2 {
+                    kf[l] = (q[l] + ROUND) - ROUND;
+                    r[l] = (steps[l] - kf[l] * quarter) * self.rad_per_step;
+                }
+                return sin_cos2_reduced(r, kf);
+            }
+        }
+        crate::nav::trig::sin_cos2([self.angle(steps[0]), self.angle(steps[1])])
     }
 
     /// The angle in `[0, 2π)` of fractional cumulative `steps`.
@@ -131,11 +167,14 @@ pub struct PlatformTracker {
     integrated_rad: [f64; 2],
 }
 
-/// Platform angles for one epoch.
+/// Platform angles for one epoch, as what the rotation into the trolley frame needs: their
+/// sines and cosines (the angles themselves are [`PlatformTracker::angles_rad`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlatformAngles {
-    /// `θ_1`, `θ_2` in `[0, 2π)`, rad.
-    pub theta_rad: [f64; 2],
+    /// `sin θ_1`, `sin θ_2`.
+    pub sin_theta: [f64; 2],
+    /// `cos θ_1`, `cos θ_2`.
+    pub cos_theta: [f64; 2],
     /// Step-derived angle increments since the previous epoch (unwrapped), rad; `None`
     /// without step counts.
     pub dtheta_steps_rad: Option<[f64; 2]>,
@@ -195,6 +234,15 @@ impl PlatformTracker {
         angles
     }
 
+    /// The platform angles `θ_1`, `θ_2` of the last epoch in `[0, 2π)`, rad: from its steps,
+    /// or integrated.
+    pub fn angles_rad(&self) -> [f64; 2] {
+        match self.last_steps {
+            Some(s) => [self.scale.angle(s[0]), self.scale.angle(s[1])],
+            None => self.integrated_rad,
+        }
+    }
+
     /// Angles at this epoch from its step counts, or (without steps) by integrating
     /// `omega_rot_rad_s` over `dt_s`.
     #[inline(always)]
@@ -215,21 +263,25 @@ impl PlatformTracker {
                     self.last_dt_s = dt_s;
                 }
                 self.last_steps = Some(s);
-                let theta = [self.scale.angle(s[0]), self.scale.angle(s[1])];
-                self.integrated_rad = theta;
+                let (sin_theta, cos_theta) = self.scale.sin_cos2(s);
                 PlatformAngles {
-                    theta_rad: theta,
+                    sin_theta,
+                    cos_theta,
                     dtheta_steps_rad: Some(d.unwrap_or([0.0; 2])),
                     source: AngleSource::Steps,
                 }
             }
             None => {
+                // the integration continues from the last step-derived angles
+                self.integrated_rad = self.angles_rad();
                 self.last_steps = None;
                 let d = omega_rot_rad_s * dt_s;
                 self.integrated_rad[0] = (self.integrated_rad[0] + d).rem_euclid(TAU);
                 self.integrated_rad[1] = (self.integrated_rad[1] - d).rem_euclid(TAU);
+                let (sin_theta, cos_theta) = crate::nav::trig::sin_cos2(self.integrated_rad);
                 PlatformAngles {
-                    theta_rad: self.integrated_rad,
+                    sin_theta,
+                    cos_theta,
                     dtheta_steps_rad: None,
                     source: AngleSource::IntegratedRate,
                 }
@@ -262,7 +314,8 @@ mod tests {
                 let d = a.dtheta_steps_rad.unwrap();
                 assert!((d[0] - w * dt).abs() < 1e-12 && (d[1] + w * dt).abs() < 1e-12);
                 let want = angle_from_fractional_steps(last[0] + 64.0 * j as f64, spr);
-                assert!((a.theta_rad[0] - want).abs() < 1e-9, "{cmd:?} {j}");
+                assert!((p.angles_rad()[0] - want).abs() < 1e-9, "{cmd:?} {j}");
+                assert!((a.sin_theta[0] - want.sin()).abs() < 1e-9, "{cmd:?} {j}");
             }
         }
     }
@@ -334,14 +387,43 @@ mod tests {
             let t = k as f64 / fs;
             let steps = omega * t / TAU * spr as f64;
             let a = tr.update(Some([steps, -steps]), 0.0, 1.0 / fs);
-            let (s, c) = a.theta_rad[0].sin_cos();
+            let (s, c) = (a.sin_theta[0], a.cos_theta[0]);
             let v = body_xy_to_trolley(bx, by, c, s);
             assert!((v[0] - amp * (omega * t + phi).cos()).abs() < 1e-12);
             assert!((v[1] - amp * (omega * t + phi).sin()).abs() < 1e-12);
             // IMU2 turns the other way: its trolley-frame vector turns clockwise.
-            let (s2, c2) = a.theta_rad[1].sin_cos();
+            let (s2, c2) = (a.sin_theta[1], a.cos_theta[1]);
             let w = body_xy_to_trolley(bx, by, c2, s2);
             assert!((w[1] - amp * (-omega * t + phi).sin()).abs() < 1e-12);
+        }
+    }
+
+    /// Sines and cosines reduced in steps agree with those of the reduced angle to about an
+    /// ulp, for any step count (negative, fractional, large, quarter-turn boundaries) and
+    /// for step counts that are not whole quarter turns (the fallback).
+    #[test]
+    fn sin_cos_from_steps_matches_the_angle() {
+        let mut x = 0.314_159_f64;
+        for spr in [3200u32, 6400, 200, 51_200, 4, 3, 1000 + 2, 7] {
+            let sc = StepScale::new(spr);
+            let q = spr as f64 / 4.0;
+            let mut vals = vec![0.0, -0.0, q, -q, 0.5 * q, -0.5 * q, 1e9 + 0.25, -7.5e8];
+            for k in 0..5000 {
+                x = (x * 7919.0 + 0.618_033_988_7).fract();
+                vals.push((x - 0.5) * 10f64.powi(k % 10));
+                vals.push(((x * 40.0).round() - 20.0) * q + (x - 0.5) * 1e-7);
+            }
+            for w in vals.windows(2) {
+                let (s, c) = sc.sin_cos2([w[0], w[1]]);
+                for l in 0..2 {
+                    let (s0, c0) = sc.angle(w[l]).sin_cos();
+                    // the reference goes through the rounded angle in [0, 2π): its own error
+                    // is up to an ulp of 2π
+                    let tol = 4.0 * TAU * f64::EPSILON;
+                    assert!((s[l] - s0).abs() <= tol, "{spr} {}: {} vs {s0}", w[l], s[l]);
+                    assert!((c[l] - c0).abs() <= tol, "{spr} {}: {} vs {c0}", w[l], c[l]);
+                }
+            }
         }
     }
 
@@ -352,8 +434,11 @@ mod tests {
         for _ in 0..100 {
             a = tr.update(None, 1.0, 0.01);
         }
-        assert!((a.theta_rad[0] - 1.0).abs() < 1e-12);
-        assert!((a.theta_rad[1] - (TAU - 1.0)).abs() < 1e-12);
+        let th = tr.angles_rad();
+        assert!((th[0] - 1.0).abs() < 1e-12);
+        assert!((th[1] - (TAU - 1.0)).abs() < 1e-12);
+        assert!((a.sin_theta[0] - 1f64.sin()).abs() < 1e-12);
+        assert!((a.cos_theta[1] - 1f64.cos()).abs() < 1e-12);
         assert_eq!(a.source, AngleSource::IntegratedRate);
     }
 }

@@ -20,7 +20,7 @@ const FRAC_2_PI: f64 = std::f64::consts::FRAC_2_PI;
 const PIO2_HI: f64 = 1.570_796_326_734_125_614_17e0;
 const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
 // round to nearest without the libm call: adding 1.5·2⁵² leaves the integer part
-const ROUND: f64 = 6_755_399_441_055_744.0;
+pub(crate) const ROUND: f64 = 6_755_399_441_055_744.0;
 
 /// `(sin x, cos x)` (see the module docs for accuracy).
 #[inline]
@@ -55,6 +55,16 @@ pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
         kf[l] = (x[l] * FRAC_2_PI + ROUND) - ROUND;
         r[l] = (x[l] - kf[l] * PIO2_HI) - kf[l] * PIO2_LO;
     }
+    sin_cos2_reduced(r, kf)
+}
+
+/// `([sin x₀, sin x₁], [cos x₀, cos x₁])` of two angles given reduced,
+/// `x_l = kf_l·π/2 + r_l` with `kf_l` an integer (as `f64`, `|kf_l| < 2⁵²`) and
+/// `|r_l| ≤ π/4` (a little more is harmless): the kernels and the quadrant selection of
+/// [`sin_cos2`], for callers that reduce more cheaply or more exactly themselves (the
+/// platform angles, reduced in whole quarter turns of steps).
+#[inline(always)]
+pub(crate) fn sin_cos2_reduced(r: [f64; 2], kf: [f64; 2]) -> ([f64; 2], [f64; 2]) {
     let (s, c) = kernel2(r);
     let (mut so, mut co) = ([0.0; 2], [0.0; 2]);
     const SIGN: u64 = 1 << 63;
