@@ -38,7 +38,7 @@ impl StepScale {
             inv_per_rev: 1.0 / per_rev,
             rad_per_step: TAU / per_rev,
             q_max: 2f64.powi(52) / per_rev,
-            quarter: (steps_per_revolution % 4 == 0 && steps_per_revolution > 0)
+            quarter: (steps_per_revolution.is_multiple_of(4) && steps_per_revolution > 0)
                 .then(|| (per_rev / 4.0, 4.0 / per_rev)),
         }
     }
