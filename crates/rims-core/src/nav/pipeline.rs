@@ -857,6 +857,8 @@ pub(crate) struct NavBank {
     ready: usize,
     /// Room for completed estimates left untaken (older ones are dropped beyond that).
     keep_capacity: usize,
+    /// Where an input goes before [`NavBank::init`] (dropped).
+    scratch: NavInput,
     pub(crate) flag_seen: bool,
     pub(crate) core: NavCore,
 }
@@ -940,6 +942,7 @@ impl NavBank {
             delay: Ring::with_capacity(2),
             ready: 0,
             keep_capacity: 0,
+            scratch: NavInput::blank(),
             flag_seen: false,
             core,
         }
@@ -977,27 +980,44 @@ impl NavBank {
 
     /// [`NavBank::push`] with the input written by `write` straight into its slot of the
     /// delay line, and the estimates completed there and handed to `sink`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn push_with(
         &mut self,
         write: impl FnOnce(&mut NavInput),
         sink: &mut impl EstimateSink,
     ) {
-        let c = &mut self.core;
-        let Some(det) = &mut c.detector else {
-            let mut x = NavInput::blank();
-            write(&mut x);
-            return;
-        };
+        write(self.input_slot());
+        self.commit(sink);
+    }
+
+    /// The slot for the next input, to be written and then [`NavBank::commit`]ted (before
+    /// [`NavBank::init`], a scratch slot that `commit` ignores).
+    #[inline(always)]
+    pub(crate) fn input_slot(&mut self) -> &mut NavInput {
+        if self.core.detector.is_none() {
+            return &mut self.scratch;
+        }
         if self.delay.is_full() {
             // completed estimates nobody took: the oldest goes (the line never fills with
             // pending ones: it holds the detector's look-ahead plus `keep_capacity`)
             debug_assert!(self.ready > 0);
             self.ready = self.ready.saturating_sub(1);
         }
-        let x = &mut self.delay.push_slot(LiveEstimate::blank).input;
-        write(x);
-        let x = &*x;
+        &mut self.delay.push_slot(LiveEstimate::blank).input
+    }
+
+    /// Run the stop detector on the input just written into [`NavBank::input_slot`], and
+    /// complete the estimates its verdict releases.
+    #[inline(always)]
+    pub(crate) fn commit(&mut self, sink: &mut impl EstimateSink) {
+        let c = &mut self.core;
+        let Some(det) = &mut c.detector else {
+            return;
+        };
+        let Some(newest) = self.delay.last_ref() else {
+            return;
+        };
+        let x = &newest.input;
         let pair = &c.navs[2];
         let t_s = c.t0.map_or(0.0, |t0| x.front.t.seconds_since(t0));
         let a = pair_mean(x.accel_filtered_m_s2[0], x.accel_filtered_m_s2[1]);
@@ -1014,14 +1034,17 @@ impl NavBank {
             pair.gyro_error(t_s, x.front.omega_rot_smoothed_rad_s),
         );
         if let Some(f) = flag {
-            if !self.flag_seen {
-                self.flag_seen = true;
-                let lag = det.lag();
-                while self.delay.len() - self.ready > lag + 1 {
-                    self.emit_oldest(f, sink);
+            // one estimate per verdict; at the first verdict, also the backlog beyond the
+            // detector's look-ahead (the epochs before the window was first full)
+            let first = !self.flag_seen;
+            self.flag_seen = true;
+            let lag = det.lag();
+            loop {
+                self.emit_oldest(f, sink);
+                if !first || self.delay.len() - self.ready <= lag {
+                    break;
                 }
             }
-            self.emit_oldest(f, sink);
         }
     }
 
@@ -1038,7 +1061,7 @@ impl NavBank {
     }
 
     /// Complete the oldest pending estimate of the delay line (if any) in place.
-    #[inline]
+    #[inline(always)]
     fn emit_oldest(&mut self, quiet: bool, sink: &mut impl EstimateSink) {
         let Some(est) = self.delay.get_mut(self.ready) else {
             return;
@@ -1060,7 +1083,7 @@ impl NavBank {
 
 impl NavCore {
     /// Complete estimate `est` of its input in place; its ZUPT corrections go to `sink`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn emit(
         &mut self,
         est: &mut LiveEstimate,
@@ -1159,6 +1182,43 @@ impl NavCore {
     }
 }
 
+/// Stages 1–5 and the rotation filter of epoch `e`, written into `x`.
+#[inline(always)]
+fn front_and_filter(
+    front: &mut Frontend,
+    remover: &mut Option<RotationRemover>,
+    e: &AlignedEpoch,
+    x: &mut NavInput,
+) {
+    x.front = front.process(e);
+    let f = &x.front;
+    let mut fr = [
+        f.accel_trolley_m_s2[0][0],
+        f.accel_trolley_m_s2[0][1],
+        f.accel_trolley_m_s2[1][0],
+        f.accel_trolley_m_s2[1][1],
+    ];
+    let mut f_rot = 0.0;
+    if let Some(r) = remover {
+        r.process(f.omega_rot_smoothed_rad_s, &mut fr);
+        f_rot = r.f_rot_hz();
+    }
+    x.accel_filtered_m_s2 = [[fr[0], fr[1]], [fr[2], fr[3]]];
+    x.f_rot_hz = f_rot;
+}
+
+/// Whether the CPU has AVX2 and FMA (x86-64 only).
+fn has_x86_64_v3() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 pub(crate) fn initial_pose(setup: &Setup, first_mark: Option<u32>) -> ([f64; 2], f64) {
     let Some(course) = &setup.course else {
         return ([0.0; 2], 0.0);
@@ -1188,6 +1248,8 @@ pub struct LivePipeline {
     /// each epoch's front-end output goes here and the causal filter and navigators are
     /// skipped.
     pub(crate) front_log: Option<Vec<FrontEpoch>>,
+    /// The CPU has AVX2 and FMA ([`LivePipeline::drain`]).
+    x86_64_v3: bool,
 }
 
 impl LivePipeline {
@@ -1209,6 +1271,7 @@ impl LivePipeline {
             first_mark: None,
             zupt_log: None,
             front_log: None,
+            x86_64_v3: has_x86_64_v3(),
         })
     }
 
@@ -1295,7 +1358,40 @@ impl LivePipeline {
         })
     }
 
+    /// Release and process every epoch the aligner can release: the per-epoch work.
+    ///
+    /// On x86-64 CPUs with AVX2 and FMA it runs as a copy compiled for them
+    /// ([`LivePipeline::drain_x86_64_v3`]; checked once, in [`LivePipeline::new`]): the
+    /// same source, so the same operations and the same bits (Rust never fuses a multiply
+    /// and an add on its own), in about a tenth fewer instructions (three-operand VEX
+    /// encodings). Elsewhere the portable build runs.
+    #[inline(never)]
     fn drain(&mut self, flush: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if self.x86_64_v3 {
+            // SAFETY: the CPU has AVX2 and FMA (`x86_64_v3` is set only then)
+            #[allow(unsafe_code)]
+            unsafe {
+                self.drain_x86_64_v3(flush)
+            };
+            return;
+        }
+        self.drain_portable(flush)
+    }
+
+    /// [`LivePipeline::drain`] compiled for AVX2 and FMA.
+    ///
+    /// # Safety
+    /// Only on a CPU with both.
+    #[cfg(target_arch = "x86_64")]
+    #[allow(unsafe_code)]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn drain_x86_64_v3(&mut self, flush: bool) {
+        self.drain_portable(flush)
+    }
+
+    #[inline(always)]
+    fn drain_portable(&mut self, flush: bool) {
         while let Some(e) = self.aligner.pop(flush) {
             if self.bank.is_none() {
                 match self.pending_first {
@@ -1325,6 +1421,7 @@ impl LivePipeline {
         }
     }
 
+    #[inline(always)]
     fn process(&mut self, e: &AlignedEpoch) {
         if let Some(log) = &mut self.front_log {
             log.push(self.front.process(e));
@@ -1333,30 +1430,10 @@ impl LivePipeline {
         let Some(b) = &mut self.bank else {
             return;
         };
-        let (front, remover) = (&mut self.front, &mut self.remover);
         // stages 1–5 and the rotation filter write the navigators' input in place
-        let write = |x: &mut NavInput| {
-            x.front = front.process(e);
-            let f = &x.front;
-            let mut fr = [
-                f.accel_trolley_m_s2[0][0],
-                f.accel_trolley_m_s2[0][1],
-                f.accel_trolley_m_s2[1][0],
-                f.accel_trolley_m_s2[1][1],
-            ];
-            let mut f_rot = 0.0;
-            if let Some(r) = remover {
-                r.process(f.omega_rot_smoothed_rad_s, &mut fr);
-                f_rot = r.f_rot_hz();
-            }
-            x.accel_filtered_m_s2 = [[fr[0], fr[1]], [fr[2], fr[3]]];
-            x.f_rot_hz = f_rot;
-        };
-        b.push_with(
-            write,
-            &mut PendingSink {
-                log: &mut self.zupt_log,
-            },
-        );
+        front_and_filter(&mut self.front, &mut self.remover, e, b.input_slot());
+        b.commit(&mut PendingSink {
+            log: &mut self.zupt_log,
+        });
     }
 }
