@@ -18,14 +18,20 @@
 //!
 //! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
 //!
-//! **Cost.** [`TimeAligner::pop`] is called after every pushed sample and usually finds
-//! nothing to release: that test is inlined and compares IMU1's oldest time with one
-//! precomputed gate per stream (no per-stream `Option`s, see `TimeAligner::gate`). The two
-//! rotation angles of the IMU2 interpolation are below `π/4` at any rate that occurs
-//! (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their sines and cosines come from the
-//! polynomial kernel of [`crate::nav::trig`] without its argument reduction — the same
-//! operations, so the same bits, as [`crate::nav::trig::sin_cos`] there — with `sin_cos`
-//! itself as the fallback.
+//! **Cost.** [`TimeAligner::ready`] is asked after every pushed sample and usually finds
+//! nothing to release: that test is inlined and compares IMU1's oldest time with the
+//! smallest of the precomputed gates, one per stream (no per-stream `Option`s, see
+//! `TimeAligner::gate`). The two rotation angles of the IMU2 interpolation are below
+//! `π/4` at any rate that occurs (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their
+//! sines and cosines come from the polynomial kernel of [`crate::nav::trig`] without its
+//! argument reduction — the same operations, so the same bits, as
+//! [`crate::nav::trig::sin_cos`] there — with `sin_cos` itself as the fallback. Both
+//! angles go through the kernel at once in two SIMD lanes, and the gyro and accelerometer
+//! vectors are rotated and interpolated in two lanes too (SSE2 on x86_64; lane by lane the
+//! scalar operations, so the same bits). The release of an epoch is inlined into the
+//! caller's [`TimeAligner::pop`], which then builds the epoch in place. The aligner's
+//! rings are filled at construction, so a push writes its slot without a first-pass
+//! branch.
 
 use crate::nav::pipeline::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
@@ -33,12 +39,29 @@ use crate::time::TimestampNs;
 
 /// A ring buffer of fixed capacity, allocated once.
 ///
-/// The storage is reserved in [`Ring::with_capacity`] and filled on the first pass, so no
-/// slot needs an `Option` (no tag to write and test per item) and no push allocates;
-/// indices wrap by one compare-and-subtract instead of an integer division.
+/// The storage is reserved in [`Ring::with_capacity`] (rounded up to a power of two, so
+/// that indices wrap by one mask instead of a compare or an integer division) and filled
+/// on the first pass, so no slot needs an `Option` (no tag to write and test per item) and
+/// no push allocates. At most `capacity` items are held: the capacity, [`Ring::is_full`] and
+/// what a push into a full ring drops are those of the capacity asked for, whatever the
+/// storage.
 #[derive(Clone, Debug)]
 pub struct Ring<T: Copy> {
+    /// Slots `0..buf.len()` have been written; `buf.capacity() > mask`. Items are appended
+    /// at `(head + len) & mask`, one slot further each push, so the first pass reaches the
+    /// slots in order.
+    ///
+    /// Invariant (what [`Ring::at`] relies on): `buf.len() == mask + 1` (every slot
+    /// written), or `head + len <= buf.len()`. So every held item's slot,
+    /// `(head + i) & mask` for `i < len`, is below `buf.len()`. It holds when empty
+    /// (`head = len = 0`), and every method keeps it: a push (into a ring that is not full,
+    /// or after dropping the oldest) writes slot `head + len <= buf.len()` (no wrap before
+    /// the storage is full), appending when it is `buf.len()`, so `head + len` stays at
+    /// most `buf.len()`; dropping the oldest moves `head` up by one and `len` down by one
+    /// (no wrap while `head < buf.len() < mask + 1`); `clear` empties; `buf` never shrinks.
     buf: Vec<T>,
+    /// The storage size (a power of two, at least `cap`) minus 1.
+    mask: usize,
     cap: usize,
     head: usize,
     len: usize,
@@ -48,27 +71,54 @@ impl<T: Copy> Ring<T> {
     /// A ring holding at most `capacity` items (at least 2).
     pub fn with_capacity(capacity: usize) -> Self {
         let cap = capacity.max(2);
+        let size = cap.next_power_of_two();
         Self {
-            buf: Vec::with_capacity(cap),
+            buf: Vec::with_capacity(size),
+            mask: size - 1,
             cap,
             head: 0,
             len: 0,
         }
     }
 
-    /// `i` wrapped into `0..cap`, for `i < 2·cap`.
+    /// A ring holding at most `capacity` items (at least 2) whose storage is written with
+    /// `fill` right away, so that [`Ring::push_filled`] can append (which no other ring
+    /// can).
+    fn filled(capacity: usize, fill: T) -> Self {
+        let mut r = Self::with_capacity(capacity);
+        r.buf.resize(r.mask + 1, fill);
+        r
+    }
+
+    /// `i` wrapped into the storage.
     #[inline(always)]
     fn wrap(&self, i: usize) -> usize {
-        if i >= self.cap {
-            i - self.cap
-        } else {
-            i
-        }
+        i & self.mask
     }
 
     #[inline(always)]
     fn slot(&self, i: usize) -> usize {
         self.wrap(self.head + i)
+    }
+
+    /// The item in slot `i`, which must hold an item: `i` is `head`, with `len > 0`, or
+    /// `slot(k)` for some `k < len`. Unchecked: those slots are below `buf.len()` (the
+    /// invariant on `buf`; checked in debug builds).
+    #[inline(always)]
+    #[allow(unsafe_code)]
+    fn at(&self, i: usize) -> &T {
+        debug_assert!(i < self.buf.len());
+        // SAFETY: `i` is a held item's slot (the callers), below `buf.len()` (the invariant).
+        unsafe { self.buf.get_unchecked(i) }
+    }
+
+    /// [`Ring::at`], mutably.
+    #[inline(always)]
+    #[allow(unsafe_code)]
+    fn at_mut(&mut self, i: usize) -> &mut T {
+        debug_assert!(i < self.buf.len());
+        // SAFETY: as in `at`.
+        unsafe { self.buf.get_unchecked_mut(i) }
     }
 
     /// Number of items held.
@@ -92,13 +142,16 @@ impl<T: Copy> Ring<T> {
     /// Append; when full, the oldest item is dropped and returned.
     #[inline]
     pub fn push(&mut self, v: T) -> Option<T> {
-        if self.len == self.cap {
-            // full (so every slot has been written): the oldest slot becomes the newest
-            let old = std::mem::replace(&mut self.buf[self.head], v);
-            self.head = self.wrap(self.head + 1);
-            return Some(old);
-        }
-        // slots are written in order 0, 1, …, cap − 1, 0, …: the first pass appends into
+        let dropped = if self.len == self.cap {
+            // full, so not empty: `head` holds the oldest item
+            let old = *self.at(self.head);
+            self.head = self.slot(1);
+            self.len -= 1;
+            Some(old)
+        } else {
+            None
+        };
+        // slots are written in order 0, 1, …, size − 1, 0, …: the first pass appends into
         // the reserved storage (never reallocating), later passes overwrite
         let idx = self.slot(self.len);
         if idx < self.buf.len() {
@@ -107,7 +160,23 @@ impl<T: Copy> Ring<T> {
             self.buf.push(v);
         }
         self.len += 1;
-        None
+        dropped
+    }
+
+    /// [`Ring::push`] into a ring made by [`Ring::filled`] (it panics on any other ring
+    /// while on its first pass): whether the oldest item was dropped. No first-pass branch,
+    /// and no call (which would make the callers keep their values in saved registers).
+    #[inline(always)]
+    fn push_filled(&mut self, v: T) -> bool {
+        let full = self.len == self.cap;
+        if full {
+            self.head = self.slot(1);
+            self.len -= 1;
+        }
+        let idx = self.slot(self.len);
+        self.buf[idx] = v;
+        self.len += 1;
+        full
     }
 
     /// Append an item written in place: returns its slot, which holds a stale item (on the
@@ -116,7 +185,7 @@ impl<T: Copy> Ring<T> {
     #[inline]
     pub fn push_slot(&mut self, fill: impl FnOnce() -> T) -> &mut T {
         if self.len == self.cap {
-            self.head = self.wrap(self.head + 1);
+            self.head = self.slot(1);
             self.len -= 1;
         }
         let idx = self.slot(self.len);
@@ -125,7 +194,8 @@ impl<T: Copy> Ring<T> {
             self.buf.push(fill());
         }
         self.len += 1;
-        &mut self.buf[idx]
+        // the newest item, `slot(len - 1)`
+        self.at_mut(idx)
     }
 
     /// Remove and return the oldest item.
@@ -134,7 +204,7 @@ impl<T: Copy> Ring<T> {
         if self.len == 0 {
             return None;
         }
-        let v = self.buf[self.head];
+        let v = *self.at(self.head);
         self.head = self.slot(1);
         self.len -= 1;
         Some(v)
@@ -150,7 +220,8 @@ impl<T: Copy> Ring<T> {
         let i = self.head;
         self.head = self.slot(1);
         self.len -= 1;
-        Some(&self.buf[i])
+        // (held until this call: below `buf.len()`)
+        Some(self.at(i))
     }
 
     /// Drop the oldest item (nothing when empty).
@@ -174,7 +245,7 @@ impl<T: Copy> Ring<T> {
         if i >= self.len {
             return None;
         }
-        Some(&self.buf[self.slot(i)])
+        Some(self.at(self.slot(i)))
     }
 
     /// The `i`-th oldest item, mutably.
@@ -184,7 +255,7 @@ impl<T: Copy> Ring<T> {
             return None;
         }
         let k = self.slot(i);
-        Some(&mut self.buf[k])
+        Some(self.at_mut(k))
     }
 
     /// The oldest item, by reference (what [`Ring::pop`] would return, without copying it).
@@ -193,7 +264,7 @@ impl<T: Copy> Ring<T> {
         if self.len == 0 {
             None
         } else {
-            Some(&self.buf[self.head])
+            Some(self.at(self.head))
         }
     }
 
@@ -209,7 +280,7 @@ impl<T: Copy> Ring<T> {
         if self.len == 0 {
             None
         } else {
-            Some(&self.buf[self.slot(self.len - 1)])
+            Some(self.at(self.slot(self.len - 1)))
         }
     }
 
@@ -227,23 +298,27 @@ impl<T: Copy> Ring<T> {
         t: TimestampNs,
         time: impl Fn(&T) -> TimestampNs,
     ) -> Option<(&T, Option<&T>)> {
-        if self.len == 0 {
+        let mut len = self.len;
+        if len == 0 {
             return None;
         }
         let mut head = self.head;
-        let mut next = self.wrap(head + 1);
-        while self.len >= 2 && time(&self.buf[next]) <= t {
+        while len >= 2 {
+            let next = self.wrap(head + 1);
+            if time(self.at(next)) > t {
+                break;
+            }
             head = next;
-            next = self.wrap(head + 1);
-            self.len -= 1;
+            len -= 1;
         }
         self.head = head;
-        let b = if self.len >= 2 {
-            Some(&self.buf[next])
+        self.len = len;
+        let b = if len >= 2 {
+            Some(self.at(self.wrap(head + 1)))
         } else {
             None
         };
-        Some((&self.buf[head], b))
+        Some((self.at(head), b))
     }
 }
 
@@ -325,6 +400,10 @@ pub struct TimeAligner {
     /// while IMU1 is less than `max_wait_ns` past its first sample, then `u64::MAX`
     /// (taken to be absent until it shows up).
     gate: [u64; 3],
+    /// The smallest gate: IMU1 times below it are ready for every stream (updated with
+    /// the gates: [`Self::ready`], asked after every push and in every drain, then reads
+    /// one value).
+    gate_min: u64,
     /// Whether the first `max_wait_ns` of IMU1 data are not over yet.
     waiting: bool,
     first_imu1: Option<TimestampNs>,
@@ -358,45 +437,179 @@ mod kernel {
     pub const C6: f64 = -1.135_964_755_778_819_482_65e-11;
 }
 
-/// Sines and cosines of two angles below `π/4` in magnitude: [`crate::nav::trig`]'s
-/// kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) lane by lane. With `|x| < π/4`
-/// `trig::sin_cos` reduces by `k = 0` (exactly `r = x`), so this gives its very bits
-/// (checked in the tests).
-#[inline(always)]
-fn sin_cos_small2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    use kernel::*;
-    let mut s = [0.0; 2];
-    let mut c = [0.0; 2];
-    for i in 0..2 {
-        let r = x[i];
-        let z = r * r;
-        let ps = S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)));
-        s[i] = r + r * z * (S1 + z * ps);
-        let pc = z * (C1 + z * (C2 + z * (C3 + z * (C4 + z * (C5 + z * C6)))));
-        let hz = 0.5 * z;
-        let head = 1.0 - hz;
-        c[i] = head + (((1.0 - head) - hz) + z * pc);
+/// Two `f64` lanes, operated on lane by lane: SSE2 registers where the build has SSE2
+/// (every x86_64 target: it is part of the baseline), a pair elsewhere. Each lane sees the
+/// very IEEE operations (no fused multiply-add) the scalar code would do, so it gets the
+/// same bits.
+///
+/// The intrinsics are `unsafe` only because they require SSE2, which the `cfg` guarantees.
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[allow(unsafe_code)]
+mod lanes {
+    use std::arch::x86_64::{
+        __m128d, _mm_add_pd, _mm_cvtsd_f64, _mm_mul_pd, _mm_set1_pd, _mm_set_pd, _mm_sub_pd,
+        _mm_unpackhi_pd,
+    };
+
+    #[derive(Clone, Copy)]
+    pub struct F2(__m128d);
+
+    impl F2 {
+        #[inline(always)]
+        pub fn new(lo: f64, hi: f64) -> Self {
+            // SAFETY: SSE2 is enabled (cfg)
+            F2(unsafe { _mm_set_pd(hi, lo) })
+        }
+        #[inline(always)]
+        pub fn splat(x: f64) -> Self {
+            // SAFETY: SSE2 is enabled (cfg)
+            F2(unsafe { _mm_set1_pd(x) })
+        }
+        #[inline(always)]
+        pub fn lo(self) -> f64 {
+            // SAFETY: SSE2 is enabled (cfg)
+            unsafe { _mm_cvtsd_f64(self.0) }
+        }
+        #[inline(always)]
+        pub fn hi(self) -> f64 {
+            // SAFETY: SSE2 is enabled (cfg)
+            unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
+        }
     }
+
+    impl std::ops::Add for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn add(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is enabled (cfg)
+            F2(unsafe { _mm_add_pd(self.0, o.0) })
+        }
+    }
+    impl std::ops::Sub for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn sub(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is enabled (cfg)
+            F2(unsafe { _mm_sub_pd(self.0, o.0) })
+        }
+    }
+    impl std::ops::Mul for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn mul(self, o: F2) -> F2 {
+            // SAFETY: SSE2 is enabled (cfg)
+            F2(unsafe { _mm_mul_pd(self.0, o.0) })
+        }
+    }
+}
+
+/// Two `f64` lanes (see the SSE2 version).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+mod lanes {
+    #[derive(Clone, Copy)]
+    pub struct F2([f64; 2]);
+
+    impl F2 {
+        #[inline(always)]
+        pub fn new(lo: f64, hi: f64) -> Self {
+            F2([lo, hi])
+        }
+        #[inline(always)]
+        pub fn splat(x: f64) -> Self {
+            F2([x, x])
+        }
+        #[inline(always)]
+        pub fn lo(self) -> f64 {
+            self.0[0]
+        }
+        #[inline(always)]
+        pub fn hi(self) -> f64 {
+            self.0[1]
+        }
+    }
+
+    impl std::ops::Add for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn add(self, o: F2) -> F2 {
+            F2([self.0[0] + o.0[0], self.0[1] + o.0[1]])
+        }
+    }
+    impl std::ops::Sub for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn sub(self, o: F2) -> F2 {
+            F2([self.0[0] - o.0[0], self.0[1] - o.0[1]])
+        }
+    }
+    impl std::ops::Mul for F2 {
+        type Output = F2;
+        #[inline(always)]
+        fn mul(self, o: F2) -> F2 {
+            F2([self.0[0] * o.0[0], self.0[1] * o.0[1]])
+        }
+    }
+}
+
+use lanes::F2;
+
+/// Sines and cosines of two angles (one per lane) below `π/4` in magnitude:
+/// [`crate::nav::trig`]'s kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) in both lanes at
+/// once. With `|x| < π/4` `trig::sin_cos` reduces by `k = 0` (exactly `r = x`), so this
+/// gives its very bits (checked in the tests).
+#[inline(always)]
+fn sin_cos_small_lanes(r: F2) -> (F2, F2) {
+    use kernel::*;
+    let k = F2::splat;
+    let z = r * r;
+    let ps = k(S2) + z * (k(S3) + z * (k(S4) + z * (k(S5) + z * k(S6))));
+    let s = r + r * z * (k(S1) + z * ps);
+    let pc = z * (k(C1) + z * (k(C2) + z * (k(C3) + z * (k(C4) + z * (k(C5) + z * k(C6))))));
+    let hz = k(0.5) * z;
+    let head = k(1.0) - hz;
+    let c = head + (((k(1.0) - head) - hz) + z * pc);
     (s, c)
 }
 
+/// [`sin_cos_small_lanes`] on an array (the tests' entry point).
+#[cfg(test)]
+fn sin_cos_small2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let (s, c) = sin_cos_small_lanes(F2::new(x[0], x[1]));
+    ([s.lo(), s.hi()], [c.lo(), c.hi()])
+}
+
 /// Below this `|ω·h|` (a little under `π/4`, so that `trig::sin_cos` takes `k = 0`) the
-/// rotation angles use [`sin_cos_small2`].
+/// rotation angles use [`sin_cos_small_lanes`].
 const SMALL_ANGLE: f64 = 0.78;
 
 impl TimeAligner {
     /// An aligner whose buffers hold `capacity` samples per stream, waiting at most
     /// `max_wait_ns` of IMU1 time for a late stream.
     pub fn new(capacity: usize, max_wait_ns: i64) -> Self {
+        let imu = ImuSample {
+            t: TimestampNs(0),
+            gyro_body_rad_s: nalgebra::Vector3::zeros(),
+            accel_body_m_s2: nalgebra::Vector3::zeros(),
+        };
+        let platforms = PlatformState {
+            t: TimestampNs(0),
+            steps: [0.0; 2],
+            cmd: [0.0; 2],
+        };
+        let encoder = EncoderState {
+            t: TimestampNs(0),
+            count: 0.0,
+        };
         Self {
-            imu1: Ring::with_capacity(capacity),
-            imu2: Ring::with_capacity(capacity),
-            platforms: Ring::with_capacity(capacity),
-            encoder: Ring::with_capacity(capacity),
+            imu1: Ring::filled(capacity, imu),
+            imu2: Ring::filled(capacity, imu),
+            platforms: Ring::filled(capacity, platforms),
+            encoder: Ring::filled(capacity, encoder),
             max_wait_ns,
             stats: AlignStats::default(),
             next_t: [0; 4],
             gate: [0; 3],
+            gate_min: 0,
             waiting: true,
             first_imu1: None,
             newest_imu1: TimestampNs(0),
@@ -423,6 +636,7 @@ impl TimeAligner {
         self.next_t[stream] = next;
         if stream > 0 {
             self.gate[stream - 1] = next;
+            self.update_gate_min();
         }
         true
     }
@@ -448,14 +662,13 @@ impl TimeAligner {
                 &mut self.imu2
             }
         };
-        if ring.push(s).is_some() {
-            self.stats.overflow += 1;
-        }
+        self.stats.overflow += u64::from(ring.push_filled(s));
     }
 
     /// The first `max_wait_ns` of IMU1 data: streams without data are waited for; after
-    /// that they are taken to be absent (until they show up).
-    #[cold]
+    /// that they are taken to be absent (until they show up). Inlined (no call: see
+    /// [`Ring::push_filled`]).
+    #[inline(always)]
     fn start_wait(&mut self, t: TimestampNs) {
         let first = *self.first_imu1.get_or_insert(t);
         if t.ns_since(first) > self.max_wait_ns {
@@ -465,7 +678,14 @@ impl TimeAligner {
                     self.gate[s - 1] = u64::MAX;
                 }
             }
+            self.update_gate_min();
         }
+    }
+
+    #[inline(always)]
+    fn update_gate_min(&mut self) {
+        let [g2, gp, ge] = self.gate;
+        self.gate_min = g2.min(gp).min(ge);
     }
 
     /// Push a platform sample.
@@ -491,9 +711,7 @@ impl TimeAligner {
             steps: [s.steps[0] as f64, s.steps[1] as f64],
             cmd: s.commanded_rate_rad_s,
         };
-        if self.platforms.push(v).is_some() {
-            self.stats.overflow += 1;
-        }
+        self.stats.overflow += u64::from(self.platforms.push_filled(v));
     }
 
     /// Push an encoder sample.
@@ -506,9 +724,7 @@ impl TimeAligner {
             t: s.t,
             count: s.count as f64,
         };
-        if self.encoder.push(v).is_some() {
-            self.stats.overflow += 1;
-        }
+        self.stats.overflow += u64::from(self.encoder.push_filled(v));
     }
 
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
@@ -518,7 +734,8 @@ impl TimeAligner {
         if !self.ready(flush) {
             return None;
         }
-        Some(self.release())
+        let s1 = self.imu1.pop()?;
+        Some(self.release(s1))
     }
 
     /// Whether [`Self::pop`] would release an epoch now: a few inlined instructions, so a
@@ -528,19 +745,19 @@ impl TimeAligner {
         let Some(s) = self.imu1.front() else {
             return false;
         };
-        let [g2, gp, ge] = self.gate;
-        s.t.0 < g2.min(gp).min(ge)
+        s.t.0 < self.gate_min
             || flush
             || self.imu1.is_full()
             || self.newest_imu1.ns_since(s.t) > self.max_wait_ns
     }
 
-    /// Release IMU1's oldest sample (there is one) as an epoch.
-    #[inline(never)]
-    fn release(&mut self) -> AlignedEpoch {
+    /// The epoch of IMU1's sample `s1`, just taken off its ring. Inlined into the caller
+    /// (the drain loop), which writes it in place.
+    #[inline(always)]
+    fn release(&mut self, s1: ImuSample) -> AlignedEpoch {
         let mut e = AlignedEpoch {
-            t: TimestampNs(0),
-            imu: [self.imu1.buf[self.imu1.head]; 2],
+            t: s1.t,
+            imu: [s1; 2],
             imu2_interpolated: false,
             imu2_present: self.next_t[IMU2] != 0,
             steps: None,
@@ -549,9 +766,7 @@ impl TimeAligner {
             encoder_count: None,
             encoder_held: false,
         };
-        self.imu1.discard();
-        let t = e.imu[0].t;
-        e.t = t;
+        let t = s1.t;
         let [r_imu2, r_plat, r_enc] = &mut self.inv_interval;
         let mut held = false;
         if let Some(interp) = Self::bracket_imu(&mut self.imu2, t, r_imu2, &mut e.imu[1]) {
@@ -626,30 +841,60 @@ impl TimeAligner {
 
 /// [`crate::nav::trig::sin_cos`] of two angles (fast turns, NaN).
 #[cold]
-fn sin_cos_large(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    let (s0, c0) = crate::nav::trig::sin_cos(x[0]);
-    let (s1, c1) = crate::nav::trig::sin_cos(x[1]);
-    ([s0, s1], [c0, c1])
+fn sin_cos_large(x: F2) -> (F2, F2) {
+    let (s0, c0) = crate::nav::trig::sin_cos(x.lo());
+    let (s1, c1) = crate::nav::trig::sin_cos(x.hi());
+    (F2::new(s0, s1), F2::new(c0, c1))
 }
 
 /// IMU2 at `t`, a fraction `w` (in `[0, 1)`) of the way from `a` to `b`, with `a`'s
 /// horizontal components first rotated by `−w·φ` and `b`'s by `(1 − w)·φ` (about z,
-/// [`crate::frames`] conventions).
+/// [`crate::frames`] conventions). Two lanes: the gyro and the accelerometer (the very
+/// operations of the scalar `interp_rotated_scalar` of the tests, lane by lane).
 #[inline(always)]
 fn interp_rotated(a: &ImuSample, b: &ImuSample, t: TimestampNs, w: f64, phi: f64) -> ImuSample {
-    let angles = [-w * phi, (1.0 - w) * phi];
+    // lanes: the angles −w·φ and (1 − w)·φ
+    let angles = F2::new(-w, 1.0 - w) * F2::splat(phi);
     // both angles are at most |φ| in magnitude (0 ≤ w < 1, rounding is monotonic)
     let small = phi.abs() < SMALL_ANGLE;
     let (s, c) = if small {
-        sin_cos_small2(angles)
+        sin_cos_small_lanes(angles)
     } else {
         sin_cos_large(angles)
     };
-    interp_rotated_scalar(a, b, t, w, s, c)
+    let (sa, sb) = (F2::splat(s.lo()), F2::splat(s.hi()));
+    let (ca, cb) = (F2::splat(c.lo()), F2::splat(c.hi()));
+    // lanes: gyro, accelerometer
+    let (ga, fa) = (&a.gyro_body_rad_s, &a.accel_body_m_s2);
+    let (gb, fb) = (&b.gyro_body_rad_s, &b.accel_body_m_s2);
+    let (ax_, ay_, az_) = (
+        F2::new(ga.x, fa.x),
+        F2::new(ga.y, fa.y),
+        F2::new(ga.z, fa.z),
+    );
+    let (bx_, by_, bz_) = (
+        F2::new(gb.x, fb.x),
+        F2::new(gb.y, fb.y),
+        F2::new(gb.z, fb.z),
+    );
+    let ax = ca * ax_ - sa * ay_;
+    let ay = sa * ax_ + ca * ay_;
+    let bx = cb * bx_ - sb * by_;
+    let by = sb * bx_ + cb * by_;
+    let w = F2::splat(w);
+    let x = ax + (bx - ax) * w;
+    let y = ay + (by - ay) * w;
+    let z = az_ + (bz_ - az_) * w;
+    ImuSample {
+        t,
+        gyro_body_rad_s: nalgebra::Vector3::new(x.lo(), y.lo(), z.lo()),
+        accel_body_m_s2: nalgebra::Vector3::new(x.hi(), y.hi(), z.hi()),
+    }
 }
 
-/// [`interp_rotated`] given the sines and cosines of the two angles.
-#[inline(always)]
+/// [`interp_rotated`] given the sines and cosines of the two angles, one vector at a time
+/// (the tests' reference).
+#[cfg(test)]
 fn interp_rotated_scalar(
     a: &ImuSample,
     b: &ImuSample,
@@ -785,45 +1030,115 @@ mod tests {
     }
 
     /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the
-    /// oldest item when full, and never grows its storage.
+    /// oldest item when full, and never grows its storage (a power of two at least the
+    /// capacity), whether the capacity is a power of two or not, also when it is cleared on
+    /// the first pass through its storage (the unchecked slot accesses assert their
+    /// invariant in debug builds); a ring filled at construction too, through
+    /// `push_filled`.
     #[test]
     fn ring_matches_a_bounded_deque() {
-        let mut r = Ring::with_capacity(5);
+        for (cap, size, filled) in [
+            (5, 8, false),
+            (4, 4, false),
+            (2, 2, false),
+            (9, 16, false),
+            (5, 8, true),
+            (4, 4, true),
+        ] {
+            let mut r = if filled {
+                Ring::filled(cap, u64::MAX)
+            } else {
+                Ring::with_capacity(cap)
+            };
+            let mut d = std::collections::VecDeque::new();
+            let mut x = 7u64 + cap as u64;
+            for k in 0..3000u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                if (x >> 20).is_multiple_of(97) {
+                    r.clear();
+                    d.clear();
+                } else if !(x >> 33).is_multiple_of(3) {
+                    let dropped = if filled {
+                        let old = r.front().copied();
+                        if r.push_filled(k) {
+                            old
+                        } else {
+                            None
+                        }
+                    } else if (x >> 50).is_multiple_of(2) {
+                        r.push(k)
+                    } else {
+                        let full = r.is_full();
+                        let old = r.front().copied();
+                        *r.push_slot(|| u64::MAX) = k;
+                        if full {
+                            old
+                        } else {
+                            None
+                        }
+                    };
+                    if d.len() == cap {
+                        assert_eq!(dropped, d.pop_front());
+                    } else {
+                        assert_eq!(dropped, None);
+                    }
+                    d.push_back(k);
+                } else if (x >> 40).is_multiple_of(2) {
+                    assert_eq!(r.front().copied(), d.front().copied());
+                    if (x >> 45).is_multiple_of(2) {
+                        assert_eq!(r.pop(), d.pop_front());
+                    } else {
+                        assert_eq!(r.pop_ref().copied(), d.pop_front());
+                    }
+                } else {
+                    r.discard();
+                    d.pop_front();
+                }
+                assert_eq!(r.len(), d.len());
+                assert_eq!(r.is_full(), d.len() == cap);
+                assert_eq!(r.last(), d.back().copied());
+                for i in 0..cap + 1 {
+                    assert_eq!(r.get(i), d.get(i).copied());
+                }
+                assert!(r.buf.capacity() == size && r.buf.len() <= size);
+                assert!(!filled || r.buf.len() == size);
+            }
+            r.clear();
+            assert!(r.is_empty() && r.pop().is_none());
+        }
+    }
+
+    /// `seek` keeps the oldest item at or before `t` (or the oldest of all) and the one
+    /// after it, as a scan of a deque would.
+    #[test]
+    fn seek_matches_a_scan() {
+        let mut r: Ring<(TimestampNs, u64)> = Ring::with_capacity(6);
         let mut d = std::collections::VecDeque::new();
-        let mut x = 7u64;
-        for k in 0..2000u64 {
+        let mut x = 3u64;
+        let mut now = 0;
+        for k in 0..3000u64 {
             x = x
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
-            if !(x >> 33).is_multiple_of(3) {
-                let dropped = r.push(k);
-                if d.len() == 5 {
-                    assert_eq!(dropped, d.pop_front());
-                } else {
-                    assert_eq!(dropped, None);
+            if !(x >> 33).is_multiple_of(4) {
+                now += 1 + (x >> 60);
+                r.push((TimestampNs(now), k));
+                if d.len() == 6 {
+                    d.pop_front();
                 }
-                d.push_back(k);
-            } else if (x >> 40).is_multiple_of(2) {
-                assert_eq!(r.front().copied(), d.front().copied());
-                if (x >> 45).is_multiple_of(2) {
-                    assert_eq!(r.pop(), d.pop_front());
-                } else {
-                    assert_eq!(r.pop_ref().copied(), d.pop_front());
-                }
+                d.push_back((TimestampNs(now), k));
             } else {
-                r.discard();
-                d.pop_front();
+                let t = TimestampNs(now.saturating_sub((x >> 58) * 2));
+                while d.len() >= 2 && d[1].0 <= t {
+                    d.pop_front();
+                }
+                let got = r.seek(t, |s| s.0).map(|(a, b)| (*a, b.copied()));
+                assert_eq!(got, d.front().map(|a| (*a, d.get(1).copied())));
+                assert_eq!(r.len(), d.len());
             }
-            assert_eq!(r.len(), d.len());
-            assert_eq!(r.is_full(), d.len() == 5);
-            assert_eq!(r.last(), d.back().copied());
-            for i in 0..6 {
-                assert_eq!(r.get(i), d.get(i).copied());
-            }
-            assert!(r.buf.capacity() == 5 && r.buf.len() <= 5);
         }
-        r.clear();
-        assert!(r.is_empty() && r.pop().is_none());
     }
 
     #[test]
