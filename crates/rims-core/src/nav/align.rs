@@ -729,7 +729,7 @@ impl TimeAligner {
 
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
     /// With `flush`, release it even if other streams have not caught up (end of input).
-    #[inline]
+    #[inline(always)]
     pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
         if !self.ready(flush) {
             return None;

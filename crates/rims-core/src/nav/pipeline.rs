@@ -484,6 +484,7 @@ impl StopAcc {
     /// those before a spin-up, which fix the rate sensitivity); the level only the last
     /// contiguous settled stretch, since a body-frame bias is constant in the trolley frame
     /// while the platform stands and averages out only once it turns steadily.
+    #[inline(always)]
     pub(crate) fn add(
         &mut self,
         x: &NavInput,
@@ -504,6 +505,7 @@ impl StopAcc {
     }
 
     /// [`StopAcc::add`] for the level only (a navigator whose turn rate is another's).
+    #[inline(always)]
     pub(crate) fn add_level(
         &mut self,
         x: &NavInput,
