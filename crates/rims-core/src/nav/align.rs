@@ -420,138 +420,7 @@ fn lerp(a: f64, b: f64, w: f64) -> f64 {
     a + (b - a) * w
 }
 
-/// fdlibm's `__kernel_sin`/`__kernel_cos` coefficients, as in [`crate::nav::trig`].
-#[allow(clippy::excessive_precision)]
-mod kernel {
-    pub const S1: f64 = -1.666_666_666_666_663_243_48e-1;
-    pub const S2: f64 = 8.333_333_333_322_489_461_24e-3;
-    pub const S3: f64 = -1.984_126_982_985_794_931_34e-4;
-    pub const S4: f64 = 2.755_731_370_707_006_767_89e-6;
-    pub const S5: f64 = -2.505_076_025_340_686_341_95e-8;
-    pub const S6: f64 = 1.589_690_995_211_550_102_21e-10;
-    pub const C1: f64 = 4.166_666_666_666_660_190_37e-2;
-    pub const C2: f64 = -1.388_888_888_887_410_957_49e-3;
-    pub const C3: f64 = 2.480_158_728_947_672_941_78e-5;
-    pub const C4: f64 = -2.755_731_435_139_066_330_35e-7;
-    pub const C5: f64 = 2.087_572_321_298_174_827_90e-9;
-    pub const C6: f64 = -1.135_964_755_778_819_482_65e-11;
-}
-
-/// Two `f64` lanes, operated on lane by lane: SSE2 registers where the build has SSE2
-/// (every x86_64 target: it is part of the baseline), a pair elsewhere. Each lane sees the
-/// very IEEE operations (no fused multiply-add) the scalar code would do, so it gets the
-/// same bits.
-///
-/// The intrinsics are `unsafe` only because they require SSE2, which the `cfg` guarantees.
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-#[allow(unsafe_code)]
-mod lanes {
-    use std::arch::x86_64::{
-        __m128d, _mm_add_pd, _mm_cvtsd_f64, _mm_mul_pd, _mm_set1_pd, _mm_set_pd, _mm_sub_pd,
-        _mm_unpackhi_pd,
-    };
-
-    #[derive(Clone, Copy)]
-    pub struct F2(__m128d);
-
-    impl F2 {
-        #[inline(always)]
-        pub fn new(lo: f64, hi: f64) -> Self {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_set_pd(hi, lo) })
-        }
-        #[inline(always)]
-        pub fn splat(x: f64) -> Self {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_set1_pd(x) })
-        }
-        #[inline(always)]
-        pub fn lo(self) -> f64 {
-            // SAFETY: SSE2 is enabled (cfg)
-            unsafe { _mm_cvtsd_f64(self.0) }
-        }
-        #[inline(always)]
-        pub fn hi(self) -> f64 {
-            // SAFETY: SSE2 is enabled (cfg)
-            unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
-        }
-    }
-
-    impl std::ops::Add for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn add(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_add_pd(self.0, o.0) })
-        }
-    }
-    impl std::ops::Sub for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn sub(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_sub_pd(self.0, o.0) })
-        }
-    }
-    impl std::ops::Mul for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn mul(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_mul_pd(self.0, o.0) })
-        }
-    }
-}
-
-/// Two `f64` lanes (see the SSE2 version).
-#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-mod lanes {
-    #[derive(Clone, Copy)]
-    pub struct F2([f64; 2]);
-
-    impl F2 {
-        #[inline(always)]
-        pub fn new(lo: f64, hi: f64) -> Self {
-            F2([lo, hi])
-        }
-        #[inline(always)]
-        pub fn splat(x: f64) -> Self {
-            F2([x, x])
-        }
-        #[inline(always)]
-        pub fn lo(self) -> f64 {
-            self.0[0]
-        }
-        #[inline(always)]
-        pub fn hi(self) -> f64 {
-            self.0[1]
-        }
-    }
-
-    impl std::ops::Add for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn add(self, o: F2) -> F2 {
-            F2([self.0[0] + o.0[0], self.0[1] + o.0[1]])
-        }
-    }
-    impl std::ops::Sub for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn sub(self, o: F2) -> F2 {
-            F2([self.0[0] - o.0[0], self.0[1] - o.0[1]])
-        }
-    }
-    impl std::ops::Mul for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn mul(self, o: F2) -> F2 {
-            F2([self.0[0] * o.0[0], self.0[1] * o.0[1]])
-        }
-    }
-}
-
-use lanes::F2;
+use crate::nav::trig::{kernel_lanes, F2};
 
 /// Sines and cosines of two angles (one per lane) below `π/4` in magnitude:
 /// [`crate::nav::trig`]'s kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) in both lanes at
@@ -559,16 +428,7 @@ use lanes::F2;
 /// gives its very bits (checked in the tests).
 #[inline(always)]
 fn sin_cos_small_lanes(r: F2) -> (F2, F2) {
-    use kernel::*;
-    let k = F2::splat;
-    let z = r * r;
-    let ps = k(S2) + z * (k(S3) + z * (k(S4) + z * (k(S5) + z * k(S6))));
-    let s = r + r * z * (k(S1) + z * ps);
-    let pc = z * (k(C1) + z * (k(C2) + z * (k(C3) + z * (k(C4) + z * (k(C5) + z * k(C6))))));
-    let hz = k(0.5) * z;
-    let head = k(1.0) - hz;
-    let c = head + (((k(1.0) - head) - hz) + z * pc);
-    (s, c)
+    kernel_lanes(r)
 }
 
 /// [`sin_cos_small_lanes`] on an array (the tests' entry point).
