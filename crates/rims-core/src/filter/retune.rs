@@ -190,18 +190,38 @@ pub struct RotationFilter {
     max_f_rot_hz: f64,
     /// How retuning computes the sections' `a1` (decided once, for every path).
     recip: Recip,
-    protos: Vec<Proto>,
+    /// What [`RotationFilter::retune_process4`] runs: `S` for the kernel specialised to
+    /// `S ≤ PASS` sections and no one-pole, 0 for the general code (decided once).
+    live4_sections: usize,
+    /// The CPU has AVX2 and FMA (checked once, at construction).
+    #[cfg(target_arch = "x86_64")]
+    avx2: bool,
+    /// Number of second-order sections: the first `n_sec` entries of the arrays below.
+    n_sec: usize,
+    // Section constants and per-section coefficients, struct of fixed-size arrays: no
+    // indirection, and no bounds check where the index is known at compile time.
+    protos: [Proto; MAX_SECTIONS],
+    a1: [f64; MAX_SECTIONS],
+    a2: [f64; MAX_SECTIONS],
+    d: [f64; MAX_SECTIONS],
+    c: [f64; MAX_SECTIONS],
+    m0: [f64; MAX_SECTIONS],
     one_poles: Vec<OnePole>,
-    // Per-section coefficients, struct of arrays.
-    g: Vec<f64>,
-    a1: Vec<f64>,
-    a2: Vec<f64>,
-    d: Vec<f64>,
-    c: Vec<f64>,
-    m0: Vec<f64>,
     // One-pole coefficients G = g/(1+g).
     op_g: Vec<f64>,
 }
+
+/// Most second-order sections of one filter: two band stops and a lowpass, each of
+/// [`MAX_ORDER`].
+const MAX_SECTIONS: usize = 2 * MAX_ORDER + MAX_ORDER / 2;
+
+/// Placeholder for the unused entries of [`RotationFilter`]'s section arrays.
+const NO_PROTO: Proto = Proto {
+    base: Base::Rot,
+    alpha: 0.0,
+    k: 0.0,
+    m0: 0.0,
+};
 
 /// Channels are processed in groups of up to [`LANES`]; each group's state is padded to
 /// `LANES` values so the arithmetic runs on fixed-width arrays the compiler turns into SIMD.
@@ -244,6 +264,17 @@ impl BankState {
                 self.p[o..o + chunk.len()].copy_from_slice(chunk);
             }
         }
+    }
+
+    /// The integrator states of the first `S` sections of the first channel group.
+    ///
+    /// # Panics
+    /// If the state has fewer than `S` sections.
+    #[inline(always)]
+    fn sections_mut<const S: usize>(&mut self) -> (&mut [[f64; LANES]; S], &mut [[f64; LANES]; S]) {
+        let s1 = self.s1.as_chunks_mut::<LANES>().0.first_chunk_mut::<S>();
+        let s2 = self.s2.as_chunks_mut::<LANES>().0.first_chunk_mut::<S>();
+        (s1.expect("S sections"), s2.expect("S sections"))
     }
 
     /// Reset every channel to zero.
@@ -345,7 +376,8 @@ impl RotationFilter {
                 one_poles.push(OnePole { alpha: l.ratio });
             }
         }
-        let n = protos.len();
+        let n_sec = protos.len();
+        debug_assert!(n_sec <= MAX_SECTIONS);
         let mut f = Self {
             spec: *spec,
             fs_hz,
@@ -353,17 +385,27 @@ impl RotationFilter {
             f_rot_hz: f64::NAN,
             max_f_rot_hz,
             recip: Recip::Each,
-            protos,
-            g: vec![0.0; n],
-            a1: vec![0.0; n],
-            a2: vec![0.0; n],
-            d: vec![0.0; n],
-            c: vec![0.0; n],
-            m0: Vec::new(),
+            live4_sections: if one_poles.is_empty() && n_sec <= PASS {
+                n_sec
+            } else {
+                0
+            },
+            #[cfg(target_arch = "x86_64")]
+            avx2: simd::has_avx2(),
+            n_sec,
+            protos: [NO_PROTO; MAX_SECTIONS],
+            a1: [0.0; MAX_SECTIONS],
+            a2: [0.0; MAX_SECTIONS],
+            d: [0.0; MAX_SECTIONS],
+            c: [0.0; MAX_SECTIONS],
+            m0: [0.0; MAX_SECTIONS],
             op_g: vec![0.0; one_poles.len()],
             one_poles,
         };
-        f.m0 = f.protos.iter().map(|p| p.m0).collect();
+        f.protos[..n_sec].copy_from_slice(&protos);
+        for (m0, p) in f.m0.iter_mut().zip(&protos) {
+            *m0 = p.m0;
+        }
         f.recip = f.choose_recip();
         if !f_rot_hz.is_finite() {
             return Err(FilterError::Rate { f_rot_hz });
@@ -389,7 +431,13 @@ impl RotationFilter {
 
     /// Number of second-order sections per channel.
     pub fn n_sections(&self) -> usize {
-        self.protos.len() + self.one_poles.len()
+        self.n_sec + self.one_poles.len()
+    }
+
+    /// The constants of the filter's sections.
+    #[inline(always)]
+    fn protos(&self) -> &[Proto] {
+        &self.protos[..self.n_sec]
     }
 
     /// A zeroed state for `n_channels` channels (allocates; do it once).
@@ -397,10 +445,10 @@ impl RotationFilter {
         let groups = n_channels.div_ceil(LANES);
         BankState {
             n_channels,
-            n_sections: self.protos.len(),
+            n_sections: self.n_sec,
             n_one_poles: self.one_poles.len(),
-            s1: vec![0.0; groups * self.protos.len() * LANES],
-            s2: vec![0.0; groups * self.protos.len() * LANES],
+            s1: vec![0.0; groups * self.n_sec * LANES],
+            s2: vec![0.0; groups * self.n_sec * LANES],
             p: vec![0.0; groups * self.one_poles.len() * LANES],
         }
     }
@@ -413,11 +461,11 @@ impl RotationFilter {
         if !f_rot_hz.is_finite() {
             return;
         }
-        let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
+        let f = self.clamp_rate(f_rot_hz);
         self.f_rot_hz = f;
         let w = tan_pade(f * self.pi_over_fs);
         let w2 = double_angle(w);
-        let ns = self.protos.len();
+        let ns = self.n_sec;
         let mut s0 = 0;
         while s0 < ns {
             match ns - s0 {
@@ -430,6 +478,22 @@ impl RotationFilter {
         }
         for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
             *gg = one_pole_gain(op.alpha * w);
+        }
+    }
+
+    /// `f_rot_hz` clamped to the tuning range, as `f64::clamp` does but without its check
+    /// that the range is not empty ([`RotationFilter::new`] made sure of that).
+    #[inline(always)]
+    fn clamp_rate(&self, f_rot_hz: f64) -> f64 {
+        let f = if f_rot_hz < self.spec.min_f_rot_hz {
+            self.spec.min_f_rot_hz
+        } else {
+            f_rot_hz
+        };
+        if f > self.max_f_rot_hz {
+            self.max_f_rot_hz
+        } else {
+            f
         }
     }
 
@@ -451,7 +515,6 @@ impl RotationFilter {
         for s in 0..S {
             let i = s0 + s;
             let (a2, d, c) = section_finish(g[s], gk[s], self.protos[i].m0, a1[s]);
-            self.g[i] = g[s];
             self.a1[i] = a1[s];
             self.a2[i] = a2;
             self.d[i] = d;
@@ -465,7 +528,7 @@ impl RotationFilter {
     fn choose_recip(&self) -> Recip {
         let w_max = (self.max_f_rot_hz * self.pi_over_fs).tan();
         let w2_max = double_angle(w_max);
-        let safe = self.protos.chunks(PASS).all(|pass| {
+        let safe = self.protos().chunks(PASS).all(|pass| {
             let bound: f64 = pass
                 .iter()
                 .map(|p| {
@@ -566,10 +629,46 @@ impl RotationFilter {
     #[inline]
     pub fn retune_process4(&mut self, f_rot_hz: f64, state: &mut BankState, frame: &mut [f64; 4]) {
         self.check(state, 4);
+        // the usual specs: up to one pass of sections, no one-pole, unrolled with their count
+        // known at compile time
+        match self.live4_sections {
+            1 => self.retune_process4_fixed::<1>(f_rot_hz, state, frame),
+            2 => self.retune_process4_fixed::<2>(f_rot_hz, state, frame),
+            3 => self.retune_process4_fixed::<3>(f_rot_hz, state, frame),
+            4 => self.retune_process4_fixed::<4>(f_rot_hz, state, frame),
+            _ => self.retune_process4_any(f_rot_hz, state, frame),
+        }
+    }
+
+    /// [`RotationFilter::retune_process4`] for `S ≤ PASS` sections and no one-pole, on AVX2
+    /// when the CPU has it.
+    #[inline(always)]
+    fn retune_process4_fixed<const S: usize>(
+        &mut self,
+        f_rot_hz: f64,
+        state: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
         #[cfg(target_arch = "x86_64")]
         {
-            if simd::has_avx2() {
-                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
+            if self.avx2 {
+                // SAFETY: the CPU supports AVX2 and FMA (`self.avx2` was set from that check).
+                #[allow(unsafe_code)]
+                unsafe {
+                    return simd::retune_process4_sections_avx2::<S>(self, f_rot_hz, state, frame);
+                }
+            }
+        }
+        self.retune_process4_sections::<S>(f_rot_hz, state, frame)
+    }
+
+    /// [`RotationFilter::retune_process4`] for any spec.
+    #[inline(never)]
+    fn retune_process4_any(&mut self, f_rot_hz: f64, state: &mut BankState, frame: &mut [f64; 4]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if self.avx2 {
+                // SAFETY: the CPU supports AVX2 and FMA (`self.avx2` was set from that check).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::retune_process4_avx2(self, f_rot_hz, state, frame);
@@ -579,7 +678,8 @@ impl RotationFilter {
         self.retune_process4_portable(f_rot_hz, state, frame)
     }
 
-    /// [`RotationFilter::retune_process4`] in portable code.
+    /// [`RotationFilter::retune_process4`] for any spec, portable code: `retune`, then the
+    /// sections and one-poles on four lanes.
     #[inline(always)]
     fn retune_process4_portable(
         &mut self,
@@ -587,26 +687,15 @@ impl RotationFilter {
         state: &mut BankState,
         frame: &mut [f64; 4],
     ) {
-        if self.one_poles.is_empty() {
-            // the usual specs: up to one pass of sections, unrolled with their count known
-            match self.protos.len() {
-                1 => return self.retune_process4_sections::<1>(f_rot_hz, state, frame),
-                2 => return self.retune_process4_sections::<2>(f_rot_hz, state, frame),
-                3 => return self.retune_process4_sections::<3>(f_rot_hz, state, frame),
-                4 => return self.retune_process4_sections::<4>(f_rot_hz, state, frame),
-                _ => {}
-            }
-        }
         self.retune(f_rot_hz);
         let mut x = *frame;
-        let ns = self.protos.len();
-        let coeffs = self
-            .a1
+        let ns = self.n_sec;
+        let coeffs = self.a1[..ns]
             .iter()
-            .zip(&self.a2)
-            .zip(&self.d)
-            .zip(&self.m0)
-            .zip(&self.c);
+            .zip(&self.a2[..ns])
+            .zip(&self.d[..ns])
+            .zip(&self.m0[..ns])
+            .zip(&self.c[..ns]);
         let states = state.s1[..ns * LANES]
             .chunks_exact_mut(LANES)
             .zip(state.s2[..ns * LANES].chunks_exact_mut(LANES));
@@ -629,7 +718,8 @@ impl RotationFilter {
 
     /// [`RotationFilter::retune_process4`] for `S ≤ PASS` sections and no one-pole: the same
     /// operations as [`RotationFilter::retune`] (one pass of `S` sections) and
-    /// [`RotationFilter::process`], with the section count known at compile time.
+    /// [`RotationFilter::process`], with the section count known at compile time (fixed-size
+    /// arrays throughout: no per-element bounds checks).
     #[inline(always)]
     fn retune_process4_sections<const S: usize>(
         &mut self,
@@ -637,18 +727,14 @@ impl RotationFilter {
         state: &mut BankState,
         frame: &mut [f64; 4],
     ) {
-        // one length check per array, then fixed-size arrays (no per-element checks)
-        let fixed = |v: &[f64]| -> [f64; S] { v[..S].try_into().expect("S sections") };
-        let (mut a1, mut a2, mut d, mut c) = (
-            fixed(&self.a1),
-            fixed(&self.a2),
-            fixed(&self.d),
-            fixed(&self.c),
-        );
-        let m0 = fixed(&self.m0);
+        let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let mut a1: [f64; S] = *self.a1.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let mut a2: [f64; S] = *self.a2.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let mut d: [f64; S] = *self.d.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let mut c: [f64; S] = *self.c.first_chunk().expect("S ≤ MAX_SECTIONS");
         if f_rot_hz.is_finite() {
             // `retune` for one pass of `S` sections, the same operations in the same order
-            let f = f_rot_hz.clamp(self.spec.min_f_rot_hz, self.max_f_rot_hz);
+            let f = self.clamp_rate(f_rot_hz);
             self.f_rot_hz = f;
             let w = tan_pade(f * self.pi_over_fs);
             let w2 = if self.spec.second_harmonic.is_some() {
@@ -656,7 +742,7 @@ impl RotationFilter {
             } else {
                 w
             };
-            let protos: &[Proto; S] = self.protos[..S].try_into().expect("S sections");
+            let protos: &[Proto; S] = self.protos.first_chunk().expect("S ≤ MAX_SECTIONS");
             let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
             for s in 0..S {
                 let p = &protos[s];
@@ -671,28 +757,26 @@ impl RotationFilter {
             for s in 0..S {
                 (a2[s], d[s], c[s]) = section_finish(g[s], gk[s], m0[s], a1[s]);
             }
-            self.g[..S].copy_from_slice(&g);
-            self.a1[..S].copy_from_slice(&a1);
-            self.a2[..S].copy_from_slice(&a2);
-            self.d[..S].copy_from_slice(&d);
-            self.c[..S].copy_from_slice(&c);
+            *self.a1.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a1;
+            *self.a2.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a2;
+            *self.d.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = d;
+            *self.c.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = c;
         }
+        let (s1, s2) = state.sections_mut::<S>();
         let mut x = *frame;
-        let states = state.s1[..S * LANES]
-            .chunks_exact_mut(LANES)
-            .zip(state.s2[..S * LANES].chunks_exact_mut(LANES));
-        for (i, (s1, s2)) in states.enumerate() {
-            let t1 = s1.first_chunk_mut::<4>().expect("four lanes");
-            let t2 = s2.first_chunk_mut::<4>().expect("four lanes");
-            section_step(&mut x, t1, t2, a1[i], a2[i], d[i], m0[i], c[i]);
+        for s in 0..S {
+            let t1 = s1[s].first_chunk_mut::<4>().expect("four lanes");
+            let t2 = s2[s].first_chunk_mut::<4>().expect("four lanes");
+            section_step(&mut x, t1, t2, a1[s], a2[s], d[s], m0[s], c[s]);
         }
         *frame = x;
     }
 
+    #[inline(always)]
     fn check(&self, state: &BankState, n: usize) {
         assert_eq!(n, state.n_channels, "one value per channel");
         assert!(
-            state.n_sections == self.protos.len() && state.n_one_poles == self.one_poles.len(),
+            state.n_sections == self.n_sec && state.n_one_poles == self.one_poles.len(),
             "state made for another filter"
         );
     }
@@ -762,7 +846,7 @@ impl RotationFilter {
     /// One frame through every section, channel groups of [`LANES`] as fixed-width arrays.
     #[inline(always)]
     fn frame_kernel(&self, state: &mut BankState, frame: &mut [f64]) {
-        let ns = self.protos.len();
+        let ns = self.n_sec;
         let np = self.one_poles.len();
         let nch = frame.len();
         let mut start = 0;
@@ -879,6 +963,16 @@ mod simd {
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn frames_fixed_avx2(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
         f.frames_fixed_portable(s, d)
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn retune_process4_sections_avx2<const S: usize>(
+        f: &mut RotationFilter,
+        f_rot_hz: f64,
+        s: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
+        f.retune_process4_sections::<S>(f_rot_hz, s, frame)
     }
 
     #[target_feature(enable = "avx2,fma")]

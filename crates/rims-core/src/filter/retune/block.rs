@@ -368,7 +368,7 @@ impl RotationFilter {
     /// All sections of one channel group over `rows`, fixed coefficients.
     #[inline(always)]
     fn group_fixed<const W: usize>(&self, state: &mut BankState, g: usize, rows: &mut [f64]) {
-        let ns = self.protos.len();
+        let ns = self.n_sec;
         let np = self.one_poles.len();
         let base = g * ns * LANES;
         let mut s0 = 0;
@@ -420,7 +420,7 @@ impl RotationFilter {
         tuning: &ChunkTuning,
         coefs: &mut ChunkCoefs,
     ) {
-        let ns = self.protos.len();
+        let ns = self.n_sec;
         let np = self.one_poles.len();
         let base = g * ns * LANES;
         let mut s0 = 0;
