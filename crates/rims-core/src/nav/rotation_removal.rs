@@ -99,7 +99,7 @@ impl RotationRemover {
 
     /// Filter one frame `[a1x, a1y, a2x, a2y]` (m/s², trolley frame) in place, retuned to
     /// the smoothed measured rate. The first frame initialises the state at rest on itself.
-    #[inline]
+    #[inline(always)]
     pub fn process(&mut self, omega_rot_smoothed_rad_s: f64, frame: &mut [f64; 4]) {
         if !self.started {
             self.state.init_steady(frame);
