@@ -631,7 +631,7 @@ impl RotationFilter {
     ///
     /// # Panics
     /// If the state does not have four channels, or was made by a filter of another spec.
-    #[inline]
+    #[inline(always)]
     pub fn retune_process4(&mut self, f_rot_hz: f64, state: &mut BankState, frame: &mut [f64; 4]) {
         self.check(state, 4);
         // the usual specs: up to one pass of sections, no one-pole, unrolled with their count
