@@ -1072,17 +1072,6 @@ fn tan_ratio(x: f64) -> Ratio {
     tan_pade_ratio(x)
 }
 
-/// `c[0] + c[1]·z + … + c[5]·z⁵` by Estrin's scheme (`z2 = z²`).
-#[inline(always)]
-fn estrin5(c: &[f64; 6], z: f64, z2: f64) -> f64 {
-    let (c01, c23, c45) = (
-        c[1].mul_add(z, c[0]),
-        c[3].mul_add(z, c[2]),
-        c[5].mul_add(z, c[4]),
-    );
-    z2.mul_add(z2.mul_add(c45, c23), c01)
-}
-
 /// The rational part of [`tan_pade`] as a [`Ratio`] (`tan x ≈ x·n/q`), branch-free so that
 /// loops over it vectorise.
 #[inline(always)]
@@ -1092,7 +1081,15 @@ fn tan_pade_ratio(x: f64) -> Ratio {
     let z2 = z * z;
     // Estrin's scheme with fused multiply-adds: three dependent steps after `z²` instead of
     // Horner's five (ten without fusing), on the live path's critical chain
-    let (num, den) = (estrin5(&p, z, z2), estrin5(&q, z, z2));
+    let poly = |c: [f64; 6]| {
+        let (c01, c23, c45) = (
+            c[1].mul_add(z, c[0]),
+            c[3].mul_add(z, c[2]),
+            c[5].mul_add(z, c[4]),
+        );
+        z2.mul_add(z2.mul_add(c45, c23), c01)
+    };
+    let (num, den) = (poly(p), poly(q));
     Ratio {
         s: x,
         n: num,

@@ -131,12 +131,7 @@ pub(super) fn pass_coefs<const S: usize>(
         }
     }
     let (r, cof) = recip_parts(&f, how);
-    for row in num.iter_mut() {
-        for i in 0..S {
-            row[i] = r[i] * (row[i] * cof[i]);
-        }
-    }
-    num
+    num.map(|row| std::array::from_fn(|i| r[i] * (row[i] * cof[i])))
 }
 
 /// Reciprocals of the `S` values `v` as `1/v[i] = r[i]·cof[i]`, so that a numerator can be
@@ -165,16 +160,15 @@ pub(super) fn recip_parts<const S: usize>(v: &[f64; S], how: Recip) -> ([f64; S]
                     suffix[i + 1] * v[i + 1]
                 };
             }
-            let mut cof = [1.0; S];
-            for i in 0..S {
-                cof[i] = if i == 0 {
+            let cof = std::array::from_fn(|i| {
+                if i == 0 {
                     suffix[0]
                 } else if i == S - 1 {
                     prefix[i]
                 } else {
                     prefix[i] * suffix[i]
-                };
-            }
+                }
+            });
             // the product as a balanced tree of the two halves: fewer dependent steps
             let total = if S == 1 {
                 v[0]
@@ -183,13 +177,7 @@ pub(super) fn recip_parts<const S: usize>(v: &[f64; S], how: Recip) -> ([f64; S]
             };
             ([1.0 / total; S], cof)
         }
-        Recip::Each => {
-            let mut r = [0.0; S];
-            for i in 0..S {
-                r[i] = 1.0 / v[i];
-            }
-            (r, [1.0; S])
-        }
+        Recip::Each => (v.map(|x| 1.0 / x), [1.0; S]),
     }
 }
 
@@ -452,14 +440,7 @@ impl RotationFilter {
         }
         let how = self.recip;
         for n in 0..CHUNK {
-            let mut b = [Ratio {
-                s: 0.0,
-                n: 0.0,
-                q: 0.0,
-            }; S];
-            for s in 0..S {
-                b[s] = bases[s].get(n);
-            }
+            let b: [Ratio; S] = std::array::from_fn(|s| bases[s].get(n));
             let [a1, a2, d, c] = pass_coefs(&b, &alpha, &k, &m0, how);
             for s in 0..S {
                 out.a1[s][n] = a1[s];
@@ -576,30 +557,17 @@ impl RotationFilter {
         tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
     ) {
         let nch = state.n_channels;
+        let run = |state: &mut BankState, rows: &mut [f64]| match tuned {
+            Some((tuning, coefs)) => self.group_retuned::<W>(state, g, rows, tuning, coefs),
+            None => self.group_fixed::<W>(state, g, rows),
+        };
         if L == W && nch == W {
-            self.group::<W>(state, g, chunk, tuned);
+            run(state, chunk);
         } else {
             let start = g * LANES;
             let rows = gather::<L, W>(buf, chunk, nch, start);
-            self.group::<W>(state, g, rows, tuned);
+            run(state, rows);
             scatter::<L, W>(rows, chunk, nch, start);
-        }
-    }
-
-    /// All sections of one channel group over `rows`, retuned or fixed. (A method, not a
-    /// closure: a closure is compiled without the SIMD target features of the kernel that
-    /// calls it unless it is inlined, and this one is too large to count on that.)
-    #[inline(always)]
-    fn group<const W: usize>(
-        &self,
-        state: &mut BankState,
-        g: usize,
-        rows: &mut [f64],
-        tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
-    ) {
-        match tuned {
-            Some((tuning, coefs)) => self.group_retuned::<W>(state, g, rows, tuning, coefs),
-            None => self.group_fixed::<W>(state, g, rows),
         }
     }
 
