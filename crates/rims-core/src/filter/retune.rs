@@ -1078,18 +1078,8 @@ fn tan_ratio(x: f64) -> Ratio {
 fn tan_pade_ratio(x: f64) -> Ratio {
     let (p, q) = TAN_PQ;
     let z = x * x;
-    let z2 = z * z;
-    // Estrin's scheme with fused multiply-adds: three dependent steps after `z²` instead of
-    // Horner's five (ten without fusing), on the live path's critical chain
-    let poly = |c: [f64; 6]| {
-        let (c01, c23, c45) = (
-            c[1].mul_add(z, c[0]),
-            c[3].mul_add(z, c[2]),
-            c[5].mul_add(z, c[4]),
-        );
-        z2.mul_add(z2.mul_add(c45, c23), c01)
-    };
-    let (num, den) = (poly(p), poly(q));
+    let num = p[0] + z * (p[1] + z * (p[2] + z * (p[3] + z * (p[4] + z * p[5]))));
+    let den = q[0] + z * (q[1] + z * (q[2] + z * (q[3] + z * (q[4] + z * q[5]))));
     Ratio {
         s: x,
         n: num,

@@ -66,9 +66,7 @@ impl RotationFilterConfig {
     #[inline]
     pub fn f_rot_for(&self, omega_rot_smoothed_rad_s: f64) -> f64 {
         match self.tracking {
-            // times the constant `1/2π` (a multiplication: on the live path's critical
-            // chain, where a division would cost its latency every sample)
-            FilterTracking::Retuned => omega_rot_smoothed_rad_s.abs() * (1.0 / crate::frames::TAU),
+            FilterTracking::Retuned => omega_rot_smoothed_rad_s.abs() / crate::frames::TAU,
             FilterTracking::Fixed(f) => f,
         }
     }
