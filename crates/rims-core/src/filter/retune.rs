@@ -33,11 +33,8 @@
 //! # Cost
 //!
 //! A retune evaluates one `tan` (a rational approximation accurate to about one ulp on the
-//! range in use, [`tan_pade`]), kept as its numerator and denominator, and one division per
-//! four sections: with `g = P/q` every coefficient is a polynomial in `P`, `q` over the
-//! section's divisor `F = q·(q² + P·(P + k·q))`, and the reciprocals of a pass's divisors come
-//! from one division and prefix/suffix products, so no division waits for another (the live
-//! per-sample call is bound by that latency); then each sample of each channel costs seven
+//! range in use, [`tan_pade`]) and one division per four sections (their `1/(1 + g·(g + k))`
+//! from one reciprocal and prefix products); then each sample of each channel costs seven
 //! floating-point operations per section, five of them fused multiply-adds
 //! ([`f64::mul_add`]: a single rounding, so every machine gives the same bits; on x86 CPUs
 //! without FMA the portable fallback calls the C library's `fma`, correct but slower).
@@ -52,8 +49,8 @@
 mod block;
 
 use self::block::{
-    double_angle, one_pole_gain, one_pole_step, pass_coefs, section_parts, section_step, Ratio,
-    Recip, MIN_BLOCK_FRAMES, PASS,
+    double_angle, one_pole_gain, one_pole_step, recip, section_denominator, section_finish,
+    section_step, Recip, MIN_BLOCK_FRAMES, PASS,
 };
 use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
 use super::FilterError;
@@ -466,21 +463,21 @@ impl RotationFilter {
         }
         let f = self.clamp_rate(f_rot_hz);
         self.f_rot_hz = f;
-        let w = tan_ratio(f * self.pi_over_fs);
+        let w = tan_pade(f * self.pi_over_fs);
         let w2 = double_angle(w);
         let ns = self.n_sec;
         let mut s0 = 0;
         while s0 < ns {
             match ns - s0 {
-                1 => _ = self.retune_pass::<1>(s0, w, w2),
-                2 => _ = self.retune_pass::<2>(s0, w, w2),
-                3 => _ = self.retune_pass::<3>(s0, w, w2),
-                _ => _ = self.retune_pass::<PASS>(s0, w, w2),
+                1 => self.retune_pass::<1>(s0, w, w2),
+                2 => self.retune_pass::<2>(s0, w, w2),
+                3 => self.retune_pass::<3>(s0, w, w2),
+                _ => self.retune_pass::<PASS>(s0, w, w2),
             }
             s0 += PASS;
         }
         for (op, gg) in self.one_poles.iter().zip(self.op_g.iter_mut()) {
-            *gg = one_pole_gain(op.alpha, w);
+            *gg = one_pole_gain(op.alpha * w);
         }
     }
 
@@ -500,51 +497,49 @@ impl RotationFilter {
         }
     }
 
-    /// Coefficients `[a1, a2, d, c]` of sections `s0..s0 + S` (one pass of the block kernels)
-    /// from the prewarped bases `w` (fundamental) and `w2` (second harmonic), stored and
-    /// returned.
+    /// Coefficients of sections `s0..s0 + S` (one pass of the block kernels) from the
+    /// prewarped bases `w` (fundamental) and `w2` (second harmonic).
     #[inline(always)]
-    fn retune_pass<const S: usize>(&mut self, s0: usize, w: Ratio, w2: Ratio) -> [[f64; S]; 4] {
-        let (mut b, mut alpha, mut k, mut m0) = ([w; S], [0.0; S], [0.0; S], [0.0; S]);
+    fn retune_pass<const S: usize>(&mut self, s0: usize, w: f64, w2: f64) {
+        let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
         for s in 0..S {
             let p = &self.protos[s0 + s];
-            b[s] = match p.base {
+            let base = match p.base {
                 Base::Rot => w,
                 Base::Harmonic => w2,
             };
-            (alpha[s], k[s], m0[s]) = (p.alpha, p.k, p.m0);
+            g[s] = p.alpha * base;
+            (gk[s], den[s]) = section_denominator(g[s], p.k);
         }
-        let coefs = pass_coefs(&b, &alpha, &k, &m0, self.recip);
-        let [a1, a2, d, c] = coefs;
+        let a1 = recip(&den, self.recip);
         for s in 0..S {
             let i = s0 + s;
+            let (a2, d, c) = section_finish(g[s], gk[s], self.protos[i].m0, a1[s]);
             self.a1[i] = a1[s];
-            self.a2[i] = a2[s];
-            self.d[i] = d[s];
-            self.c[i] = c[s];
+            self.a2[i] = a2;
+            self.d[i] = d;
+            self.c[i] = c;
         }
-        coefs
     }
 
-    /// One division per pass for the sections' coefficients when every section's divisor `F`
-    /// ([`block::section_parts`]) stays within `1e±30` over the tuning range, so that the
-    /// products of a pass are far from overflow and underflow (always, for sensible specs);
-    /// one per section otherwise.
+    /// One division per pass for the sections' `a1` when the product of a pass's
+    /// denominators `1 + g·(g + k)` stays far from overflow over the whole tuning range
+    /// (always, for sensible specs); one per section otherwise.
     fn choose_recip(&self) -> Recip {
-        const STEPS: usize = 64;
-        let (lo, hi) = (self.spec.min_f_rot_hz, self.max_f_rot_hz);
-        let safe = (0..=STEPS).all(|i| {
-            let f = lo + (hi - lo) * i as f64 / STEPS as f64;
-            let w = tan_ratio(f * self.pi_over_fs);
-            let w2 = double_angle(w);
-            self.protos().iter().all(|p| {
-                let base = match p.base {
-                    Base::Rot => w,
-                    Base::Harmonic => w2,
-                };
-                let f = section_parts(base, p.alpha, p.k, p.m0).0;
-                f.is_finite() && (1e-30..1e30).contains(&f.abs())
-            })
+        let w_max = (self.max_f_rot_hz * self.pi_over_fs).tan();
+        let w2_max = double_angle(w_max);
+        let safe = self.protos().chunks(PASS).all(|pass| {
+            let bound: f64 = pass
+                .iter()
+                .map(|p| {
+                    let base = match p.base {
+                        Base::Rot => w_max,
+                        Base::Harmonic => w2_max,
+                    };
+                    section_denominator(p.alpha * base, p.k).1
+                })
+                .product();
+            bound.is_finite() && bound < 1e200
         });
         if safe {
             Recip::Batched
@@ -741,13 +736,31 @@ impl RotationFilter {
             // `retune` for one pass of `S` sections, the same operations in the same order
             let f = self.clamp_rate(f_rot_hz);
             self.f_rot_hz = f;
-            let w = tan_ratio(f * self.pi_over_fs);
+            let w = tan_pade(f * self.pi_over_fs);
             let w2 = if self.spec.second_harmonic.is_some() {
                 double_angle(w)
             } else {
                 w
             };
-            [a1, a2, d, c] = self.retune_pass::<S>(0, w, w2);
+            let protos: &[Proto; S] = self.protos.first_chunk().expect("S ≤ MAX_SECTIONS");
+            let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
+            for s in 0..S {
+                let p = &protos[s];
+                let base = match p.base {
+                    Base::Rot => w,
+                    Base::Harmonic => w2,
+                };
+                g[s] = p.alpha * base;
+                (gk[s], den[s]) = section_denominator(g[s], p.k);
+            }
+            a1 = recip(&den, self.recip);
+            for s in 0..S {
+                (a2[s], d[s], c[s]) = section_finish(g[s], gk[s], m0[s], a1[s]);
+            }
+            *self.a1.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a1;
+            *self.a2.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a2;
+            *self.d.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = d;
+            *self.c.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = c;
         }
         let (s1, s2) = state.sections_mut::<S>();
         let mut x = *frame;
@@ -1031,20 +1044,7 @@ const fn tan_pade_coeffs() -> ([f64; 6], [f64; 6]) {
     (df, nf)
 }
 
-/// [`tan_pade_coeffs`] scaled by `2⁻³⁰` (exact: a power of two), which leaves every quotient
-/// unchanged and puts the denominator near 1 (`0.61` at 0), so that the section divisors built
-/// from it ([`block::section_parts`]) stay near 1 too.
-const TAN_PQ: ([f64; 6], [f64; 6]) = {
-    let (mut p, mut q) = tan_pade_coeffs();
-    let scale = 1.0 / (1u64 << 30) as f64;
-    let mut j = 0;
-    while j < 6 {
-        p[j] *= scale;
-        q[j] *= scale;
-        j += 1;
-    }
-    (p, q)
-};
+const TAN_PQ: ([f64; 6], [f64; 6]) = tan_pade_coeffs();
 
 /// `tan(x)` for `0 ≤ x < π/2`: a rational approximation (continued fraction, error below
 /// 1e-20 from truncation, a few ulp from rounding) for `x ≤ π/4`, the library `tan` above.
@@ -1052,39 +1052,23 @@ const TAN_PQ: ([f64; 6], [f64; 6]) = {
 /// sample.
 #[inline]
 pub fn tan_pade(x: f64) -> f64 {
-    let r = tan_ratio(x);
-    r.s * r.n / r.q
+    if x.abs() > TAN_EXACT_ABOVE {
+        return x.tan();
+    }
+    tan_pade_core(x)
 }
 
 /// Above this `|x|` [`tan_pade`] calls the library `tan`.
 const TAN_EXACT_ABOVE: f64 = PI / 4.0;
 
-/// [`tan_pade`] as the factors of a [`Ratio`], not divided out.
+/// The rational part of [`tan_pade`], branch-free so that loops over it vectorise.
 #[inline(always)]
-fn tan_ratio(x: f64) -> Ratio {
-    if x.abs() > TAN_EXACT_ABOVE {
-        return Ratio {
-            s: 1.0,
-            n: x.tan(),
-            q: 1.0,
-        };
-    }
-    tan_pade_ratio(x)
-}
-
-/// The rational part of [`tan_pade`] as a [`Ratio`] (`tan x ≈ x·n/q`), branch-free so that
-/// loops over it vectorise.
-#[inline(always)]
-fn tan_pade_ratio(x: f64) -> Ratio {
+fn tan_pade_core(x: f64) -> f64 {
     let (p, q) = TAN_PQ;
     let z = x * x;
     let num = p[0] + z * (p[1] + z * (p[2] + z * (p[3] + z * (p[4] + z * p[5]))));
     let den = q[0] + z * (q[1] + z * (q[2] + z * (q[3] + z * (q[4] + z * q[5]))));
-    Ratio {
-        s: x,
-        n: num,
-        q: den,
-    }
+    x * num / den
 }
 
 #[cfg(test)]

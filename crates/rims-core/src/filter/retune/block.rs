@@ -16,16 +16,16 @@
 //!    out-of-order core overlaps the passes' sections across consecutive frames and the
 //!    throughput is set by the arithmetic, not by one section's latency;
 //! 3. when retuning, the coefficients of every frame of the chunk are computed first, in
-//!    loops across frames that the compiler vectorises (the `tan` factors of eight rates per
-//!    AVX-512 vector, then per section the divisor and the numerators of `a1`, `a2`, `d`,
-//!    `c`, one division per pass: [`pass_coefs`]), into stack arrays; the pass then reads each frame's coefficients as broadcast scalars.
+//!    loops across frames that the compiler vectorises (the `tan` of eight rates per
+//!    AVX-512 vector, then `g`, `a1 = 1/(1 + g·(g + k))`, `a2`, `d`, `c` per section), into
+//!    stack arrays; the pass then reads each frame's coefficients as broadcast scalars.
 //!
 //! Every value is computed with the same IEEE operations in the same order as the per-frame
 //! path ([`RotationFilter::retune`] followed by [`RotationFilter::process`]), so the results
 //! are bit-identical to it (tested), whatever the vector width. No allocation: the buffers
 //! live on the stack.
 
-use super::{tan_pade_ratio, tan_ratio, BankState, Base, RotationFilter, LANES, TAN_EXACT_ABOVE};
+use super::{tan_pade_core, BankState, Base, RotationFilter, LANES, TAN_EXACT_ABOVE};
 
 /// Frames per chunk.
 pub(super) const CHUNK: usize = 128;
@@ -78,135 +78,73 @@ pub(super) fn one_pole_step<const W: usize>(x: &mut [f64; W], t: &mut [f64; W], 
     }
 }
 
-/// A prewarped base `W = tan θ` held as three factors, `W = s·n/q`, so that the sections'
-/// coefficients can be formed with a single division ([`pass_coefs`]): from the rational
-/// [`super::tan_pade`] `s = θ` and `n`, `q` its numerator and denominator polynomials; above
-/// its range `s = q = 1`, `n = tan θ`.
-#[derive(Clone, Copy, Debug)]
-pub(super) struct Ratio {
-    pub(super) s: f64,
-    pub(super) n: f64,
-    pub(super) q: f64,
+/// `(g + k, 1 + g·(g + k))` of a section with prewarped gain `g` (`g = α·W`) and damping
+/// `k`: the second value is the denominator whose reciprocal is `a1`.
+#[inline(always)]
+pub(super) fn section_denominator(g: f64, k: f64) -> (f64, f64) {
+    let gk = g + k;
+    (gk, 1.0 + g * gk)
 }
 
-/// `F` and the numerators `[a1, a2, d, c]·F` of one section with base `b`, cutoff `alpha`
-/// (relative to the base), damping `k` and highpass mix `m0`.
-///
-/// With `P = α·s·n` the section gain is `g = α·W = P/q`, and with `T = P + k·q`,
-/// `E = q² + P·T` (so that `1 + g·(g + k) = E/q²`) and `F = q·E`:
-/// `a1 = 1/(1 + g·(g + k)) = q³/F`, `a2 = g·a1 = P·q²/F`, `d = 2g = 2P·E/F` and
-/// `c = g − m0·(g + k) = (P − m0·T)·E/F`. The two quotients of the plain form (`W` itself,
-/// then `a1`) become one reciprocal, `1/F`, and nothing waits for a division until then.
+/// The other section coefficients `(a2, d, c)` from `g`, `g + k`, the highpass mix `m0` and
+/// `a1 = 1/(1 + g·(g + k))`.
 #[inline(always)]
-pub(super) fn section_parts(b: Ratio, alpha: f64, k: f64, m0: f64) -> (f64, [f64; 4]) {
-    let Ratio { s, n, q } = b;
-    let p = (alpha * s) * n;
-    let t = k.mul_add(q, p);
-    let q2 = q * q;
-    let q3 = q2 * q;
-    let pq = p * q;
-    let e = p.mul_add(t, q2);
-    let f = pq.mul_add(t, q3);
-    (f, [q3, pq * q, (2.0 * p) * e, (-m0).mul_add(t, p) * e])
+pub(super) fn section_finish(g: f64, gk: f64, m0: f64, a1: f64) -> (f64, f64, f64) {
+    (g * a1, 2.0 * g, g - m0 * gk)
 }
 
-/// Coefficients `[a1, a2, d, c]` of a pass of `S` sections, section `i` on base `b[i]` with
-/// constants `alpha[i]`, `k[i]`, `m0[i]` ([`section_parts`]): one division for the whole pass
-/// ([`Recip::Batched`]) or one per section ([`Recip::Each`]).
+/// Reciprocals of the `S` values in `d` with a single division (prefix products; a few ulp).
+/// Only for values whose product stays finite: [`RotationFilter::new`] checks that over the
+/// whole tuning range before choosing it ([`Recip::Batched`]).
 #[inline(always)]
-pub(super) fn pass_coefs<const S: usize>(
-    b: &[Ratio; S],
-    alpha: &[f64; S],
-    k: &[f64; S],
-    m0: &[f64; S],
-    how: Recip,
-) -> [[f64; S]; 4] {
-    let mut f = [0.0; S];
-    let mut num = [[0.0; S]; 4];
+pub(super) fn recip_batch<const S: usize>(d: &[f64; S]) -> [f64; S] {
+    let mut prefix = [0.0; S];
+    let mut p = 1.0;
     for i in 0..S {
-        let (fi, ni) = section_parts(b[i], alpha[i], k[i], m0[i]);
-        f[i] = fi;
-        for j in 0..4 {
-            num[j][i] = ni[j];
+        prefix[i] = p;
+        p = if i == 0 { d[0] } else { p * d[i] };
+    }
+    let mut r = 1.0 / p;
+    let mut out = [0.0; S];
+    for i in (0..S).rev() {
+        if i == 0 {
+            out[0] = r;
+        } else {
+            out[i] = r * prefix[i];
+            r *= d[i];
         }
     }
-    let (r, cof) = recip_parts(&f, how);
-    num.map(|row| std::array::from_fn(|i| r[i] * (row[i] * cof[i])))
+    out
 }
 
-/// Reciprocals of the `S` values `v` as `1/v[i] = r[i]·cof[i]`, so that a numerator can be
-/// multiplied by `cof[i]` while the division runs. [`Recip::Batched`]: one division,
-/// `r[i] = 1/Π v` and `cof[i] = Π_{j≠i} v[j]` (prefix and suffix products; a few ulp). Only
-/// for values whose products stay far from overflow and underflow: [`RotationFilter::new`]
-/// checks that over the whole tuning range before choosing it. [`Recip::Each`]: `r[i] = 1/v[i]`
-/// and `cof[i] = 1`.
-#[inline(always)]
-pub(super) fn recip_parts<const S: usize>(v: &[f64; S], how: Recip) -> ([f64; S], [f64; S]) {
-    match how {
-        Recip::Batched => {
-            let mut prefix = [1.0; S];
-            let mut suffix = [1.0; S];
-            for i in 1..S {
-                prefix[i] = if i == 1 {
-                    v[0]
-                } else {
-                    prefix[i - 1] * v[i - 1]
-                };
-            }
-            for i in (0..S.saturating_sub(1)).rev() {
-                suffix[i] = if i == S - 2 {
-                    v[S - 1]
-                } else {
-                    suffix[i + 1] * v[i + 1]
-                };
-            }
-            let cof = std::array::from_fn(|i| {
-                if i == 0 {
-                    suffix[0]
-                } else if i == S - 1 {
-                    prefix[i]
-                } else {
-                    prefix[i] * suffix[i]
-                }
-            });
-            // the product as a balanced tree of the two halves: fewer dependent steps
-            let total = if S == 1 {
-                v[0]
-            } else {
-                prefix[S / 2] * suffix[S / 2 - 1]
-            };
-            ([1.0 / total; S], cof)
-        }
-        Recip::Each => (v.map(|x| 1.0 / x), [1.0; S]),
-    }
-}
-
-/// How the reciprocals of a pass of sections are computed ([`recip_parts`]).
+/// How the `a1 = 1/(1 + g·(g + k))` of a pass of sections are computed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) enum Recip {
     /// One division per section.
     Each,
-    /// One division per pass of up to [`PASS`] sections.
+    /// One division per pass of up to [`PASS`] sections ([`recip_batch`]).
     Batched,
 }
 
-/// The prewarped second-harmonic base from the fundamental's (`tan 2θ = 2W/(1 − W²)`):
-/// `s` kept, `n' = 2·n·q`, `q' = (q − s·n)·(q + s·n)`.
+/// `a1` of `S` sections from their denominators.
 #[inline(always)]
-pub(super) fn double_angle(b: Ratio) -> Ratio {
-    let p = b.s * b.n;
-    Ratio {
-        s: b.s,
-        n: 2.0 * b.n * b.q,
-        q: (b.q - p) * (b.q + p),
+pub(super) fn recip<const S: usize>(d: &[f64; S], how: Recip) -> [f64; S] {
+    match how {
+        Recip::Batched => recip_batch(d),
+        Recip::Each => d.map(|x| 1.0 / x),
     }
 }
 
-/// One-pole gain `g/(1+g)` for `g = α·W`: `P/(q + P)` with `P = α·s·n`.
+/// `W` of the prewarped second-harmonic base from `W` of the fundamental (`tan 2x`).
 #[inline(always)]
-pub(super) fn one_pole_gain(alpha: f64, b: Ratio) -> f64 {
-    let p = (alpha * b.s) * b.n;
-    p / (b.q + p)
+pub(super) fn double_angle(w: f64) -> f64 {
+    2.0 * w / (1.0 - w * w)
+}
+
+/// One-pole gain `g/(1+g)`.
+#[inline(always)]
+pub(super) fn one_pole_gain(g: f64) -> f64 {
+    g / (1.0 + g)
 }
 
 /// Where a pass takes each frame's coefficients from.
@@ -341,39 +279,10 @@ fn scatter<const L: usize, const W: usize>(
     }
 }
 
-/// Prewarped bases of the frames of one chunk, the factors of [`Ratio`] as arrays.
-struct ChunkBases {
-    s: [f64; CHUNK],
-    n: [f64; CHUNK],
-    q: [f64; CHUNK],
-}
-
-impl ChunkBases {
-    const ZERO: Self = Self {
-        s: [0.0; CHUNK],
-        n: [0.0; CHUNK],
-        q: [0.0; CHUNK],
-    };
-
-    #[inline(always)]
-    fn get(&self, i: usize) -> Ratio {
-        Ratio {
-            s: self.s[i],
-            n: self.n[i],
-            q: self.q[i],
-        }
-    }
-
-    #[inline(always)]
-    fn set(&mut self, i: usize, b: Ratio) {
-        (self.s[i], self.n[i], self.q[i]) = (b.s, b.n, b.q);
-    }
-}
-
 /// Tuning of one chunk: per-frame prewarped bases of the fundamental and second harmonic.
 struct ChunkTuning {
-    w: ChunkBases,
-    w2: ChunkBases,
+    w: [f64; CHUNK],
+    w2: [f64; CHUNK],
 }
 
 impl RotationFilter {
@@ -381,7 +290,6 @@ impl RotationFilter {
     /// starting from `*cur`) and their prewarped bases, as [`RotationFilter::retune`] computes
     /// them. Updates `*cur` to the last frame's frequency.
     #[inline(always)]
-    #[allow(clippy::needless_range_loop)] // one index across frames: the loops vectorise
     fn chunk_tuning(&self, rates: &[f64], cur: &mut f64, out: &mut ChunkTuning) {
         let (lo, hi) = (self.spec.min_f_rot_hz, self.max_f_rot_hz);
         let mut f = [*cur; CHUNK];
@@ -402,23 +310,24 @@ impl RotationFilter {
         }
         *cur = f[rates.len() - 1];
         let pi_over_fs = self.pi_over_fs;
+        let mut x = [0.0; CHUNK];
         let mut exact = false;
-        for i in 0..CHUNK {
-            let x = f[i] * pi_over_fs;
-            out.w.set(i, tan_pade_ratio(x));
-            exact |= x.abs() > TAN_EXACT_ABOVE;
+        for ((xo, wo), &fi) in x.iter_mut().zip(out.w.iter_mut()).zip(f.iter()) {
+            let xi = fi * pi_over_fs;
+            *xo = xi;
+            *wo = tan_pade_core(xi);
+            exact |= xi.abs() > TAN_EXACT_ABOVE;
         }
         if exact {
-            for i in 0..CHUNK {
-                let x = f[i] * pi_over_fs;
-                if x.abs() > TAN_EXACT_ABOVE {
-                    out.w.set(i, tan_ratio(x));
+            for (wo, &xi) in out.w.iter_mut().zip(x.iter()) {
+                if xi.abs() > TAN_EXACT_ABOVE {
+                    *wo = xi.tan();
                 }
             }
         }
         if self.spec.second_harmonic.is_some() {
-            for i in 0..CHUNK {
-                out.w2.set(i, double_angle(out.w.get(i)));
+            for (w2, &w) in out.w2.iter_mut().zip(out.w.iter()) {
+                *w2 = double_angle(w);
             }
         }
     }
@@ -440,13 +349,18 @@ impl RotationFilter {
         }
         let how = self.recip;
         for n in 0..CHUNK {
-            let b: [Ratio; S] = std::array::from_fn(|s| bases[s].get(n));
-            let [a1, a2, d, c] = pass_coefs(&b, &alpha, &k, &m0, how);
+            let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
             for s in 0..S {
+                g[s] = alpha[s] * bases[s][n];
+                (gk[s], den[s]) = section_denominator(g[s], k[s]);
+            }
+            let a1 = recip(&den, how);
+            for s in 0..S {
+                let (a2, d, c) = section_finish(g[s], gk[s], m0[s], a1[s]);
                 out.a1[s][n] = a1[s];
-                out.a2[s][n] = a2[s];
-                out.d[s][n] = d[s];
-                out.c[s][n] = c[s];
+                out.a2[s][n] = a2;
+                out.d[s][n] = d;
+                out.c[s][n] = c;
             }
         }
     }
@@ -537,8 +451,8 @@ impl RotationFilter {
         for i in 0..np {
             let alpha = self.one_poles[i].alpha;
             let gain = &mut coefs.a1[0];
-            for (n, gg) in gain.iter_mut().enumerate() {
-                *gg = one_pole_gain(alpha, tuning.w.get(n));
+            for (gg, &w) in gain.iter_mut().zip(tuning.w.iter()) {
+                *gg = one_pole_gain(alpha * w);
             }
             let o = (g * np + i) * LANES;
             one_pole_pass::<W>(rows, &coefs.a1[0], &mut state.p[o..o + LANES]);
@@ -613,8 +527,8 @@ impl RotationFilter {
         let nch = state.n_channels;
         let mut cur = self.f_rot_hz;
         let mut tuning = ChunkTuning {
-            w: ChunkBases::ZERO,
-            w2: ChunkBases::ZERO,
+            w: [0.0; CHUNK],
+            w2: [0.0; CHUNK],
         };
         let mut coefs = ChunkCoefs {
             a1: [[0.0; CHUNK]; PASS],
