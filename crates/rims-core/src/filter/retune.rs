@@ -193,6 +193,9 @@ pub struct RotationFilter {
     /// What [`RotationFilter::retune_process4`] runs: `S` for the kernel specialised to
     /// `S ≤ PASS` sections and no one-pole, 0 for the general code (decided once).
     live4_sections: usize,
+    /// The rate given to [`RotationFilter::retune_live4`] when the general code runs (it
+    /// retunes in [`RotationFilter::process_live4`]).
+    live4_f_rot_hz: f64,
     /// The CPU has AVX2 and FMA (checked once, at construction).
     #[cfg(target_arch = "x86_64")]
     avx2: bool,
@@ -390,6 +393,7 @@ impl RotationFilter {
             } else {
                 0
             },
+            live4_f_rot_hz: f64::NAN,
             #[cfg(target_arch = "x86_64")]
             avx2: simd::has_avx2(),
             n_sec,
@@ -640,6 +644,39 @@ impl RotationFilter {
         }
     }
 
+    /// [`RotationFilter::retune_process4`] in two calls, for a caller that knows the rate
+    /// before the frame: retune now, so that the coefficients' divisions run while the caller
+    /// computes the frame, then [`RotationFilter::process_live4`] filters it. Bit-identical to
+    /// `retune_process4`. These are inlined into the caller and compiled for its target
+    /// features (the live pipeline's AVX2 copy of its per-epoch work).
+    #[inline(always)]
+    pub fn retune_live4(&mut self, f_rot_hz: f64) {
+        match self.live4_sections {
+            1 => self.retune_sections::<1>(f_rot_hz),
+            2 => self.retune_sections::<2>(f_rot_hz),
+            3 => self.retune_sections::<3>(f_rot_hz),
+            4 => self.retune_sections::<4>(f_rot_hz),
+            _ => self.live4_f_rot_hz = f_rot_hz,
+        }
+    }
+
+    /// The second half of [`RotationFilter::retune_live4`]: filter one frame of exactly four
+    /// channels in place.
+    ///
+    /// # Panics
+    /// If the state does not have four channels, or was made by a filter of another spec.
+    #[inline(always)]
+    pub fn process_live4(&mut self, state: &mut BankState, frame: &mut [f64; 4]) {
+        self.check(state, 4);
+        match self.live4_sections {
+            1 => self.process4_sections::<1>(state, frame),
+            2 => self.process4_sections::<2>(state, frame),
+            3 => self.process4_sections::<3>(state, frame),
+            4 => self.process4_sections::<4>(state, frame),
+            _ => self.retune_process4_any(self.live4_f_rot_hz, state, frame),
+        }
+    }
+
     /// [`RotationFilter::retune_process4`] for `S ≤ PASS` sections and no one-pole, on AVX2
     /// when the CPU has it.
     #[inline(always)]
@@ -727,13 +764,18 @@ impl RotationFilter {
         state: &mut BankState,
         frame: &mut [f64; 4],
     ) {
-        let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
-        let mut a1: [f64; S] = *self.a1.first_chunk().expect("S ≤ MAX_SECTIONS");
-        let mut a2: [f64; S] = *self.a2.first_chunk().expect("S ≤ MAX_SECTIONS");
-        let mut d: [f64; S] = *self.d.first_chunk().expect("S ≤ MAX_SECTIONS");
-        let mut c: [f64; S] = *self.c.first_chunk().expect("S ≤ MAX_SECTIONS");
+        self.retune_sections::<S>(f_rot_hz);
+        self.process4_sections::<S>(state, frame);
+    }
+
+    /// The retune half of [`RotationFilter::retune_process4_sections`]: `retune` for one pass
+    /// of `S` sections, the same operations in the same order (a non-finite rate keeps the
+    /// tuning).
+    #[inline(always)]
+    fn retune_sections<const S: usize>(&mut self, f_rot_hz: f64) {
         if f_rot_hz.is_finite() {
-            // `retune` for one pass of `S` sections, the same operations in the same order
+            let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
+            let (mut a2, mut d, mut c) = ([0.0; S], [0.0; S], [0.0; S]);
             let f = self.clamp_rate(f_rot_hz);
             self.f_rot_hz = f;
             let w = tan_pade(f * self.pi_over_fs);
@@ -753,7 +795,7 @@ impl RotationFilter {
                 g[s] = p.alpha * base;
                 (gk[s], den[s]) = section_denominator(g[s], p.k);
             }
-            a1 = recip(&den, self.recip);
+            let a1 = recip(&den, self.recip);
             for s in 0..S {
                 (a2[s], d[s], c[s]) = section_finish(g[s], gk[s], m0[s], a1[s]);
             }
@@ -762,6 +804,17 @@ impl RotationFilter {
             *self.d.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = d;
             *self.c.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = c;
         }
+    }
+
+    /// The filtering half of [`RotationFilter::retune_process4_sections`]: one frame of four
+    /// channels through `S` sections with the current coefficients.
+    #[inline(always)]
+    fn process4_sections<const S: usize>(&mut self, state: &mut BankState, frame: &mut [f64; 4]) {
+        let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let a1: [f64; S] = *self.a1.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let a2: [f64; S] = *self.a2.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let d: [f64; S] = *self.d.first_chunk().expect("S ≤ MAX_SECTIONS");
+        let c: [f64; S] = *self.c.first_chunk().expect("S ≤ MAX_SECTIONS");
         let (s1, s2) = state.sections_mut::<S>();
         let mut x = *frame;
         for s in 0..S {

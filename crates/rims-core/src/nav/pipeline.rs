@@ -242,8 +242,10 @@ impl Frontend {
         })
     }
 
+    /// Stages 1–5 of epoch `e`; `remover` (the rotation filter) is retuned as soon as the
+    /// smoothed rate is known, so that its divisions overlap the rest of the front end.
     #[inline(always)]
-    fn process(&mut self, e: &AlignedEpoch) -> FrontEpoch {
+    fn process(&mut self, e: &AlignedEpoch, remover: Option<&mut RotationRemover>) -> FrontEpoch {
         let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
         self.last_t = Some(e.t);
         let inv_dt = self.inv_dt.of(dt);
@@ -293,6 +295,9 @@ impl Frontend {
             w1 - omega_rot
         };
         let smoothed = self.smooth.update(omega_rot, dt);
+        if let Some(r) = remover {
+            r.retune(smoothed);
+        }
         let steady = self.steady.update(omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
@@ -1192,7 +1197,7 @@ fn front_and_filter(
     e: &AlignedEpoch,
     x: &mut NavInput,
 ) {
-    x.front = front.process(e);
+    x.front = front.process(e, remover.as_mut());
     let f = &x.front;
     let mut fr = [
         f.accel_trolley_m_s2[0][0],
@@ -1202,7 +1207,8 @@ fn front_and_filter(
     ];
     let mut f_rot = 0.0;
     if let Some(r) = remover {
-        r.process(f.omega_rot_smoothed_rad_s, &mut fr);
+        // retuned to `f.omega_rot_smoothed_rad_s` in `front.process`
+        r.filter(&mut fr);
         f_rot = r.f_rot_hz();
     }
     x.accel_filtered_m_s2 = [[fr[0], fr[1]], [fr[2], fr[3]]];
@@ -1426,7 +1432,7 @@ impl LivePipeline {
     #[inline(always)]
     fn process(&mut self, e: &AlignedEpoch) {
         if let Some(log) = &mut self.front_log {
-            log.push(self.front.process(e));
+            log.push(self.front.process(e, None));
             return;
         }
         let Some(b) = &mut self.bank else {

@@ -111,6 +111,26 @@ impl RotationRemover {
         );
     }
 
+    /// The first half of [`RotationRemover::process`]: retune to the smoothed measured rate
+    /// as soon as it is known, so that the coefficients' divisions overlap the work that
+    /// produces the frame; then [`RotationRemover::filter`]. Bit-identical to `process`.
+    #[inline(always)]
+    pub fn retune(&mut self, omega_rot_smoothed_rad_s: f64) {
+        self.filter
+            .retune_live4(self.cfg.f_rot_for(omega_rot_smoothed_rad_s));
+    }
+
+    /// The second half of [`RotationRemover::process`]: filter one frame in place with the
+    /// tuning of the last [`RotationRemover::retune`].
+    #[inline(always)]
+    pub fn filter(&mut self, frame: &mut [f64; 4]) {
+        if !self.started {
+            self.state.init_steady(frame);
+            self.started = true;
+        }
+        self.filter.process_live4(&mut self.state, frame);
+    }
+
     /// The frequency the filter is currently tuned to, Hz.
     pub fn f_rot_hz(&self) -> f64 {
         self.filter.f_rot_hz()
