@@ -774,8 +774,6 @@ impl RotationFilter {
     #[inline(always)]
     fn retune_sections<const S: usize>(&mut self, f_rot_hz: f64) {
         if f_rot_hz.is_finite() {
-            let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
-            let (mut a2, mut d, mut c) = ([0.0; S], [0.0; S], [0.0; S]);
             let f = self.clamp_rate(f_rot_hz);
             self.f_rot_hz = f;
             let w = tan_pade(f * self.pi_over_fs);
@@ -784,25 +782,7 @@ impl RotationFilter {
             } else {
                 w
             };
-            let protos: &[Proto; S] = self.protos.first_chunk().expect("S ≤ MAX_SECTIONS");
-            let (mut g, mut gk, mut den) = ([0.0; S], [0.0; S], [0.0; S]);
-            for s in 0..S {
-                let p = &protos[s];
-                let base = match p.base {
-                    Base::Rot => w,
-                    Base::Harmonic => w2,
-                };
-                g[s] = p.alpha * base;
-                (gk[s], den[s]) = section_denominator(g[s], p.k);
-            }
-            let a1 = recip(&den, self.recip);
-            for s in 0..S {
-                (a2[s], d[s], c[s]) = section_finish(g[s], gk[s], m0[s], a1[s]);
-            }
-            *self.a1.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a1;
-            *self.a2.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = a2;
-            *self.d.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = d;
-            *self.c.first_chunk_mut().expect("S ≤ MAX_SECTIONS") = c;
+            self.retune_pass::<S>(0, w, w2);
         }
     }
 
@@ -993,7 +973,7 @@ impl RotationFilter {
 /// functions are `unsafe` to call: the callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-mod simd {
+pub(crate) mod simd {
     use super::{BankState, RotationFilter};
 
     /// AVX-512F and FMA.
@@ -1002,9 +982,9 @@ mod simd {
         std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
     }
 
-    /// AVX2 and FMA.
+    /// AVX2 and FMA (also what the live pipeline's AVX2 copy of its per-epoch work needs).
     #[inline]
-    pub(super) fn has_avx2() -> bool {
+    pub(crate) fn has_avx2() -> bool {
         std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
     }
 

@@ -1219,7 +1219,7 @@ fn front_and_filter(
 fn has_x86_64_v3() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        crate::filter::retune::simd::has_avx2()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

@@ -99,21 +99,13 @@ impl RotationRemover {
     /// the smoothed measured rate. The first frame initialises the state at rest on itself.
     #[inline(always)]
     pub fn process(&mut self, omega_rot_smoothed_rad_s: f64, frame: &mut [f64; 4]) {
-        if !self.started {
-            self.state.init_steady(frame);
-            self.started = true;
-        }
-        // retune + one frame in a single call (bit-identical to `retune` then `process`)
-        self.filter.retune_process4(
-            self.cfg.f_rot_for(omega_rot_smoothed_rad_s),
-            &mut self.state,
-            frame,
-        );
+        self.retune(omega_rot_smoothed_rad_s);
+        self.filter(frame);
     }
 
     /// The first half of [`RotationRemover::process`]: retune to the smoothed measured rate
     /// as soon as it is known, so that the coefficients' divisions overlap the work that
-    /// produces the frame; then [`RotationRemover::filter`]. Bit-identical to `process`.
+    /// produces the frame; then [`RotationRemover::filter`].
     #[inline(always)]
     pub fn retune(&mut self, omega_rot_smoothed_rad_s: f64) {
         self.filter
