@@ -1004,12 +1004,9 @@ impl NavBank {
         if self.core.detector.is_none() {
             return &mut self.scratch;
         }
-        if self.delay.is_full() {
-            // completed estimates nobody took: the oldest goes (the line never fills with
-            // pending ones: it holds the detector's look-ahead plus `keep_capacity`)
-            debug_assert!(self.ready > 0);
-            self.ready = self.ready.saturating_sub(1);
-        }
+        // never full: it holds at most the detector's first window (`2·lag + 1` pending)
+        // plus `keep_capacity` completed ones, which `emit_oldest` keeps to that
+        debug_assert!(!self.delay.is_full());
         &mut self.delay.push_slot(LiveEstimate::blank).input
     }
 
