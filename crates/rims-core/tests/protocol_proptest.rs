@@ -152,23 +152,41 @@ proptest! {
     ) {
         let mut stream = Vec::new();
         let mut intact = Vec::new();
+        // intact frames whose predecessor is intact too: see below
+        let mut safe = Vec::new();
+        let mut prev_corrupted = false;
         for (f, corruption) in &items {
             let mut bytes = f.bytes;
-            if let Some((i, v)) = corruption {
-                if bytes[*i] != *v {
+            let corrupted = match corruption {
+                Some((i, v)) if bytes[*i] != *v => {
                     bytes[*i] = *v;
-                } else {
-                    intact.push(*f);
+                    true
                 }
-            } else {
+                _ => false,
+            };
+            if !corrupted {
                 intact.push(*f);
+                if !prev_corrupted {
+                    safe.push(*f);
+                }
             }
+            prev_corrupted = corrupted;
             stream.extend_from_slice(&bytes);
         }
         let mut framer = WitmotionFramer::new();
         let mut got = Vec::new();
         framer.feed(&stream, |f| got.push(f));
-        prop_assert_eq!(got, intact);
+        let corrupted = items.len() - intact.len();
+        // With an 8-bit checksum, resyncing inside a corrupted frame (at a 0x55 of its
+        // payload) can meet a checksum-valid window that runs into the next frame's header
+        // (1 in 256): the framer then reports that window and loses the next frame. So every
+        // intact frame after an intact one is recovered, in order, and at most one
+        // spurious frame comes per corrupted frame.
+        let mut rest = got.iter();
+        for f in &safe {
+            prop_assert!(rest.any(|g| g == f), "intact frame lost: {:?}", f);
+        }
+        prop_assert!(got.len() <= intact.len() + corrupted);
     }
 
     #[test]
