@@ -1369,8 +1369,9 @@ impl LivePipeline {
     /// ([`LivePipeline::drain_x86_64_v3`]; checked once, in [`LivePipeline::new`]): the
     /// same source, so the same operations and the same bits (Rust never fuses a multiply
     /// and an add on its own), in about a tenth fewer instructions (three-operand VEX
-    /// encodings). Elsewhere the portable build runs.
-    #[inline(never)]
+    /// encodings). Elsewhere the portable build runs. Inlined into the callers: a test
+    /// and a call, without a frame of its own.
+    #[inline(always)]
     fn drain(&mut self, flush: bool) {
         #[cfg(target_arch = "x86_64")]
         if self.x86_64_v3 {
@@ -1381,7 +1382,7 @@ impl LivePipeline {
             };
             return;
         }
-        self.drain_portable(flush)
+        self.drain_other(flush)
     }
 
     /// [`LivePipeline::drain`] compiled for AVX2 and FMA.
@@ -1391,7 +1392,14 @@ impl LivePipeline {
     #[cfg(target_arch = "x86_64")]
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2,fma")]
+    #[inline(never)]
     unsafe fn drain_x86_64_v3(&mut self, flush: bool) {
+        self.drain_portable(flush)
+    }
+
+    /// [`LivePipeline::drain`] on other CPUs (the portable build, out of line).
+    #[inline(never)]
+    fn drain_other(&mut self, flush: bool) {
         self.drain_portable(flush)
     }
 
@@ -1399,31 +1407,35 @@ impl LivePipeline {
     fn drain_portable(&mut self, flush: bool) {
         while let Some(e) = self.aligner.pop(flush) {
             if self.bank.is_none() {
-                match self.pending_first {
-                    None => {
-                        self.first_t = Some(e.t);
-                        self.pending_first = Some(e);
-                        continue;
-                    }
-                    Some(_) => {
-                        let fs = self.fs_hz(e.t);
-                        let (p0, psi0) = self
-                            .start_pose
-                            .unwrap_or_else(|| initial_pose(&self.setup, self.first_mark));
-                        let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
-                        bank.core.has_pair = e.imu2_present;
-                        // completed estimates wait in the bank until polled
-                        bank.init(1.0 / fs, self.cfg.align_capacity);
-                        self.bank = Some(bank);
-                        self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
-                        if let Some(first) = self.pending_first {
-                            self.process(&first);
-                        }
-                    }
+                if self.pending_first.is_none() {
+                    self.first_t = Some(e.t);
+                    self.pending_first = Some(e);
+                    continue;
+                }
+                self.start_bank(&e);
+                if let Some(first) = self.pending_first {
+                    self.process(&first);
                 }
             }
             self.process(&e);
         }
+    }
+
+    /// The second epoch `e` fixes the sample rate: set up the navigators and the rotation
+    /// filter (once; out of line, so that the drain's frame stays small).
+    #[cold]
+    #[inline(never)]
+    fn start_bank(&mut self, e: &AlignedEpoch) {
+        let fs = self.fs_hz(e.t);
+        let (p0, psi0) = self
+            .start_pose
+            .unwrap_or_else(|| initial_pose(&self.setup, self.first_mark));
+        let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
+        bank.core.has_pair = e.imu2_present;
+        // completed estimates wait in the bank until polled
+        bank.init(1.0 / fs, self.cfg.align_capacity);
+        self.bank = Some(bank);
+        self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
     }
 
     #[inline(always)]
