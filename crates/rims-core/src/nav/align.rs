@@ -81,15 +81,6 @@ impl<T: Copy> Ring<T> {
         }
     }
 
-    /// A ring holding at most `capacity` items (at least 2) whose storage is written with
-    /// `fill` right away, so that [`Ring::push_filled`] can append (which no other ring
-    /// can).
-    fn filled(capacity: usize, fill: T) -> Self {
-        let mut r = Self::with_capacity(capacity);
-        r.buf.resize(r.mask + 1, fill);
-        r
-    }
-
     /// `i` wrapped into the storage.
     #[inline(always)]
     fn wrap(&self, i: usize) -> usize {
@@ -161,22 +152,6 @@ impl<T: Copy> Ring<T> {
         }
         self.len += 1;
         dropped
-    }
-
-    /// [`Ring::push`] into a ring made by [`Ring::filled`] (it panics on any other ring
-    /// while on its first pass): whether the oldest item was dropped. No first-pass branch,
-    /// and no call (which would make the callers keep their values in saved registers).
-    #[inline(always)]
-    fn push_filled(&mut self, v: T) -> bool {
-        let full = self.len == self.cap;
-        if full {
-            self.head = self.slot(1);
-            self.len -= 1;
-        }
-        let idx = self.slot(self.len);
-        self.buf[idx] = v;
-        self.len += 1;
-        full
     }
 
     /// Append an item written in place: returns its slot, which holds a stale item (on the
@@ -289,6 +264,111 @@ impl<T: Copy> Ring<T> {
         self.head = 0;
         self.len = 0;
     }
+}
+
+/// The aligner's buffers: a ring whose storage, exactly a power of two of slots, is written
+/// at construction and never reallocated, indexed by free-running counters. A push writes
+/// slot `tail & mask` and moves `tail` (and `head` too when that drops the oldest item), a
+/// pop moves `head`: no first-pass branch, no bounds check (a masked counter is always a
+/// slot), no separate length to keep. At most `cap` items are held (the capacity asked
+/// for, whatever the storage), as in [`Ring`].
+#[derive(Clone, Debug)]
+struct Slots<T: Copy> {
+    /// Invariant: `buf.len() == mask + 1` (a boxed slice, sized once in [`Slots::new`]),
+    /// so `i & mask` is in `buf` for every `i`.
+    buf: Box<[T]>,
+    /// The storage size (a power of two, at least `cap`) minus 1.
+    mask: usize,
+    cap: usize,
+    /// Items removed so far (wrapping): the oldest held item is in slot `head & mask`.
+    head: usize,
+    /// Items pushed so far (wrapping): `tail - head` items, at most `cap`, are held, the
+    /// `i`-th oldest in slot `(head + i) & mask`.
+    tail: usize,
+}
+
+impl<T: Copy> Slots<T> {
+    /// A ring holding at most `capacity` items (at least 2), its storage written with `fill`.
+    fn new(capacity: usize, fill: T) -> Self {
+        let cap = capacity.max(2);
+        let size = cap.next_power_of_two();
+        Self {
+            buf: vec![fill; size].into_boxed_slice(),
+            mask: size - 1,
+            cap,
+            head: 0,
+            tail: 0,
+        }
+    }
+
+    /// Slot `i & mask`.
+    #[inline(always)]
+    #[allow(unsafe_code)]
+    fn at(&self, i: usize) -> &T {
+        debug_assert!(self.buf.len() == self.mask + 1);
+        // SAFETY: `i & mask <= mask < mask + 1 == buf.len()` (the invariant on `buf`)
+        unsafe { self.buf.get_unchecked(i & self.mask) }
+    }
+
+    /// [`Slots::at`], mutably.
+    #[inline(always)]
+    #[allow(unsafe_code)]
+    fn at_mut(&mut self, i: usize) -> &mut T {
+        debug_assert!(self.buf.len() == self.mask + 1);
+        // SAFETY: as in `at`.
+        unsafe { self.buf.get_unchecked_mut(i & self.mask) }
+    }
+
+    /// Number of items held.
+    #[inline(always)]
+    fn len(&self) -> usize {
+        self.tail.wrapping_sub(self.head)
+    }
+
+    #[inline(always)]
+    fn is_empty(&self) -> bool {
+        self.tail == self.head
+    }
+
+    #[inline(always)]
+    fn is_full(&self) -> bool {
+        self.len() == self.cap
+    }
+
+    /// Append; when full, the oldest item is dropped: whether it was. (With `cap` the
+    /// storage size, the new item overwrites the oldest one's slot, which is dropped.)
+    #[inline(always)]
+    fn push(&mut self, v: T) -> bool {
+        *self.at_mut(self.tail) = v;
+        self.tail = self.tail.wrapping_add(1);
+        let over = self.len() > self.cap;
+        if over {
+            self.head = self.head.wrapping_add(1);
+        }
+        over
+    }
+
+    /// The oldest item.
+    #[inline(always)]
+    fn front(&self) -> Option<&T> {
+        if self.is_empty() {
+            None
+        } else {
+            Some(self.at(self.head))
+        }
+    }
+
+    /// Remove the oldest item (nothing when empty; the aligner pops in
+    /// [`TimeAligner::pop_ready`]).
+    #[cfg(test)]
+    fn pop(&mut self) -> Option<T> {
+        if self.is_empty() {
+            return None;
+        }
+        let v = *self.at(self.head);
+        self.head = self.head.wrapping_add(1);
+        Some(v)
+    }
 
     /// Drop items while the second-oldest is at or before `t` (by `time`); then the oldest
     /// item and, if held, the next one (which is after `t`). `None` when empty.
@@ -298,23 +378,21 @@ impl<T: Copy> Ring<T> {
         t: TimestampNs,
         time: impl Fn(&T) -> TimestampNs,
     ) -> Option<(&T, Option<&T>)> {
-        let mut len = self.len;
-        if len == 0 {
+        let tail = self.tail;
+        let mut head = self.head;
+        if head == tail {
             return None;
         }
-        let mut head = self.head;
-        while len >= 2 {
-            let next = self.wrap(head + 1);
+        while tail.wrapping_sub(head) >= 2 {
+            let next = head.wrapping_add(1);
             if time(self.at(next)) > t {
                 break;
             }
             head = next;
-            len -= 1;
         }
         self.head = head;
-        self.len = len;
-        let b = if len >= 2 {
-            Some(self.at(self.wrap(head + 1)))
+        let b = if tail.wrapping_sub(head) >= 2 {
+            Some(self.at(head.wrapping_add(1)))
         } else {
             None
         };
@@ -386,10 +464,13 @@ const ENCODER: usize = 3;
 /// The stage-1 aligner (see the module docs).
 #[derive(Clone, Debug)]
 pub struct TimeAligner {
-    imu1: Ring<ImuSample>,
-    imu2: Ring<ImuSample>,
-    platforms: Ring<PlatformState>,
-    encoder: Ring<EncoderState>,
+    imu1: Slots<ImuSample>,
+    imu2: Slots<ImuSample>,
+    platforms: Slots<PlatformState>,
+    encoder: Slots<EncoderState>,
+    /// The time of IMU1's oldest held sample (`u64::MAX` when none is held): what
+    /// [`Self::ready`] compares, without a load through the ring.
+    front_t: u64,
     max_wait_ns: i64,
     stats: AlignStats,
     /// Per stream, one past the last accepted time (0: nothing accepted yet): a sample
@@ -461,10 +542,11 @@ impl TimeAligner {
             count: 0.0,
         };
         Self {
-            imu1: Ring::filled(capacity, imu),
-            imu2: Ring::filled(capacity, imu),
-            platforms: Ring::filled(capacity, platforms),
-            encoder: Ring::filled(capacity, encoder),
+            imu1: Slots::new(capacity, imu),
+            imu2: Slots::new(capacity, imu),
+            platforms: Slots::new(capacity, platforms),
+            encoder: Slots::new(capacity, encoder),
+            front_t: u64::MAX,
             max_wait_ns,
             stats: AlignStats::default(),
             next_t: [0; 4],
@@ -504,30 +586,57 @@ impl TimeAligner {
     /// Push an IMU sample.
     #[inline]
     pub fn push_imu(&mut self, imu: ImuId, s: ImuSample) {
-        let ring = match imu {
+        self.push_imu_ready(imu, &s);
+    }
+
+    /// [`Self::push_imu`], then whether [`Self::ready`]`(false)` holds — provided that it
+    /// did not before the push (as after a drain): the test then needs only what the push
+    /// changed. For IMU2 (and the other streams) that is the stream's gate: IMU1's oldest
+    /// sample, its newest and whether its ring is full are what they were.
+    #[inline(always)]
+    pub(crate) fn push_imu_ready(&mut self, imu: ImuId, s: &ImuSample) -> bool {
+        match imu {
             ImuId::Imu1 => {
                 if !self.accept(0, s.t) {
-                    return;
+                    return false;
                 }
                 self.newest_imu1 = s.t;
                 if self.waiting {
                     self.start_wait(s.t);
                 }
-                &mut self.imu1
+                // held samples are older than `s` (in order): `s` is the oldest only when
+                // the ring was empty (`front_t` is `u64::MAX` then)
+                self.front_t = self.front_t.min(s.t.0);
+                if self.imu1.push(*s) {
+                    self.imu1_overflow();
+                }
+                // not empty now
+                self.front_t < self.gate_min
+                    || self.imu1.is_full()
+                    || self.newest_imu1.ns_since(TimestampNs(self.front_t)) > self.max_wait_ns
             }
             ImuId::Imu2 => {
                 if !self.accept(IMU2, s.t) {
-                    return;
+                    return false;
                 }
-                &mut self.imu2
+                self.stats.overflow += u64::from(self.imu2.push(*s));
+                self.front_t < self.gate_min
             }
-        };
-        self.stats.overflow += u64::from(ring.push_filled(s));
+        }
+    }
+
+    /// IMU1's oldest sample was dropped (its ring was full): count it, and its new oldest
+    /// sample (there is one: the ring holds at least 2) is the front.
+    #[cold]
+    #[inline(never)]
+    fn imu1_overflow(&mut self) {
+        self.stats.overflow += 1;
+        self.front_t = self.imu1.at(self.imu1.head).t.0;
     }
 
     /// The first `max_wait_ns` of IMU1 data: streams without data are waited for; after
-    /// that they are taken to be absent (until they show up). Inlined (no call: see
-    /// [`Ring::push_filled`]).
+    /// that they are taken to be absent (until they show up). Inlined (no call, which
+    /// would make the callers keep their values in saved registers).
     #[inline(always)]
     fn start_wait(&mut self, t: TimestampNs) {
         let first = *self.first_imu1.get_or_insert(t);
@@ -551,9 +660,16 @@ impl TimeAligner {
     /// Push a platform sample.
     #[inline]
     pub fn push_platforms(&mut self, s: PlatformSample) {
+        self.push_platforms_ready(&s);
+    }
+
+    /// [`Self::push_platforms`], then whether [`Self::ready`]`(false)` holds, provided
+    /// that it did not before (see [`Self::push_imu_ready`]).
+    #[inline(always)]
+    pub(crate) fn push_platforms_ready(&mut self, s: &PlatformSample) -> bool {
         let next = self.next_t[PLATFORMS];
         if !self.accept(PLATFORMS, s.t) {
-            return;
+            return false;
         }
         if next != 0 {
             let d = s.t.ns_since(TimestampNs(next - 1));
@@ -571,20 +687,29 @@ impl TimeAligner {
             steps: [s.steps[0] as f64, s.steps[1] as f64],
             cmd: s.commanded_rate_rad_s,
         };
-        self.stats.overflow += u64::from(self.platforms.push_filled(v));
+        self.stats.overflow += u64::from(self.platforms.push(v));
+        self.front_t < self.gate_min
     }
 
     /// Push an encoder sample.
     #[inline]
     pub fn push_encoder(&mut self, s: EncoderSample) {
+        self.push_encoder_ready(&s);
+    }
+
+    /// [`Self::push_encoder`], then whether [`Self::ready`]`(false)` holds, provided that
+    /// it did not before (see [`Self::push_imu_ready`]).
+    #[inline(always)]
+    pub(crate) fn push_encoder_ready(&mut self, s: &EncoderSample) -> bool {
         if !self.accept(ENCODER, s.t) {
-            return;
+            return false;
         }
         let v = EncoderState {
             t: s.t,
             count: s.count as f64,
         };
-        self.stats.overflow += u64::from(self.encoder.push_filled(v));
+        self.stats.overflow += u64::from(self.encoder.push(v));
+        self.front_t < self.gate_min
     }
 
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
@@ -594,21 +719,32 @@ impl TimeAligner {
         if !self.ready(flush) {
             return None;
         }
-        let s1 = self.imu1.pop()?;
-        Some(self.release(s1))
+        Some(self.pop_ready())
+    }
+
+    /// [`Self::pop`] when the caller has found [`Self::ready`] (for its `flush`): the epoch
+    /// of IMU1's oldest sample, which there is.
+    #[inline(always)]
+    pub(crate) fn pop_ready(&mut self) -> AlignedEpoch {
+        debug_assert!(!self.imu1.is_empty());
+        let s1 = *self.imu1.at(self.imu1.head);
+        self.imu1.head = self.imu1.head.wrapping_add(1);
+        self.front_t = self.imu1.front().map_or(u64::MAX, |s| s.t.0);
+        self.release(s1)
     }
 
     /// Whether [`Self::pop`] would release an epoch now: a few inlined instructions, so a
     /// caller can skip its draining loop after the (most) pushes that release nothing.
     #[inline]
     pub fn ready(&self, flush: bool) -> bool {
-        let Some(s) = self.imu1.front() else {
+        if self.imu1.is_empty() {
             return false;
-        };
-        s.t.0 < self.gate_min
+        }
+        let t = self.front_t;
+        t < self.gate_min
             || flush
             || self.imu1.is_full()
-            || self.newest_imu1.ns_since(s.t) > self.max_wait_ns
+            || self.newest_imu1.ns_since(TimestampNs(t)) > self.max_wait_ns
     }
 
     /// The epoch of IMU1's sample `s1`, just taken off its ring. Inlined into the caller
@@ -675,7 +811,7 @@ impl TimeAligner {
     /// (untouched when there are no samples): whether interpolated.
     #[inline(always)]
     fn bracket_imu(
-        ring: &mut Ring<ImuSample>,
+        ring: &mut Slots<ImuSample>,
         t: TimestampNs,
         inv: &mut Recip,
         out: &mut ImuSample,
@@ -893,23 +1029,11 @@ mod tests {
     /// oldest item when full, and never grows its storage (a power of two at least the
     /// capacity), whether the capacity is a power of two or not, also when it is cleared on
     /// the first pass through its storage (the unchecked slot accesses assert their
-    /// invariant in debug builds); a ring filled at construction too, through
-    /// `push_filled`.
+    /// invariant in debug builds).
     #[test]
     fn ring_matches_a_bounded_deque() {
-        for (cap, size, filled) in [
-            (5, 8, false),
-            (4, 4, false),
-            (2, 2, false),
-            (9, 16, false),
-            (5, 8, true),
-            (4, 4, true),
-        ] {
-            let mut r = if filled {
-                Ring::filled(cap, u64::MAX)
-            } else {
-                Ring::with_capacity(cap)
-            };
+        for (cap, size) in [(5, 8), (4, 4), (2, 2), (9, 16)] {
+            let mut r = Ring::with_capacity(cap);
             let mut d = std::collections::VecDeque::new();
             let mut x = 7u64 + cap as u64;
             for k in 0..3000u64 {
@@ -920,14 +1044,7 @@ mod tests {
                     r.clear();
                     d.clear();
                 } else if !(x >> 33).is_multiple_of(3) {
-                    let dropped = if filled {
-                        let old = r.front().copied();
-                        if r.push_filled(k) {
-                            old
-                        } else {
-                            None
-                        }
-                    } else if (x >> 50).is_multiple_of(2) {
+                    let dropped = if (x >> 50).is_multiple_of(2) {
                         r.push(k)
                     } else {
                         let full = r.is_full();
@@ -963,10 +1080,57 @@ mod tests {
                     assert_eq!(r.get(i), d.get(i).copied());
                 }
                 assert!(r.buf.capacity() == size && r.buf.len() <= size);
-                assert!(!filled || r.buf.len() == size);
             }
             r.clear();
             assert!(r.is_empty() && r.pop().is_none());
+        }
+    }
+
+    /// The aligner's ring behaves like a bounded `VecDeque` through many wrap-arounds of its
+    /// storage and of its counters (started just below `usize::MAX`), drops the oldest
+    /// item when full (also when the capacity is the storage size, where the new item
+    /// takes the dropped one's slot), and keeps its storage size.
+    #[test]
+    fn slots_match_a_bounded_deque() {
+        for (cap, size, start) in [
+            (5, 8, 0),
+            (4, 4, 0),
+            (2, 2, 0),
+            (9, 16, 0),
+            (5, 8, usize::MAX - 20),
+            (4, 4, usize::MAX - 1),
+            (3, 4, usize::MAX),
+        ] {
+            let mut r = Slots::new(cap, u64::MAX);
+            (r.head, r.tail) = (start, start);
+            let mut d = std::collections::VecDeque::new();
+            let mut x = 11u64 + cap as u64;
+            for k in 0..3000u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                if !(x >> 33).is_multiple_of(3) {
+                    let old = r.front().copied();
+                    let dropped = r.push(k);
+                    if d.len() == cap {
+                        assert!(dropped);
+                        assert_eq!(old, d.pop_front());
+                    } else {
+                        assert!(!dropped);
+                    }
+                    d.push_back(k);
+                } else {
+                    assert_eq!(r.front().copied(), d.front().copied());
+                    assert_eq!(r.pop(), d.pop_front());
+                }
+                assert_eq!(r.len(), d.len());
+                assert_eq!(r.is_empty(), d.is_empty());
+                assert_eq!(r.is_full(), d.len() == cap);
+                for (i, v) in d.iter().enumerate() {
+                    assert_eq!(r.at(r.head.wrapping_add(i)), v);
+                }
+                assert_eq!(r.buf.len(), size);
+            }
         }
     }
 
@@ -974,7 +1138,8 @@ mod tests {
     /// after it, as a scan of a deque would.
     #[test]
     fn seek_matches_a_scan() {
-        let mut r: Ring<(TimestampNs, u64)> = Ring::with_capacity(6);
+        let mut r = Slots::new(6, (TimestampNs(0), 0u64));
+        (r.head, r.tail) = (usize::MAX - 100, usize::MAX - 100);
         let mut d = std::collections::VecDeque::new();
         let mut x = 3u64;
         let mut now = 0;

@@ -1286,11 +1286,18 @@ impl LivePipeline {
     }
 
     /// Push an IMU sample.
+    ///
+    /// Between calls on the pipeline the aligner has nothing to release (every push and
+    /// [`LivePipeline::flush`] drain it), so whether the push made an epoch ready is known
+    /// from what the push changed ([`TimeAligner::push_imu_ready`]); the same holds for
+    /// the other streams.
     #[inline]
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
-        self.aligner.push_imu(imu, *s);
-        // most pushes release nothing: skip the drain's set-up then
-        if self.aligner.ready(false) {
+        debug_assert!(!self.aligner.ready(false));
+        let ready = self.aligner.push_imu_ready(imu, s);
+        debug_assert_eq!(ready, self.aligner.ready(false));
+        // most pushes release nothing: skip the drain then
+        if ready {
             self.drain(false);
         }
     }
@@ -1298,9 +1305,10 @@ impl LivePipeline {
     /// Push an encoder sample.
     #[inline]
     pub fn push_encoder(&mut self, s: &EncoderSample) {
-        self.aligner.push_encoder(*s);
-        // most pushes release nothing: skip the drain's set-up then
-        if self.aligner.ready(false) {
+        debug_assert!(!self.aligner.ready(false));
+        let ready = self.aligner.push_encoder_ready(s);
+        debug_assert_eq!(ready, self.aligner.ready(false));
+        if ready {
             self.drain(false);
         }
     }
@@ -1308,9 +1316,10 @@ impl LivePipeline {
     /// Push a platform sample.
     #[inline]
     pub fn push_platforms(&mut self, s: &PlatformSample) {
-        self.aligner.push_platforms(*s);
-        // most pushes release nothing: skip the drain's set-up then
-        if self.aligner.ready(false) {
+        debug_assert!(!self.aligner.ready(false));
+        let ready = self.aligner.push_platforms_ready(s);
+        debug_assert_eq!(ready, self.aligner.ready(false));
+        if ready {
             self.drain(false);
         }
     }
@@ -1365,27 +1374,39 @@ impl LivePipeline {
 
     /// Release and process every epoch the aligner can release: the per-epoch work.
     ///
+    /// One epoch at a time ([`LivePipeline::drain_one`]): a drain after a push usually
+    /// releases one, and a loop inside would set up its invariants (addresses kept in
+    /// registers or spilled) on every call.
+    #[inline(always)]
+    fn drain(&mut self, flush: bool) {
+        while self.aligner.ready(flush) {
+            self.drain_one();
+        }
+    }
+
+    /// Release and process one epoch, which the aligner has ready.
+    ///
     /// On x86-64 CPUs with AVX2 and FMA it runs as a copy compiled for them
     /// ([`LivePipeline::drain_x86_64_v3`]; checked once, in [`LivePipeline::new`]): the
     /// same source, so the same operations and the same bits (Rust never fuses a multiply
     /// and an add on its own), in about a tenth fewer instructions (three-operand VEX
     /// encodings). Elsewhere the portable build runs. Inlined into the callers: a test
-    /// and a call, without a frame of its own.
+    /// and a call.
     #[inline(always)]
-    fn drain(&mut self, flush: bool) {
+    fn drain_one(&mut self) {
         #[cfg(target_arch = "x86_64")]
         if self.x86_64_v3 {
             // SAFETY: the CPU has AVX2 and FMA (`x86_64_v3` is set only then)
             #[allow(unsafe_code)]
             unsafe {
-                self.drain_x86_64_v3(flush)
+                self.drain_x86_64_v3()
             };
             return;
         }
-        self.drain_other(flush)
+        self.drain_other()
     }
 
-    /// [`LivePipeline::drain`] compiled for AVX2 and FMA.
+    /// [`LivePipeline::drain_one`] compiled for AVX2 and FMA.
     ///
     /// # Safety
     /// Only on a CPU with both.
@@ -1393,39 +1414,38 @@ impl LivePipeline {
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2,fma")]
     #[inline(never)]
-    unsafe fn drain_x86_64_v3(&mut self, flush: bool) {
-        self.drain_portable(flush)
+    unsafe fn drain_x86_64_v3(&mut self) {
+        self.drain_portable()
     }
 
-    /// [`LivePipeline::drain`] on other CPUs (the portable build, out of line).
+    /// [`LivePipeline::drain_one`] on other CPUs (the portable build, out of line).
     #[inline(never)]
-    fn drain_other(&mut self, flush: bool) {
-        self.drain_portable(flush)
+    fn drain_other(&mut self) {
+        self.drain_portable()
     }
 
+    /// Release and process one epoch, which the aligner has ready.
     #[inline(always)]
-    fn drain_portable(&mut self, flush: bool) {
-        while let Some(e) = self.aligner.pop(flush) {
-            if self.bank.is_none() {
-                if self.pending_first.is_none() {
-                    self.first_t = Some(e.t);
-                    self.pending_first = Some(e);
-                    continue;
-                }
-                self.start_bank(&e);
-                if let Some(first) = self.pending_first {
-                    self.process(&first);
-                }
-            }
-            self.process(&e);
+    fn drain_portable(&mut self) {
+        let e = self.aligner.pop_ready();
+        if self.bank.is_none() && !self.start(&e) {
+            return;
         }
+        self.process(&e);
     }
 
-    /// The second epoch `e` fixes the sample rate: set up the navigators and the rotation
-    /// filter (once; out of line, so that the drain's frame stays small).
+    /// Before the navigators exist: the first epoch waits, the second fixes the sample
+    /// rate, so the navigators and the rotation filter are set up and the first epoch is
+    /// processed. Whether `e` is to be processed now. Once, out of line (so that the
+    /// drain's frame stays small).
     #[cold]
     #[inline(never)]
-    fn start_bank(&mut self, e: &AlignedEpoch) {
+    fn start(&mut self, e: &AlignedEpoch) -> bool {
+        let Some(first) = self.pending_first else {
+            self.first_t = Some(e.t);
+            self.pending_first = Some(*e);
+            return false;
+        };
         let fs = self.fs_hz(e.t);
         let (p0, psi0) = self
             .start_pose
@@ -1436,6 +1456,8 @@ impl LivePipeline {
         bank.init(1.0 / fs, self.cfg.align_capacity);
         self.bank = Some(bank);
         self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
+        self.process(&first);
+        true
     }
 
     #[inline(always)]
