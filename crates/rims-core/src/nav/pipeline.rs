@@ -1298,7 +1298,7 @@ impl LivePipeline {
         debug_assert_eq!(ready, self.aligner.ready(false));
         // most pushes release nothing: skip the drain then
         if ready {
-            self.drain(false);
+            self.drain_ready();
         }
     }
 
@@ -1309,7 +1309,7 @@ impl LivePipeline {
         let ready = self.aligner.push_encoder_ready(s);
         debug_assert_eq!(ready, self.aligner.ready(false));
         if ready {
-            self.drain(false);
+            self.drain_ready();
         }
     }
 
@@ -1320,7 +1320,7 @@ impl LivePipeline {
         let ready = self.aligner.push_platforms_ready(s);
         debug_assert_eq!(ready, self.aligner.ready(false));
         if ready {
-            self.drain(false);
+            self.drain_ready();
         }
     }
 
@@ -1384,6 +1384,17 @@ impl LivePipeline {
         }
     }
 
+    /// [`LivePipeline::drain`] after a push that made an epoch ready.
+    #[inline(always)]
+    fn drain_ready(&mut self) {
+        loop {
+            self.drain_one();
+            if !self.aligner.ready(false) {
+                break;
+            }
+        }
+    }
+
     /// Release and process one epoch, which the aligner has ready.
     ///
     /// On x86-64 CPUs with AVX2 and FMA it runs as a copy compiled for them
@@ -1428,36 +1439,37 @@ impl LivePipeline {
     #[inline(always)]
     fn drain_portable(&mut self) {
         let e = self.aligner.pop_ready();
-        if self.bank.is_none() && !self.start(&e) {
-            return;
+        if self.bank.is_none() {
+            if self.pending_first.is_none() {
+                self.first_t = Some(e.t);
+                self.pending_first = Some(e);
+                return;
+            }
+            // (not `&e`: the epoch stays in registers)
+            self.start(e.t, e.imu2_present);
         }
         self.process(&e);
     }
 
-    /// Before the navigators exist: the first epoch waits, the second fixes the sample
-    /// rate, so the navigators and the rotation filter are set up and the first epoch is
-    /// processed. Whether `e` is to be processed now. Once, out of line (so that the
-    /// drain's frame stays small).
+    /// The second epoch, at `t`, fixes the sample rate: set up the navigators and the
+    /// rotation filter, and process the first epoch (waiting in `pending_first`). Once, out
+    /// of line (so that the drain's frame stays small).
     #[cold]
     #[inline(never)]
-    fn start(&mut self, e: &AlignedEpoch) -> bool {
-        let Some(first) = self.pending_first else {
-            self.first_t = Some(e.t);
-            self.pending_first = Some(*e);
-            return false;
-        };
-        let fs = self.fs_hz(e.t);
+    fn start(&mut self, t: TimestampNs, imu2_present: bool) {
+        let fs = self.fs_hz(t);
         let (p0, psi0) = self
             .start_pose
             .unwrap_or_else(|| initial_pose(&self.setup, self.first_mark));
         let mut bank = NavBank::new(&self.setup, &self.cfg, p0, psi0, false, 0);
-        bank.core.has_pair = e.imu2_present;
+        bank.core.has_pair = imu2_present;
         // completed estimates wait in the bank until polled
         bank.init(1.0 / fs, self.cfg.align_capacity);
         self.bank = Some(bank);
         self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
-        self.process(&first);
-        true
+        if let Some(first) = self.pending_first {
+            self.process(&first);
+        }
     }
 
     #[inline(always)]
