@@ -492,6 +492,8 @@ pub struct TimeAligner {
     newest_imu1: TimestampNs,
     /// The shortest `/platforms` interval seen, ns (gap detection).
     platform_min_interval_ns: i64,
+    /// `Self::gap_threshold` of it.
+    platform_gap_ns: i64,
     /// `1/interval` per interpolated stream (IMU2, platforms, encoder): intervals repeat.
     inv_interval: [Recip; 3],
 }
@@ -556,6 +558,7 @@ impl TimeAligner {
             first_imu1: None,
             newest_imu1: TimestampNs(0),
             platform_min_interval_ns: i64::MAX,
+            platform_gap_ns: i64::MAX,
             inv_interval: [Recip::new(); 3],
         }
     }
@@ -619,7 +622,9 @@ impl TimeAligner {
                 if !self.accept(IMU2, s.t) {
                     return false;
                 }
-                self.stats.overflow += u64::from(self.imu2.push(*s));
+                if self.imu2.push(*s) {
+                    self.stats.overflow += 1;
+                }
                 self.front_t < self.gate_min
             }
         }
@@ -673,22 +678,44 @@ impl TimeAligner {
         }
         if next != 0 {
             let d = s.t.ns_since(TimestampNs(next - 1));
-            if self.platform_min_interval_ns < i64::MAX / 3 && d > 3 * self.platform_min_interval_ns
-            {
-                let st = &mut self.stats;
-                st.platform_gaps += 1;
-                st.platform_gap_longest_ns = st.platform_gap_longest_ns.max(d);
-                st.platform_gap_total_ns += d;
+            // a gap: over three times the shortest interval before this one
+            if d > self.platform_gap_ns {
+                self.platform_gap(d);
             }
-            self.platform_min_interval_ns = self.platform_min_interval_ns.min(d);
+            if d < self.platform_min_interval_ns {
+                self.platform_min_interval_ns = d;
+                self.platform_gap_ns = Self::gap_threshold(d);
+            }
         }
         let v = PlatformState {
             t: s.t,
             steps: [s.steps[0] as f64, s.steps[1] as f64],
             cmd: s.commanded_rate_rad_s,
         };
-        self.stats.overflow += u64::from(self.platforms.push(v));
+        if self.platforms.push(v) {
+            self.stats.overflow += 1;
+        }
         self.front_t < self.gate_min
+    }
+
+    /// `/platforms` intervals longer than this are gaps, given the shortest one seen: three
+    /// times it (none while that is too long to triple: `i64::MAX`).
+    fn gap_threshold(min_interval_ns: i64) -> i64 {
+        if min_interval_ns < i64::MAX / 3 {
+            3 * min_interval_ns
+        } else {
+            i64::MAX
+        }
+    }
+
+    /// Count a `/platforms` gap of `d` ns.
+    #[cold]
+    #[inline(never)]
+    fn platform_gap(&mut self, d: i64) {
+        let st = &mut self.stats;
+        st.platform_gaps += 1;
+        st.platform_gap_longest_ns = st.platform_gap_longest_ns.max(d);
+        st.platform_gap_total_ns += d;
     }
 
     /// Push an encoder sample.
@@ -708,7 +735,9 @@ impl TimeAligner {
             t: s.t,
             count: s.count as f64,
         };
-        self.stats.overflow += u64::from(self.encoder.push(v));
+        if self.encoder.push(v) {
+            self.stats.overflow += 1;
+        }
         self.front_t < self.gate_min
     }
 
