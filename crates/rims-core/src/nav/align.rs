@@ -20,7 +20,7 @@
 //!
 //! **Cost.** [`TimeAligner::ready`] is asked after every pushed sample and usually finds
 //! nothing to release: that test is inlined and compares IMU1's oldest time with the
-//! smallest of the precomputed gates, one per stream (no per-stream `Option`s, see
+//! precomputed gates, one per stream (no per-stream `Option`s, see
 //! `TimeAligner::gate`). The two rotation angles of the IMU2 interpolation are below
 //! `π/4` at any rate that occurs (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their
 //! sines and cosines come from the polynomial kernel of [`crate::nav::trig`] without its
@@ -481,10 +481,6 @@ pub struct TimeAligner {
     /// while IMU1 is less than `max_wait_ns` past its first sample, then `u64::MAX`
     /// (taken to be absent until it shows up).
     gate: [u64; 3],
-    /// The smallest gate: IMU1 times below it are ready for every stream (updated with
-    /// the gates: [`Self::ready`], asked after every push and in every drain, then reads
-    /// one value).
-    gate_min: u64,
     /// Whether the first `max_wait_ns` of IMU1 data are not over yet.
     waiting: bool,
     first_imu1: Option<TimestampNs>,
@@ -553,7 +549,6 @@ impl TimeAligner {
             stats: AlignStats::default(),
             next_t: [0; 4],
             gate: [0; 3],
-            gate_min: 0,
             waiting: true,
             first_imu1: None,
             newest_imu1: TimestampNs(0),
@@ -581,7 +576,6 @@ impl TimeAligner {
         self.next_t[stream] = next;
         if stream > 0 {
             self.gate[stream - 1] = next;
-            self.update_gate_min();
         }
         true
     }
@@ -614,7 +608,7 @@ impl TimeAligner {
                     self.imu1_overflow();
                 }
                 // not empty now
-                self.front_t < self.gate_min
+                self.below_gates(self.front_t)
                     || self.imu1.is_full()
                     || self.newest_imu1.ns_since(TimestampNs(self.front_t)) > self.max_wait_ns
             }
@@ -625,7 +619,7 @@ impl TimeAligner {
                 if self.imu2.push(*s) {
                     self.stats.overflow += 1;
                 }
-                self.front_t < self.gate_min
+                self.below_gates(self.front_t)
             }
         }
     }
@@ -652,14 +646,16 @@ impl TimeAligner {
                     self.gate[s - 1] = u64::MAX;
                 }
             }
-            self.update_gate_min();
         }
     }
 
+    /// Whether an IMU1 time `t` is below every gate (ready for every stream). Three
+    /// compares that mostly stop at the first (IMU2's gate, the latest stream), rather than
+    /// a smallest gate kept up to date at every push.
     #[inline(always)]
-    fn update_gate_min(&mut self) {
+    fn below_gates(&self, t: u64) -> bool {
         let [g2, gp, ge] = self.gate;
-        self.gate_min = g2.min(gp).min(ge);
+        t < g2 && t < gp && t < ge
     }
 
     /// Push a platform sample.
@@ -695,7 +691,7 @@ impl TimeAligner {
         if self.platforms.push(v) {
             self.stats.overflow += 1;
         }
-        self.front_t < self.gate_min
+        self.below_gates(self.front_t)
     }
 
     /// `/platforms` intervals longer than this are gaps, given the shortest one seen: three
@@ -738,7 +734,7 @@ impl TimeAligner {
         if self.encoder.push(v) {
             self.stats.overflow += 1;
         }
-        self.front_t < self.gate_min
+        self.below_gates(self.front_t)
     }
 
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
@@ -770,7 +766,7 @@ impl TimeAligner {
             return false;
         }
         let t = self.front_t;
-        t < self.gate_min
+        self.below_gates(t)
             || flush
             || self.imu1.is_full()
             || self.newest_imu1.ns_since(TimestampNs(t)) > self.max_wait_ns
