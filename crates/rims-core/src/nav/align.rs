@@ -1497,7 +1497,9 @@ mod tests {
 
     /// Randomised streams (jittered rates, late and missing streams, gaps, repeated and
     /// backwards timestamps, overflows, fast turns beyond the small-angle bound, flushes):
-    /// every epoch and every counter equals the reference aligner's, bit for bit.
+    /// every epoch and every counter equals the reference aligner's, bit for bit. And
+    /// after every drain, what a push reports (`push_*_ready`, as the live pipeline uses
+    /// them) is whether the aligner is then ready.
     #[test]
     fn matches_the_reference_aligner_bitwise() {
         let mut x = 0x9e37_79b9_7f4a_7c15_u64;
@@ -1556,7 +1558,9 @@ mod tests {
                     t -= period[s] + 1; // backwards (repeated IMU samples below)
                 }
                 let ts = TimestampNs(t);
-                match s {
+                // drained: nothing ready before the push
+                assert!(!new.ready(false));
+                let pushed_ready = match s {
                     0 | 1 => {
                         let th = t as f64 * 1e-9;
                         let w = if s == 1 {
@@ -1574,12 +1578,14 @@ mod tests {
                             ),
                         };
                         let id = if s == 0 { ImuId::Imu1 } else { ImuId::Imu2 };
-                        new.push_imu(id, smp);
+                        let r = new.push_imu_ready(id, &smp);
                         old.push_imu(id, smp);
+                        assert_eq!(r, new.ready(false), "case {case}");
                         if rnd() < 0.02 {
                             new.push_imu(id, smp);
                             old.push_imu(id, smp);
                         }
+                        r
                     }
                     2 => {
                         step += 37;
@@ -1588,18 +1594,19 @@ mod tests {
                             commanded_rate_rad_s: [rnd(), -rnd()],
                             steps: [step, -2 * step],
                         };
-                        new.push_platforms(p);
                         old.push_platforms(p);
+                        new.push_platforms_ready(&p)
                     }
                     _ => {
                         let e = EncoderSample {
                             t: ts,
                             count: (t / 1_000_000) as i64 % 1000,
                         };
-                        new.push_encoder(e);
                         old.push_encoder(e);
+                        new.push_encoder_ready(&e)
                     }
-                }
+                };
+                assert_eq!(pushed_ready, new.ready(false), "case {case}");
                 let flush = rnd() < 0.01;
                 loop {
                     let ready = new.ready(flush);
