@@ -1286,13 +1286,11 @@ impl LivePipeline {
     }
 
     /// Push an IMU sample.
-    ///
-    /// Between calls on the pipeline the aligner has nothing to release (every push and
-    /// [`LivePipeline::flush`] drain it), so whether the push made an epoch ready is known
-    /// from what the push changed ([`TimeAligner::push_imu_ready`]); the same holds for
-    /// the other streams.
     #[inline]
     pub fn push_imu(&mut self, imu: ImuId, s: &ImuSample) {
+        // between calls on the pipeline the aligner has nothing to release (every push and
+        // `flush` drain it), so whether this push made an epoch ready is known from what
+        // the push changed (`TimeAligner::push_imu_ready`); so for the other streams
         debug_assert!(!self.aligner.ready(false));
         let ready = self.aligner.push_imu_ready(imu, s);
         debug_assert_eq!(ready, self.aligner.ready(false));
