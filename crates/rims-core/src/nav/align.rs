@@ -18,10 +18,12 @@
 //!
 //! All buffers are allocated in [`TimeAligner::new`]; pushing and popping never allocate.
 //!
-//! **Cost.** [`TimeAligner::ready`] is asked after every pushed sample and usually finds
-//! nothing to release: that test is inlined and compares IMU1's oldest time with the
-//! precomputed gates, one per stream (no per-stream `Option`s, see
-//! `TimeAligner::gate`). The two rotation angles of the IMU2 interpolation are below
+//! **Cost.** Whether an epoch can be released is asked after every pushed sample and
+//! usually is not: the test is inlined and compares IMU1's oldest time (cached) with the
+//! precomputed gates, one per stream (no per-stream `Option`s, see `TimeAligner::gate`).
+//! The live pipeline, which drains the aligner after every push, asks the push itself
+//! (`push_*_ready`): with nothing ready before it, only what the push changed is tested.
+//! The two rotation angles of the IMU2 interpolation are below
 //! `π/4` at any rate that occurs (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their
 //! sines and cosines come from the polynomial kernel of [`crate::nav::trig`] without its
 //! argument reduction — the same operations, so the same bits, as
@@ -30,8 +32,8 @@
 //! vectors are rotated and interpolated in two lanes too (SSE2 on x86_64; lane by lane the
 //! scalar operations, so the same bits). The release of an epoch is inlined into the
 //! caller's [`TimeAligner::pop`], which then builds the epoch in place. The aligner's
-//! rings are filled at construction, so a push writes its slot without a first-pass
-//! branch.
+//! rings (`Slots`) are filled at construction and indexed by masked free-running
+//! counters, so a push writes its slot without a first-pass branch or a bounds check.
 
 use crate::nav::pipeline::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
