@@ -120,6 +120,15 @@ impl RateSteadiness {
     /// Feed `ω_rot`; returns how long (s) the rate has been steady.
     pub fn update(&mut self, omega_rot_rad_s: f64, dt_s: f64) -> f64 {
         let f = self.fast.update(omega_rot_rad_s, dt_s);
+        self.update_with_fast(f, omega_rot_rad_s, dt_s)
+    }
+
+    /// [`RateSteadiness::update`] for a caller that already runs a smoother of `ω_rot` with
+    /// the fast time constant on the same samples: `fast_rad_s` is its output, and this
+    /// detector's own fast smoother is left idle (the result is the same, bit for bit).
+    #[inline]
+    pub fn update_with_fast(&mut self, fast_rad_s: f64, omega_rot_rad_s: f64, dt_s: f64) -> f64 {
+        let f = fast_rad_s;
         let s = self.slow.update(omega_rot_rad_s, dt_s);
         if (f - s).abs() < 0.01 * s.abs() + 0.005 {
             self.steady_for_s += dt_s;

@@ -298,7 +298,8 @@ impl Frontend {
         if let Some(r) = remover {
             r.retune(smoothed);
         }
-        let steady = self.steady.update(omega_rot, dt);
+        // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
+        let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
         for (i, c) in [c1, c2].iter().enumerate() {
@@ -1392,18 +1393,26 @@ impl LivePipeline {
     #[allow(unsafe_code)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn drain_x86_64_v3(&mut self, flush: bool) {
-        self.drain_portable(flush)
+        while self.drain_one(flush) {}
     }
 
     #[inline(always)]
     fn drain_portable(&mut self, flush: bool) {
-        while let Some(e) = self.aligner.pop(flush) {
+        while self.drain_one(flush) {}
+    }
+
+    #[inline(always)]
+    fn drain_one(&mut self, flush: bool) -> bool {
+        let Some(e) = self.aligner.pop(flush) else {
+            return false;
+        };
+        {
             if self.bank.is_none() {
                 match self.pending_first {
                     None => {
                         self.first_t = Some(e.t);
                         self.pending_first = Some(e);
-                        continue;
+                        return true;
                     }
                     Some(_) => {
                         let fs = self.fs_hz(e.t);
@@ -1424,6 +1433,7 @@ impl LivePipeline {
             }
             self.process(&e);
         }
+        true
     }
 
     #[inline(always)]
