@@ -298,7 +298,8 @@ impl Frontend {
         if let Some(r) = remover {
             r.retune(smoothed);
         }
-        let steady = self.steady.update(omega_rot, dt);
+        // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
+        let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
         let mut accel = [[0.0; 2]; 2];
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
         for (i, c) in [c1, c2].iter().enumerate() {
