@@ -295,6 +295,13 @@ impl BiasTracker {
             .map(|k| k.x[0] + (t_s - k.t_s).max(0.0) * k.x[1])
     }
 
+    /// The causal estimate as a line, `(t_s, bias, drift rate)` of the last measurement
+    /// (`None` before the first): [`BiasTracker::bias_at`] is `bias + (t − t_s).max(0)·rate`.
+    #[inline]
+    pub(crate) fn line(&self) -> Option<(f64, f64, f64)> {
+        self.state.as_ref().map(|k| (k.t_s, k.x[0], k.x[1]))
+    }
+
     /// RTS-smoothed bias at every measurement epoch: `(t_s, bias, drift rate)`.
     pub fn smooth(&self) -> Vec<(f64, f64, f64)> {
         let Some(h) = &self.history else {

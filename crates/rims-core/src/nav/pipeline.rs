@@ -576,10 +576,63 @@ pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru
     }
 }
 
+/// A navigator's error model ([`ErrorState`]) as lines in time, refreshed at each stop
+/// update: what every epoch evaluates, without the trackers' `Option`s. A tracker without a
+/// measurement is the zero line (`t_s`, bias and rate 0): `0 + (t − 0).max(0)·0` is the same
+/// `+0` as the tracker's `unwrap_or(0.0)` for every finite `t`.
+#[derive(Clone, Copy, Debug, Default)]
+struct ErrorLines {
+    /// Gyro bias line `(t_s, bias, drift rate)`.
+    gyro: (f64, f64, f64),
+    /// Rate sensitivity of the gyro error.
+    slope: f64,
+    /// Level lines per axis `(t_s, bias, drift rate)`.
+    level: [(f64, f64, f64); 2],
+    /// Both level drift rates are zero (the default level model): the level is `level_c`
+    /// at every time.
+    level_const: bool,
+    /// `bias + 0·rate` per axis: `bias + d·rate` for every finite `d ≥ 0` (a signed zero).
+    level_c: [f64; 2],
+}
+
+impl ErrorLines {
+    fn of(err: &ErrorState) -> Self {
+        let line = |b: &BiasTracker| b.line().unwrap_or((0.0, 0.0, 0.0));
+        let level = [line(&err.level[0]), line(&err.level[1])];
+        Self {
+            gyro: line(&err.gyro),
+            slope: err.slope,
+            level,
+            level_const: level[0].2 == 0.0 && level[1].2 == 0.0,
+            level_c: [level[0].1 + 0.0 * level[0].2, level[1].1 + 0.0 * level[1].2],
+        }
+    }
+
+    /// [`BiasTracker::bias_at`] of the gyro (0 before the first measurement) plus the rate
+    /// sensitivity at `omega_rot`.
+    #[inline(always)]
+    fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
+        let (t, b, r) = self.gyro;
+        (b + (t_s - t).max(0.0) * r) + self.slope * omega_rot
+    }
+
+    /// [`BiasTracker::bias_at`] of both level trackers (0 before the first measurement).
+    #[inline(always)]
+    fn level(&self, t_s: f64) -> [f64; 2] {
+        if self.level_const {
+            return self.level_c;
+        }
+        let at = |(t, b, r): (f64, f64, f64)| b + (t_s - t).max(0.0) * r;
+        [at(self.level[0]), at(self.level[1])]
+    }
+}
+
 struct InertialNav {
     kind: Kind,
     mech: Mechanizer,
     err: ErrorState,
+    /// `err` as lines (refreshed with it).
+    lines: ErrorLines,
     zaru: bool,
     in_stop: bool,
     stops_done: usize,
@@ -647,6 +700,10 @@ impl InertialNav {
                     BiasTracker::new(cfg.level, history),
                 ],
             },
+            lines: ErrorLines {
+                level_const: true,
+                ..ErrorLines::default()
+            },
             zaru,
             in_stop: false,
             stops_done: 0,
@@ -663,36 +720,39 @@ impl InertialNav {
         }
     }
 
+    #[inline(always)]
     fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
-        self.err.gyro.bias_at(t_s).unwrap_or(0.0) + self.err.slope * omega_rot
+        self.lines.gyro_error(t_s, omega_rot)
     }
 
+    #[inline(always)]
     fn level(&self, t_s: f64) -> [f64; 2] {
-        [
-            self.err.level[0].bias_at(t_s).unwrap_or(0.0),
-            self.err.level[1].bias_at(t_s).unwrap_or(0.0),
-        ]
+        self.lines.level(t_s)
     }
 
     /// One epoch. `lead`: the pair's navigator, already stepped at this epoch, when this
     /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
     /// gyro error model fed the same stop data — so that the heading and the turning terms
     /// are taken from it instead of being computed again (bit for bit the same values).
+    /// `kind` is this navigator's (a constant at each call, so that its matches fold).
     #[inline(always)]
     fn step(
         &mut self,
+        kind: Kind,
         x: &NavInput,
         t_s: f64,
         inv_dt: f64,
         stationary: bool,
         lead: Option<&InertialNav>,
     ) -> Option<Pose> {
-        let rate_raw = method_rate(self.kind, &x.front)?;
-        let a_raw = method_accel(self.kind, x);
+        debug_assert_eq!(kind, self.kind);
+        let rate_raw = method_rate(kind, &x.front)?;
+        let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         let wrot = x.front.omega_rot_smoothed_rad_s;
-        self.last_correction = None;
         if stationary {
+            // (read only at stationary epochs)
+            self.last_correction = None;
             if !self.in_stop {
                 let e = self.mech.state.v_m_s;
                 let c = self.seg.position_correction(e);
@@ -729,6 +789,7 @@ impl InertialNav {
             if self.in_stop {
                 let first = self.stops_done == 0;
                 stop_update(&mut self.err, &self.acc, first, self.zaru);
+                self.lines = ErrorLines::of(&self.err);
                 self.stops_done += 1;
                 self.in_stop = false;
                 self.seg.start();
@@ -1125,11 +1186,11 @@ impl NavCore {
         let flags_only = self.flags_only;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
-        poses[2] = pair.step(x, t_s, inv_dt, stationary, None);
+        poses[2] = pair.step(Kind::Pair, x, t_s, inv_dt, stationary, None);
         if !flags_only {
             let lead = poses[2].is_some().then_some(&*pair);
-            poses[0] = zupt.step(x, t_s, inv_dt, stationary, lead);
-            poses[1] = single.step(x, t_s, inv_dt, stationary, None);
+            poses[0] = zupt.step(Kind::Zupt, x, t_s, inv_dt, stationary, lead);
+            poses[1] = single.step(Kind::Single, x, t_s, inv_dt, stationary, None);
         } else {
             poses[0] = None;
             poses[1] = None;
@@ -1178,9 +1239,11 @@ impl NavCore {
         *est_t = x.front.t;
         *est_stationary = stationary;
         // a correction happens only where a stop starts
-        for (i, n) in self.navs.iter().enumerate() {
-            if let Some(c) = n.last_correction {
-                sink.correction(i, c);
+        if stationary {
+            for (i, n) in self.navs.iter().enumerate() {
+                if let Some(c) = n.last_correction {
+                    sink.correction(i, c);
+                }
             }
         }
     }
