@@ -7,8 +7,39 @@
 //! and a linear velocity are integrated exactly.
 
 use crate::frames::rotate_xy;
-use crate::nav::trig::sin_cos;
+use crate::nav::trig::{sin_cos, sin_cos2_reduced, ROUND};
 use nalgebra::Vector2;
+
+/// [`crate::nav::trig::sin_cos2`]'s operations, inlined at every use (the headings of the
+/// pair and the single IMU, once per epoch): the same bits as [`sin_cos`] in each lane
+/// (checked in the tests). The reduction's constants are `trig`'s (fdlibm's `pio2_1`,
+/// `pio2_1t`).
+#[allow(clippy::excessive_precision)]
+#[inline(always)]
+fn sin_cos_lanes(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    const FRAC_2_PI: f64 = std::f64::consts::FRAC_2_PI;
+    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17e0;
+    const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
+    if x[0].is_nan() || x[1].is_nan() || x[0].abs() >= 1_048_576.0 || x[1].abs() >= 1_048_576.0 {
+        return cold_sin_cos2(x);
+    }
+    let mut kf = [0.0; 2];
+    let mut r = [0.0; 2];
+    for l in 0..2 {
+        kf[l] = (x[l] * FRAC_2_PI + ROUND) - ROUND;
+        r[l] = (x[l] - kf[l] * PIO2_HI) - kf[l] * PIO2_LO;
+    }
+    sin_cos2_reduced(r, kf)
+}
+
+/// [`sin_cos_lanes`] outside `|x| < 2²⁰` (and for NaN): lane by lane.
+#[cold]
+#[inline(never)]
+fn cold_sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let (s0, c0) = sin_cos(x[0]);
+    let (s1, c1) = sin_cos(x[1]);
+    ([s0, s1], [c0, c1])
+}
 
 /// Planar navigation state of the trolley origin.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -22,16 +53,24 @@ pub struct PlanarState {
 }
 
 /// Trapezoidal planar mechaniser (keeps the previous rate and navigation-frame acceleration).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Mechanizer {
     /// The state.
     pub state: PlanarState,
     prev_rate: Option<f64>,
     prev_accel_nav: Option<[f64; 2]>,
-    /// `(heading bits, sin, cos)` of the last heading rotated by: the heading often stays
-    /// the same between uses (held at stops, read again by the encoder and the stop
-    /// detector), and then the same values are reused.
-    sin_cos: Option<(u64, f64, f64)>,
+    /// `(heading bits, sin, cos)` of the last heading rotated by (that of the initial
+    /// heading at first): the heading often stays the same between uses (held at stops,
+    /// read again by the encoder and the stop detector), and then the same values are
+    /// reused.
+    sin_cos: (u64, f64, f64),
+}
+
+impl Default for Mechanizer {
+    /// At the origin, heading 0 (east), at rest.
+    fn default() -> Self {
+        Self::new([0.0; 2], 0.0)
+    }
 }
 
 /// Rotate a trolley-frame horizontal vector into the navigation frame.
@@ -61,22 +100,53 @@ impl Mechanizer {
             },
             prev_rate: None,
             prev_accel_nav: None,
-            sin_cos: None,
+            sin_cos: {
+                let (s, c) = sin_cos(heading_rad);
+                (heading_rad.to_bits(), s, c)
+            },
         }
     }
 
     /// `(sin, cos)` of the current heading ([`crate::nav::trig::sin_cos`]).
     #[inline]
-    fn heading_sin_cos(&mut self) -> (f64, f64) {
+    pub(crate) fn heading_sin_cos(&mut self) -> (f64, f64) {
         let h = self.state.heading_rad;
         match self.sin_cos {
-            Some((bits, s, c)) if bits == h.to_bits() => (s, c),
+            (bits, s, c) if bits == h.to_bits() => (s, c),
             _ => {
                 let (s, c) = sin_cos(h);
-                self.sin_cos = Some((h.to_bits(), s, c));
+                self.sin_cos = (h.to_bits(), s, c);
                 (s, c)
             }
         }
+    }
+
+    /// Whether the cached sine and cosine are the current heading's.
+    #[inline(always)]
+    pub(crate) fn sin_cos_current(&self) -> bool {
+        self.sin_cos.0 == self.state.heading_rad.to_bits()
+    }
+
+    /// The cached `(sin, cos)`, the current heading's (after
+    /// [`Mechanizer::update_sin_cos2`] or a rotation by it).
+    #[inline(always)]
+    pub(crate) fn cached_sin_cos(&self) -> (f64, f64) {
+        debug_assert!(self.sin_cos_current());
+        (self.sin_cos.1, self.sin_cos.2)
+    }
+
+    /// Bring the cached sines and cosines of two mechanisers up to their current headings:
+    /// both at once, two lanes ([`sin_cos_lanes`]: the bits of [`sin_cos`]), unless both
+    /// are current already.
+    #[inline(always)]
+    pub(crate) fn update_sin_cos2(a: &mut Mechanizer, b: &mut Mechanizer) {
+        if a.sin_cos_current() && b.sin_cos_current() {
+            return;
+        }
+        let h = [a.state.heading_rad, b.state.heading_rad];
+        let (s, c) = sin_cos_lanes(h);
+        a.sin_cos = (h[0].to_bits(), s[0], c[0]);
+        b.sin_cos = (h[1].to_bits(), s[1], c[1]);
     }
 
     /// [`trolley_to_nav`] by the current heading.
@@ -116,6 +186,13 @@ impl Mechanizer {
         self.accel_nav_step(a, dt_s);
     }
 
+    /// [`Mechanizer::accel_step`] with `(sin, cos)` of the current heading given.
+    #[inline(always)]
+    pub(crate) fn accel_step_with(&mut self, a: [f64; 2], dt_s: f64, sin: f64, cos: f64) {
+        let v = rotate_xy(Vector2::new(a[0], a[1]), cos, sin);
+        self.accel_nav_step([v.x, v.y], dt_s);
+    }
+
     /// As [`Mechanizer::accel_step`] with the acceleration already in the navigation frame.
     #[inline]
     pub fn accel_nav_step(&mut self, a: [f64; 2], dt_s: f64) {
@@ -137,11 +214,56 @@ impl Mechanizer {
         self.state.v_m_s = [0.0; 2];
         self.prev_accel_nav = Some(self.to_nav(accel_trolley_m_s2));
     }
+
+    /// [`Mechanizer::hold_still`] with `(sin, cos)` of the current heading given.
+    #[inline(always)]
+    pub(crate) fn hold_still_with(&mut self, a: [f64; 2], sin: f64, cos: f64) {
+        self.state.v_m_s = [0.0; 2];
+        let v = rotate_xy(Vector2::new(a[0], a[1]), cos, sin);
+        self.prev_accel_nav = Some([v.x, v.y]);
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The two-lane heading sines and cosines are [`sin_cos`]'s bits, lane by lane.
+    #[test]
+    fn sin_cos_lanes_is_sin_cos_bit_for_bit() {
+        let mut x = 0.314_159_f64;
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            f64::NAN,
+            3.0e7,
+            -2.0e6,
+            f64::INFINITY,
+            1_048_576.0,
+        ];
+        for k in 0..40_000 {
+            x = (x * 7919.0 + 0.618_033_988_7).fract();
+            vals.push((x - 0.5) * [2.0, 7.0, 100.0, 1.0e6][k % 4]);
+        }
+        for k in -64..=64 {
+            vals.push(k as f64 * std::f64::consts::FRAC_PI_4);
+        }
+        let bits = |v: (f64, f64)| (v.0.to_bits(), v.1.to_bits());
+        for w in vals.windows(2) {
+            let (s, c) = sin_cos_lanes([w[0], w[1]]);
+            for l in 0..2 {
+                assert_eq!(bits((s[l], c[l])), bits(sin_cos(w[l])), "{}", w[l]);
+            }
+        }
+        // and through the mechanisers' caches
+        let mut a = Mechanizer::new([0.0; 2], 0.3);
+        let mut b = Mechanizer::new([0.0; 2], -2.0);
+        a.heading_step(1.0, 0.01, false);
+        b.heading_step(-3.0, 0.01, false);
+        Mechanizer::update_sin_cos2(&mut a, &mut b);
+        assert_eq!(bits(a.cached_sin_cos()), bits(sin_cos(a.state.heading_rad)));
+        assert_eq!(bits(b.cached_sin_cos()), bits(sin_cos(b.state.heading_rad)));
+    }
 
     #[test]
     fn constant_acceleration_and_rate_are_exact() {

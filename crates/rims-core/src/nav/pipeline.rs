@@ -499,7 +499,20 @@ impl StopAcc {
         settle_s: f64,
         settle_periods: f64,
     ) {
-        if settled(x, settle_s, settle_periods) {
+        self.add_settled(settled(x, settle_s, settle_periods), x, t_s, rate, accel);
+    }
+
+    /// [`StopAcc::add`] with [`settled`] of `x` given.
+    #[inline(always)]
+    pub(crate) fn add_settled(
+        &mut self,
+        settled: bool,
+        x: &NavInput,
+        t_s: f64,
+        rate: f64,
+        accel: [f64; 2],
+    ) {
+        if settled {
             self.reg.add(x.front.omega_rot_smoothed_rad_s, rate);
             self.level.add(accel);
             self.t_sum += t_s;
@@ -509,17 +522,11 @@ impl StopAcc {
         }
     }
 
-    /// [`StopAcc::add`] for the level only (a navigator whose turn rate is another's).
+    /// [`StopAcc::add_settled`] for the level only (a navigator whose turn rate is
+    /// another's).
     #[inline(always)]
-    pub(crate) fn add_level(
-        &mut self,
-        x: &NavInput,
-        t_s: f64,
-        accel: [f64; 2],
-        settle_s: f64,
-        settle_periods: f64,
-    ) {
-        if settled(x, settle_s, settle_periods) {
+    pub(crate) fn add_level_settled(&mut self, settled: bool, t_s: f64, accel: [f64; 2]) {
+        if settled {
             self.level.add(accel);
             self.t_sum += t_s;
             self.n += 1.0;
@@ -636,7 +643,6 @@ struct InertialNav {
     zaru: bool,
     in_stop: bool,
     stops_done: usize,
-    seg: SegmentAccumulator,
     acc: StopAcc,
     prev_rate: Option<f64>,
     /// The smoothed turn rate of the previous epoch as this epoch's turning terms used it.
@@ -707,7 +713,6 @@ impl InertialNav {
             zaru,
             in_stop: false,
             stops_done: 0,
-            seg: SegmentAccumulator::default(),
             acc: StopAcc::new(),
             prev_rate: None,
             turn_prev: 0.0,
@@ -734,7 +739,11 @@ impl InertialNav {
     /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
     /// gyro error model fed the same stop data — so that the heading and the turning terms
     /// are taken from it instead of being computed again (bit for bit the same values).
-    /// `kind` is this navigator's (a constant at each call, so that its matches fold).
+    /// `kind` is this navigator's (a constant at each call, so that its matches fold);
+    /// `settled`: [`settled`] of `x` (read only when `stationary`); `seg`: the motion
+    /// segment since the last stop, common to the navigators (read only when `stationary`,
+    /// advanced by the caller when not).
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn step(
         &mut self,
@@ -743,74 +752,163 @@ impl InertialNav {
         t_s: f64,
         inv_dt: f64,
         stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
         lead: Option<&InertialNav>,
     ) -> Option<Pose> {
+        match lead {
+            Some(l) => self.follow(kind, x, t_s, inv_dt, stationary, settled, seg, l),
+            None => {
+                let turn = self.turn(kind, x, t_s, stationary, settled, seg)?;
+                let (s, c) = self.mech.heading_sin_cos();
+                Some(self.motion(x, t_s, inv_dt, stationary, turn, s, c))
+            }
+        }
+    }
+
+    /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
+    #[inline(always)]
+    fn enter_stop(&mut self, x: &NavInput, seg: &SegmentAccumulator) {
+        // (read only at stationary epochs)
+        self.last_correction = None;
+        if !self.in_stop {
+            let e = self.mech.state.v_m_s;
+            let c = seg.position_correction(e);
+            if self.stops_done > 0 || seg.duration_s() > 0.0 {
+                self.mech.state.p_m[0] -= c[0];
+                self.mech.state.p_m[1] -= c[1];
+                self.last_correction = Some(ZuptCorrection {
+                    t: x.front.t,
+                    velocity_error_m_s: e,
+                });
+            }
+            self.in_stop = true;
+            self.acc = StopAcc::new();
+        }
+    }
+
+    /// At the end of a stop: the stop's measurements update the error model.
+    #[inline(always)]
+    fn leave_stop(&mut self) {
+        if self.in_stop {
+            let first = self.stops_done == 0;
+            stop_update(&mut self.err, &self.acc, first, self.zaru);
+            self.lines = ErrorLines::of(&self.err);
+            self.stops_done += 1;
+            self.in_stop = false;
+        }
+    }
+
+    /// The first half of [`InertialNav::step`] without a lead: the stop bookkeeping and the
+    /// heading. The caller then makes sure the mechaniser's sine and cosine are the new
+    /// heading's and finishes with [`InertialNav::motion`].
+    #[inline(always)]
+    fn turn(
+        &mut self,
+        kind: Kind,
+        x: &NavInput,
+        t_s: f64,
+        stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
+    ) -> Option<Turn> {
         debug_assert_eq!(kind, self.kind);
         let rate_raw = method_rate(kind, &x.front)?;
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         let wrot = x.front.omega_rot_smoothed_rad_s;
         if stationary {
-            // (read only at stationary epochs)
-            self.last_correction = None;
-            if !self.in_stop {
-                let e = self.mech.state.v_m_s;
-                let c = self.seg.position_correction(e);
-                if self.stops_done > 0 || self.seg.duration_s() > 0.0 {
-                    self.mech.state.p_m[0] -= c[0];
-                    self.mech.state.p_m[1] -= c[1];
-                    self.last_correction = Some(ZuptCorrection {
-                        t: x.front.t,
-                        velocity_error_m_s: e,
-                    });
-                }
-                self.in_stop = true;
-                self.acc = StopAcc::new();
-            }
-            match lead {
-                Some(l) => {
-                    // the turn rate's stop statistics are the lead's
-                    self.acc
-                        .add_level(x, t_s, a_raw, self.settle_s, self.settle_periods);
-                    self.mech.follow_heading(&l.mech);
-                    self.prev_rate = l.prev_rate;
-                }
-                None => {
-                    self.acc
-                        .add(x, t_s, rate_raw, a_raw, self.settle_s, self.settle_periods);
-                    let hold = self.zaru || self.stops_done == 0;
-                    let rate = rate_raw - self.gyro_error(t_s, wrot);
-                    self.mech.heading_step(rate, dt, hold);
-                    self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
-                }
-            }
-            self.mech.hold_still([0.0; 2]);
+            self.enter_stop(x, seg);
+            self.acc.add_settled(settled, x, t_s, rate_raw, a_raw);
+            let hold = self.zaru || self.stops_done == 0;
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, hold);
+            self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
+            Some(Turn {
+                a_raw,
+                rs: 0.0,
+                prev: 0.0,
+            })
         } else {
-            if self.in_stop {
-                let first = self.stops_done == 0;
-                stop_update(&mut self.err, &self.acc, first, self.zaru);
-                self.lines = ErrorLines::of(&self.err);
-                self.stops_done += 1;
-                self.in_stop = false;
-                self.seg.start();
-            }
+            self.leave_stop();
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, false);
+            // turning terms from a smoothed rate: a step-derived platform rate is
+            // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
+            // rectify that noise
+            let rs = self.turn_smooth.update(rate, dt);
+            Some(Turn {
+                a_raw,
+                rs,
+                prev: self.prev_rate.unwrap_or(rs),
+            })
+        }
+    }
+
+    /// The second half of [`InertialNav::step`]: velocity and position, `(s, c)` the sine
+    /// and cosine of the current heading.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn motion(
+        &mut self,
+        x: &NavInput,
+        t_s: f64,
+        inv_dt: f64,
+        stationary: bool,
+        turn: Turn,
+        s: f64,
+        c: f64,
+    ) -> Pose {
+        debug_assert!(self.mech.sin_cos_current());
+        if stationary {
+            self.mech.hold_still_with([0.0; 2], s, c);
+        } else {
+            let dt = x.front.dt_s;
+            let Turn { a_raw, rs, prev } = turn;
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
-            let (rs, prev) = match lead {
-                Some(l) => {
-                    self.mech.follow_heading(&l.mech);
-                    (l.prev_rate.unwrap_or(0.0), l.turn_prev)
-                }
-                None => {
-                    let rate = rate_raw - self.gyro_error(t_s, wrot);
-                    self.mech.heading_step(rate, dt, false);
-                    // turning terms from a smoothed rate: a step-derived platform rate is
-                    // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
-                    // rectify that noise
-                    let rs = self.turn_smooth.update(rate, dt);
-                    (rs, self.prev_rate.unwrap_or(rs))
-                }
-            };
+            if self.off_origin {
+                let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
+                a = origin_accel_from_point(a, self.point_m, rs, wd);
+            }
+            self.turn_prev = prev;
+            self.prev_rate = Some(rs);
+            self.mech.accel_step_with(a, dt, s, c);
+        }
+        self.pose()
+    }
+
+    /// [`InertialNav::step`] with a lead.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn follow(
+        &mut self,
+        kind: Kind,
+        x: &NavInput,
+        t_s: f64,
+        inv_dt: f64,
+        stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
+        l: &InertialNav,
+    ) -> Option<Pose> {
+        debug_assert_eq!(kind, self.kind);
+        method_rate(kind, &x.front)?;
+        let a_raw = method_accel(kind, x);
+        let dt = x.front.dt_s;
+        if stationary {
+            self.enter_stop(x, seg);
+            // the turn rate's stop statistics are the lead's
+            self.acc.add_level_settled(settled, t_s, a_raw);
+            self.mech.follow_heading(&l.mech);
+            self.prev_rate = l.prev_rate;
+            self.mech.hold_still([0.0; 2]);
+        } else {
+            self.leave_stop();
+            let lv = self.level(t_s);
+            let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
+            self.mech.follow_heading(&l.mech);
+            let (rs, prev) = (l.prev_rate.unwrap_or(0.0), l.turn_prev);
             if self.off_origin {
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
@@ -818,17 +916,30 @@ impl InertialNav {
             self.turn_prev = prev;
             self.prev_rate = Some(rs);
             self.mech.accel_step(a, dt);
-            self.seg.step(dt);
         }
+        Some(self.pose())
+    }
+
+    #[inline(always)]
+    fn pose(&self) -> Pose {
         let s = self.mech.state;
-        Some(Pose {
+        Pose {
             x_m: s.p_m[0],
             y_m: s.p_m[1],
             heading_rad: s.heading_rad,
             vx_m_s: s.v_m_s[0],
             vy_m_s: s.v_m_s[1],
-        })
+        }
     }
+}
+
+/// What [`InertialNav::turn`] leaves for [`InertialNav::motion`]: the method's
+/// acceleration, the smoothed turn rate and the previous epoch's (moving epochs only).
+#[derive(Clone, Copy, Debug)]
+struct Turn {
+    a_raw: [f64; 2],
+    rs: f64,
+    prev: f64,
 }
 
 /// What [`NavBank`] does with its estimates: the ZUPT corrections of an epoch (rare: at
@@ -947,6 +1058,10 @@ pub(crate) struct NavCore {
     /// Step only the pair's navigator (the offline pass that needs only the stop flags).
     pub(crate) flags_only: bool,
     inv_dt: Recip,
+    /// The motion segment since the last stop: the same for every navigator (they all
+    /// enter and leave stops at the same epochs), read by them at stationary epochs,
+    /// advanced in [`NavCore::emit`] at the others.
+    seg: SegmentAccumulator,
 }
 
 impl NavBank {
@@ -1005,6 +1120,7 @@ impl NavBank {
             live_fused: cfg.live_fused,
             flags_only: false,
             inv_dt: Recip::new(),
+            seg: SegmentAccumulator::default(),
         };
         Self {
             delay: Ring::with_capacity(2),
@@ -1184,16 +1300,42 @@ impl NavCore {
             });
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
+        let settled = stationary && settled(x, self.navs[2].settle_s, self.navs[2].settle_periods);
+        let leaving_stop = !stationary && self.navs[2].in_stop;
+        let seg = &self.seg;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
-        poses[2] = pair.step(Kind::Pair, x, t_s, inv_dt, stationary, None);
         if !flags_only {
+            // both headings first, then their sines and cosines together
+            let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
+            let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
+            Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
+            poses[2] = match turn_pair {
+                Some(t) => {
+                    let (s, c) = pair.mech.cached_sin_cos();
+                    Some(pair.motion(x, t_s, inv_dt, stationary, t, s, c))
+                }
+                None => None,
+            };
             let lead = poses[2].is_some().then_some(&*pair);
-            poses[0] = zupt.step(Kind::Zupt, x, t_s, inv_dt, stationary, lead);
-            poses[1] = single.step(Kind::Single, x, t_s, inv_dt, stationary, None);
+            poses[0] = zupt.step(Kind::Zupt, x, t_s, inv_dt, stationary, settled, seg, lead);
+            poses[1] = match turn_single {
+                Some(t) => {
+                    let (s, c) = single.mech.cached_sin_cos();
+                    Some(single.motion(x, t_s, inv_dt, stationary, t, s, c))
+                }
+                None => None,
+            };
         } else {
+            poses[2] = pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg, None);
             poses[0] = None;
             poses[1] = None;
+        }
+        if leaving_stop {
+            self.seg.start();
+        }
+        if !stationary {
+            self.seg.step(x.front.dt_s);
         }
         if !self.has_pair {
             poses[0] = None;
