@@ -1,7 +1,7 @@
 //! The pipeline: stages 1–10 wired together, live ([`LivePipeline`]) and offline
 //! ([`Pipeline`](crate::nav::Pipeline), in `nav::offline`), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
 
-use crate::frames::TAU;
+use crate::frames::{rotate_xy, TAU};
 use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
 use crate::nav::alignment::{BiasModel, BiasTracker, Leveling, RateRegression};
 use crate::nav::fusion::{
@@ -16,6 +16,7 @@ use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig};
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::setup::Setup;
 use crate::time::TimestampNs;
+use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 /// Why the pipeline cannot run.
@@ -666,6 +667,17 @@ pub(crate) fn method_rate(kind: Kind, f: &FrontEpoch) -> Option<f64> {
     }
 }
 
+/// [`method_rate`], which is never `None`.
+#[inline(always)]
+fn nav_rate(kind: Kind, f: &FrontEpoch) -> f64 {
+    match kind {
+        Kind::Single => f
+            .omega_single_rad_s
+            .unwrap_or(f.omega_z_rad_s[0] - f.omega_rot_rad_s),
+        _ => f.omega_motion_rad_s,
+    }
+}
+
 pub(crate) fn method_accel(kind: Kind, x: &NavInput) -> [f64; 2] {
     match kind {
         Kind::Zupt => pair_mean(x.front.accel_trolley_m_s2[0], x.front.accel_trolley_m_s2[1]),
@@ -735,14 +747,11 @@ impl InertialNav {
         self.lines.level(t_s)
     }
 
-    /// One epoch. `lead`: the pair's navigator, already stepped at this epoch, when this
-    /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
-    /// gyro error model fed the same stop data — so that the heading and the turning terms
-    /// are taken from it instead of being computed again (bit for bit the same values).
-    /// `kind` is this navigator's (a constant at each call, so that its matches fold);
-    /// `settled`: [`settled`] of `x` (read only when `stationary`); `seg`: the motion
-    /// segment since the last stop, common to the navigators (read only when `stationary`,
-    /// advanced by the caller when not).
+    /// One epoch ([`InertialNav::turn`] then [`InertialNav::motion`]). `kind` is this
+    /// navigator's (a constant at each call, so that its matches fold); `settled`:
+    /// [`settled`] of `x` (read only when `stationary`); `seg`: the motion segment since the
+    /// last stop, common to the navigators (read only when `stationary`, advanced by the
+    /// caller when not).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn step(
@@ -754,16 +763,10 @@ impl InertialNav {
         stationary: bool,
         settled: bool,
         seg: &SegmentAccumulator,
-        lead: Option<&InertialNav>,
-    ) -> Option<Pose> {
-        match lead {
-            Some(l) => self.follow(kind, x, t_s, inv_dt, stationary, settled, seg, l),
-            None => {
-                let turn = self.turn(kind, x, t_s, stationary, settled, seg)?;
-                let (s, c) = self.mech.heading_sin_cos();
-                Some(self.motion(x, t_s, inv_dt, stationary, turn, s, c))
-            }
-        }
+    ) -> Pose {
+        let turn = self.turn(kind, x, t_s, stationary, settled, seg);
+        let (s, c) = self.mech.heading_sin_cos();
+        self.motion(x, t_s, inv_dt, stationary, turn, s, c)
     }
 
     /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
@@ -811,9 +814,9 @@ impl InertialNav {
         stationary: bool,
         settled: bool,
         seg: &SegmentAccumulator,
-    ) -> Option<Turn> {
+    ) -> Turn {
         debug_assert_eq!(kind, self.kind);
-        let rate_raw = method_rate(kind, &x.front)?;
+        let rate_raw = nav_rate(kind, &x.front);
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         let wrot = x.front.omega_rot_smoothed_rad_s;
@@ -824,11 +827,11 @@ impl InertialNav {
             let rate = rate_raw - self.gyro_error(t_s, wrot);
             self.mech.heading_step(rate, dt, hold);
             self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
-            Some(Turn {
+            Turn {
                 a_raw,
                 rs: 0.0,
                 prev: 0.0,
-            })
+            }
         } else {
             self.leave_stop();
             let rate = rate_raw - self.gyro_error(t_s, wrot);
@@ -837,11 +840,11 @@ impl InertialNav {
             // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
             // rectify that noise
             let rs = self.turn_smooth.update(rate, dt);
-            Some(Turn {
+            Turn {
                 a_raw,
                 rs,
                 prev: self.prev_rate.unwrap_or(rs),
-            })
+            }
         }
     }
 
@@ -878,7 +881,12 @@ impl InertialNav {
         self.pose()
     }
 
-    /// [`InertialNav::step`] with a lead.
+    /// One epoch of a navigator (`zupt`) that integrates the same corrected turn rate as
+    /// `lead` (the pair's navigator, already stepped at this epoch) — the same `ω_motion`,
+    /// and a gyro error model fed the same stop data — so that the heading, its sine and
+    /// cosine `(s, c)` and the turning terms are taken from it instead of being computed
+    /// again (bit for bit the same values). This navigator's own turn-rate state is never
+    /// used.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn follow(
@@ -891,33 +899,31 @@ impl InertialNav {
         settled: bool,
         seg: &SegmentAccumulator,
         l: &InertialNav,
-    ) -> Option<Pose> {
+        s: f64,
+        c: f64,
+    ) -> Pose {
         debug_assert_eq!(kind, self.kind);
-        method_rate(kind, &x.front)?;
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         if stationary {
             self.enter_stop(x, seg);
             // the turn rate's stop statistics are the lead's
             self.acc.add_level_settled(settled, t_s, a_raw);
-            self.mech.follow_heading(&l.mech);
-            self.prev_rate = l.prev_rate;
-            self.mech.hold_still([0.0; 2]);
+            self.mech.state.heading_rad = l.mech.state.heading_rad;
+            self.mech.hold_still_with([0.0; 2], s, c);
         } else {
             self.leave_stop();
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
-            self.mech.follow_heading(&l.mech);
-            let (rs, prev) = (l.prev_rate.unwrap_or(0.0), l.turn_prev);
+            self.mech.state.heading_rad = l.mech.state.heading_rad;
             if self.off_origin {
+                let (rs, prev) = (l.prev_rate.unwrap_or(0.0), l.turn_prev);
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
-            self.turn_prev = prev;
-            self.prev_rate = Some(rs);
-            self.mech.accel_step(a, dt);
+            self.mech.accel_step_with(a, dt, s, c);
         }
-        Some(self.pose())
+        self.pose()
     }
 
     #[inline(always)]
@@ -1305,29 +1311,31 @@ impl NavCore {
         let seg = &self.seg;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
+        let (s_pair, c_pair);
         if !flags_only {
             // both headings first, then their sines and cosines together
             let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
             let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
             Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
-            poses[2] = match turn_pair {
-                Some(t) => {
-                    let (s, c) = pair.mech.cached_sin_cos();
-                    Some(pair.motion(x, t_s, inv_dt, stationary, t, s, c))
-                }
-                None => None,
-            };
-            let lead = poses[2].is_some().then_some(&*pair);
-            poses[0] = zupt.step(Kind::Zupt, x, t_s, inv_dt, stationary, settled, seg, lead);
-            poses[1] = match turn_single {
-                Some(t) => {
-                    let (s, c) = single.mech.cached_sin_cos();
-                    Some(single.motion(x, t_s, inv_dt, stationary, t, s, c))
-                }
-                None => None,
-            };
+            (s_pair, c_pair) = pair.mech.cached_sin_cos();
+            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair, s_pair, c_pair));
+            poses[0] = Some(zupt.follow(
+                Kind::Zupt,
+                x,
+                t_s,
+                inv_dt,
+                stationary,
+                settled,
+                seg,
+                pair,
+                s_pair,
+                c_pair,
+            ));
+            let (s, c) = single.mech.cached_sin_cos();
+            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single, s, c));
         } else {
-            poses[2] = pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg, None);
+            poses[2] = Some(pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg));
+            (s_pair, c_pair) = pair.mech.cached_sin_cos();
             poses[0] = None;
             poses[1] = None;
         }
@@ -1354,7 +1362,11 @@ impl NavCore {
                 dt_s: x.front.dt_s,
                 inv_dt,
                 heading_rad: pair.mech.state.heading_rad,
-                heading_unit: pair.mech.to_nav([1.0, 0.0]),
+                heading_unit: {
+                    // `pair.mech.to_nav([1.0, 0.0])`
+                    let u = rotate_xy(Vector2::new(1.0, 0.0), c_pair, s_pair);
+                    [u.x, u.y]
+                },
                 velocity_m_s: pair.mech.state.v_m_s,
                 stationary,
             });
