@@ -57,8 +57,13 @@ pub struct PlanarState {
 pub struct Mechanizer {
     /// The state.
     pub state: PlanarState,
-    prev_rate: Option<f64>,
-    prev_accel_nav: Option<[f64; 2]>,
+    /// The previous turn rate, valid when `has_prev_rate` (before the first step, the
+    /// first step's own rate stands in for it).
+    prev_rate: f64,
+    has_prev_rate: bool,
+    /// The previous navigation-frame acceleration, valid when `has_prev_accel`.
+    prev_accel_nav: [f64; 2],
+    has_prev_accel: bool,
     /// `(heading bits, sin, cos)` of the last heading rotated by (that of the initial
     /// heading at first): the heading often stays the same between uses (held at stops,
     /// read again by the encoder and the stop detector), and then the same values are
@@ -98,8 +103,10 @@ impl Mechanizer {
                 v_m_s: [0.0; 2],
                 heading_rad,
             },
-            prev_rate: None,
-            prev_accel_nav: None,
+            prev_rate: 0.0,
+            has_prev_rate: false,
+            prev_accel_nav: [0.0; 2],
+            has_prev_accel: false,
             sin_cos: {
                 let (s, c) = sin_cos(heading_rad);
                 (heading_rad.to_bits(), s, c)
@@ -161,11 +168,14 @@ impl Mechanizer {
     /// (zero angular-rate update) the heading is kept.
     #[inline]
     pub fn heading_step(&mut self, rate_rad_s: f64, dt_s: f64, hold: bool) {
-        let prev = self.prev_rate.unwrap_or(rate_rad_s);
-        if !hold {
-            self.state.heading_rad += 0.5 * (prev + rate_rad_s) * dt_s;
+        if !self.has_prev_rate {
+            self.prev_rate = rate_rad_s;
+            self.has_prev_rate = true;
         }
-        self.prev_rate = Some(rate_rad_s);
+        if !hold {
+            self.state.heading_rad += 0.5 * (self.prev_rate + rate_rad_s) * dt_s;
+        }
+        self.prev_rate = rate_rad_s;
     }
 
     /// Take the heading (and its cached sine and cosine) of another mechaniser that
@@ -175,6 +185,7 @@ impl Mechanizer {
     pub fn follow_heading(&mut self, other: &Mechanizer) {
         self.state.heading_rad = other.state.heading_rad;
         self.prev_rate = other.prev_rate;
+        self.has_prev_rate = other.has_prev_rate;
         self.sin_cos = other.sin_cos;
     }
 
@@ -196,7 +207,11 @@ impl Mechanizer {
     /// As [`Mechanizer::accel_step`] with the acceleration already in the navigation frame.
     #[inline]
     pub fn accel_nav_step(&mut self, a: [f64; 2], dt_s: f64) {
-        let prev = self.prev_accel_nav.unwrap_or(a);
+        if !self.has_prev_accel {
+            self.prev_accel_nav = a;
+            self.has_prev_accel = true;
+        }
+        let prev = self.prev_accel_nav;
         let v0 = self.state.v_m_s;
         let v1 = [
             v0[0] + 0.5 * (prev[0] + a[0]) * dt_s,
@@ -205,22 +220,29 @@ impl Mechanizer {
         self.state.p_m[0] += 0.5 * (v0[0] + v1[0]) * dt_s;
         self.state.p_m[1] += 0.5 * (v0[1] + v1[1]) * dt_s;
         self.state.v_m_s = v1;
-        self.prev_accel_nav = Some(a);
+        self.prev_accel_nav = a;
     }
 
     /// Zero velocity: stand still (velocity 0, position kept).
     #[inline]
     pub fn hold_still(&mut self, accel_trolley_m_s2: [f64; 2]) {
         self.state.v_m_s = [0.0; 2];
-        self.prev_accel_nav = Some(self.to_nav(accel_trolley_m_s2));
+        self.prev_accel_nav = self.to_nav(accel_trolley_m_s2);
+        self.has_prev_accel = true;
     }
 
-    /// [`Mechanizer::hold_still`] with `(sin, cos)` of the current heading given.
+    /// [`Mechanizer::hold_still`] with zero acceleration, without rotating it: the held
+    /// acceleration is `+0` instead of `Rz(ψ)·0` (zeros whose signs follow the heading's
+    /// sine and cosine), which gives the very same states afterwards. That value is read
+    /// only by the next [`Mechanizer::accel_nav_step`], as `v₁ = v₀ + ½(prev + a)·dt` with
+    /// `v₀ = +0` (held; nothing changes the velocity in between): a zero `prev` leaves
+    /// `prev + a` exactly `a` unless that is a zero too, and then `v₁ = +0 + (±0) = +0`
+    /// whatever the signs.
     #[inline(always)]
-    pub(crate) fn hold_still_with(&mut self, a: [f64; 2], sin: f64, cos: f64) {
+    pub(crate) fn hold_still_zero(&mut self) {
         self.state.v_m_s = [0.0; 2];
-        let v = rotate_xy(Vector2::new(a[0], a[1]), cos, sin);
-        self.prev_accel_nav = Some([v.x, v.y]);
+        self.prev_accel_nav = [0.0; 2];
+        self.has_prev_accel = true;
     }
 }
 

@@ -645,7 +645,9 @@ struct InertialNav {
     in_stop: bool,
     stops_done: usize,
     acc: StopAcc,
-    prev_rate: Option<f64>,
+    /// The smoothed turn rate of the previous epoch (valid when `has_prev_rate`).
+    prev_rate: f64,
+    has_prev_rate: bool,
     /// The smoothed turn rate of the previous epoch as this epoch's turning terms used it.
     turn_prev: f64,
     turn_smooth: OnePole,
@@ -726,7 +728,8 @@ impl InertialNav {
             in_stop: false,
             stops_done: 0,
             acc: StopAcc::new(),
-            prev_rate: None,
+            prev_rate: 0.0,
+            has_prev_rate: false,
             turn_prev: 0.0,
             turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             point_m,
@@ -765,8 +768,9 @@ impl InertialNav {
         seg: &SegmentAccumulator,
     ) -> Pose {
         let turn = self.turn(kind, x, t_s, stationary, settled, seg);
-        let (s, c) = self.mech.heading_sin_cos();
-        self.motion(x, t_s, inv_dt, stationary, turn, s, c)
+        // brings the cached sine and cosine up to the heading
+        self.mech.heading_sin_cos();
+        self.motion(x, t_s, inv_dt, stationary, turn)
     }
 
     /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
@@ -826,7 +830,8 @@ impl InertialNav {
             let hold = self.zaru || self.stops_done == 0;
             let rate = rate_raw - self.gyro_error(t_s, wrot);
             self.mech.heading_step(rate, dt, hold);
-            self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
+            self.prev_rate = self.turn_smooth.update(0.0, dt);
+            self.has_prev_rate = true;
             Turn {
                 a_raw,
                 rs: 0.0,
@@ -843,14 +848,18 @@ impl InertialNav {
             Turn {
                 a_raw,
                 rs,
-                prev: self.prev_rate.unwrap_or(rs),
+                prev: if self.has_prev_rate {
+                    self.prev_rate
+                } else {
+                    rs
+                },
             }
         }
     }
 
-    /// The second half of [`InertialNav::step`]: velocity and position, `(s, c)` the sine
-    /// and cosine of the current heading.
-    #[allow(clippy::too_many_arguments)]
+    /// The second half of [`InertialNav::step`]: velocity and position. When moving, the
+    /// mechaniser's cached sine and cosine must be the current heading's (at a stop they
+    /// are not needed: [`Mechanizer::hold_still_zero`]).
     #[inline(always)]
     fn motion(
         &mut self,
@@ -859,13 +868,11 @@ impl InertialNav {
         inv_dt: f64,
         stationary: bool,
         turn: Turn,
-        s: f64,
-        c: f64,
     ) -> Pose {
-        debug_assert!(self.mech.sin_cos_current());
         if stationary {
-            self.mech.hold_still_with([0.0; 2], s, c);
+            self.mech.hold_still_zero();
         } else {
+            let (s, c) = self.mech.cached_sin_cos();
             let dt = x.front.dt_s;
             let Turn { a_raw, rs, prev } = turn;
             let lv = self.level(t_s);
@@ -875,7 +882,8 @@ impl InertialNav {
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
             self.turn_prev = prev;
-            self.prev_rate = Some(rs);
+            self.prev_rate = rs;
+            self.has_prev_rate = true;
             self.mech.accel_step_with(a, dt, s, c);
         }
         self.pose()
@@ -910,14 +918,15 @@ impl InertialNav {
             // the turn rate's stop statistics are the lead's
             self.acc.add_level_settled(settled, t_s, a_raw);
             self.mech.state.heading_rad = l.mech.state.heading_rad;
-            self.mech.hold_still_with([0.0; 2], s, c);
+            self.mech.hold_still_zero();
         } else {
             self.leave_stop();
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
             self.mech.state.heading_rad = l.mech.state.heading_rad;
             if self.off_origin {
-                let (rs, prev) = (l.prev_rate.unwrap_or(0.0), l.turn_prev);
+                let rs = if l.has_prev_rate { l.prev_rate } else { 0.0 };
+                let prev = l.turn_prev;
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
@@ -1316,9 +1325,15 @@ impl NavCore {
             // both headings first, then their sines and cosines together
             let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
             let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
-            Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
+            if stationary {
+                // no rotation at a stop (`hold_still_zero`) but the encoder's heading unit
+                // (the pair holds its heading at stops: the cache is current)
+                pair.mech.heading_sin_cos();
+            } else {
+                Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
+            }
             (s_pair, c_pair) = pair.mech.cached_sin_cos();
-            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair, s_pair, c_pair));
+            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair));
             poses[0] = Some(zupt.follow(
                 Kind::Zupt,
                 x,
@@ -1331,8 +1346,7 @@ impl NavCore {
                 s_pair,
                 c_pair,
             ));
-            let (s, c) = single.mech.cached_sin_cos();
-            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single, s, c));
+            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single));
         } else {
             poses[2] = Some(pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg));
             (s_pair, c_pair) = pair.mech.cached_sin_cos();
