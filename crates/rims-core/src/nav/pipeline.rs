@@ -1,7 +1,7 @@
 //! The pipeline: stages 1–10 wired together, live ([`LivePipeline`]) and offline
 //! ([`Pipeline`](crate::nav::Pipeline), in `nav::offline`), and the methods `zupt`, `rims_single`, `rims_pair`, `encoder`, `fused`.
 
-use crate::frames::TAU;
+use crate::frames::{rotate_xy, TAU};
 use crate::nav::align::{AlignStats, AlignedEpoch, Ring, TimeAligner};
 use crate::nav::alignment::{BiasModel, BiasTracker, Leveling, RateRegression};
 use crate::nav::fusion::{
@@ -16,6 +16,7 @@ use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig};
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::setup::Setup;
 use crate::time::TimestampNs;
+use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
 
 /// Why the pipeline cannot run.
@@ -500,7 +501,20 @@ impl StopAcc {
         settle_s: f64,
         settle_periods: f64,
     ) {
-        if settled(x, settle_s, settle_periods) {
+        self.add_settled(settled(x, settle_s, settle_periods), x, t_s, rate, accel);
+    }
+
+    /// [`StopAcc::add`] with [`settled`] of `x` given.
+    #[inline(always)]
+    pub(crate) fn add_settled(
+        &mut self,
+        settled: bool,
+        x: &NavInput,
+        t_s: f64,
+        rate: f64,
+        accel: [f64; 2],
+    ) {
+        if settled {
             self.reg.add(x.front.omega_rot_smoothed_rad_s, rate);
             self.level.add(accel);
             self.t_sum += t_s;
@@ -510,17 +524,11 @@ impl StopAcc {
         }
     }
 
-    /// [`StopAcc::add`] for the level only (a navigator whose turn rate is another's).
+    /// [`StopAcc::add_settled`] for the level only (a navigator whose turn rate is
+    /// another's).
     #[inline(always)]
-    pub(crate) fn add_level(
-        &mut self,
-        x: &NavInput,
-        t_s: f64,
-        accel: [f64; 2],
-        settle_s: f64,
-        settle_periods: f64,
-    ) {
-        if settled(x, settle_s, settle_periods) {
+    pub(crate) fn add_level_settled(&mut self, settled: bool, t_s: f64, accel: [f64; 2]) {
+        if settled {
             self.level.add(accel);
             self.t_sum += t_s;
             self.n += 1.0;
@@ -577,16 +585,70 @@ pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru
     }
 }
 
+/// A navigator's error model ([`ErrorState`]) as lines in time, refreshed at each stop
+/// update: what every epoch evaluates, without the trackers' `Option`s. A tracker without a
+/// measurement is the zero line (`t_s`, bias and rate 0): `0 + (t − 0).max(0)·0` is the same
+/// `+0` as the tracker's `unwrap_or(0.0)` for every finite `t`.
+#[derive(Clone, Copy, Debug, Default)]
+struct ErrorLines {
+    /// Gyro bias line `(t_s, bias, drift rate)`.
+    gyro: (f64, f64, f64),
+    /// Rate sensitivity of the gyro error.
+    slope: f64,
+    /// Level lines per axis `(t_s, bias, drift rate)`.
+    level: [(f64, f64, f64); 2],
+    /// Both level drift rates are zero (the default level model): the level is `level_c`
+    /// at every time.
+    level_const: bool,
+    /// `bias + 0·rate` per axis: `bias + d·rate` for every finite `d ≥ 0` (a signed zero).
+    level_c: [f64; 2],
+}
+
+impl ErrorLines {
+    fn of(err: &ErrorState) -> Self {
+        let line = |b: &BiasTracker| b.line().unwrap_or((0.0, 0.0, 0.0));
+        let level = [line(&err.level[0]), line(&err.level[1])];
+        Self {
+            gyro: line(&err.gyro),
+            slope: err.slope,
+            level,
+            level_const: level[0].2 == 0.0 && level[1].2 == 0.0,
+            level_c: [level[0].1 + 0.0 * level[0].2, level[1].1 + 0.0 * level[1].2],
+        }
+    }
+
+    /// [`BiasTracker::bias_at`] of the gyro (0 before the first measurement) plus the rate
+    /// sensitivity at `omega_rot`.
+    #[inline(always)]
+    fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
+        let (t, b, r) = self.gyro;
+        (b + (t_s - t).max(0.0) * r) + self.slope * omega_rot
+    }
+
+    /// [`BiasTracker::bias_at`] of both level trackers (0 before the first measurement).
+    #[inline(always)]
+    fn level(&self, t_s: f64) -> [f64; 2] {
+        if self.level_const {
+            return self.level_c;
+        }
+        let at = |(t, b, r): (f64, f64, f64)| b + (t_s - t).max(0.0) * r;
+        [at(self.level[0]), at(self.level[1])]
+    }
+}
+
 struct InertialNav {
     kind: Kind,
     mech: Mechanizer,
     err: ErrorState,
+    /// `err` as lines (refreshed with it).
+    lines: ErrorLines,
     zaru: bool,
     in_stop: bool,
     stops_done: usize,
-    seg: SegmentAccumulator,
     acc: StopAcc,
-    prev_rate: Option<f64>,
+    /// The smoothed turn rate of the previous epoch (valid when `has_prev_rate`).
+    prev_rate: f64,
+    has_prev_rate: bool,
     /// The smoothed turn rate of the previous epoch as this epoch's turning terms used it.
     turn_prev: f64,
     turn_smooth: OnePole,
@@ -605,6 +667,17 @@ pub(crate) fn method_rate(kind: Kind, f: &FrontEpoch) -> Option<f64> {
             .omega_single_rad_s
             .or(Some(f.omega_z_rad_s[0] - f.omega_rot_rad_s)),
         _ => Some(f.omega_motion_rad_s),
+    }
+}
+
+/// [`method_rate`], which is never `None`.
+#[inline(always)]
+fn nav_rate(kind: Kind, f: &FrontEpoch) -> f64 {
+    match kind {
+        Kind::Single => f
+            .omega_single_rad_s
+            .unwrap_or(f.omega_z_rad_s[0] - f.omega_rot_rad_s),
+        _ => f.omega_motion_rad_s,
     }
 }
 
@@ -648,12 +721,16 @@ impl InertialNav {
                     BiasTracker::new(cfg.level, history),
                 ],
             },
+            lines: ErrorLines {
+                level_const: true,
+                ..ErrorLines::default()
+            },
             zaru,
             in_stop: false,
             stops_done: 0,
-            seg: SegmentAccumulator::default(),
             acc: StopAcc::new(),
-            prev_rate: None,
+            prev_rate: 0.0,
+            has_prev_rate: false,
             turn_prev: 0.0,
             turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             point_m,
@@ -664,111 +741,221 @@ impl InertialNav {
         }
     }
 
+    #[inline(always)]
     fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
-        self.err.gyro.bias_at(t_s).unwrap_or(0.0) + self.err.slope * omega_rot
+        self.lines.gyro_error(t_s, omega_rot)
     }
 
+    #[inline(always)]
     fn level(&self, t_s: f64) -> [f64; 2] {
-        [
-            self.err.level[0].bias_at(t_s).unwrap_or(0.0),
-            self.err.level[1].bias_at(t_s).unwrap_or(0.0),
-        ]
+        self.lines.level(t_s)
     }
 
-    /// One epoch. `lead`: the pair's navigator, already stepped at this epoch, when this
-    /// one (`zupt`) integrates the same corrected turn rate — the same `ω_motion`, and a
-    /// gyro error model fed the same stop data — so that the heading and the turning terms
-    /// are taken from it instead of being computed again (bit for bit the same values).
+    /// One epoch ([`InertialNav::turn`] then [`InertialNav::motion`]). `kind` is this
+    /// navigator's (a constant at each call, so that its matches fold); `settled`:
+    /// [`settled`] of `x` (read only when `stationary`); `seg`: the motion segment since the
+    /// last stop, common to the navigators (read only when `stationary`, advanced by the
+    /// caller when not).
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn step(
+        &mut self,
+        kind: Kind,
+        x: &NavInput,
+        t_s: f64,
+        inv_dt: f64,
+        stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
+    ) -> Pose {
+        let turn = self.turn(kind, x, t_s, stationary, settled, seg);
+        // brings the cached sine and cosine up to the heading
+        self.mech.heading_sin_cos();
+        self.motion(x, t_s, inv_dt, stationary, turn)
+    }
+
+    /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
+    #[inline(always)]
+    fn enter_stop(&mut self, x: &NavInput, seg: &SegmentAccumulator) {
+        // (read only at stationary epochs)
+        self.last_correction = None;
+        if !self.in_stop {
+            let e = self.mech.state.v_m_s;
+            let c = seg.position_correction(e);
+            if self.stops_done > 0 || seg.duration_s() > 0.0 {
+                self.mech.state.p_m[0] -= c[0];
+                self.mech.state.p_m[1] -= c[1];
+                self.last_correction = Some(ZuptCorrection {
+                    t: x.front.t,
+                    velocity_error_m_s: e,
+                });
+            }
+            self.in_stop = true;
+            self.acc = StopAcc::new();
+        }
+    }
+
+    /// At the end of a stop: the stop's measurements update the error model.
+    #[inline(always)]
+    fn leave_stop(&mut self) {
+        if self.in_stop {
+            let first = self.stops_done == 0;
+            stop_update(&mut self.err, &self.acc, first, self.zaru);
+            self.lines = ErrorLines::of(&self.err);
+            self.stops_done += 1;
+            self.in_stop = false;
+        }
+    }
+
+    /// The first half of [`InertialNav::step`] without a lead: the stop bookkeeping and the
+    /// heading. The caller then makes sure the mechaniser's sine and cosine are the new
+    /// heading's and finishes with [`InertialNav::motion`].
+    #[inline(always)]
+    fn turn(
+        &mut self,
+        kind: Kind,
+        x: &NavInput,
+        t_s: f64,
+        stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
+    ) -> Turn {
+        debug_assert_eq!(kind, self.kind);
+        let rate_raw = nav_rate(kind, &x.front);
+        let a_raw = method_accel(kind, x);
+        let dt = x.front.dt_s;
+        let wrot = x.front.omega_rot_smoothed_rad_s;
+        if stationary {
+            self.enter_stop(x, seg);
+            self.acc.add_settled(settled, x, t_s, rate_raw, a_raw);
+            let hold = self.zaru || self.stops_done == 0;
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, hold);
+            self.prev_rate = self.turn_smooth.update(0.0, dt);
+            self.has_prev_rate = true;
+            Turn {
+                a_raw,
+                rs: 0.0,
+                prev: 0.0,
+            }
+        } else {
+            self.leave_stop();
+            let rate = rate_raw - self.gyro_error(t_s, wrot);
+            self.mech.heading_step(rate, dt, false);
+            // turning terms from a smoothed rate: a step-derived platform rate is
+            // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
+            // rectify that noise
+            let rs = self.turn_smooth.update(rate, dt);
+            Turn {
+                a_raw,
+                rs,
+                prev: if self.has_prev_rate {
+                    self.prev_rate
+                } else {
+                    rs
+                },
+            }
+        }
+    }
+
+    /// The second half of [`InertialNav::step`]: velocity and position. When moving, the
+    /// mechaniser's cached sine and cosine must be the current heading's (at a stop they
+    /// are not needed: [`Mechanizer::hold_still_zero`]).
+    #[inline(always)]
+    fn motion(
         &mut self,
         x: &NavInput,
         t_s: f64,
         inv_dt: f64,
         stationary: bool,
-        lead: Option<&InertialNav>,
-    ) -> Option<Pose> {
-        let rate_raw = method_rate(self.kind, &x.front)?;
-        let a_raw = method_accel(self.kind, x);
-        let dt = x.front.dt_s;
-        let wrot = x.front.omega_rot_smoothed_rad_s;
-        self.last_correction = None;
+        turn: Turn,
+    ) -> Pose {
         if stationary {
-            if !self.in_stop {
-                let e = self.mech.state.v_m_s;
-                let c = self.seg.position_correction(e);
-                if self.stops_done > 0 || self.seg.duration_s() > 0.0 {
-                    self.mech.state.p_m[0] -= c[0];
-                    self.mech.state.p_m[1] -= c[1];
-                    self.last_correction = Some(ZuptCorrection {
-                        t: x.front.t,
-                        velocity_error_m_s: e,
-                    });
-                }
-                self.in_stop = true;
-                self.acc = StopAcc::new();
-            }
-            match lead {
-                Some(l) => {
-                    // the turn rate's stop statistics are the lead's
-                    self.acc
-                        .add_level(x, t_s, a_raw, self.settle_s, self.settle_periods);
-                    self.mech.follow_heading(&l.mech);
-                    self.prev_rate = l.prev_rate;
-                }
-                None => {
-                    self.acc
-                        .add(x, t_s, rate_raw, a_raw, self.settle_s, self.settle_periods);
-                    let hold = self.zaru || self.stops_done == 0;
-                    let rate = rate_raw - self.gyro_error(t_s, wrot);
-                    self.mech.heading_step(rate, dt, hold);
-                    self.prev_rate = Some(self.turn_smooth.update(0.0, dt));
-                }
-            }
-            self.mech.hold_still([0.0; 2]);
+            self.mech.hold_still_zero();
         } else {
-            if self.in_stop {
-                let first = self.stops_done == 0;
-                stop_update(&mut self.err, &self.acc, first, self.zaru);
-                self.stops_done += 1;
-                self.in_stop = false;
-                self.seg.start();
-            }
+            let (s, c) = self.mech.cached_sin_cos();
+            let dt = x.front.dt_s;
+            let Turn { a_raw, rs, prev } = turn;
             let lv = self.level(t_s);
             let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
-            let (rs, prev) = match lead {
-                Some(l) => {
-                    self.mech.follow_heading(&l.mech);
-                    (l.prev_rate.unwrap_or(0.0), l.turn_prev)
-                }
-                None => {
-                    let rate = rate_raw - self.gyro_error(t_s, wrot);
-                    self.mech.heading_step(rate, dt, false);
-                    // turning terms from a smoothed rate: a step-derived platform rate is
-                    // quantised (one step per sample is 0.2 rad/s at 100 Hz), and ψ̇² would
-                    // rectify that noise
-                    let rs = self.turn_smooth.update(rate, dt);
-                    (rs, self.prev_rate.unwrap_or(rs))
-                }
-            };
             if self.off_origin {
                 let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
                 a = origin_accel_from_point(a, self.point_m, rs, wd);
             }
             self.turn_prev = prev;
-            self.prev_rate = Some(rs);
-            self.mech.accel_step(a, dt);
-            self.seg.step(dt);
+            self.prev_rate = rs;
+            self.has_prev_rate = true;
+            self.mech.accel_step_with(a, dt, s, c);
         }
+        self.pose()
+    }
+
+    /// One epoch of a navigator (`zupt`) that integrates the same corrected turn rate as
+    /// `lead` (the pair's navigator, already stepped at this epoch) — the same `ω_motion`,
+    /// and a gyro error model fed the same stop data — so that the heading, its sine and
+    /// cosine `(s, c)` and the turning terms are taken from it instead of being computed
+    /// again (bit for bit the same values). This navigator's own turn-rate state is never
+    /// used.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn follow(
+        &mut self,
+        kind: Kind,
+        x: &NavInput,
+        t_s: f64,
+        inv_dt: f64,
+        stationary: bool,
+        settled: bool,
+        seg: &SegmentAccumulator,
+        l: &InertialNav,
+        s: f64,
+        c: f64,
+    ) -> Pose {
+        debug_assert_eq!(kind, self.kind);
+        let a_raw = method_accel(kind, x);
+        let dt = x.front.dt_s;
+        if stationary {
+            self.enter_stop(x, seg);
+            // the turn rate's stop statistics are the lead's
+            self.acc.add_level_settled(settled, t_s, a_raw);
+            self.mech.state.heading_rad = l.mech.state.heading_rad;
+            self.mech.hold_still_zero();
+        } else {
+            self.leave_stop();
+            let lv = self.level(t_s);
+            let mut a = [a_raw[0] - lv[0], a_raw[1] - lv[1]];
+            self.mech.state.heading_rad = l.mech.state.heading_rad;
+            if self.off_origin {
+                let rs = if l.has_prev_rate { l.prev_rate } else { 0.0 };
+                let prev = l.turn_prev;
+                let wd = if dt > 0.0 { (rs - prev) * inv_dt } else { 0.0 };
+                a = origin_accel_from_point(a, self.point_m, rs, wd);
+            }
+            self.mech.accel_step_with(a, dt, s, c);
+        }
+        self.pose()
+    }
+
+    #[inline(always)]
+    fn pose(&self) -> Pose {
         let s = self.mech.state;
-        Some(Pose {
+        Pose {
             x_m: s.p_m[0],
             y_m: s.p_m[1],
             heading_rad: s.heading_rad,
             vx_m_s: s.v_m_s[0],
             vy_m_s: s.v_m_s[1],
-        })
+        }
     }
+}
+
+/// What [`InertialNav::turn`] leaves for [`InertialNav::motion`]: the method's
+/// acceleration, the smoothed turn rate and the previous epoch's (moving epochs only).
+#[derive(Clone, Copy, Debug)]
+struct Turn {
+    a_raw: [f64; 2],
+    rs: f64,
+    prev: f64,
 }
 
 /// What [`NavBank`] does with its estimates: the ZUPT corrections of an epoch (rare: at
@@ -887,6 +1074,10 @@ pub(crate) struct NavCore {
     /// Step only the pair's navigator (the offline pass that needs only the stop flags).
     pub(crate) flags_only: bool,
     inv_dt: Recip,
+    /// The motion segment since the last stop: the same for every navigator (they all
+    /// enter and leave stops at the same epochs), read by them at stationary epochs,
+    /// advanced in [`NavCore::emit`] at the others.
+    seg: SegmentAccumulator,
 }
 
 impl NavBank {
@@ -945,6 +1136,7 @@ impl NavBank {
             live_fused: cfg.live_fused,
             flags_only: false,
             inv_dt: Recip::new(),
+            seg: SegmentAccumulator::default(),
         };
         Self {
             delay: Ring::with_capacity(2),
@@ -1124,16 +1316,49 @@ impl NavCore {
             });
         let inv_dt = self.inv_dt.of(x.front.dt_s);
         let flags_only = self.flags_only;
+        let settled = stationary && settled(x, self.navs[2].settle_s, self.navs[2].settle_periods);
+        let leaving_stop = !stationary && self.navs[2].in_stop;
+        let seg = &self.seg;
         // the pair first: `zupt` takes its heading and turning terms
         let [zupt, single, pair] = &mut self.navs;
-        poses[2] = pair.step(x, t_s, inv_dt, stationary, None);
+        let (s_pair, c_pair);
         if !flags_only {
-            let lead = poses[2].is_some().then_some(&*pair);
-            poses[0] = zupt.step(x, t_s, inv_dt, stationary, lead);
-            poses[1] = single.step(x, t_s, inv_dt, stationary, None);
+            // both headings first, then their sines and cosines together
+            let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
+            let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
+            if stationary {
+                // no rotation at a stop (`hold_still_zero`) but the encoder's heading unit
+                // (the pair holds its heading at stops: the cache is current)
+                pair.mech.heading_sin_cos();
+            } else {
+                Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
+            }
+            (s_pair, c_pair) = pair.mech.cached_sin_cos();
+            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair));
+            poses[0] = Some(zupt.follow(
+                Kind::Zupt,
+                x,
+                t_s,
+                inv_dt,
+                stationary,
+                settled,
+                seg,
+                pair,
+                s_pair,
+                c_pair,
+            ));
+            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single));
         } else {
+            poses[2] = Some(pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg));
+            (s_pair, c_pair) = pair.mech.cached_sin_cos();
             poses[0] = None;
             poses[1] = None;
+        }
+        if leaving_stop {
+            self.seg.start();
+        }
+        if !stationary {
+            self.seg.step(x.front.dt_s);
         }
         if !self.has_pair {
             poses[0] = None;
@@ -1152,7 +1377,11 @@ impl NavCore {
                 dt_s: x.front.dt_s,
                 inv_dt,
                 heading_rad: pair.mech.state.heading_rad,
-                heading_unit: pair.mech.to_nav([1.0, 0.0]),
+                heading_unit: {
+                    // `pair.mech.to_nav([1.0, 0.0])`
+                    let u = rotate_xy(Vector2::new(1.0, 0.0), c_pair, s_pair);
+                    [u.x, u.y]
+                },
                 velocity_m_s: pair.mech.state.v_m_s,
                 stationary,
             });
@@ -1179,9 +1408,11 @@ impl NavCore {
         *est_t = x.front.t;
         *est_stationary = stationary;
         // a correction happens only where a stop starts
-        for (i, n) in self.navs.iter().enumerate() {
-            if let Some(c) = n.last_correction {
-                sink.correction(i, c);
+        if stationary {
+            for (i, n) in self.navs.iter().enumerate() {
+                if let Some(c) = n.last_correction {
+                    sink.correction(i, c);
+                }
             }
         }
     }
