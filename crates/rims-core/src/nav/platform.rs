@@ -56,18 +56,18 @@ impl StepScale {
     /// (other step counts, non-finite or huge steps).
     #[inline(always)]
     fn sin_cos2(&self, steps: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-        use crate::nav::trig::{sin_cos2_reduced, ROUND};
+        use crate::nav::trig::{sin_cos2_reduced_lanes, F2, ROUND};
         if let Some((quarter, inv_quarter)) = self.quarter {
             let q = [steps[0] * inv_quarter, steps[1] * inv_quarter];
             // |q| < 2⁵⁰: the rounding trick gives the nearest integer (NaN fails the test)
             if q[0].abs() < 1.0e15 && q[1].abs() < 1.0e15 {
-                let mut kf = [0.0; 2];
-                let mut r = [0.0; 2];
-                for l in 0..2 {
-                    kf[l] = (q[l] + ROUND) - ROUND;
-                    r[l] = (steps[l] - kf[l] * quarter) * self.rad_per_step;
-                }
-                return sin_cos2_reduced(r, kf);
+                // k + ROUND (its low bits are k's) and r, lane by lane
+                let k_round = F2::new(q[0], q[1]) + F2::splat(ROUND);
+                let kf = k_round - F2::splat(ROUND);
+                let r = (F2::new(steps[0], steps[1]) - kf * F2::splat(quarter))
+                    * F2::splat(self.rad_per_step);
+                let (s, c) = sin_cos2_reduced_lanes(r, k_round);
+                return ([s.lo(), s.hi()], [c.lo(), c.hi()]);
             }
         }
         crate::nav::trig::sin_cos2([self.angle(steps[0]), self.angle(steps[1])])

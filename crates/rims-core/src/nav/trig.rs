@@ -65,30 +65,20 @@ pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
 /// platform angles, reduced in whole quarter turns of steps).
 #[inline(always)]
 pub(crate) fn sin_cos2_reduced(r: [f64; 2], kf: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    let (s, c) = kernel2(r);
-    let (mut so, mut co) = ([0.0; 2], [0.0; 2]);
-    const SIGN: u64 = 1 << 63;
-    for l in 0..2 {
-        // quadrant q: (s, c), (c, −s), (−s, −c), (−c, s); a negation flips the sign bit
-        let q = (kf[l] as i64) & 3;
-        let (a, b) = if q & 1 == 0 {
-            (s[l], c[l])
-        } else {
-            (c[l], s[l])
-        };
-        let neg_a = if q & 2 != 0 { SIGN } else { 0 };
-        let neg_b = if q == 1 || q == 2 { SIGN } else { 0 };
-        so[l] = f64::from_bits(a.to_bits() ^ neg_a);
-        co[l] = f64::from_bits(b.to_bits() ^ neg_b);
-    }
-    (so, co)
+    // kf + ROUND is exact (|kf| < 2⁵¹) and carries k in its low bits
+    let k_round = F2::new(kf[0], kf[1]) + F2::splat(ROUND);
+    let (so, co) = sin_cos2_reduced_lanes(F2::new(r[0], r[1]), k_round);
+    ([so.lo(), so.hi()], [co.lo(), co.hi()])
 }
 
-/// [`kernel`] on two lanes.
+/// [`sin_cos2_reduced`] on lanes, with the quadrants given as `k_round = k + ROUND`
+/// (`k` an integer, `|k| < 2⁵¹`; the sum is exact, and its low mantissa bits are `k`'s
+/// two's complement low bits, so `k mod 4` is its two lowest bits).
 #[inline(always)]
-fn kernel2(r: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    let (s, c) = kernel_lanes(F2::new(r[0], r[1]));
-    ([s.lo(), s.hi()], [c.lo(), c.hi()])
+pub(crate) fn sin_cos2_reduced_lanes(r: F2, k_round: F2) -> (F2, F2) {
+    let (s, c) = kernel_lanes(r);
+    // quadrant q: (s, c), (c, −s), (−s, −c), (−c, s); a negation flips the sign bit
+    F2::quadrant(s, c, k_round)
 }
 
 /// Two `f64` lanes, operated on lane by lane: SSE2 registers where the build has SSE2
@@ -101,8 +91,9 @@ fn kernel2(r: [f64; 2]) -> ([f64; 2], [f64; 2]) {
 #[allow(unsafe_code)]
 pub(crate) mod lanes {
     use std::arch::x86_64::{
-        __m128d, _mm_add_pd, _mm_cvtsd_f64, _mm_mul_pd, _mm_set1_pd, _mm_set_pd, _mm_sub_pd,
-        _mm_unpackhi_pd,
+        __m128d, _mm_add_pd, _mm_and_si128, _mm_castpd_si128, _mm_castsi128_pd, _mm_cvtsd_f64,
+        _mm_mul_pd, _mm_set1_epi64x, _mm_set1_pd, _mm_set_pd, _mm_setzero_si128, _mm_slli_epi64,
+        _mm_sub_epi64, _mm_sub_pd, _mm_unpackhi_pd, _mm_xor_si128,
     };
 
     #[derive(Clone, Copy)]
@@ -128,6 +119,29 @@ pub(crate) mod lanes {
         pub(crate) fn hi(self) -> f64 {
             // SAFETY: SSE2 is enabled (cfg)
             unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
+        }
+        /// The quadrant selection of `sin_cos`, lane by lane: with `q` the two lowest bits
+        /// of `k_round`'s bit pattern, `(s, c)`, `(c, −s)`, `(−s, −c)`, `(−c, s)` for
+        /// `q = 0, 1, 2, 3` (a swap where bit 0 is set, then sign-bit flips).
+        #[inline(always)]
+        pub(crate) fn quadrant(s: F2, c: F2, k_round: F2) -> (F2, F2) {
+            // SAFETY: SSE2 is enabled (cfg); these are bit operations on register values
+            unsafe {
+                let k = _mm_castpd_si128(k_round.0);
+                let (si, ci) = (_mm_castpd_si128(s.0), _mm_castpd_si128(c.0));
+                // all ones where bit 0 is set: swap
+                let swap = _mm_sub_epi64(_mm_setzero_si128(), _mm_and_si128(k, _mm_set1_epi64x(1)));
+                let d = _mm_and_si128(_mm_xor_si128(si, ci), swap);
+                let (a, b) = (_mm_xor_si128(si, d), _mm_xor_si128(ci, d));
+                // a is negated where bit 1 is set, b where bit 0 xor bit 1 is
+                let bit0 = _mm_slli_epi64::<63>(k);
+                let neg_a = _mm_and_si128(_mm_slli_epi64::<62>(k), _mm_set1_epi64x(i64::MIN));
+                let neg_b = _mm_xor_si128(bit0, neg_a);
+                (
+                    F2(_mm_castsi128_pd(_mm_xor_si128(a, neg_a))),
+                    F2(_mm_castsi128_pd(_mm_xor_si128(b, neg_b))),
+                )
+            }
         }
     }
 
@@ -179,6 +193,25 @@ pub(crate) mod lanes {
         #[inline(always)]
         pub(crate) fn hi(self) -> f64 {
             self.0[1]
+        }
+        /// The quadrant selection of `sin_cos` (see the SSE2 version).
+        #[inline(always)]
+        pub(crate) fn quadrant(s: F2, c: F2, k_round: F2) -> (F2, F2) {
+            const SIGN: u64 = 1 << 63;
+            let (mut so, mut co) = ([0.0; 2], [0.0; 2]);
+            for l in 0..2 {
+                let q = k_round.0[l].to_bits() & 3;
+                let (a, b) = if q & 1 == 0 {
+                    (s.0[l], c.0[l])
+                } else {
+                    (c.0[l], s.0[l])
+                };
+                let neg_a = if q & 2 != 0 { SIGN } else { 0 };
+                let neg_b = if q == 1 || q == 2 { SIGN } else { 0 };
+                so[l] = f64::from_bits(a.to_bits() ^ neg_a);
+                co[l] = f64::from_bits(b.to_bits() ^ neg_b);
+            }
+            (F2(so), F2(co))
         }
     }
 
