@@ -9,9 +9,10 @@ use crate::nav::fusion::{
 };
 use crate::nav::kalman::{FusedFilter, FusedInput, KalmanConfig};
 use crate::nav::mechanize::Mechanizer;
-use crate::nav::platform::{body_xy_to_trolley, AngleSource, PlatformTracker};
+use crate::nav::platform::{AngleSource, PlatformTracker};
 use crate::nav::rotation_removal::{RotationFilterConfig, RotationRemover};
 use crate::nav::spse::SpseCorrector;
+use crate::nav::trig::F2;
 use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig};
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::setup::Setup;
@@ -300,10 +301,9 @@ impl Frontend {
         }
         // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
         let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
-        let mut accel = [[0.0; 2]; 2];
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
+        let mut fb = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
-            let (s, co) = (sin_t[i], cos_t[i]);
             let mut f = c.accel_xy_m_s2;
             if let Some(lever) = self.lever_m {
                 // the sensor turns with the body at ω_z (platform and trolley together):
@@ -318,8 +318,14 @@ impl Frontend {
                 let l = lever_arm_accel_body(lever[i], w, wd);
                 f = [f[0] - l[0], f[1] - l[1]];
             }
-            accel[i] = body_xy_to_trolley(f[0], f[1], co, s);
+            fb[i] = f;
         }
+        // `body_xy_to_trolley` of both IMUs at once, IMU i in lane i
+        let (fx, fy) = (F2::new(fb[0][0], fb[1][0]), F2::new(fb[0][1], fb[1][1]));
+        let (s, co) = (F2::new(sin_t[0], sin_t[1]), F2::new(cos_t[0], cos_t[1]));
+        let ax = co * fx - s * fy;
+        let ay = s * fx + co * fy;
+        let mut accel = [[ax.lo(), ay.lo()], [ax.hi(), ay.hi()]];
         if !e.imu2_present {
             accel[1] = accel[0];
         }
