@@ -20,7 +20,8 @@ pub struct SpseCorrector {
 struct Planar {
     gyro_z_row: [f64; 3],
     gyro_bias: [f64; 3],
-    accel_rows: [[f64; 3]; 2],
+    /// The accelerometer's x and y rows by columns, (x, y) pairs (the two rows on lanes).
+    accel_cols: [[f64; 2]; 3],
     accel_bias: [f64; 3],
 }
 
@@ -51,7 +52,7 @@ impl Planar {
         Self {
             gyro_z_row: g[2],
             gyro_bias: [gyro.bias.x, gyro.bias.y, gyro.bias.z],
-            accel_rows: [a[0], a[1]],
+            accel_cols: [[a[0][0], a[1][0]], [a[0][1], a[1][1]], [a[0][2], a[1][2]]],
             accel_bias: [accel.bias.x, accel.bias.y, accel.bias.z],
         }
     }
@@ -63,6 +64,17 @@ fn dot(row: &[f64; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> f64 {
     // bit-identical to the full correction
     let d = [raw.x - bias[0], raw.y - bias[1], raw.z - bias[2]];
     row[0] * d[0] + row[1] * d[1] + row[2] * d[2]
+}
+
+/// [`dot`] of two rows at once, given as the columns `cols` (lane 0 the first row's), the
+/// same operations lane by lane.
+#[inline(always)]
+fn dot2(cols: &[[f64; 2]; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> [f64; 2] {
+    use crate::nav::trig::F2;
+    let d = [raw.x - bias[0], raw.y - bias[1], raw.z - bias[2]];
+    let c = |j: usize| F2::new(cols[j][0], cols[j][1]);
+    let r = c(0) * F2::splat(d[0]) + c(1) * F2::splat(d[1]) + c(2) * F2::splat(d[2]);
+    [r.lo(), r.hi()]
 }
 
 /// One IMU sample after the SPSE correction, still in the body frame.
@@ -118,10 +130,7 @@ impl SpseCorrector {
         let p = &self.planar[index];
         PlanarImu {
             gyro_z_rad_s: dot(&p.gyro_z_row, &raw.gyro_body_rad_s, &p.gyro_bias),
-            accel_xy_m_s2: [
-                dot(&p.accel_rows[0], &raw.accel_body_m_s2, &p.accel_bias),
-                dot(&p.accel_rows[1], &raw.accel_body_m_s2, &p.accel_bias),
-            ],
+            accel_xy_m_s2: dot2(&p.accel_cols, &raw.accel_body_m_s2, &p.accel_bias),
         }
     }
 
