@@ -247,8 +247,23 @@ impl Frontend {
     /// smoothed rate is known, so that its divisions overlap the rest of the front end.
     #[inline(always)]
     fn process(&mut self, e: &AlignedEpoch, remover: Option<&mut RotationRemover>) -> FrontEpoch {
+        let mut out = NavInput::blank().front;
+        self.process_into(e, remover, &mut out);
+        out
+    }
+
+    /// [`Frontend::process`] written into `out` (in place, without a copy).
+    #[inline(always)]
+    fn process_into(
+        &mut self,
+        e: &AlignedEpoch,
+        remover: Option<&mut RotationRemover>,
+        out: &mut FrontEpoch,
+    ) {
         let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
         self.last_t = Some(e.t);
+        out.t = e.t;
+        out.dt_s = dt;
         let inv_dt = self.inv_dt.of(dt);
         let c1 = self.spse.correct_planar(0, &e.imu[0]);
         let c2 = if e.imu2_present {
@@ -296,11 +311,13 @@ impl Frontend {
             w1 - omega_rot
         };
         let smoothed = self.smooth.update(omega_rot, dt);
+        out.omega_rot_smoothed_rad_s = smoothed;
         if let Some(r) = remover {
             r.retune(smoothed);
         }
         // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
         let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
+        out.rate_steady_s = steady;
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
         let mut fb = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
@@ -329,6 +346,7 @@ impl Frontend {
         if !e.imu2_present {
             accel[1] = accel[0];
         }
+        out.accel_trolley_m_s2 = accel;
         // the step-derived rate is the platform's mean rate over (t − dt, t]: pair it with
         // IMU1's mean rate over the same interval (trapezoid of the two samples), not with
         // the rate at t, or every platform-rate change leaves a lasting heading offset of
@@ -347,24 +365,17 @@ impl Frontend {
             (Some(c), Some(c0)) => Some((c - c0) * self.inv_cpm),
             _ => None,
         };
-        FrontEpoch {
-            t: e.t,
-            dt_s: dt,
-            omega_z_rad_s: [w1, w2],
-            omega_rot_rad_s: omega_rot,
-            omega_rot_smoothed_rad_s: smoothed,
-            omega_motion_rad_s: omega_motion,
-            omega_single_rad_s: single,
-            accel_trolley_m_s2: accel,
-            encoder_m,
-            encoder_count: if e.encoder_held {
-                None
-            } else {
-                e.encoder_count
-            },
-            rate_steady_s: steady,
-            angle_source: angles.source,
-        }
+        out.omega_rot_rad_s = omega_rot;
+        out.omega_motion_rad_s = omega_motion;
+        out.omega_single_rad_s = single;
+        out.encoder_m = encoder_m;
+        out.encoder_count = if e.encoder_held {
+            None
+        } else {
+            e.encoder_count
+        };
+        out.angle_source = angles.source;
+        out.omega_z_rad_s = [w1, w2];
     }
 }
 
@@ -1201,7 +1212,7 @@ fn front_and_filter(
     e: &AlignedEpoch,
     x: &mut NavInput,
 ) {
-    x.front = front.process(e, remover.as_mut());
+    front.process_into(e, remover.as_mut(), &mut x.front);
     let f = &x.front;
     let mut fr = [
         f.accel_trolley_m_s2[0][0],
