@@ -310,6 +310,8 @@ impl Frontend {
         } else {
             w1 - omega_rot
         };
+        out.omega_rot_rad_s = omega_rot;
+        out.omega_motion_rad_s = omega_motion;
         let smoothed = self.smooth.update(omega_rot, dt);
         out.omega_rot_smoothed_rad_s = smoothed;
         if let Some(r) = remover {
@@ -365,8 +367,6 @@ impl Frontend {
             (Some(c), Some(c0)) => Some((c - c0) * self.inv_cpm),
             _ => None,
         };
-        out.omega_rot_rad_s = omega_rot;
-        out.omega_motion_rad_s = omega_motion;
         out.omega_single_rad_s = single;
         out.encoder_m = encoder_m;
         out.encoder_count = if e.encoder_held {
