@@ -209,18 +209,12 @@ struct Frontend {
     steady: RateSteadiness,
     last_t: Option<TimestampNs>,
     enc0: Option<f64>,
-    lever_m: Option<[[f64; 2]; 2]>,
+    /// Per IMU the lever arm `r` (x, y) and `ẑ×r`, m.
+    lever_m: Option<[[[f64; 2]; 2]; 2]>,
     /// The previous epoch's calibrated z rates (read only when `dt > 0`, i.e. from the
     /// second epoch on, when they are set).
     last_wz: [f64; 2],
     last_w1: f64,
-}
-
-/// Specific force of a sensor at body-frame lever arm `r` (xy) on a body turning about z at
-/// `w` (rad/s) with angular acceleration `wd`: `−w²·r + wd·ẑ×r`, body frame.
-#[inline]
-fn lever_arm_accel_body(r: [f64; 2], w: f64, wd: f64) -> [f64; 2] {
-    [-w * w * r[0] - wd * r[1], -w * w * r[1] + wd * r[0]]
 }
 
 impl Frontend {
@@ -235,7 +229,10 @@ impl Frontend {
             last_t: None,
             enc0: None,
             lever_m: cfg.lever_arm_compensation.then(|| {
-                let l = |i: usize| [setup.imu(i).lever_arm_m[0], setup.imu(i).lever_arm_m[1]];
+                let l = |i: usize| {
+                    let r = &setup.imu(i).lever_arm_m;
+                    [[r[0], r[1]], [-r[1], r[0]]]
+                };
                 [l(0), l(1)]
             }),
             last_wz: [0.0; 2],
@@ -334,8 +331,14 @@ impl Frontend {
                     0.0
                 };
                 self.last_wz[i] = w;
-                let l = lever_arm_accel_body(lever[i], w, wd);
-                f = [f[0] - l[0], f[1] - l[1]];
+                // the specific force at body-frame lever arm r of a body turning about z at
+                // ω with angular acceleration ω̇, `−ω²·r + ω̇·ẑ×r`, on the (x, y) lanes
+                // (`x − y·b` as `x + y·(−b)`: the same bits)
+                let [r, zr] = lever[i];
+                let l = F2::splat(-w * w) * F2::new(r[0], r[1])
+                    + F2::splat(wd) * F2::new(zr[0], zr[1]);
+                let fl = F2::new(f[0], f[1]) - l;
+                f = [fl.lo(), fl.hi()];
             }
             fb[i] = f;
         }
