@@ -335,8 +335,8 @@ impl Frontend {
                 // ω with angular acceleration ω̇, `−ω²·r + ω̇·ẑ×r`, on the (x, y) lanes
                 // (`x − y·b` as `x + y·(−b)`: the same bits)
                 let [r, zr] = lever[i];
-                let l = F2::splat(-w * w) * F2::new(r[0], r[1])
-                    + F2::splat(wd) * F2::new(zr[0], zr[1]);
+                let l =
+                    F2::splat(-w * w) * F2::new(r[0], r[1]) + F2::splat(wd) * F2::new(zr[0], zr[1]);
                 let fl = F2::new(f[0], f[1]) - l;
                 f = [fl.lo(), fl.hi()];
             }
