@@ -9,9 +9,10 @@ use crate::nav::fusion::{
 };
 use crate::nav::kalman::{FusedFilter, FusedInput, KalmanConfig};
 use crate::nav::mechanize::Mechanizer;
-use crate::nav::platform::{body_xy_to_trolley, AngleSource, PlatformTracker};
+use crate::nav::platform::{AngleSource, PlatformTracker};
 use crate::nav::rotation_removal::{RotationFilterConfig, RotationRemover};
 use crate::nav::spse::SpseCorrector;
+use crate::nav::trig::F2;
 use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig};
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::setup::Setup;
@@ -209,18 +210,12 @@ struct Frontend {
     steady: RateSteadiness,
     last_t: Option<TimestampNs>,
     enc0: Option<f64>,
-    lever_m: Option<[[f64; 2]; 2]>,
+    /// Per IMU the lever arm `r` (x, y) and `ẑ×r`, m.
+    lever_m: Option<[[[f64; 2]; 2]; 2]>,
     /// The previous epoch's calibrated z rates (read only when `dt > 0`, i.e. from the
     /// second epoch on, when they are set).
     last_wz: [f64; 2],
     last_w1: f64,
-}
-
-/// Specific force of a sensor at body-frame lever arm `r` (xy) on a body turning about z at
-/// `w` (rad/s) with angular acceleration `wd`: `−w²·r + wd·ẑ×r`, body frame.
-#[inline]
-fn lever_arm_accel_body(r: [f64; 2], w: f64, wd: f64) -> [f64; 2] {
-    [-w * w * r[0] - wd * r[1], -w * w * r[1] + wd * r[0]]
 }
 
 impl Frontend {
@@ -235,7 +230,10 @@ impl Frontend {
             last_t: None,
             enc0: None,
             lever_m: cfg.lever_arm_compensation.then(|| {
-                let l = |i: usize| [setup.imu(i).lever_arm_m[0], setup.imu(i).lever_arm_m[1]];
+                let l = |i: usize| {
+                    let r = &setup.imu(i).lever_arm_m;
+                    [[r[0], r[1]], [-r[1], r[0]]]
+                };
                 [l(0), l(1)]
             }),
             last_wz: [0.0; 2],
@@ -247,8 +245,23 @@ impl Frontend {
     /// smoothed rate is known, so that its divisions overlap the rest of the front end.
     #[inline(always)]
     fn process(&mut self, e: &AlignedEpoch, remover: Option<&mut RotationRemover>) -> FrontEpoch {
+        let mut out = NavInput::blank().front;
+        self.process_into(e, remover, &mut out);
+        out
+    }
+
+    /// [`Frontend::process`] written into `out` (in place, without a copy).
+    #[inline(always)]
+    fn process_into(
+        &mut self,
+        e: &AlignedEpoch,
+        remover: Option<&mut RotationRemover>,
+        out: &mut FrontEpoch,
+    ) {
         let dt = self.last_t.map_or(0.0, |l| e.t.seconds_since(l));
         self.last_t = Some(e.t);
+        out.t = e.t;
+        out.dt_s = dt;
         let inv_dt = self.inv_dt.of(dt);
         let c1 = self.spse.correct_planar(0, &e.imu[0]);
         let c2 = if e.imu2_present {
@@ -295,16 +308,19 @@ impl Frontend {
         } else {
             w1 - omega_rot
         };
+        out.omega_rot_rad_s = omega_rot;
+        out.omega_motion_rad_s = omega_motion;
         let smoothed = self.smooth.update(omega_rot, dt);
+        out.omega_rot_smoothed_rad_s = smoothed;
         if let Some(r) = remover {
             r.retune(smoothed);
         }
         // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
         let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
-        let mut accel = [[0.0; 2]; 2];
+        out.rate_steady_s = steady;
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
+        let mut fb = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
-            let (s, co) = (sin_t[i], cos_t[i]);
             let mut f = c.accel_xy_m_s2;
             if let Some(lever) = self.lever_m {
                 // the sensor turns with the body at ω_z (platform and trolley together):
@@ -316,14 +332,27 @@ impl Frontend {
                     0.0
                 };
                 self.last_wz[i] = w;
-                let l = lever_arm_accel_body(lever[i], w, wd);
-                f = [f[0] - l[0], f[1] - l[1]];
+                // the specific force at body-frame lever arm r of a body turning about z at
+                // ω with angular acceleration ω̇, `−ω²·r + ω̇·ẑ×r`, on the (x, y) lanes
+                // (`x − y·b` as `x + y·(−b)`: the same bits)
+                let [r, zr] = lever[i];
+                let l =
+                    F2::splat(-w * w) * F2::new(r[0], r[1]) + F2::splat(wd) * F2::new(zr[0], zr[1]);
+                let fl = F2::new(f[0], f[1]) - l;
+                f = [fl.lo(), fl.hi()];
             }
-            accel[i] = body_xy_to_trolley(f[0], f[1], co, s);
+            fb[i] = f;
         }
+        // `body_xy_to_trolley` of both IMUs at once, IMU i in lane i
+        let (fx, fy) = (F2::new(fb[0][0], fb[1][0]), F2::new(fb[0][1], fb[1][1]));
+        let (s, co) = (F2::new(sin_t[0], sin_t[1]), F2::new(cos_t[0], cos_t[1]));
+        let ax = co * fx - s * fy;
+        let ay = s * fx + co * fy;
+        let mut accel = [[ax.lo(), ay.lo()], [ax.hi(), ay.hi()]];
         if !e.imu2_present {
             accel[1] = accel[0];
         }
+        out.accel_trolley_m_s2 = accel;
         // the step-derived rate is the platform's mean rate over (t − dt, t]: pair it with
         // IMU1's mean rate over the same interval (trapezoid of the two samples), not with
         // the rate at t, or every platform-rate change leaves a lasting heading offset of
@@ -342,24 +371,15 @@ impl Frontend {
             (Some(c), Some(c0)) => Some((c - c0) * self.inv_cpm),
             _ => None,
         };
-        FrontEpoch {
-            t: e.t,
-            dt_s: dt,
-            omega_z_rad_s: [w1, w2],
-            omega_rot_rad_s: omega_rot,
-            omega_rot_smoothed_rad_s: smoothed,
-            omega_motion_rad_s: omega_motion,
-            omega_single_rad_s: single,
-            accel_trolley_m_s2: accel,
-            encoder_m,
-            encoder_count: if e.encoder_held {
-                None
-            } else {
-                e.encoder_count
-            },
-            rate_steady_s: steady,
-            angle_source: angles.source,
-        }
+        out.omega_single_rad_s = single;
+        out.encoder_m = encoder_m;
+        out.encoder_count = if e.encoder_held {
+            None
+        } else {
+            e.encoder_count
+        };
+        out.angle_source = angles.source;
+        out.omega_z_rad_s = [w1, w2];
     }
 }
 
@@ -1426,7 +1446,7 @@ fn front_and_filter(
     e: &AlignedEpoch,
     x: &mut NavInput,
 ) {
-    x.front = front.process(e, remover.as_mut());
+    front.process_into(e, remover.as_mut(), &mut x.front);
     let f = &x.front;
     let mut fr = [
         f.accel_trolley_m_s2[0][0],
