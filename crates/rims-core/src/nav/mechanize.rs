@@ -7,39 +7,8 @@
 //! and a linear velocity are integrated exactly.
 
 use crate::frames::rotate_xy;
-use crate::nav::trig::{sin_cos, sin_cos2_reduced, ROUND};
+use crate::nav::trig::{sin_cos, sin_cos2};
 use nalgebra::Vector2;
-
-/// [`crate::nav::trig::sin_cos2`]'s operations, inlined at every use (the headings of the
-/// pair and the single IMU, once per epoch): the same bits as [`sin_cos`] in each lane
-/// (checked in the tests). The reduction's constants are `trig`'s (fdlibm's `pio2_1`,
-/// `pio2_1t`).
-#[allow(clippy::excessive_precision)]
-#[inline(always)]
-fn sin_cos_lanes(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    const FRAC_2_PI: f64 = std::f64::consts::FRAC_2_PI;
-    const PIO2_HI: f64 = 1.570_796_326_734_125_614_17e0;
-    const PIO2_LO: f64 = 6.077_100_506_506_192_249_32e-11;
-    if x[0].is_nan() || x[1].is_nan() || x[0].abs() >= 1_048_576.0 || x[1].abs() >= 1_048_576.0 {
-        return cold_sin_cos2(x);
-    }
-    let mut kf = [0.0; 2];
-    let mut r = [0.0; 2];
-    for l in 0..2 {
-        kf[l] = (x[l] * FRAC_2_PI + ROUND) - ROUND;
-        r[l] = (x[l] - kf[l] * PIO2_HI) - kf[l] * PIO2_LO;
-    }
-    sin_cos2_reduced(r, kf)
-}
-
-/// [`sin_cos_lanes`] outside `|x| < 2²⁰` (and for NaN): lane by lane.
-#[cold]
-#[inline(never)]
-fn cold_sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    let (s0, c0) = sin_cos(x[0]);
-    let (s1, c1) = sin_cos(x[1]);
-    ([s0, s1], [c0, c1])
-}
 
 /// Planar navigation state of the trolley origin.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -143,7 +112,7 @@ impl Mechanizer {
     }
 
     /// Bring the cached sines and cosines of two mechanisers up to their current headings:
-    /// both at once, two lanes ([`sin_cos_lanes`]: the bits of [`sin_cos`]), unless both
+    /// both at once, two lanes ([`sin_cos2`]: the bits of [`sin_cos`]), unless both
     /// are current already.
     #[inline(always)]
     pub(crate) fn update_sin_cos2(a: &mut Mechanizer, b: &mut Mechanizer) {
@@ -151,7 +120,7 @@ impl Mechanizer {
             return;
         }
         let h = [a.state.heading_rad, b.state.heading_rad];
-        let (s, c) = sin_cos_lanes(h);
+        let (s, c) = sin_cos2(h);
         a.sin_cos = (h[0].to_bits(), s[0], c[0]);
         b.sin_cos = (h[1].to_bits(), s[1], c[1]);
     }
@@ -250,9 +219,10 @@ impl Mechanizer {
 mod tests {
     use super::*;
 
-    /// The two-lane heading sines and cosines are [`sin_cos`]'s bits, lane by lane.
+    /// The two-lane heading sines and cosines ([`sin_cos2`]) are [`sin_cos`]'s bits, lane by
+    /// lane, also for the values the navigators' headings can take.
     #[test]
-    fn sin_cos_lanes_is_sin_cos_bit_for_bit() {
+    fn heading_sin_cos2_is_sin_cos_bit_for_bit() {
         let mut x = 0.314_159_f64;
         let mut vals = vec![
             0.0,
@@ -272,7 +242,7 @@ mod tests {
         }
         let bits = |v: (f64, f64)| (v.0.to_bits(), v.1.to_bits());
         for w in vals.windows(2) {
-            let (s, c) = sin_cos_lanes([w[0], w[1]]);
+            let (s, c) = sin_cos2([w[0], w[1]]);
             for l in 0..2 {
                 assert_eq!(bits((s[l], c[l])), bits(sin_cos(w[l])), "{}", w[l]);
             }

@@ -42,12 +42,13 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 /// [`sin_cos`] of two angles, `([sin x₀, sin x₁], [cos x₀, cos x₁])`: the same operations
 /// lane by lane (so the very same bits), written so that the two lanes share vector
 /// instructions (the two platform angles of an epoch).
-#[inline]
+///
+/// Inlined at every use (the navigators' headings, the platform angles' fallback), with the
+/// rare lane-by-lane case out of line.
+#[inline(always)]
 pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
     if x[0].is_nan() || x[1].is_nan() || x[0].abs() >= 1_048_576.0 || x[1].abs() >= 1_048_576.0 {
-        let (s0, c0) = sin_cos(x[0]);
-        let (s1, c1) = sin_cos(x[1]);
-        return ([s0, s1], [c0, c1]);
+        return sin_cos2_each(x);
     }
     let mut kf = [0.0; 2];
     let mut r = [0.0; 2];
@@ -56,6 +57,15 @@ pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
         r[l] = (x[l] - kf[l] * PIO2_HI) - kf[l] * PIO2_LO;
     }
     sin_cos2_reduced(r, kf)
+}
+
+/// [`sin_cos2`] outside `|x| < 2²⁰` (and for NaN): lane by lane.
+#[cold]
+#[inline(never)]
+fn sin_cos2_each(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let (s0, c0) = sin_cos(x[0]);
+    let (s1, c1) = sin_cos(x[1]);
+    ([s0, s1], [c0, c1])
 }
 
 /// `([sin x₀, sin x₁], [cos x₀, cos x₁])` of two angles given reduced,
