@@ -219,35 +219,12 @@ impl Mechanizer {
 mod tests {
     use super::*;
 
-    /// The two-lane heading sines and cosines ([`sin_cos2`]) are [`sin_cos`]'s bits, lane by
-    /// lane, also for the values the navigators' headings can take.
+    /// Both mechanisers' cached sines and cosines, brought up to date at once on two lanes
+    /// ([`sin_cos2`], whose lanes are [`sin_cos`]'s bits: tested in `trig`), are those of
+    /// their headings.
     #[test]
-    fn heading_sin_cos2_is_sin_cos_bit_for_bit() {
-        let mut x = 0.314_159_f64;
-        let mut vals = vec![
-            0.0,
-            -0.0,
-            f64::NAN,
-            3.0e7,
-            -2.0e6,
-            f64::INFINITY,
-            1_048_576.0,
-        ];
-        for k in 0..40_000 {
-            x = (x * 7919.0 + 0.618_033_988_7).fract();
-            vals.push((x - 0.5) * [2.0, 7.0, 100.0, 1.0e6][k % 4]);
-        }
-        for k in -64..=64 {
-            vals.push(k as f64 * std::f64::consts::FRAC_PI_4);
-        }
+    fn two_headings_sin_cos_cached_bit_for_bit() {
         let bits = |v: (f64, f64)| (v.0.to_bits(), v.1.to_bits());
-        for w in vals.windows(2) {
-            let (s, c) = sin_cos2([w[0], w[1]]);
-            for l in 0..2 {
-                assert_eq!(bits((s[l], c[l])), bits(sin_cos(w[l])), "{}", w[l]);
-            }
-        }
-        // and through the mechanisers' caches
         let mut a = Mechanizer::new([0.0; 2], 0.3);
         let mut b = Mechanizer::new([0.0; 2], -2.0);
         a.heading_step(1.0, 0.01, false);

@@ -332,7 +332,16 @@ mod tests {
     #[test]
     fn sin_cos2_is_sin_cos_bit_for_bit() {
         let mut x = 0.271_828_f64;
-        let mut vals = vec![0.0, -0.0, f64::NAN, 3.0e7, -2.0e6, f64::INFINITY];
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            f64::NAN,
+            3.0e7,
+            -2.0e6,
+            f64::INFINITY,
+            1_048_576.0,
+            -1_048_576.0,
+        ];
         for k in 0..40_000 {
             x = (x * 7919.0 + 0.618_033_988_7).fract();
             vals.push((x - 0.5) * [2.0, 7.0, 100.0, 1.0e6][k % 4]);
