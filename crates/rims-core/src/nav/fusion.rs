@@ -109,35 +109,28 @@ impl OnePole {
     }
 }
 
-/// Whether the platform rate is steady: a fast and a slow smoother of `ω_rot` agree.
+/// Whether the platform rate is steady: a fast and a slow smoother of `ω_rot` agree. The
+/// fast one is the caller's (the pipeline's smoothed `ω_rot`, which drives the filter), the
+/// slow one is the detector's own.
 #[derive(Clone, Copy, Debug)]
 pub struct RateSteadiness {
-    fast: OnePole,
     slow: OnePole,
     steady_for_s: f64,
 }
 
 impl RateSteadiness {
-    /// A detector with the given fast and slow time constants.
-    pub fn new(fast_tau_s: f64, slow_tau_s: f64) -> Self {
+    /// A detector whose slow smoother has the time constant `slow_tau_s`.
+    pub fn new(slow_tau_s: f64) -> Self {
         Self {
-            fast: OnePole::new(fast_tau_s),
             slow: OnePole::new(slow_tau_s),
             steady_for_s: 0.0,
         }
     }
 
-    /// Feed `ω_rot`; returns how long (s) the rate has been steady.
-    pub fn update(&mut self, omega_rot_rad_s: f64, dt_s: f64) -> f64 {
-        let f = self.fast.update(omega_rot_rad_s, dt_s);
-        self.update_with_fast(f, omega_rot_rad_s, dt_s)
-    }
-
-    /// [`RateSteadiness::update`] for a caller that already runs a smoother of `ω_rot` with
-    /// the fast time constant on the same samples: `fast_rad_s` is its output, and this
-    /// detector's own fast smoother is left idle (the result is the same, bit for bit).
+    /// Feed `ω_rot` and the fast smoother's output `fast_rad_s` for the same sample;
+    /// returns how long (s) the rate has been steady.
     #[inline]
-    pub fn update_with_fast(&mut self, fast_rad_s: f64, omega_rot_rad_s: f64, dt_s: f64) -> f64 {
+    pub fn update(&mut self, fast_rad_s: f64, omega_rot_rad_s: f64, dt_s: f64) -> f64 {
         let f = fast_rad_s;
         let s = self.slow.update(omega_rot_rad_s, dt_s);
         if (f - s).abs() < 0.01 * s.abs() + 0.005 {

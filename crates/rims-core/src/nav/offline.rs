@@ -1444,7 +1444,7 @@ impl Heading {
     fn step(&mut self, kind: Kind, st: &Store<'_>, k: usize, e: &HeadingModel<'_>) -> (f64, f64) {
         let f = &st.fronts.get(k);
         let flags = st.flags;
-        let r = method_rate(kind, f).unwrap_or(0.0)
+        let r = method_rate(kind, f)
             - e.gyro.at(st.ts(k), &mut self.gi)
             - e.slope * f.omega_rot_smoothed_rad_s;
         if k > 0 && !flags[k] && flags[k - 1] {
@@ -1508,11 +1508,10 @@ fn reintegrate(
         }
         let mut acc = StopAcc::new();
         while k < n && flags[k] {
-            if let Some(r) = method_rate(kind, &st.fronts.get(k)) {
-                let x = st.input(k);
-                let a = method_accel(kind, &x);
-                acc.add(&x, st.ts(k), r, a, cfg.settle_s, cfg.settle_periods);
-            }
+            let r = method_rate(kind, &st.fronts.get(k));
+            let x = st.input(k);
+            let a = method_accel(kind, &x);
+            acc.add(&x, st.ts(k), r, a, cfg.settle_s, cfg.settle_periods);
             k += 1;
         }
         stop_update(&mut err, &acc, stop_no == 0, zaru);

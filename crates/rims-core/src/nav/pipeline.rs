@@ -226,7 +226,7 @@ impl Frontend {
             inv_cpm: 1.0 / setup.trolley.encoder_counts_per_metre,
             inv_dt: Recip::new(),
             smooth: OnePole::new(cfg.omega_rot_smoothing_s),
-            steady: RateSteadiness::new(cfg.omega_rot_smoothing_s, 1.0),
+            steady: RateSteadiness::new(1.0),
             last_t: None,
             enc0: None,
             lever_m: cfg.lever_arm_compensation.then(|| {
@@ -315,8 +315,8 @@ impl Frontend {
         if let Some(r) = remover {
             r.retune(smoothed);
         }
-        // the steadiness detector's fast smoother is `smooth` (same τ, same samples)
-        let steady = self.steady.update_with_fast(smoothed, omega_rot, dt);
+        // the steadiness detector's fast smoother is `smooth`
+        let steady = self.steady.update(smoothed, omega_rot, dt);
         out.rate_steady_s = steady;
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
         let mut fb = [[0.0; 2]; 2];
@@ -680,19 +680,11 @@ struct InertialNav {
     last_correction: Option<ZuptCorrection>,
 }
 
-pub(crate) fn method_rate(kind: Kind, f: &FrontEpoch) -> Option<f64> {
-    match kind {
-        // before the first platform sample, fall back on the measured rotation rate
-        Kind::Single => f
-            .omega_single_rad_s
-            .or(Some(f.omega_z_rad_s[0] - f.omega_rot_rad_s)),
-        _ => Some(f.omega_motion_rad_s),
-    }
-}
-
-/// [`method_rate`], which is never `None`.
+/// A navigator's turn rate before its error model: the pair's `ω_motion`, or the single
+/// IMU's `ω_z,1 − θ̇_1`, which before the first platform sample falls back on the measured
+/// rotation rate (so there always is one).
 #[inline(always)]
-fn nav_rate(kind: Kind, f: &FrontEpoch) -> f64 {
+pub(crate) fn method_rate(kind: Kind, f: &FrontEpoch) -> f64 {
     match kind {
         Kind::Single => f
             .omega_single_rad_s
@@ -841,7 +833,7 @@ impl InertialNav {
         seg: &SegmentAccumulator,
     ) -> Turn {
         debug_assert_eq!(kind, self.kind);
-        let rate_raw = nav_rate(kind, &x.front);
+        let rate_raw = method_rate(kind, &x.front);
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         let wrot = x.front.omega_rot_smoothed_rad_s;
