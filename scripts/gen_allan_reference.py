@@ -3,7 +3,7 @@
 
 The reference is the independent implementation `allantools.oadev` (PyPI `allantools`,
 data_type="freq") run on the real static recordings in <repo>/../shared/real-data/static.
-The Rust tests (crates/rims-core/tests/allan_reference.rs) read the same files, compute the
+The Rust tests (crates/rims-core/tests/integration/allan_reference.rs) read the same files, compute the
 overlapping Allan deviation at the same cluster sizes and must agree within 1 %.
 
 Usage (a throwaway venv; nothing is installed into the project):

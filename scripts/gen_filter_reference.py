@@ -5,7 +5,7 @@
     /tmp/scipyenv/bin/python scripts/gen_filter_reference.py
 
 writes crates/rims-core/tests/data/filter/butter_reference.json, read by
-crates/rims-core/tests/filter_scipy_reference.rs (the tests need no Python).
+crates/rims-core/tests/integration/filter_scipy_reference.rs (the tests need no Python).
 
 Coverage: every type, orders 1..=8 (odd and even), sample rates 50-2000 Hz, edges from
 0.05 Hz up to 0.45*fs; for each design the sos array of

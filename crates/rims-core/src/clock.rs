@@ -35,7 +35,7 @@
 //! [`ReceiveTimeSmoother::skip`]; undeclared losses are detected when, for about one second,
 //! no sample arrives less than half a period late (then the index jumps ahead).
 //!
-//! # Accuracy (tests in `crates/rims-core/tests/protocol_clock.rs`)
+//! # Accuracy (tests in `crates/rims-core/tests/integration/protocol_clock.rs`)
 //! With 0–5 ms uniform random latency and a ±50 ppm skew:
 //! * 1 kHz device clock: within 0.5 ms of the truth after at most 0.1 s (once one frame came
 //!   through with < 0.5 ms latency; measured 1–7 ms), and from 2 s on (two complete bins)

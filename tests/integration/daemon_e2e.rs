@@ -3,7 +3,7 @@
 //! presses), then the recording is checked by `rims-cli info` and by the Python `mcap_ros2`
 //! decoder (`$RIMS_PYTHON`; required under `CI=true`).
 
-mod daemon_support;
+use crate::daemon_support;
 
 use daemon_support::*;
 use rims_core::sample::ImuId;

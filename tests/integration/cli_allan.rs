@@ -3,7 +3,7 @@
 //! HTML report is self-contained with an inline log-log SVG, and the fitted densities land
 //! in a setup and a scenario fragment that the simulator reads back.
 
-mod common;
+use crate::common;
 
 use common::{run_cli, text};
 use rims_record::{RecordingWriter, WriterOptions};

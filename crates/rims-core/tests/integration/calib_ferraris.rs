@@ -3,7 +3,7 @@
 //! six poses of the session's own section list, and the fit must be plausible with small
 //! residuals.
 
-mod allan_support;
+use crate::allan_support;
 
 use nalgebra::Vector3;
 use rims_core::calib::{calibrate, AccelMethod, CalibrationOptions};

@@ -35,7 +35,7 @@
 //! `.venv`); it also needs numpy. Without them the test FAILS under `CI=true` and is skipped
 //! with a note otherwise.
 
-mod common;
+use crate::common;
 
 use serde_json::Value;
 use std::collections::BTreeMap;

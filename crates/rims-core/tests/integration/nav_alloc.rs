@@ -1,7 +1,7 @@
 //! The live per-sample path allocates nothing (`allocation_counter`, per thread), across a static
 //! period, a drive and a stop, with all five methods running.
 
-mod nav_synth;
+use crate::nav_synth;
 
 use allocation_counter::measure;
 use nav_synth::Ev;

@@ -1,6 +1,6 @@
 //! The HTML report parses, is self-contained and has all six figures with data in them.
 
-mod common;
+use crate::common;
 
 use std::path::PathBuf;
 use std::process::Command;

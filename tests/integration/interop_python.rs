@@ -9,7 +9,7 @@
 //! The interpreter is `$RIMS_PYTHON` (`.ci/run` points it at a venv), else `python3`. Without
 //! the Python packages these tests FAIL under `CI=true` and are skipped with a note otherwise.
 
-mod common;
+use crate::common;
 
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::time::TimestampNs;

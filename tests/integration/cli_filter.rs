@@ -1,7 +1,7 @@
 //! Process-level tests of `rims-cli filter`: the example in text and JSON, and every
 //! bad-input case (one clear line on stderr, exit code 2, never a panic).
 
-mod common;
+use crate::common;
 
 use common::{run_cli, text};
 use std::process::Output;

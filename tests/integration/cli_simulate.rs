@@ -3,7 +3,7 @@
 //! seed, the truth CSV stays out of the recording, and bad input gets its exit code
 //! (2 = usage, 3 = unreadable input, 4 = bad scenario).
 
-mod common;
+use crate::common;
 
 use rims_core::sample::ImuId;
 use rims_core::setup::Setup;

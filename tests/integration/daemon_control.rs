@@ -2,7 +2,7 @@
 //! and `rims-cli mark`, MCU button marks, exit codes, and clients that misbehave (unknown
 //! command, bad id, oversized line, stalling, too many) without ever holding up acquisition.
 
-mod daemon_support;
+use crate::daemon_support;
 
 use daemon_support::*;
 use rims_record::Record;

@@ -2,7 +2,7 @@
 //! starts a rig, injects one fault, and checks what the daemon did and what it recorded.
 //! The tests run one at a time (they share two cores and measure reaction times).
 
-mod daemon_support;
+use crate::daemon_support;
 
 use daemon_support::*;
 use rims_core::sample::ImuId;

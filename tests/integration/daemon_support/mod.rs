@@ -2,8 +2,7 @@
 //! emulator and the daemon on pseudo-terminals in a temporary folder, read what was recorded.
 #![allow(dead_code)]
 
-#[path = "../common/mod.rs"]
-pub mod common;
+pub use crate::common;
 
 use rims_record::cdr::Decoder;
 use rims_record::{Record, RecordingReader};

@@ -1,7 +1,7 @@
 //! Process-level tests of `rims-cli analyze`: outputs, determinism, joining split runs and
 //! every bad-input case of issue 5 (clear message, documented exit code, never a panic).
 
-mod common;
+use crate::common;
 
 use common::{run_cli, text};
 use rims_record::{RecordingWriter, WriterOptions};

@@ -2,7 +2,7 @@
 //! `nav_synth`): ideal sensors give the true trajectory, and missing streams degrade
 //! gracefully with a reason.
 
-mod nav_synth;
+use crate::nav_synth;
 
 use nav_synth::Ev;
 use rims_core::nav::{Method, NavConfig, NavOutput, Pipeline};

@@ -3,7 +3,7 @@
 //! estimator's noise (bias within 3σ of the reported uncertainty, scale and misalignment
 //! within 1e-4), and bad recordings must be refused with a clear reason and exit code 5.
 
-mod common;
+use crate::common;
 
 use common::{run_cli, text};
 use rims_core::setup::ErrorModel;

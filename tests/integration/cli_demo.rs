@@ -1,6 +1,6 @@
 //! `rims-cli demo` end to end: the README's first command.
 
-mod common;
+use crate::common;
 
 use std::path::PathBuf;
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! recorded poses equal what `rims-cli analyze --causal` recomputes from the same recording
 //! to 1e-9 (the copper-rs record/re-sim check).
 
-mod daemon_support;
+use crate::daemon_support;
 
 use daemon_support::*;
 use rims_record::cdr::Decoder;

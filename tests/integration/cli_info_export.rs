@@ -2,7 +2,7 @@
 //! `rims-record` writer, every output format, and each bad input with its exit code
 //! (3 = bad recording, 4 = bad setup, 2 = usage).
 
-mod common;
+use crate::common;
 
 use common::{run_cli as run, text};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};

@@ -1,0 +1,22 @@
+//! Cross-crate and process-level tests of the workspace, in one test binary (one link, one
+//! build of the shared helpers). Each module is one area; `common` and `daemon_support` are
+//! the shared helpers.
+
+pub mod common;
+mod daemon_support;
+
+mod cli_allan;
+mod cli_analyze;
+mod cli_calibrate;
+mod cli_demo;
+mod cli_filter;
+mod cli_info_export;
+mod cli_simulate;
+mod daemon_control;
+mod daemon_e2e;
+mod daemon_faults;
+mod daemon_live;
+mod independent_sim;
+mod interop_python;
+mod nav_targets;
+mod report_html;
