@@ -792,8 +792,14 @@ fn magnitude_fit(
 pub struct GyroBias {
     /// Bias, rad/s (includes the Earth-rate projection, see the module docs).
     pub bias_rad_s: [f64; 3],
-    /// 1σ of the estimate (white noise of the pooled samples), rad/s.
+    /// 1σ of the estimate, rad/s: white noise of the pooled samples, scaled by √χ² of the
+    /// intervals' scatter about the bias when that is significant ([`chi2_scale`]: drift,
+    /// Earth rate in different poses).
     pub std_rad_s: [f64; 3],
+    /// Pooled per-sample standard deviation of the static gyro samples, rad/s.
+    pub sample_std_rad_s: [f64; 3],
+    /// Reduced χ² of the interval means about the bias, per axis (1 for a single interval).
+    pub reduced_chi2: [f64; 3],
     /// Largest deviation of one interval's mean from the bias, rad/s (drift indicator).
     pub max_interval_deviation_rad_s: f64,
 }
@@ -816,7 +822,22 @@ pub fn gyro_bias_from_static(intervals: &[StaticInterval]) -> Result<GyroBias, C
         var += Vector3::from(iv.std_gyro_rad_s).map(|s| s * s) * n;
     }
     let bias = sum / total as f64;
-    let std = (var / total as f64).map(|v| (v / total as f64).sqrt());
+    // Quantised sensors can show no spread: floor at 1e-7 rad/s per sample.
+    let sample_var = (var / total as f64).map(|v| v.max(1e-14));
+    let mut chi2 = Vector3::zeros();
+    for iv in intervals {
+        let d = Vector3::from(iv.mean_gyro_rad_s) - bias;
+        chi2 += d.component_mul(&d).component_div(&sample_var) * iv.len() as f64;
+    }
+    let reduced = if intervals.len() > 1 {
+        chi2 / (intervals.len() - 1) as f64
+    } else {
+        Vector3::repeat(1.0)
+    };
+    let dof = intervals.len().saturating_sub(1);
+    let std = Vector3::from_fn(|i, _| {
+        (sample_var[i] / total as f64).sqrt() * chi2_scale(reduced[i], dof)
+    });
     let dev = intervals
         .iter()
         .map(|iv| (Vector3::from(iv.mean_gyro_rad_s) - bias).norm())
@@ -824,6 +845,8 @@ pub fn gyro_bias_from_static(intervals: &[StaticInterval]) -> Result<GyroBias, C
     Ok(GyroBias {
         bias_rad_s: bias.into(),
         std_rad_s: std.into(),
+        sample_std_rad_s: sample_var.map(f64::sqrt).into(),
+        reduced_chi2: reduced.into(),
         max_interval_deviation_rad_s: dev,
     })
 }
@@ -833,12 +856,18 @@ pub fn gyro_bias_from_static(intervals: &[StaticInterval]) -> Result<GyroBias, C
 pub struct Rotation {
     /// First and one-past-last sample of the motion.
     pub samples: [usize; 2],
+    /// Start time of the integral, seconds since the first sample.
+    pub t_start_s: f64,
+    /// Duration of the integral, seconds.
+    pub duration_s: f64,
     /// Rotation axis (calibrated gravity direction, up), body frame.
     pub axis: [f64; 3],
     /// Reference angle (whole turns), rad.
     pub reference_angle_rad: f64,
     /// Integrated bias-corrected raw rate, rad.
     pub integrated_rad: [f64; 3],
+    /// 1σ of each component of `integrated_rad` from the gyro white noise, rad.
+    pub integrated_std_rad: [f64; 3],
     /// Whether it was used; if not, why.
     pub rejected: Option<String>,
 }
@@ -850,6 +879,9 @@ pub struct GyroRotationFit {
     pub rotations: Vec<Rotation>,
     /// Full matrix rows (when the used turns span 3 axes).
     pub matrix: Option<[[f64; 3]; 3]>,
+    /// 1σ of each matrix element: the white noise integrated over each turn and the
+    /// static bias' uncertainty times each turn's duration, propagated through the fit.
+    pub matrix_std: Option<[[f64; 3]; 3]>,
     /// Per used turn: angle error after calibration, rad.
     pub residuals_rad: Vec<f64>,
 }
@@ -866,15 +898,50 @@ fn integrate_gyro(samples: &[ImuSample], a: usize, b: usize, bias: &Vector3<f64>
     acc
 }
 
+/// Variance of the trapezoidal integral of white noise (`sigma` per sample) over
+/// `samples[a..=b]`: `Σ (Δt_k/2)²` weights, each inner sample counted from both sides.
+fn integral_var(samples: &[ImuSample], a: usize, b: usize, sigma: f64) -> f64 {
+    let mut w2 = 0.0;
+    let mut prev_half = 0.0;
+    for k in a..=b {
+        let next_half = if k < b {
+            0.5 * samples[k + 1].t.seconds_since(samples[k].t)
+        } else {
+            0.0
+        };
+        w2 += (prev_half + next_half).powi(2);
+        prev_half = next_half;
+    }
+    sigma * sigma * w2
+}
+
+/// Factor by which a σ from a weighted fit is scaled for its reduced χ² over `dof` degrees of
+/// freedom: `√χ²` when the misfit is significant (above `1 + 3 √(2/dof)`, beyond what the
+/// modelled noise explains about 99.9 % of the time), else 1. Scaling by `√χ²` whenever it
+/// exceeds 1 would inflate honest σ of fits with few degrees of freedom.
+pub fn chi2_scale(reduced_chi2: f64, dof: usize) -> f64 {
+    if dof == 0 || !reduced_chi2.is_finite() {
+        return 1.0;
+    }
+    if reduced_chi2 > 1.0 + 3.0 * (2.0 / dof as f64).sqrt() {
+        reduced_chi2.sqrt()
+    } else {
+        1.0
+    }
+}
+
 /// Find the turns between consecutive static intervals and fit the gyro matrix (see the
 /// module docs). A motion whose integrated rate is under 90° is not a turn and is ignored.
+/// `gyro_bias` is the static estimate: its value is subtracted, its per-sample noise and its
+/// uncertainty give the σ of the integrals and of the matrix.
 pub fn gyro_matrix_from_rotations(
     samples: &[ImuSample],
     intervals: &[StaticInterval],
     accel: &ErrorModel,
-    gyro_bias_rad_s: &[f64; 3],
+    gyro_bias: &GyroBias,
 ) -> GyroRotationFit {
-    let bias = Vector3::from(*gyro_bias_rad_s);
+    let bias = Vector3::from(gyro_bias.bias_rad_s);
+    let sigma = Vector3::from(gyro_bias.sample_std_rad_s);
     let mut rotations = Vec::new();
     for pair in intervals.windows(2) {
         let (before, after) = (&pair[0], &pair[1]);
@@ -921,9 +988,12 @@ pub fn gyro_matrix_from_rotations(
         }
         rotations.push(Rotation {
             samples: [a, b],
+            t_start_s: seconds(samples, a),
+            duration_s: samples[b].t.seconds_since(samples[a].t),
             axis: u.into(),
             reference_angle_rad: turns * crate::frames::TAU,
             integrated_rad: d.into(),
+            integrated_std_rad: sigma.map(|s| integral_var(samples, a, b, s).sqrt()).into(),
             rejected,
         });
     }
@@ -936,13 +1006,33 @@ pub fn gyro_matrix_from_rotations(
         du += Vector3::from(r.integrated_rad) * uth.transpose();
     }
     let eig_min = uu.symmetric_eigen().eigenvalues.min();
-    let matrix = if used.len() >= 3 && eig_min > 0.5 {
-        uu.try_inverse().map(|inv| du * inv)
+    let fit = if used.len() >= 3 && eig_min > 0.5 {
+        uu.try_inverse().map(|inv| (du * inv, inv))
     } else {
         None
     };
-    let residuals_rad = match &matrix {
-        Some(m) => {
+    // Row i of the matrix is m_i = uu⁻¹ Σ_r (u θ)_r D_ir: independent integral noise per
+    // turn, plus the bias error δb_i, common to all turns, entering each as −δb_i T_r.
+    let matrix_std = fit.as_ref().map(|(_, inv)| {
+        let mut out = [[0.0; 3]; 3];
+        let bias_std = Vector3::from(gyro_bias.std_rad_s);
+        for (i, row) in out.iter_mut().enumerate() {
+            let mut cov = Matrix3::zeros();
+            let mut lever = Vector3::zeros();
+            for r in &used {
+                let g = inv * (Vector3::from(r.axis) * r.reference_angle_rad);
+                cov += g * g.transpose() * r.integrated_std_rad[i].powi(2);
+                lever += g * r.duration_s;
+            }
+            cov += lever * lever.transpose() * bias_std[i].powi(2);
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = cov[(j, j)].max(0.0).sqrt();
+            }
+        }
+        out
+    });
+    let residuals_rad = match &fit {
+        Some((m, _)) => {
             let inv = m.try_inverse().unwrap_or_else(Matrix3::identity);
             used.iter()
                 .map(|r| {
@@ -955,31 +1045,63 @@ pub fn gyro_matrix_from_rotations(
     };
     GyroRotationFit {
         rotations,
-        matrix: matrix.map(|m| rows_from_matrix(&m)),
+        matrix: fit.map(|(m, _)| rows_from_matrix(&m)),
+        matrix_std,
         residuals_rad,
     }
 }
 
+/// One constant-rate stretch of a platform: a run of platform samples with the same
+/// commanded rate whose step counts advance at that rate.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RateStretch {
+    /// First and last IMU sample of the integral (both inside the stretch).
+    pub samples: [usize; 2],
+    /// Start of the integral, seconds since the first IMU sample.
+    pub t_start_s: f64,
+    /// Duration of the integral, seconds.
+    pub duration_s: f64,
+    /// Commanded platform rate, rad/s.
+    pub rate_rad_s: f64,
+    /// Platform angle increment over the integral from the step counts, rad.
+    pub angle_rad: f64,
+    /// 1σ of `angle_rad` from the ±½-step quantisation of the two end counts, rad.
+    pub angle_std_rad: f64,
+    /// Integrated raw gyro, rad.
+    pub integrated_rad: [f64; 3],
+    /// 1σ of each component of `integrated_rad` from the white noise in the stretch, rad.
+    pub integrated_std_rad: [f64; 3],
+    /// Residual `∫ω − c θ − b T` after the fit, rad.
+    pub residual_rad: [f64; 3],
+    /// Whether it entered the regression (still stretches do not when the static
+    /// intervals give the bias: they are those intervals).
+    pub used: bool,
+}
+
 /// Result of regressing the gyro on the platform angle.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct PlatformGyroFit {
     /// Which platform (0 or 1).
     pub platform: usize,
     /// Column z of the gyro matrix: response of each gyro axis to a unit rate about the
-    /// platform axis (`[0][0]..` cross-coupling x, y; `[2]` the z scale factor).
+    /// platform axis (`[0]`, `[1]` cross-coupling x, y; `[2]` the z scale factor).
     pub z_column: [f64; 3],
     /// 1σ of `z_column`.
     pub z_column_std: [f64; 3],
-    /// Bias, rad/s.
+    /// Bias, rad/s (with the static estimate as a prior when one was given).
     pub bias_rad_s: [f64; 3],
     /// 1σ of the bias, rad/s.
     pub bias_std_rad_s: [f64; 3],
-    /// Windows used.
-    pub windows: usize,
-    /// Range of platform rates seen, rad/s.
+    /// The bias from the platform stretches alone and its 1σ, when they hold two
+    /// different rates.
+    pub bias_alone: Option<([f64; 3], [f64; 3])>,
+    /// Every constant-rate stretch found.
+    pub stretches: Vec<RateStretch>,
+    /// Range of the commanded rates used, rad/s.
     pub rate_range_rad_s: [f64; 2],
-    /// RMS residual rate per window, rad/s.
-    pub rms_residual_rad_s: [f64; 3],
+    /// Reduced χ² of the regression per axis (the σ are scaled by its root when the misfit is
+    /// significant, [`chi2_scale`]).
+    pub reduced_chi2: [f64; 3],
 }
 
 /// Platform angle (unwrapped, rad) at time `t_ns` by linear interpolation of the step counts.
@@ -999,90 +1121,205 @@ fn platform_angle_at(
     Some(crate::frames::TAU * s / steps_per_rev as f64)
 }
 
-/// Regress the integrated gyro of consecutive `window_s` windows on the platform angle
-/// increment from the step counts: `∫ω_i = c_i Δθ + b_i Δt`. Needs at least two distinct
-/// platform rates (e.g. still and turning, or both directions).
+/// Runs of platform samples with one commanded rate, at least `min_s` long, whose step
+/// counts agree with that rate (within two steps plus 0.1 %): `(first, last, rate)`.
+fn constant_rate_runs(
+    platforms: &[PlatformSample],
+    index: usize,
+    steps_per_rev: u32,
+    min_s: f64,
+) -> Vec<(usize, usize, f64)> {
+    let mut runs = Vec::new();
+    let mut k = 0;
+    while k < platforms.len() {
+        let w = platforms[k].commanded_rate_rad_s[index];
+        let tol = 1e-9 * w.abs().max(1.0);
+        let mut m = k;
+        while m + 1 < platforms.len()
+            && (platforms[m + 1].commanded_rate_rad_s[index] - w).abs() <= tol
+        {
+            m += 1;
+        }
+        let (p0, p1) = (&platforms[k], &platforms[m]);
+        let dt = p1.t.seconds_since(p0.t);
+        if m > k && dt >= min_s {
+            let steps = (p1.steps[index] - p0.steps[index]) as f64;
+            let expect = w * dt / crate::frames::TAU * steps_per_rev as f64;
+            if (steps - expect).abs() <= 2.0 + 1e-3 * expect.abs() {
+                runs.push((k, m, w));
+            }
+        }
+        k = m + 1;
+    }
+    runs
+}
+
+/// Regress the integrated gyro over whole constant-rate stretches on the platform angle
+/// from the step counts: `∫ω_i = c_i θ + b_i T`, each stretch weighted by its own noise
+/// (white noise integrated over it, and `c_i²` times the ±½-step quantisation of its two
+/// end counts). With `prior` (the static bias), still stretches are left out (they are the
+/// static intervals) and the bias enters as an observation with its σ; without it the
+/// stretches must hold at least two different rates. Stretches shorter than `min_stretch_s`
+/// are not used.
 pub fn platform_gyro_fit(
     samples: &[ImuSample],
     platforms: &[PlatformSample],
     platform: usize,
     steps_per_revolution: u32,
-    window_s: f64,
+    min_stretch_s: f64,
+    prior: Option<&GyroBias>,
 ) -> Result<PlatformGyroFit, CalibError> {
     if platforms.len() < 2 || samples.len() < 3 || steps_per_revolution == 0 {
         return Err(CalibError::Platform(
             "needs IMU samples and at least two platform samples".into(),
         ));
     }
-    let rate = sample_rate_hz(samples)?;
-    let w = ((window_s * rate).round() as usize).max(2);
-    let mut ata = nalgebra::Matrix2::<f64>::zeros();
-    let mut atb = [nalgebra::Vector2::<f64>::zeros(); 3];
-    let mut rows: Vec<(f64, f64, Vector3<f64>)> = Vec::new();
-    let mut k = 0;
-    while k + w < samples.len() {
-        let (a, b) = (k, k + w);
-        k = b;
-        let (Some(th0), Some(th1)) = (
-            platform_angle_at(platforms, platform, steps_per_revolution, samples[a].t.0),
-            platform_angle_at(platforms, platform, steps_per_revolution, samples[b].t.0),
-        ) else {
+    let q = crate::frames::TAU / steps_per_revolution as f64;
+    let mut stretches = Vec::new();
+    for (k, m, w) in constant_rate_runs(platforms, platform, steps_per_revolution, min_stretch_s) {
+        let (t0, t1) = (platforms[k].t, platforms[m].t);
+        // IMU samples strictly inside the run: the rate may change anywhere between the
+        // run's end samples and their neighbours.
+        let a = samples.partition_point(|s| s.t <= t0);
+        let b = samples.partition_point(|s| s.t < t1);
+        if b < a + 3 {
             continue;
-        };
-        let dt = samples[b].t.seconds_since(samples[a].t);
-        let d = integrate_gyro(samples, a, b, &Vector3::zeros());
-        let x = nalgebra::Vector2::new(th1 - th0, dt);
-        ata += x * x.transpose();
-        for i in 0..3 {
-            atb[i] += x * d[i];
         }
-        rows.push((th1 - th0, dt, d));
+        let b = b - 1;
+        let run_s = t1.seconds_since(t0);
+        let steps = (platforms[m].steps[platform] - platforms[k].steps[platform]) as f64;
+        let dur = samples[b].t.seconds_since(samples[a].t);
+        if dur < 0.5 * min_stretch_s {
+            continue;
+        }
+        // The step counts measure the angle over the run; at constant rate the angle over
+        // the integral is that times the ratio of durations.
+        let frac = dur / run_s;
+        let angle = steps * q * frac;
+        let angle_std = q * (2.0f64 / 12.0).sqrt() * frac;
+        let d = integrate_gyro(samples, a, b, &Vector3::zeros());
+        let st = interval_stats(samples, a, b + 1);
+        let std: [f64; 3] = std::array::from_fn(|i| {
+            integral_var(samples, a, b, st.std_gyro_rad_s[i].max(1e-7)).sqrt()
+        });
+        stretches.push(RateStretch {
+            samples: [a, b],
+            t_start_s: seconds(samples, a),
+            duration_s: dur,
+            rate_rad_s: w,
+            angle_rad: angle,
+            angle_std_rad: angle_std,
+            integrated_rad: d.into(),
+            integrated_std_rad: std,
+            residual_rad: [0.0; 3],
+            used: prior.is_none() || w != 0.0,
+        });
     }
-    let rates: Vec<f64> = rows.iter().map(|r| r.0 / r.1).collect();
+    let used: Vec<usize> = (0..stretches.len())
+        .filter(|&j| stretches[j].used)
+        .collect();
+    let rates: Vec<f64> = used.iter().map(|&j| stretches[j].rate_rad_s).collect();
     let (rmin, rmax) = rates
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &r| {
             (lo.min(r), hi.max(r))
         });
-    if rows.len() < 4 || rmax - rmin <= 0.05 || rmax.is_nan() {
+    let two_rates = !rates.is_empty() && rmax - rmin > 0.05;
+    if !(two_rates || (prior.is_some() && rates.iter().any(|r| r.abs() > 0.05))) {
         return Err(CalibError::Platform(format!(
-            "{} window(s) with platform rates {:.3}..{:.3} rad/s: the recording needs at least \
-             two different platform rates (e.g. still and turning) to separate scale from bias",
-            rows.len(),
-            rmin,
-            rmax
+            "{} constant-rate stretch(es) of at least {min_stretch_s} s with platform rates \
+             {rmin:.3}..{rmax:.3} rad/s: the recording needs at least two different platform \
+             rates (e.g. still and turning) to separate scale from bias",
+            rates.len(),
         )));
     }
-    let cov = ata
-        .try_inverse()
-        .ok_or_else(|| CalibError::Platform("singular regression".into()))?;
+    type M2 = nalgebra::Matrix2<f64>;
+    type V2 = nalgebra::Vector2<f64>;
+    // Weighted least squares for one axis; `with_prior` adds the static bias observation.
+    let solve = |i: usize, c_nominal: f64, with_prior: bool| -> Option<(V2, M2, f64, usize)> {
+        let mut ata = M2::zeros();
+        let mut atb = V2::zeros();
+        let mut rows = 0;
+        for &j in &used {
+            let s = &stretches[j];
+            let v = s.integrated_std_rad[i].powi(2) + (c_nominal * s.angle_std_rad).powi(2);
+            let x = V2::new(s.angle_rad, s.duration_s);
+            ata += x * x.transpose() / v;
+            atb += x * s.integrated_rad[i] / v;
+            rows += 1;
+        }
+        if with_prior {
+            let p = prior?;
+            let v = p.std_rad_s[i].powi(2);
+            ata[(1, 1)] += 1.0 / v;
+            atb[1] += p.bias_rad_s[i] / v;
+            rows += 1;
+        }
+        let cov = ata.try_inverse()?;
+        let p = cov * atb;
+        let mut chi2 = 0.0;
+        for &j in &used {
+            let s = &stretches[j];
+            let v = s.integrated_std_rad[i].powi(2) + (c_nominal * s.angle_std_rad).powi(2);
+            chi2 += (s.integrated_rad[i] - p[0] * s.angle_rad - p[1] * s.duration_s).powi(2) / v;
+        }
+        if with_prior {
+            let pr = prior?;
+            chi2 += (p[1] - pr.bias_rad_s[i]).powi(2) / pr.std_rad_s[i].powi(2);
+        }
+        Some((p, cov, chi2, rows))
+    };
     let mut z = [0.0; 3];
     let mut z_std = [0.0; 3];
-    let mut b = [0.0; 3];
-    let mut b_std = [0.0; 3];
-    let mut rms = [0.0; 3];
+    let mut bias = [0.0; 3];
+    let mut bias_std = [0.0; 3];
+    let mut chi2_red = [1.0; 3];
+    let mut alone = two_rates.then_some(([0.0; 3], [0.0; 3]));
     for i in 0..3 {
-        let p = cov * atb[i];
-        let ss: f64 = rows
-            .iter()
-            .map(|(dth, dt, d)| (d[i] - p[0] * dth - p[1] * dt).powi(2))
-            .sum();
-        let s2 = ss / (rows.len() - 2) as f64;
+        let nominal = if i == 2 { 1.0 } else { 0.0 };
+        // Two passes: the quantisation term scales with the fitted response.
+        let mut c = nominal;
+        let mut sol = None;
+        for _ in 0..2 {
+            sol = solve(i, c, prior.is_some());
+            if let Some((p, ..)) = &sol {
+                c = p[0];
+            }
+        }
+        let (p, cov, chi2, rows) =
+            sol.ok_or_else(|| CalibError::Platform("singular regression".into()))?;
+        let dof = rows.saturating_sub(2);
+        let red = if dof > 0 { chi2 / dof as f64 } else { 1.0 };
+        let scale = chi2_scale(red, dof);
         z[i] = p[0];
-        b[i] = p[1];
-        z_std[i] = (s2 * cov[(0, 0)]).sqrt();
-        b_std[i] = (s2 * cov[(1, 1)]).sqrt();
-        rms[i] = (ss / rows.len() as f64).sqrt() / window_s;
+        bias[i] = p[1];
+        z_std[i] = cov[(0, 0)].sqrt() * scale;
+        bias_std[i] = cov[(1, 1)].sqrt() * scale;
+        chi2_red[i] = red;
+        if let Some((b, s)) = alone.as_mut() {
+            if let Some((p, cov, chi2, rows)) = solve(i, c, false) {
+                let dof = rows.saturating_sub(2);
+                let red = if dof > 0 { chi2 / dof as f64 } else { 1.0 };
+                b[i] = p[1];
+                s[i] = cov[(1, 1)].sqrt() * chi2_scale(red, dof);
+            }
+        }
+    }
+    for s in &mut stretches {
+        for i in 0..3 {
+            s.residual_rad[i] = s.integrated_rad[i] - z[i] * s.angle_rad - bias[i] * s.duration_s;
+        }
     }
     Ok(PlatformGyroFit {
         platform,
         z_column: z,
         z_column_std: z_std,
-        bias_rad_s: b,
-        bias_std_rad_s: b_std,
-        windows: rows.len(),
+        bias_rad_s: bias,
+        bias_std_rad_s: bias_std,
+        bias_alone: alone,
+        stretches,
         rate_range_rad_s: [rmin, rmax],
-        rms_residual_rad_s: rms,
+        reduced_chi2: chi2_red,
     })
 }
 
@@ -1093,8 +1330,8 @@ pub struct CalibrationOptions {
     pub detector: StaticDetector,
     /// Accelerometer fit.
     pub accel: AccelOptions,
-    /// Window of the platform regression, seconds.
-    pub platform_window_s: f64,
+    /// Shortest constant-rate platform stretch used by the platform regression, seconds.
+    pub platform_min_stretch_s: f64,
 }
 
 impl Default for CalibrationOptions {
@@ -1102,9 +1339,38 @@ impl Default for CalibrationOptions {
         Self {
             detector: StaticDetector::default(),
             accel: AccelOptions::default(),
-            platform_window_s: 1.0,
+            platform_min_stretch_s: 2.0,
         }
     }
+}
+
+/// One estimate of a parameter from one source.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SourceEstimate {
+    /// Where it comes from (`static intervals`, `turns`, `platform stretches`, an
+    /// accelerometer method).
+    pub source: String,
+    /// Value.
+    pub value: f64,
+    /// 1σ.
+    pub std: f64,
+}
+
+/// One calibrated parameter: the value used, its 1σ, and the estimates it combines.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Parameter {
+    /// `accel_bias_m_s2[i]`, `accel_matrix[i][j]`, `gyro_bias_rad_s[i]`, `gyro_matrix[i][j]`.
+    pub name: String,
+    /// Unit (`m/s²`, `rad/s`, `1`).
+    pub unit: &'static str,
+    /// Value used.
+    pub value: f64,
+    /// 1σ of `value`.
+    pub std: f64,
+    /// How `value` was formed from `sources`.
+    pub how: String,
+    /// The estimates available for this parameter.
+    pub sources: Vec<SourceEstimate>,
 }
 
 /// Everything [`calibrate`] found, plus the resulting models.
@@ -1127,15 +1393,98 @@ pub struct CalibrationReport {
     pub platform_note: Option<String>,
     /// Final gyro matrix rows (`raw = matrix · true + bias`).
     pub gyro_matrix: [[f64; 3]; 3],
+    /// 1σ of the final gyro matrix (0 where not estimated).
+    pub gyro_matrix_std: [[f64; 3]; 3],
     /// Final gyro bias, rad/s.
     pub gyro_bias_rad_s: [f64; 3],
+    /// 1σ of the final gyro bias, rad/s.
+    pub gyro_bias_std_rad_s: [f64; 3],
     /// Which gyro matrix entries were estimated (the rest are nominal: 1 on, 0 off the
     /// diagonal).
     pub gyro_matrix_estimated: [[bool; 3]; 3],
+    /// Every estimated parameter with its σ and sources.
+    pub parameters: Vec<Parameter>,
+    /// Estimates that disagree, or that are worse than another one available.
+    pub warnings: Vec<String>,
+}
+
+/// Inverse-variance combination of independent estimates: `(value, σ, how)`. When they
+/// disagree by more than 3σ of their difference the σ is scaled by the Birge ratio and a
+/// warning says so; a source ≥ 3× worse than the best is named in a warning with its weight.
+fn combine(
+    name: &str,
+    sources: &[SourceEstimate],
+    warnings: &mut Vec<String>,
+) -> (f64, f64, String) {
+    let valid: Vec<&SourceEstimate> = sources
+        .iter()
+        .filter(|s| s.std.is_finite() && s.std > 0.0 && s.value.is_finite())
+        .collect();
+    if valid.len() == 1 || (valid.is_empty() && !sources.is_empty()) {
+        let s = valid.first().copied().unwrap_or(&sources[0]);
+        return (s.value, s.std, s.source.clone());
+    }
+    let wsum: f64 = valid.iter().map(|s| s.std.powi(-2)).sum();
+    let mean = valid.iter().map(|s| s.value * s.std.powi(-2)).sum::<f64>() / wsum;
+    let mut std = wsum.powf(-0.5);
+    let chi2: f64 = valid
+        .iter()
+        .map(|s| ((s.value - mean) / s.std).powi(2))
+        .sum();
+    let best = valid.iter().map(|s| s.std).fold(f64::INFINITY, f64::min);
+    let mut how = format!(
+        "inverse-variance mean of {}",
+        valid
+            .iter()
+            .map(|s| s.source.as_str())
+            .collect::<Vec<_>>()
+            .join(" and ")
+    );
+    for (a, x) in valid.iter().enumerate() {
+        for y in &valid[a + 1..] {
+            let z = (x.value - y.value) / x.std.hypot(y.std);
+            if z.abs() > 3.0 {
+                let birge = (chi2 / (valid.len() - 1) as f64).sqrt();
+                std *= birge;
+                how.push_str(&format!(", σ × {birge:.2} for their disagreement"));
+                warnings.push(format!(
+                    "{name}: {} {:.6e} ± {:.1e} and {} {:.6e} ± {:.1e} disagree by {:.1}σ; \
+                     the combined σ is scaled by {birge:.2}",
+                    x.source,
+                    x.value,
+                    x.std,
+                    y.source,
+                    y.value,
+                    y.std,
+                    z.abs()
+                ));
+            }
+        }
+    }
+    for s in &valid {
+        if s.std > 3.0 * best {
+            let weight = s.std.powi(-2) / wsum;
+            warnings.push(format!(
+                "{name}: the estimate from {} (± {:.1e}) is {:.0}× worse than the best (± {:.1e}); \
+                 it gets {:.1} % of the weight",
+                s.source,
+                s.std,
+                s.std / best,
+                best,
+                100.0 * weight
+            ));
+        }
+    }
+    (mean, std, how)
 }
 
 /// Run the whole calibration on one IMU's samples; `platform` = `(samples, which platform,
 /// steps per revolution)` when the recording has the stepper counts.
+///
+/// The estimates are combined by their uncertainty: the gyro bias from the static intervals
+/// (and, through the prior, the platform stretches), the gyro matrix from the turns about
+/// the vertical, its z column also from the platform stretches; see
+/// [`CalibrationReport::parameters`].
 pub fn calibrate(
     samples: &[ImuSample],
     platform: Option<(&[PlatformSample], usize, u32)>,
@@ -1172,30 +1521,19 @@ pub fn calibrate(
         Ok(a) => a.model()?,
         Err(_) => ErrorModel::identity(),
     };
-    let rotations = gyro_matrix_from_rotations(
-        samples,
-        &detection.intervals,
-        &accel_model,
-        &gyro_bias.bias_rad_s,
-    );
-    let mut gyro_matrix = Matrix3::identity();
-    let mut estimated = [[false; 3]; 3];
-    let mut bias = Vector3::from(gyro_bias.bias_rad_s);
-    if let Some(m) = rotations.matrix {
-        gyro_matrix = crate::setup::matrix_from_rows(&m);
-        estimated = [[true; 3]; 3];
-    }
+    let rotations =
+        gyro_matrix_from_rotations(samples, &detection.intervals, &accel_model, &gyro_bias);
     let (platform_fit, platform_note) = match platform {
         Some((p, idx, spr)) => {
-            match platform_gyro_fit(samples, p, idx, spr, opts.platform_window_s) {
-                Ok(fit) => {
-                    for i in 0..3 {
-                        gyro_matrix[(i, 2)] = fit.z_column[i];
-                        estimated[i][2] = true;
-                    }
-                    bias = Vector3::from(fit.bias_rad_s);
-                    (Some(fit), None)
-                }
+            match platform_gyro_fit(
+                samples,
+                p,
+                idx,
+                spr,
+                opts.platform_min_stretch_s,
+                Some(&gyro_bias),
+            ) {
+                Ok(fit) => (Some(fit), None),
                 Err(e) => (None, Some(e.to_string())),
             }
         }
@@ -1207,6 +1545,123 @@ pub fn calibrate(
         Err(e) if platform_fit.is_none() => return Err(e),
         Err(e) => (None, Some(e.to_string())),
     };
+
+    let mut warnings = Vec::new();
+    let mut parameters = Vec::new();
+    if let Some(a) = &accel {
+        let src = match a.method {
+            AccelMethod::SixPosition => "six-position fit",
+            _ => "magnitude fit",
+        };
+        for i in 0..3 {
+            parameters.push(Parameter {
+                name: format!("accel_bias_m_s2[{i}]"),
+                unit: "m/s²",
+                value: a.bias_m_s2[i],
+                std: a.bias_std_m_s2[i],
+                how: src.into(),
+                sources: vec![SourceEstimate {
+                    source: src.into(),
+                    value: a.bias_m_s2[i],
+                    std: a.bias_std_m_s2[i],
+                }],
+            });
+        }
+        for i in 0..3 {
+            for j in 0..3 {
+                if a.matrix_std[i][j] > 0.0 {
+                    parameters.push(Parameter {
+                        name: format!("accel_matrix[{i}][{j}]"),
+                        unit: "1",
+                        value: a.matrix[i][j],
+                        std: a.matrix_std[i][j],
+                        how: src.into(),
+                        sources: vec![SourceEstimate {
+                            source: src.into(),
+                            value: a.matrix[i][j],
+                            std: a.matrix_std[i][j],
+                        }],
+                    });
+                }
+            }
+        }
+    }
+    // Gyro bias: the static intervals; with the platform, the joint regression (the static
+    // estimate is its prior, so its value is already the combination).
+    let mut bias = Vector3::from(gyro_bias.bias_rad_s);
+    let mut bias_std = Vector3::from(gyro_bias.std_rad_s);
+    for i in 0..3 {
+        let name = format!("gyro_bias_rad_s[{i}]");
+        let mut sources = vec![SourceEstimate {
+            source: "static intervals".into(),
+            value: gyro_bias.bias_rad_s[i],
+            std: gyro_bias.std_rad_s[i],
+        }];
+        let mut how = "static intervals".to_string();
+        if let Some(p) = &platform_fit {
+            if let Some((b, s)) = &p.bias_alone {
+                sources.push(SourceEstimate {
+                    source: "platform stretches".into(),
+                    value: b[i],
+                    std: s[i],
+                });
+                // Only for the consistency and weight warnings: the value is the joint fit's.
+                let _ = combine(&name, &sources, &mut warnings);
+                how = "joint regression of the platform stretches with the static bias as prior"
+                    .into();
+            } else {
+                how = "static intervals (as the prior of the platform regression)".into();
+            }
+            bias[i] = p.bias_rad_s[i];
+            bias_std[i] = p.bias_std_rad_s[i];
+        }
+        parameters.push(Parameter {
+            name,
+            unit: "rad/s",
+            value: bias[i],
+            std: bias_std[i],
+            how,
+            sources,
+        });
+    }
+    let mut gyro_matrix = Matrix3::identity();
+    let mut gyro_std = [[0.0; 3]; 3];
+    let mut estimated = [[false; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            let mut sources = Vec::new();
+            if let (Some(m), Some(s)) = (&rotations.matrix, &rotations.matrix_std) {
+                sources.push(SourceEstimate {
+                    source: "turns".into(),
+                    value: m[i][j],
+                    std: s[i][j],
+                });
+            }
+            if let (Some(p), 2) = (&platform_fit, j) {
+                sources.push(SourceEstimate {
+                    source: "platform stretches".into(),
+                    value: p.z_column[i],
+                    std: p.z_column_std[i],
+                });
+            }
+            if sources.is_empty() {
+                continue;
+            }
+            let name = format!("gyro_matrix[{i}][{j}]");
+            let (v, s, how) = combine(&name, &sources, &mut warnings);
+            gyro_matrix[(i, j)] = v;
+            gyro_std[i][j] = s;
+            estimated[i][j] = true;
+            parameters.push(Parameter {
+                name,
+                unit: "1",
+                value: v,
+                std: s,
+                how,
+                sources,
+            });
+        }
+    }
     Ok(CalibrationReport {
         detection,
         accel,
@@ -1216,7 +1671,11 @@ pub fn calibrate(
         platform: platform_fit,
         platform_note,
         gyro_matrix: rows_from_matrix(&gyro_matrix),
+        gyro_matrix_std: gyro_std,
         gyro_bias_rad_s: bias.into(),
+        gyro_bias_std_rad_s: bias_std.into(),
         gyro_matrix_estimated: estimated,
+        parameters,
+        warnings,
     })
 }

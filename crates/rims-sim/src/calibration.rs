@@ -56,7 +56,8 @@ pub struct CalibrationPlan {
     pub kind: CalibrationKind,
     /// Each static rest, s.
     pub rest_s: f64,
-    /// Each pose change (six-position) or rate ramp (platform), s.
+    /// Each pose change (six-position) or rate ramp (platform), s; 0 for a platform makes
+    /// each rate change an instantaneous step.
     pub move_s: f64,
     /// Six-position: also turn once about the vertical with x, y and z up.
     pub turns: bool,
@@ -75,6 +76,17 @@ impl CalibrationPlan {
             move_s: 3.0,
             turns: true,
             platform_rates_rad_s: vec![PI, -PI, TAU, -TAU],
+        }
+    }
+
+    /// A rotating-platform recording whose rate changes are instantaneous steps (no ramps,
+    /// `move_s = 0`): still, `±π`, `±2π` rad/s, still, each held `rest_s`. The worst case
+    /// for a regression over fixed windows, which straddle the steps.
+    pub fn rate_steps(rest_s: f64) -> Self {
+        Self {
+            rest_s,
+            move_s: 0.0,
+            ..Self::new(CalibrationKind::RotatingPlatform)
         }
     }
 }

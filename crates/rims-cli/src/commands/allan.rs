@@ -37,6 +37,12 @@ pub struct Args {
     /// is created when missing).
     #[arg(long, value_name = "SETUP.toml")]
     pub into: Option<PathBuf>,
+    /// Write the fitted noise as Kalibr's IMU YAML (`accelerometer_noise_density`,
+    /// `accelerometer_random_walk`, `gyroscope_noise_density`, `gyroscope_random_walk`,
+    /// `rostopic`, `update_rate`; the mean over the three axes). With two IMUs, one file per
+    /// IMU: `-imu1` / `-imu2` go before the extension.
+    #[arg(long, value_name = "IMU.yaml")]
+    pub kalibr: Option<PathBuf>,
     /// Write a simulator scenario fragment (`[errors.gyro]`, `[errors.accel]` noise
     /// densities and bias random walks, averaged over the axes and IMUs).
     #[arg(long, value_name = "NOISE.toml")]
@@ -90,24 +96,55 @@ struct Columns {
     axes: [Vec<f64>; 6],
 }
 
-fn read(path: &Path, imus: &[ImuId]) -> Result<(Vec<Columns>, Vec<String>)> {
+/// Read the IMUs' columns. `explicit`: the IMU was asked for with `--imu`, so a missing
+/// channel is an error; otherwise the IMUs without a channel are left out, and a recording
+/// with no IMU channel at all is an error.
+fn read(
+    path: &Path,
+    requested: &[ImuId],
+    explicit: bool,
+) -> Result<(Vec<ImuId>, Vec<Columns>, Vec<String>)> {
     let mut reader = RecordingReader::open_with(path, ReadOptions::lenient())
         .map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
     let known: Vec<&str> = reader.channels().iter().map(|c| c.topic.as_str()).collect();
-    for imu in imus {
-        let topic = if *imu == ImuId::Imu1 {
+    let listed = if known.is_empty() {
+        "none".to_string()
+    } else {
+        known.join(", ")
+    };
+    let topic_of = |imu: &ImuId| {
+        if *imu == ImuId::Imu1 {
             TOPIC_IMU1
         } else {
             TOPIC_IMU2
-        };
-        if !known.is_empty() && !known.contains(&topic) {
+        }
+    };
+    let mut imus = Vec::new();
+    for imu in requested {
+        let topic = topic_of(imu);
+        if known.contains(&topic) {
+            imus.push(*imu);
+        } else if explicit {
             return Err(fail(
                 Failure::Input,
-                format!("{}: no {topic} channel", path.display()),
+                format!(
+                    "{}: no {topic} channel (channels: {listed})",
+                    path.display()
+                ),
             ));
         }
     }
-    let mut cols: Vec<Columns> = imus
+    if imus.is_empty() {
+        return Err(fail(
+            Failure::Input,
+            format!(
+                "{}: no IMU channel ({TOPIC_IMU1} or {TOPIC_IMU2}; channels: {listed})",
+                path.display()
+            ),
+        ));
+    }
+    let imus_ref = &imus;
+    let mut cols: Vec<Columns> = imus_ref
         .iter()
         .map(|_| Columns {
             t_ns: Vec::new(),
@@ -117,7 +154,7 @@ fn read(path: &Path, imus: &[ImuId]) -> Result<(Vec<Columns>, Vec<String>)> {
     for rec in reader.by_ref() {
         let rec = rec.map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
         if let Record::Imu { imu, sample, .. } = rec {
-            if let Some(i) = imus.iter().position(|x| *x == imu) {
+            if let Some(i) = imus_ref.iter().position(|x| *x == imu) {
                 let c = &mut cols[i];
                 c.t_ns.push(sample.t.0);
                 for k in 0..3 {
@@ -127,7 +164,8 @@ fn read(path: &Path, imus: &[ImuId]) -> Result<(Vec<Columns>, Vec<String>)> {
             }
         }
     }
-    Ok((cols, reader.warnings()))
+    let warnings = reader.warnings();
+    Ok((imus, cols, warnings))
 }
 
 /// Median sample interval (ns) and how many intervals exceed 1.5 of it (or go backwards).
@@ -152,7 +190,7 @@ pub fn run(args: Args) -> Result<()> {
         Some(_) => vec![ImuId::Imu2],
         None => vec![ImuId::Imu1, ImuId::Imu2],
     };
-    let (cols, mut warnings) = read(&args.recording, &requested)?;
+    let (requested, cols, mut warnings) = read(&args.recording, &requested, args.imu.is_some())?;
     let mut present = Vec::new();
     let mut rates = Vec::new();
     let mut counts = Vec::new();
@@ -282,6 +320,28 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(path) = &args.scenario_out {
         write_file(path, &scenario_fragment(&result))?;
+    }
+    if let Some(path) = &args.kalibr {
+        let many = result.sample_rate_hz.len() > 1;
+        for (imu, rate) in &result.sample_rate_hz {
+            let target = if many {
+                let stem = path
+                    .file_stem()
+                    .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+                let ext = path
+                    .extension()
+                    .map(|e| format!(".{}", e.to_string_lossy()))
+                    .unwrap_or_default();
+                path.with_file_name(format!("{stem}-{imu}{ext}"))
+            } else {
+                path.clone()
+            };
+            let (text, notes) = kalibr_yaml(&result, imu, *rate);
+            for n in notes {
+                eprintln!("rims-cli: warning: {}: {n}", target.display());
+            }
+            write_file(&target, &text)?;
+        }
     }
     Ok(())
 }
@@ -427,6 +487,95 @@ fn update_setup(path: &Path, r: &AllanResult) -> Result<()> {
         );
     }
     write_file(path, &toml::to_string(&doc).failure(Failure::Internal)?)
+}
+
+/// A float as YAML 1.1 reads it (PyYAML, which Kalibr uses, needs a dot in the mantissa
+/// and a sign in the exponent).
+fn yaml_float(v: f64) -> String {
+    let s = format!("{v:.6e}");
+    match s.split_once('e') {
+        Some((m, e)) if !e.starts_with('-') => format!("{m}e+{e}"),
+        _ => s,
+    }
+}
+
+/// Kalibr's IMU YAML for one IMU (as `allan_variance_ros` writes it): the white noise
+/// densities `N` and the rate random walks `K` (rad/s/√Hz, rad/s²/√Hz; m/s²/√Hz, m/s³/√Hz),
+/// means over the three axes. When the curve shows no +½ slope, the random walk written is
+/// the upper bound `σ(τ_max) √(3/τ_max)` of the longest reliable cluster time, with a note.
+fn kalibr_yaml(r: &AllanResult, imu: &str, rate_hz: f64) -> (String, Vec<String>) {
+    let mut notes = Vec::new();
+    let mut term = |gyro: bool, which: &str| -> f64 {
+        let axes: Vec<&AxisResult> = r
+            .axes
+            .iter()
+            .filter(|a| a.imu == imu && a.axis.starts_with(if gyro { "gyro" } else { "accel" }))
+            .collect();
+        let mut vals = Vec::new();
+        for a in &axes {
+            let v = if which == "N" {
+                white(&a.fit)
+            } else {
+                rrw(&a.fit).or_else(|| {
+                    let last = a
+                        .curve
+                        .iter()
+                        .filter(|p| {
+                            (p.terms + 2 * p.cluster_size) / p.cluster_size
+                                >= rims_core::allan::MIN_INDEPENDENT_CLUSTERS
+                        })
+                        .next_back()?;
+                    notes.push(format!(
+                        "{}: no rate random walk visible up to τ = {:.0} s; writing the upper                          bound σ(τ)·√(3/τ) = {:.3e}",
+                        a.axis,
+                        last.tau_s,
+                        last.adev * (3.0 / last.tau_s).sqrt()
+                    ));
+                    Some(last.adev * (3.0 / last.tau_s).sqrt())
+                })
+            };
+            if let Some(v) = v {
+                vals.push(v);
+            }
+        }
+        if vals.is_empty() {
+            notes.push(format!(
+                "{} {which}: no estimate; written as 0",
+                if gyro { "gyroscope" } else { "accelerometer" }
+            ));
+            return 0.0;
+        }
+        vals.iter().sum::<f64>() / vals.len() as f64
+    };
+    let an = term(false, "N");
+    let ak = term(false, "K");
+    let gn = term(true, "N");
+    let gk = term(true, "K");
+    let topic = if imu == "imu1" {
+        TOPIC_IMU1
+    } else {
+        TOPIC_IMU2
+    };
+    let text = format!(
+        "# Kalibr IMU noise model of {imu} from `rims-cli allan {}` (means over the axes).\n\
+         #Accelerometer\n\
+         accelerometer_noise_density: {}  # m/s^2/sqrt(Hz)\n\
+         accelerometer_random_walk: {}  # m/s^3/sqrt(Hz)\n\
+         #Gyroscope\n\
+         gyroscope_noise_density: {}  # rad/s/sqrt(Hz)\n\
+         gyroscope_random_walk: {}  # rad/s^2/sqrt(Hz)\n\
+         rostopic: '{topic}'\n\
+         update_rate: {}  # Hz\n",
+        Path::new(&r.recording)
+            .file_name()
+            .map_or(r.recording.clone(), |f| f.to_string_lossy().into_owned()),
+        yaml_float(an),
+        yaml_float(ak),
+        yaml_float(gn),
+        yaml_float(gk),
+        yaml_float(rate_hz),
+    );
+    (text, notes)
 }
 
 /// `[errors.gyro]` / `[errors.accel]` noise keys of a simulator scenario (rims-sim units).

@@ -33,10 +33,10 @@ pub enum Method {
 pub struct Args {
     /// The calibration recording (`.mcap`).
     pub recording: PathBuf,
-    /// Which IMU to calibrate.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=2))]
-    pub imu: u8,
-    /// Write the `[imuN]` setup table here (TOML); without it, it goes to stdout.
+    /// Only this IMU (default: every IMU in the recording).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+    pub imu: Option<u8>,
+    /// Write the `[imuN]` setup tables here (TOML); without it, they go to stdout.
     #[arg(short, long, value_name = "IMU.toml")]
     pub output: Option<PathBuf>,
     /// Accelerometer fit method.
@@ -51,33 +51,65 @@ pub struct Args {
     /// Shortest static interval used, seconds.
     #[arg(long, default_value_t = 2.0)]
     pub min_static: f64,
+    /// Shortest constant-rate platform stretch used, seconds.
+    #[arg(long, default_value_t = 2.0)]
+    pub min_stretch: f64,
     /// Print the full report as JSON on stdout (the TOML then needs `-o`).
     #[arg(long)]
     pub json: bool,
     /// Ignore the platform step counts (no z-scale regression).
     #[arg(long)]
     pub no_platform: bool,
+    /// Write an HTML report (static intervals on the time axis, fit residuals per pose,
+    /// turn integrals, the platform regression; self-contained, inline SVG).
+    #[arg(long, value_name = "CAL.html")]
+    pub report: Option<PathBuf>,
 }
 
 /// What the command read from the recording.
-struct Input {
-    samples: Vec<ImuSample>,
-    platforms: Vec<PlatformSample>,
-    setup: Option<Setup>,
-    warnings: Vec<String>,
+pub(crate) struct Input {
+    /// Samples of each IMU calibrated (IMU, samples).
+    pub imus: Vec<(ImuId, Vec<ImuSample>)>,
+    /// Platform samples.
+    pub platforms: Vec<PlatformSample>,
+    /// The embedded setup.
+    pub setup: Option<Setup>,
+    /// Reader warnings.
+    pub warnings: Vec<String>,
 }
 
-fn read(path: &Path, imu: ImuId) -> Result<Input> {
-    let topic = if imu == ImuId::Imu1 {
-        TOPIC_IMU1
-    } else {
-        TOPIC_IMU2
-    };
-    let options = ReadOptions {
-        required_topics: vec![topic.to_string()],
-    };
-    let reader = RecordingReader::open_with(path, options)
+fn read(path: &Path, only: Option<ImuId>) -> Result<Input> {
+    let reader = RecordingReader::open_with(path, ReadOptions::lenient())
         .map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
+    let present: Vec<String> = reader.channels().iter().map(|c| c.topic.clone()).collect();
+    let wanted: Vec<ImuId> = [(ImuId::Imu1, TOPIC_IMU1), (ImuId::Imu2, TOPIC_IMU2)]
+        .into_iter()
+        .filter(|(id, topic)| only.is_none_or(|o| o == *id) && present.iter().any(|p| p == topic))
+        .map(|(id, _)| id)
+        .collect();
+    if wanted.is_empty() {
+        let listed = if present.is_empty() {
+            "none".to_string()
+        } else {
+            present.join(", ")
+        };
+        let msg = match only {
+            Some(id) => format!(
+                "{}: no {} channel (channels: {listed})",
+                path.display(),
+                if id == ImuId::Imu1 {
+                    TOPIC_IMU1
+                } else {
+                    TOPIC_IMU2
+                }
+            ),
+            None => format!(
+                "{}: no IMU channel ({TOPIC_IMU1} or {TOPIC_IMU2}; channels: {listed})",
+                path.display()
+            ),
+        };
+        return Err(fail(Failure::Input, msg));
+    }
     let setup = match reader.setup_toml() {
         Some(text) => Some(
             Setup::from_toml_str(text)
@@ -92,13 +124,18 @@ fn read(path: &Path, imu: ImuId) -> Result<Input> {
         None => None,
     };
     let mut reader = reader;
-    let mut samples = Vec::new();
+    let mut imus: Vec<(ImuId, Vec<ImuSample>)> =
+        wanted.iter().map(|id| (*id, Vec::new())).collect();
     let mut platforms = Vec::new();
     for rec in reader.by_ref() {
         match rec.map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))? {
             Record::Imu {
                 imu: id, sample, ..
-            } if id == imu => samples.push(sample),
+            } => {
+                if let Some((_, v)) = imus.iter_mut().find(|(x, _)| *x == id) {
+                    v.push(sample);
+                }
+            }
             Record::Platforms { sample, .. } => platforms.push(sample),
             _ => {}
         }
@@ -106,14 +143,31 @@ fn read(path: &Path, imu: ImuId) -> Result<Input> {
     let warnings = reader.warnings();
     // File order is time order per channel for our writer; sort anyway (stable) so a merged
     // or re-muxed file works too.
-    samples.sort_by_key(|s| s.t);
+    for (_, v) in &mut imus {
+        v.sort_by_key(|s| s.t);
+    }
     platforms.sort_by_key(|s| s.t);
     Ok(Input {
-        samples,
+        imus,
         platforms,
         setup,
         warnings,
     })
+}
+
+/// One IMU's result in the `--json` document.
+#[derive(serde::Serialize)]
+struct ImuJson<'a> {
+    imu: &'static str,
+    #[serde(flatten)]
+    report: &'a CalibrationReport,
+}
+
+/// The `--json` document.
+#[derive(serde::Serialize)]
+struct Json<'a> {
+    recording: String,
+    imus: Vec<ImuJson<'a>>,
 }
 
 /// Run `rims-cli calibrate`.
@@ -127,26 +181,18 @@ pub fn run(args: Args) -> Result<()> {
             ),
         ));
     }
-    if !(args.window > 0.0 && args.min_static > 0.0) {
+    if !(args.window > 0.0 && args.min_static > 0.0 && args.min_stretch > 0.0) {
         return Err(fail(
             Failure::Usage,
-            "--window and --min-static must be positive",
+            "--window, --min-static and --min-stretch must be positive",
         ));
     }
-    let imu = if args.imu == 1 {
-        ImuId::Imu1
-    } else {
-        ImuId::Imu2
-    };
-    let input = read(&args.recording, imu)?;
+    let only = args
+        .imu
+        .map(|i| if i == 1 { ImuId::Imu1 } else { ImuId::Imu2 });
+    let input = read(&args.recording, only)?;
     for w in &input.warnings {
         eprintln!("rims-cli: warning: {w}");
-    }
-    if input.samples.is_empty() {
-        return Err(fail(
-            Failure::Data,
-            format!("{}: no {} samples", args.recording.display(), imu.name()),
-        ));
     }
     let mut opts = CalibrationOptions::default();
     opts.accel.gravity_m_s2 = args.gravity;
@@ -157,31 +203,54 @@ pub fn run(args: Args) -> Result<()> {
     };
     opts.detector.window_s = args.window;
     opts.detector.min_duration_s = args.min_static;
-    let platform = match (&input.setup, args.no_platform || input.platforms.len() < 2) {
-        (Some(setup), false) => Some((
-            input.platforms.as_slice(),
-            imu.index(),
-            setup.platforms.steps_per_revolution,
-        )),
-        _ => None,
-    };
-    let report = calibrate(&input.samples, platform, &opts).failure(Failure::Data)?;
-
-    let lever_arm = input
-        .setup
-        .as_ref()
-        .map_or([0.0; 3], |s| s.imu(imu.index()).lever_arm_m);
-    let mut imu_setup = match &input.setup {
-        Some(s) => s.imu(imu.index()).clone(),
-        None => ImuSetup::ideal(lever_arm),
-    };
-    if let Some(a) = &report.accel {
-        imu_setup.accel_bias_m_s2 = a.bias_m_s2;
-        imu_setup.accel_matrix = a.matrix;
+    opts.platform_min_stretch_s = args.min_stretch;
+    let mut reports = Vec::new();
+    let mut toml_text = String::new();
+    for (imu, samples) in &input.imus {
+        let imu = *imu;
+        if samples.is_empty() {
+            if only.is_some() || input.imus.len() == 1 {
+                return Err(fail(
+                    Failure::Data,
+                    format!("{}: no {} samples", args.recording.display(), imu.name()),
+                ));
+            }
+            eprintln!(
+                "rims-cli: warning: no {} samples; not calibrated",
+                imu.name()
+            );
+            continue;
+        }
+        let platform = match (&input.setup, args.no_platform || input.platforms.len() < 2) {
+            (Some(setup), false) => Some((
+                input.platforms.as_slice(),
+                imu.index(),
+                setup.platforms.steps_per_revolution,
+            )),
+            _ => None,
+        };
+        let report = calibrate(samples, platform, &opts)
+            .map_err(|e| fail(Failure::Data, format!("{}: {e}", imu.name())))?;
+        let lever_arm = input
+            .setup
+            .as_ref()
+            .map_or([0.0; 3], |s| s.imu(imu.index()).lever_arm_m);
+        let mut imu_setup = match &input.setup {
+            Some(s) => s.imu(imu.index()).clone(),
+            None => ImuSetup::ideal(lever_arm),
+        };
+        if let Some(a) = &report.accel {
+            imu_setup.accel_bias_m_s2 = a.bias_m_s2;
+            imu_setup.accel_matrix = a.matrix;
+        }
+        imu_setup.gyro_bias_rad_s = report.gyro_bias_rad_s;
+        imu_setup.gyro_matrix = report.gyro_matrix;
+        if !toml_text.is_empty() {
+            toml_text.push('\n');
+        }
+        toml_text.push_str(&setup_toml(&args.recording, imu, &imu_setup, &report)?);
+        reports.push((imu, samples, report));
     }
-    imu_setup.gyro_bias_rad_s = report.gyro_bias_rad_s;
-    imu_setup.gyro_matrix = report.gyro_matrix;
-    let toml_text = setup_toml(&args.recording, imu, &imu_setup, &report)?;
 
     match &args.output {
         Some(path) => std::fs::write(path, &toml_text).map_err(|e| {
@@ -193,11 +262,45 @@ pub fn run(args: Args) -> Result<()> {
         None if !args.json => print!("{toml_text}"),
         None => {}
     }
+    if let Some(path) = &args.report {
+        let html = crate::report::calibration::render(
+            &args.recording.display().to_string(),
+            &reports
+                .iter()
+                .map(|(imu, s, r)| (*imu, s.as_slice(), r))
+                .collect::<Vec<_>>(),
+        )
+        .failure(Failure::Internal)?;
+        std::fs::write(path, html).map_err(|e| {
+            fail(
+                Failure::Internal,
+                format!("{}: cannot write: {e}", path.display()),
+            )
+        })?;
+    }
+    for (imu, _, r) in &reports {
+        for w in &r.warnings {
+            eprintln!("rims-cli: warning: {}: {w}", imu.name());
+        }
+    }
     if args.json {
-        let json = serde_json::to_string_pretty(&report).failure(Failure::Internal)?;
+        let doc = Json {
+            recording: args.recording.display().to_string(),
+            imus: reports
+                .iter()
+                .map(|(imu, _, r)| ImuJson {
+                    imu: imu.name(),
+                    report: r,
+                })
+                .collect(),
+        };
+        let json = serde_json::to_string_pretty(&doc).failure(Failure::Internal)?;
         println!("{json}");
     } else {
-        eprint!("{}", summary(&report));
+        for (imu, _, r) in &reports {
+            eprintln!("== {}", imu.name());
+            eprint!("{}", summary(r));
+        }
     }
     Ok(())
 }
@@ -259,6 +362,13 @@ fn setup_toml(
             estimated.join(" ")
         }
     );
+    for p in &report.parameters {
+        let _ = writeln!(
+            out,
+            "# {} = {:+.7e} ± {:.2e} {} (1σ; {})",
+            p.name, p.value, p.std, p.unit, p.how
+        );
+    }
     out.push_str(&body);
     Ok(out)
 }
@@ -302,6 +412,14 @@ fn summary(r: &CalibrationReport) -> String {
         accel_summary(&mut s, a);
     }
     gyro_summary(&mut s, r);
+    let _ = writeln!(s, "parameters (value ± 1σ, how):");
+    for p in &r.parameters {
+        let _ = writeln!(
+            s,
+            "  {:<22} {:+.7e} ± {:.2e} {:<5} {}",
+            p.name, p.value, p.std, p.unit, p.how
+        );
+    }
     s
 }
 
@@ -356,7 +474,7 @@ fn gyro_summary(s: &mut String, r: &CalibrationReport) {
     if let Some(p) = &r.platform {
         let _ = writeln!(
             s,
-            "platform {}: z column [{:+.6}, {:+.6}, {:+.6}] ± [{:.1e}, {:.1e}, {:.1e}] from {} windows, rates {:+.2}..{:+.2} rad/s",
+            "platform {}: z column [{:+.6}, {:+.6}, {:+.6}] ± [{:.1e}, {:.1e}, {:.1e}] from {} constant-rate stretches, rates {:+.2}..{:+.2} rad/s",
             p.platform + 1,
             p.z_column[0],
             p.z_column[1],
@@ -364,7 +482,7 @@ fn gyro_summary(s: &mut String, r: &CalibrationReport) {
             p.z_column_std[0],
             p.z_column_std[1],
             p.z_column_std[2],
-            p.windows,
+            p.stretches.iter().filter(|x| x.used).count(),
             p.rate_range_rad_s[0],
             p.rate_range_rad_s[1]
         );

@@ -445,7 +445,8 @@ fn num(v: Option<f64>, digits: usize) -> String {
     }
 }
 
-const CSS: &str = r#"
+/// The reports' style sheet (also used by the calibration report).
+pub(crate) const CSS: &str = r#"
 :root { color-scheme: light; }
 body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; color: #111;
   background: #fff; margin: 0 auto; padding: 1.5rem 2rem; max-width: 1180px; line-height: 1.45; }

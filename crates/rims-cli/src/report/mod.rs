@@ -8,6 +8,7 @@
 //! same bytes.
 
 pub mod adapt;
+pub mod calibration;
 pub mod collect;
 pub mod csv;
 pub mod html;

@@ -316,7 +316,7 @@ fn platform_steps_give_the_z_scale() {
             }
         }
     }
-    let fit = platform_gyro_fit(&g.out, &platforms, 0, spr, 1.0).unwrap();
+    let fit = platform_gyro_fit(&g.out, &platforms, 0, spr, 2.0, None).unwrap();
     for i in 0..3 {
         let e = fit.z_column[i] - g.gyro.matrix[(i, 2)];
         assert!(
@@ -332,7 +332,7 @@ fn platform_steps_give_the_z_scale() {
     }
     // One constant rate cannot separate scale from bias.
     let n = (20.0 * RATE) as usize;
-    let err = platform_gyro_fit(&g.out[n..2 * n], &platforms, 0, spr, 1.0).unwrap_err();
+    let err = platform_gyro_fit(&g.out[n..2 * n], &platforms, 0, spr, 2.0, None).unwrap_err();
     assert!(
         err.to_string().contains("two different platform rates"),
         "{err}"
