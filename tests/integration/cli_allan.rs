@@ -46,7 +46,10 @@ fn allan_recovers_noise_and_writes_outputs() {
     let setup = dir.path().join("imu.toml");
     std::fs::write(&setup, "[imu1]\nlever_arm_m = [0.01, 0.0, 0.0]\n").unwrap();
     let frag = dir.path().join("noise.toml");
+    let kalibr = dir.path().join("kalibr.yaml");
     let out = allan(&[
+        "--kalibr",
+        kalibr.to_str().unwrap(),
         rec.to_str().unwrap(),
         "--json",
         "--report",
@@ -114,6 +117,71 @@ fn allan_recovers_noise_and_writes_outputs() {
     assert!(
         (a / scenario.errors.accel.noise_density_ug_sqrt_hz - 1.0).abs() < 0.05,
         "{a}"
+    );
+
+    // Kalibr YAML, one file per IMU, read back with a YAML library: the white-noise
+    // densities are the fit's means over the axes (within 5 % of the simulated ones), the
+    // random walks positive, topic and rate those of the recording.
+    for imu in ["imu1", "imu2"] {
+        let path = dir.path().join(format!("kalibr-{imu}.yaml"));
+        let text = std::fs::read_to_string(&path).unwrap();
+        let y: serde_yaml_ng::Value =
+            serde_yaml_ng::from_str(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+        let f = |key: &str| {
+            y[key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{key} is not a number:\n{text}"))
+        };
+        let mean = |prefix: &str| {
+            let v: Vec<f64> = axes
+                .iter()
+                .filter(|a| a["imu"] == imu && a["axis"].as_str().unwrap().starts_with(prefix))
+                .map(|a| a["fit"]["white"]["value"].as_f64().unwrap())
+                .collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        assert!(
+            (f("gyroscope_noise_density") / mean("gyro") - 1.0).abs() < 1e-6,
+            "{text}"
+        );
+        assert!(
+            (f("accelerometer_noise_density") / mean("accel") - 1.0).abs() < 1e-6,
+            "{text}"
+        );
+        assert!(
+            (f("gyroscope_noise_density") / gyro_n - 1.0).abs() < 0.05,
+            "{text}"
+        );
+        assert!(
+            (f("accelerometer_noise_density") / accel_n - 1.0).abs() < 0.05,
+            "{text}"
+        );
+        assert!(f("gyroscope_random_walk") > 0.0 && f("accelerometer_random_walk") > 0.0);
+        assert_eq!(
+            y["rostopic"].as_str(),
+            Some(format!("/{imu}/data_raw").as_str())
+        );
+        assert!((f("update_rate") - 100.0).abs() < 1e-6);
+    }
+
+    // A capture holding only /imu1/data_raw: `allan` without `--imu` takes it; asking for
+    // IMU2 is exit 3, naming the channel.
+    let mut plan = CalibrationPlan::new(CalibrationKind::RotatingPlatform);
+    plan.platform_rates_rad_s.clear();
+    plan.rest_s = 30.0;
+    let run = generate(&scenario, &plan, 22).unwrap();
+    let only1 = dir.path().join("imu1-only.mcap");
+    crate::cli_calibrate::write_only_imu1(&run, &only1);
+    let out = allan(&[only1.to_str().unwrap(), "--json"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(doc["axes"].as_array().unwrap().len(), 6);
+    let out = allan(&[only1.to_str().unwrap(), "--imu", "2"]);
+    assert_eq!(out.status.code(), Some(3));
+    assert!(
+        text(&out.stderr).contains("no /imu2/data_raw channel"),
+        "{}",
+        text(&out.stderr)
     );
 
     // The text table names every axis; same input, same output.

@@ -49,6 +49,47 @@ fn write(run: &CalibrationRun, path: &Path) {
     w.finish().unwrap();
 }
 
+/// An MCAP holding only `/imu1/data_raw` (no setup, no other channel), the usual static or
+/// calibration capture of one sensor; with no IMU1 samples in `run`, a file with no channel.
+pub(crate) fn write_only_imu1(run: &CalibrationRun, path: &Path) {
+    use rims_record::schema::{IMU_SCHEMA, IMU_SCHEMA_NAME, MESSAGE_ENCODING, SCHEMA_ENCODING};
+    let mut raw = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(path).unwrap(),
+    ))
+    .unwrap();
+    let mut channel = None;
+    let mut buf = Vec::new();
+    for (seq, e) in run.events.iter().enumerate() {
+        if let SimEvent::Imu(id @ rims_core::sample::ImuId::Imu1, s) = e {
+            let cid = *channel.get_or_insert_with(|| {
+                let sid = raw
+                    .add_schema(IMU_SCHEMA_NAME, SCHEMA_ENCODING, IMU_SCHEMA.as_bytes())
+                    .unwrap();
+                raw.add_channel(
+                    sid,
+                    rims_record::schema::TOPIC_IMU1,
+                    MESSAGE_ENCODING,
+                    &Default::default(),
+                )
+                .unwrap()
+            });
+            buf.clear();
+            rims_record::msg::encode_imu(&mut buf, *id, s);
+            raw.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: cid,
+                    sequence: seq as u32,
+                    log_time: s.t.0,
+                    publish_time: s.t.0,
+                },
+                &buf,
+            )
+            .unwrap();
+        }
+    }
+    raw.finish().unwrap();
+}
+
 fn arr3(v: &serde_json::Value) -> [f64; 3] {
     let a = v.as_array().unwrap();
     [0, 1, 2].map(|i| a[i].as_f64().unwrap())
@@ -109,7 +150,8 @@ fn six_position_recovers_the_simulated_model() {
             &scenario.gravity_m_s2.to_string(),
         ]);
         assert!(out.status.success(), "{}", text(&out.stderr));
-        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rep = &doc["imus"][0];
         let (gyro, accel) = &run.true_models[imu - 1];
         let a = &rep["accel"];
         assert_eq!(a["method"], "six-position");
@@ -181,7 +223,8 @@ fn rotating_platform_gives_the_z_gyro_scale() {
     for imu in [1usize, 2] {
         let out = calibrate(&[rec.to_str().unwrap(), "--imu", &imu.to_string(), "--json"]);
         assert!(out.status.success(), "{}", text(&out.stderr));
-        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rep = &doc["imus"][0];
         // One orientation only: no accelerometer fit, said so.
         assert!(rep["accel"].is_null());
         assert!(
@@ -237,6 +280,61 @@ fn refuses_recordings_that_cannot_calibrate() {
     assert!(
         err.contains("distinct static orientation") && err.contains("at least 6"),
         "{err}"
+    );
+
+    // Only IMU1 (the usual single-sensor capture): calibrated without `--imu`; asking for
+    // IMU2 names the missing channel (exit 3); a recording without any IMU is exit 3 too.
+    let six = generate(
+        &scenario,
+        &CalibrationPlan::new(CalibrationKind::SixPosition),
+        14,
+    )
+    .unwrap();
+    let mut only1 = six.clone();
+    only1
+        .events
+        .retain(|e| matches!(e, SimEvent::Imu(id, _) if *id == rims_core::sample::ImuId::Imu1));
+    let rec1 = dir.path().join("imu1-only.mcap");
+    write_only_imu1(&only1, &rec1);
+    let html = dir.path().join("cal.html");
+    let out = calibrate(&[
+        rec1.to_str().unwrap(),
+        "--json",
+        "--report",
+        html.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let imus = doc["imus"].as_array().unwrap();
+    assert_eq!(imus.len(), 1);
+    assert_eq!(imus[0]["imu"], "imu1");
+    // Every parameter with a positive σ.
+    let params = imus[0]["parameters"].as_array().unwrap();
+    assert_eq!(params.len(), 24);
+    assert!(params.iter().all(|p| p["std"].as_f64().unwrap() > 0.0));
+    // The report: self-contained, with the four figures.
+    let page = std::fs::read_to_string(&html).unwrap();
+    assert!(page.starts_with("<!DOCTYPE html>") && !page.contains("<script src"));
+    for id in ["imu1-static", "imu1-accel", "imu1-turns"] {
+        assert!(
+            page.contains(&format!("id=\"{id}\"")),
+            "figure {id} missing"
+        );
+    }
+    assert!(page.matches("<svg").count() >= 3);
+    let out = calibrate(&[rec1.to_str().unwrap(), "--imu", "2"]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("no /imu2/data_raw channel"));
+    let mut none = six.clone();
+    none.events.clear();
+    let rec0 = dir.path().join("no-imu.mcap");
+    write_only_imu1(&none, &rec0);
+    let out = calibrate(&[rec0.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(3), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("no IMU channel"),
+        "{}",
+        text(&out.stderr)
     );
 
     // Not a recording: exit 3.

@@ -19,17 +19,31 @@
 //!      least-squares fit gives the full matrix (frame = the cube's) and bias.
 //!
 //!    The positions must span 3D, or the fit refuses with the reason.
-//! 3. [`gyro_bias_from_static`]: weighted mean of the static gyro means.
+//! 3. [`gyro_bias_from_static`]: weighted mean of the static gyro means; its σ is the
+//!    pooled white noise, scaled by √χ² of the intervals' scatter when that is significant
+//!    ([`chi2_scale`]).
 //! 4. [`gyro_matrix_from_rotations`]: for each turn between two static intervals about the
-//!    vertical (a turntable or a table top), the integrated bias-corrected rate is
-//!    `matrix · u · θ` with `u` the (calibrated) gravity direction and `θ` the nearest whole
-//!    number of turns; three independent axes give the full gyro matrix.
-//! 5. [`platform_gyro_fit`]: on the rig itself the stepper counts give the exact platform
-//!    angle; regressing the integrated gyro of every window on the platform angle increment
-//!    gives the z column of the gyro matrix (z scale and the x/y cross-coupling to z
-//!    rotation) and the biases.
+//!    vertical (a turntable or a table top), the integrated rate minus the adjacent rests'
+//!    bias is `matrix · u · θ` with `u` the (calibrated) gravity direction and `θ` the nearest
+//!    whole number of turns; three independent axes give the full gyro matrix, with σ from
+//!    each turn's white noise, its bias σ and the turn axis' σ (from the accelerometer fit).
+//! 5. [`platform_gyro_fit`]: on the rig the stepper counts give the exact platform angle.
+//!    Over every whole constant-rate stretch (a run of one commanded rate whose step counts
+//!    agree with it; IMU samples strictly inside, so instantaneous rate steps do not enter)
+//!    the integrated gyro is regressed on the angle: `∫ω_i = c_i θ + b_i T`, each stretch
+//!    weighted by its white noise and the ±½-step quantisation of its two end counts, with
+//!    the static bias as a prior observation. This gives the z column of the gyro matrix
+//!    (z scale and the x/y cross-coupling to z rotation); long stretches keep the step
+//!    quantisation (±½ step, ±1e-3 rad at 3200 steps/rev) negligible against the angle.
 //!
-//! [`calibrate`] runs them all on one recording and reports what it used.
+//! [`calibrate`] runs them all on one recording and combines the estimates by their
+//! uncertainty: the gyro bias from the static intervals (through the platform regression's
+//! prior when there is one), the gyro matrix from the turns, its z column also from the
+//! platform (inverse-variance mean). Each parameter comes with its 1σ and its sources
+//! ([`CalibrationReport::parameters`]); [`CalibrationReport::warnings`] says when sources
+//! disagree beyond 3σ or one is ≥ 3× worse than another. Over 20 simulated seeds of the
+//! six-position, rotating-platform and rate-step recordings the normalised errors have an RMS
+//! of 0.71–1.19 per parameter (`cargo test --test integration calib_honest -- --nocapture`).
 //!
 //! Limitations: the Earth's rotation (7.3e-5 rad/s at most) is not modelled, so gyro biases
 //! carry its projection; the gravity magnitude is an input (default [`STANDARD_GRAVITY`]).
@@ -864,9 +878,11 @@ pub struct Rotation {
     pub axis: [f64; 3],
     /// Reference angle (whole turns), rad.
     pub reference_angle_rad: f64,
-    /// Integrated bias-corrected raw rate, rad.
+    /// Integrated raw rate minus the bias of the adjacent rests, rad.
     pub integrated_rad: [f64; 3],
-    /// 1σ of each component of `integrated_rad` from the gyro white noise, rad.
+    /// 1σ of each component of `integrated_rad`: the gyro white noise, that bias' σ times
+    /// the duration and, when the
+    /// accelerometer fit's σ are known, the turn axis' uncertainty times the angle, rad.
     pub integrated_std_rad: [f64; 3],
     /// Whether it was used; if not, why.
     pub rejected: Option<String>,
@@ -879,8 +895,8 @@ pub struct GyroRotationFit {
     pub rotations: Vec<Rotation>,
     /// Full matrix rows (when the used turns span 3 axes).
     pub matrix: Option<[[f64; 3]; 3]>,
-    /// 1σ of each matrix element: the white noise integrated over each turn and the
-    /// static bias' uncertainty times each turn's duration, propagated through the fit.
+    /// 1σ of each matrix element: each turn's integral σ (white noise, turn axis, the
+    /// adjacent rests' bias), propagated through the fit.
     pub matrix_std: Option<[[f64; 3]; 3]>,
     /// Per used turn: angle error after calibration, rad.
     pub residuals_rad: Vec<f64>,
@@ -940,6 +956,29 @@ pub fn gyro_matrix_from_rotations(
     accel: &ErrorModel,
     gyro_bias: &GyroBias,
 ) -> GyroRotationFit {
+    gyro_matrix_from_rotations_with(samples, intervals, accel, None, gyro_bias)
+}
+
+/// Per axis, the 1σ of the calibrated vertical `u` perpendicular to itself from the
+/// accelerometer fit's σ: `(1 − u_i²) (Σ_j σ(M_ij)² u_j² + σ(b_i)²/g²)`.
+fn axis_std(u: &Vector3<f64>, fit: &AccelCalibration) -> Vector3<f64> {
+    Vector3::from_fn(|i, _| {
+        let m: f64 = (0..3).map(|j| (fit.matrix_std[i][j] * u[j]).powi(2)).sum();
+        let b = (fit.bias_std_m_s2[i] / fit.gravity_m_s2).powi(2);
+        ((1.0 - u[i] * u[i]).max(0.0) * (m + b)).sqrt()
+    })
+}
+
+/// [`gyro_matrix_from_rotations`] with the accelerometer fit's σ: the turn axes (the
+/// calibrated vertical) are then uncertain too, and each turn's integral gets the variance
+/// `θ² σ(u_i)²` of that uncertainty ([`CalibrationReport`] uses this form).
+pub fn gyro_matrix_from_rotations_with(
+    samples: &[ImuSample],
+    intervals: &[StaticInterval],
+    accel: &ErrorModel,
+    accel_fit: Option<&AccelCalibration>,
+    gyro_bias: &GyroBias,
+) -> GyroRotationFit {
     let bias = Vector3::from(gyro_bias.bias_rad_s);
     let sigma = Vector3::from(gyro_bias.sample_std_rad_s);
     let mut rotations = Vec::new();
@@ -950,10 +989,20 @@ pub fn gyro_matrix_from_rotations(
         // no more rest noise than needed enters the integral.
         let a = before.end - 1;
         let b = after.start;
-        let d = integrate_gyro(samples, a, b, &bias);
-        if d.norm() < std::f64::consts::FRAC_PI_2 {
+        // The bias of this turn: the mean of the two adjacent rests (the same pose), which
+        // carries its pose-dependent part (g-sensitivity, Earth rate) and the drift up to
+        // then, with the white-noise σ of those rests. The global bias only decides whether
+        // the motion is a turn at all.
+        let (n0, n1) = (before.len() as f64, after.len() as f64);
+        let local = (Vector3::from(before.mean_gyro_rad_s) * n0
+            + Vector3::from(after.mean_gyro_rad_s) * n1)
+            / (n0 + n1);
+        let local_std = sigma / (n0 + n1).sqrt();
+        let d_global = integrate_gyro(samples, a, b, &bias);
+        if d_global.norm() < std::f64::consts::FRAC_PI_2 {
             continue;
         }
+        let d = integrate_gyro(samples, a, b, &local);
         let up0 = accel
             .correct(&Vector3::from(before.mean_accel_m_s2))
             .normalize();
@@ -993,7 +1042,17 @@ pub fn gyro_matrix_from_rotations(
             axis: u.into(),
             reference_angle_rad: turns * crate::frames::TAU,
             integrated_rad: d.into(),
-            integrated_std_rad: sigma.map(|s| integral_var(samples, a, b, s).sqrt()).into(),
+            integrated_std_rad: {
+                let ax = accel_fit.map_or_else(Vector3::zeros, |f| axis_std(&u, f));
+                let dur = samples[b].t.seconds_since(samples[a].t);
+                Vector3::from_fn(|i, _| {
+                    (integral_var(samples, a, b, sigma[i])
+                        + (turns * crate::frames::TAU * ax[i]).powi(2)
+                        + (dur * local_std[i]).powi(2))
+                    .sqrt()
+                })
+                .into()
+            },
             rejected,
         });
     }
@@ -1011,20 +1070,16 @@ pub fn gyro_matrix_from_rotations(
     } else {
         None
     };
-    // Row i of the matrix is m_i = uu⁻¹ Σ_r (u θ)_r D_ir: independent integral noise per
-    // turn, plus the bias error δb_i, common to all turns, entering each as −δb_i T_r.
+    // Row i of the matrix is m_i = uu⁻¹ Σ_r (u θ)_r D_ir, each turn's integral with its
+    // own, independent error (noise, axis, its local bias).
     let matrix_std = fit.as_ref().map(|(_, inv)| {
         let mut out = [[0.0; 3]; 3];
-        let bias_std = Vector3::from(gyro_bias.std_rad_s);
         for (i, row) in out.iter_mut().enumerate() {
             let mut cov = Matrix3::zeros();
-            let mut lever = Vector3::zeros();
             for r in &used {
                 let g = inv * (Vector3::from(r.axis) * r.reference_angle_rad);
                 cov += g * g.transpose() * r.integrated_std_rad[i].powi(2);
-                lever += g * r.duration_s;
             }
-            cov += lever * lever.transpose() * bias_std[i].powi(2);
             for (j, v) in row.iter_mut().enumerate() {
                 *v = cov[(j, j)].max(0.0).sqrt();
             }
@@ -1521,8 +1576,13 @@ pub fn calibrate(
         Ok(a) => a.model()?,
         Err(_) => ErrorModel::identity(),
     };
-    let rotations =
-        gyro_matrix_from_rotations(samples, &detection.intervals, &accel_model, &gyro_bias);
+    let rotations = gyro_matrix_from_rotations_with(
+        samples,
+        &detection.intervals,
+        &accel_model,
+        accel_fit.as_ref().ok(),
+        &gyro_bias,
+    );
     let (platform_fit, platform_note) = match platform {
         Some((p, idx, spr)) => {
             match platform_gyro_fit(

@@ -18,11 +18,17 @@ pub const ARCSEC: f64 = std::f64::consts::PI / 648_000.0;
 
 /// `<repo>/../shared/real-data/<rel>`, or `None` (after a note) when it is missing outside CI.
 pub fn real_data(rel: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/real-data"
-    ))
-    .join(rel);
+    // `RIMS_REAL_DATA` overrides the repository-relative location (for worktrees elsewhere).
+    let root = std::env::var_os("RIMS_REAL_DATA").map_or_else(
+        || {
+            PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../../shared/real-data"
+            ))
+        },
+        PathBuf::from,
+    );
+    let p = root.join(rel);
     if p.exists() {
         return Some(p);
     }
