@@ -12,7 +12,8 @@
 //! with a `u32` sequence counter (per sender and stream, +1 per packet, wrapping).
 //!
 //! * [`RimsFramer`] — bytes in, [`Message`]s (or a typed [`FrameError`]) out; one fixed buffer;
-//!   never allocates or panics. A corrupted frame costs only itself: the next `0x00` restarts.
+//!   never allocates or panics. Every `0x00` restarts, so corruption costs only the frames it
+//!   touches (a damaged delimiter: the two frames it separated).
 //! * [`WireFrame`] — an encoded frame (COBS + delimiter) in a fixed array, from the `encode()`
 //!   methods of every message type; write `as_bytes()` to the port.
 //! * [`SeqTracker`] — sequence-gap detection; [`CounterUnwrapper`] — extends wrapping `i32`

@@ -1,5 +1,7 @@
 //! Property tests over random and corrupted streams (the bounded CI counterpart of the
-//! cargo-fuzz targets in `fuzz/`): no input panics, every valid frame is kept.
+//! cargo-fuzz targets in `fuzz/`): no input panics, every valid frame is kept. 256 cases per
+//! property; `PROPTEST_CASES=5000` runs more. Failing cases are saved to, and replayed first
+//! from, `crates/rims-core/tests/proptest-regressions/protocol_proptest.txt`.
 
 use proptest::prelude::*;
 use rims_core::clock::{ClockMapper, ReceiveTimeSmoother};
@@ -94,9 +96,122 @@ fn decode_rims(bytes: &[u8]) -> (Vec<Message>, RimsFramer) {
     (out, rx)
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+/// Overwrite `stream[i] = v` for each hit, in order. Returns which bytes differ from what was
+/// sent: a later hit may write a byte's sent value back, and then nothing was corrupted there.
+fn corrupt(stream: &mut [u8], hits: &[(usize, u8)]) -> Vec<bool> {
+    let sent = stream.to_vec();
+    for &(i, v) in hits {
+        stream[i] = v;
+    }
+    sent.iter()
+        .zip(stream.iter())
+        .map(|(a, b)| a != b)
+        .collect()
+}
 
+/// The exact outcome of corrupting a stream of RIMS frames (`spans[k]` = bytes of `msgs[k]`,
+/// delimiter included), checked at every delimiter of the received `stream`:
+/// * a frame that arrives exactly as sent, delimiter included, right after a delimiter is
+///   decoded as sent. That preceding delimiter is the sent one, untouched: a segment that
+///   starts where a frame was sent follows a `0x00` that was sent there. A frame after a
+///   damaged delimiter merges with the one before it and is lost with it;
+/// * every other delimited run is rejected, unless it is, byte for byte, the wire encoding
+///   of a valid message: a corruption that forged a frame, which no receiver can tell from a
+///   sent one (CRC-16 lets about one random forgery in 65 536 through);
+/// * empty runs and the bytes after the last delimiter yield nothing.
+fn check_rims_corruption(
+    msgs: &[Message],
+    spans: &[(usize, usize)],
+    stream: &[u8],
+    touched: &[bool],
+) -> Result<(), TestCaseError> {
+    let mut rx = RimsFramer::new();
+    let mut start = 0;
+    for (i, &b) in stream.iter().enumerate() {
+        let result = rx.push(b);
+        if b != 0 || start == i {
+            prop_assert!(
+                result.is_none(),
+                "no delimiter or empty frame at {}: {:?}",
+                i,
+                result
+            );
+            start += usize::from(b == 0);
+            continue;
+        }
+        let sent = spans
+            .iter()
+            .position(|&(s, e)| s == start && e == i + 1)
+            .filter(|_| !touched[start..=i].contains(&true));
+        match (sent, result) {
+            (Some(k), result) => {
+                prop_assert_eq!(result, Some(Ok(msgs[k])), "intact frame {} at {}", k, start)
+            }
+            (None, Some(Ok(m))) => {
+                let wire = m.encode();
+                prop_assert_eq!(
+                    wire.as_bytes(),
+                    &stream[start..=i],
+                    "a damaged run at {} decoded without being a valid frame",
+                    start
+                )
+            }
+            (None, _) => {}
+        }
+        start = i + 1;
+    }
+    Ok(())
+}
+
+/// Frames `items` (each with an optional `(index, value)` overwrite, never `0x55`), sent back
+/// to back, keep every frame no checksum-valid window can reach (see the comments).
+fn check_witmotion_corruption(
+    items: &[(RawFrame, Option<(usize, u8)>)],
+) -> Result<(), TestCaseError> {
+    let mut stream = Vec::new();
+    let mut intact = Vec::new();
+    // intact frames no checksum-valid window can end in: see below
+    let mut safe = Vec::new();
+    let mut at_risk = false;
+    for (f, corruption) in items {
+        let mut bytes = f.bytes;
+        let corrupted = match corruption {
+            Some((i, v)) if bytes[*i] != *v => {
+                bytes[*i] = *v;
+                true
+            }
+            _ => false,
+        };
+        if !corrupted {
+            intact.push(*f);
+            if !at_risk {
+                safe.push(*f);
+            }
+        }
+        // Off frame starts, the only 0x55 bytes are type bytes 0x55 (data, checksums and
+        // corruptions have none). The framer resyncs at one when the frame's own header
+        // did not start a frame (corrupted, or eaten by a window from the frame before).
+        at_risk = (corrupted || at_risk) && bytes[1] == 0x55;
+        stream.extend_from_slice(&bytes);
+    }
+    let mut framer = WitmotionFramer::new();
+    let mut got = Vec::new();
+    framer.feed(&stream, |f| got.push(f));
+    let corrupted = items.len() - intact.len();
+    // With an 8-bit checksum, resyncing at such a type byte can meet a checksum-valid
+    // window that runs into the next frame's header (1 in 256, a valid frame to any
+    // receiver): the framer then reports that window and loses the next frame, whose own
+    // type byte may start the next window. So every safe intact frame is recovered, in
+    // order, and each spurious window costs one sent frame.
+    let mut rest = got.iter();
+    for f in &safe {
+        prop_assert!(rest.any(|g| g == f), "intact frame lost: {:?}", f);
+    }
+    prop_assert!(got.len() <= intact.len() + corrupted);
+    Ok(())
+}
+
+proptest! {
     #[test]
     fn witmotion_random_bytes_never_panic_and_conserve_bytes(
         bytes in prop::collection::vec(prop_oneof![Just(0x55u8), 0x50u8..=0x5F, any::<u8>()], 0..3000)
@@ -150,43 +265,7 @@ proptest! {
             (wit_frame(true), prop::option::weighted(0.3, (0usize..11, any::<u8>().prop_filter("no 0x55", |b| *b != 0x55)))),
             1..60)
     ) {
-        let mut stream = Vec::new();
-        let mut intact = Vec::new();
-        // intact frames whose predecessor is intact too: see below
-        let mut safe = Vec::new();
-        let mut prev_corrupted = false;
-        for (f, corruption) in &items {
-            let mut bytes = f.bytes;
-            let corrupted = match corruption {
-                Some((i, v)) if bytes[*i] != *v => {
-                    bytes[*i] = *v;
-                    true
-                }
-                _ => false,
-            };
-            if !corrupted {
-                intact.push(*f);
-                if !prev_corrupted {
-                    safe.push(*f);
-                }
-            }
-            prev_corrupted = corrupted;
-            stream.extend_from_slice(&bytes);
-        }
-        let mut framer = WitmotionFramer::new();
-        let mut got = Vec::new();
-        framer.feed(&stream, |f| got.push(f));
-        let corrupted = items.len() - intact.len();
-        // With an 8-bit checksum, resyncing inside a corrupted frame (at a 0x55 of its
-        // payload) can meet a checksum-valid window that runs into the next frame's header
-        // (1 in 256): the framer then reports that window and loses the next frame. So every
-        // intact frame after an intact one is recovered, in order, and at most one
-        // spurious frame comes per corrupted frame.
-        let mut rest = got.iter();
-        for f in &safe {
-            prop_assert!(rest.any(|g| g == f), "intact frame lost: {:?}", f);
-        }
-        prop_assert!(got.len() <= intact.len() + corrupted);
+        check_witmotion_corruption(&items)?;
     }
 
     #[test]
@@ -230,27 +309,9 @@ proptest! {
             stream.extend_from_slice(m.encode().as_bytes());
             spans.push((start, stream.len()));
         }
-        let mut touched = vec![false; stream.len()];
-        for (idx, v) in &hits {
-            let i = idx.index(stream.len());
-            if stream[i] != *v {
-                stream[i] = *v;
-                touched[i] = true;
-            }
-        }
-        let expected: Vec<Message> = msgs
-            .iter()
-            .enumerate()
-            .filter(|(k, _)| {
-                let (s, e) = spans[*k];
-                let own = touched[s..e].iter().any(|t| *t);
-                let prev_delim = *k > 0 && touched[s - 1];
-                !own && !prev_delim
-            })
-            .map(|(_, m)| *m)
-            .collect();
-        let (got, _) = decode_rims(&stream);
-        prop_assert_eq!(got, expected);
+        let hits: Vec<(usize, u8)> = hits.iter().map(|(i, v)| (i.index(stream.len()), *v)).collect();
+        let touched = corrupt(&mut stream, &hits);
+        check_rims_corruption(&msgs, &spans, &stream, &touched)?;
     }
 
     #[test]
@@ -286,4 +347,78 @@ proptest! {
             prop_assert!(u.0 <= h);
         }
     }
+}
+
+/// The saved proptest case, reduced by hand: a byte hit twice, the second time with the value
+/// it was sent with, is not corrupted, and its frame is decoded; the frame before it, really
+/// corrupted, is the only loss.
+#[test]
+fn rims_byte_written_back_to_its_sent_value_costs_nothing() {
+    let zero = Message::Imu(ImuFrame {
+        seq: 0,
+        t_device_us: 0,
+        accel_body_m_s2: [0.0; 3],
+        gyro_body_rad_s: [0.0; 3],
+    });
+    let max = Message::Imu(ImuFrame {
+        seq: 1004279010,
+        t_device_us: 1721299916,
+        accel_body_m_s2: [0.0, 872656.8, f32::MAX],
+        gyro_body_rad_s: [600059.8, f32::MAX, 0.0],
+    });
+    let msgs = [zero, max];
+    let mut stream = Vec::new();
+    let mut spans = Vec::new();
+    for m in &msgs {
+        let start = stream.len();
+        stream.extend_from_slice(m.encode().as_bytes());
+        spans.push((start, stream.len()));
+    }
+    let ff = spans[1].0
+        + stream[spans[1].0..]
+            .iter()
+            .position(|b| *b == 0xFF)
+            .unwrap();
+    let hits = [(5, 0x42), (ff, 199), (ff, 0xFF)];
+    let touched = corrupt(&mut stream, &hits);
+    assert_eq!(
+        (0..touched.len())
+            .filter(|i| touched[*i])
+            .collect::<Vec<_>>(),
+        vec![5],
+        "only the first frame's byte 5 differs from what was sent"
+    );
+    check_rims_corruption(&msgs, &spans, &stream, &touched).unwrap();
+    assert_eq!(decode_rims(&stream).0, vec![max]);
+}
+
+/// Why an intact WitMotion frame after an intact one can still be lost: two frames of type
+/// `0x55` after a corrupted one chain two checksum-valid windows (valid frames to any
+/// receiver), and the second window eats the header of the frame after them.
+#[test]
+fn witmotion_type_0x55_frames_chain_windows_past_an_intact_frame() {
+    let a = RawFrame::new(0x55, [0x51, 0, 0, 0, 0, 0, 0, 0]);
+    let b = RawFrame::new(0x55, [0x50, 0xDB, 0, 0, 0, 0, 0, 0]);
+    let c = RawFrame::new(0x51, [1, 2, 3, 4, 5, 6, 7, 8]);
+    let d = RawFrame::new(0x52, [8, 7, 6, 5, 4, 3, 2, 1]);
+    // Window a[1..] + b[0] sums to 2·a[10] − 0x55 + δ; δ = 0xB4 makes it 0x55 = b[0].
+    assert_eq!((a.bytes[10], b.bytes[10]), (0xFB, 0xD5));
+    let items = [(a, Some((3, 0xB4))), (b, None), (c, None), (d, None)];
+    check_witmotion_corruption(&items).unwrap();
+    let mut a_sent = a.bytes;
+    a_sent[3] = 0xB4;
+    let stream: Vec<u8> = [a_sent, b.bytes, c.bytes, d.bytes].concat();
+    let mut got = Vec::new();
+    WitmotionFramer::new().feed(&stream, |f| got.push(f.bytes));
+    let window = |x: &[u8; 11], next: u8| {
+        let mut w = [0u8; 11];
+        w[..10].copy_from_slice(&x[1..]);
+        w[10] = next;
+        w
+    };
+    assert_eq!(
+        got,
+        vec![window(&a_sent, 0x55), window(&b.bytes, 0x55), d.bytes],
+        "c, intact after intact b, is lost"
+    );
 }
