@@ -163,8 +163,9 @@ fn check_rims_corruption(
     Ok(())
 }
 
-/// Frames `items` (each with an optional `(index, value)` overwrite, never `0x55`), sent back
-/// to back, keep every frame no checksum-valid window can reach (see the comments).
+/// Sends the WitMotion frames `items` back to back, each with its optional `(index, value)`
+/// overwrite (never `0x55`), and checks that only corrupted frames and frames a checksum-valid
+/// window can reach (see the comments) are lost.
 fn check_witmotion_corruption(
     items: &[(RawFrame, Option<(usize, u8)>)],
 ) -> Result<(), TestCaseError> {
