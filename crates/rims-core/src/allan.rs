@@ -315,6 +315,62 @@ pub struct NoiseFit {
     pub rate_random_walk: Option<NoiseTerm>,
 }
 
+/// One sensor triad's noise in Kalibr's IMU model (`*_noise_density`, `*_random_walk`),
+/// as `allan_variance_ros` also writes it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KalibrNoise {
+    /// White noise density `N`, mean over the axes: rad/s/√Hz (gyro), m/s²/√Hz (accel).
+    pub noise_density: f64,
+    /// Random walk `K`, mean over the axes: rad/s²/√Hz (gyro), m/s³/√Hz (accel).
+    pub random_walk: f64,
+    /// How many axes show no +½ slope; for them `random_walk` uses the upper bound
+    /// `σ(τ) √(3/τ)` at the longest reliable cluster time.
+    pub random_walk_bound_axes: usize,
+    /// How many axes have no white-noise estimate (left out of the mean).
+    pub missing_noise_axes: usize,
+}
+
+/// Kalibr's noise parameters of one triad from its axes' curves and fits (see
+/// [`KalibrNoise`]); `None` when no axis has a white-noise estimate.
+pub fn kalibr_noise(axes: &[(&[AllanPoint], &NoiseFit)]) -> Option<KalibrNoise> {
+    let mut n_sum = 0.0;
+    let mut n_count = 0;
+    let mut k_sum = 0.0;
+    let mut k_count = 0;
+    let mut bound = 0;
+    for (curve, fit) in axes {
+        if let Some(t) = fit.white {
+            n_sum += t.value;
+            n_count += 1;
+        }
+        let k = fit.rate_random_walk.map(|t| t.value).or_else(|| {
+            // The curve at τ is at least K √(τ/3): the longest reliable point bounds K.
+            let last = curve
+                .iter()
+                .filter(|p| {
+                    (p.terms + 2 * p.cluster_size) / p.cluster_size >= MIN_INDEPENDENT_CLUSTERS
+                })
+                .next_back()?;
+            bound += 1;
+            Some(last.adev * (3.0 / last.tau_s).sqrt())
+        });
+        if let Some(k) = k {
+            k_sum += k;
+            k_count += 1;
+        }
+    }
+    (n_count > 0).then(|| KalibrNoise {
+        noise_density: n_sum / n_count as f64,
+        random_walk: if k_count > 0 {
+            k_sum / k_count as f64
+        } else {
+            0.0
+        },
+        random_walk_bound_axes: bound,
+        missing_noise_axes: axes.len() - n_count,
+    })
+}
+
 /// How far (in slope) a curve point may be from the ideal −½ or +½ to count for a term.
 pub const SLOPE_TOLERANCE: f64 = 0.15;
 

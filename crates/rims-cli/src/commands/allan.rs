@@ -7,7 +7,10 @@
 use crate::exit::{fail, Failure, WithFailure};
 use anyhow::Result;
 use plotters::prelude::*;
-use rims_core::allan::{fit_noise, log_spaced_cluster_sizes, AllanPoint, AllanWorkspace, NoiseFit};
+use rims_core::allan::{
+    fit_noise, kalibr_noise, log_spaced_cluster_sizes, AllanPoint, AllanWorkspace, KalibrNoise,
+    NoiseFit,
+};
 use rims_core::sample::ImuId;
 use rims_record::schema::{TOPIC_IMU1, TOPIC_IMU2};
 use rims_record::{ReadOptions, Record, RecordingReader};
@@ -499,58 +502,50 @@ fn yaml_float(v: f64) -> String {
     }
 }
 
-/// Kalibr's IMU YAML for one IMU (as `allan_variance_ros` writes it): the white noise
-/// densities `N` and the rate random walks `K` (rad/s/√Hz, rad/s²/√Hz; m/s²/√Hz, m/s³/√Hz),
-/// means over the three axes. When the curve shows no +½ slope, the random walk written is
-/// the upper bound `σ(τ_max) √(3/τ_max)` of the longest reliable cluster time, with a note.
+/// Kalibr's IMU YAML for one IMU (as `allan_variance_ros` writes it):
+/// [`rims_core::allan::kalibr_noise`] of the gyro and the accelerometer axes.
 fn kalibr_yaml(r: &AllanResult, imu: &str, rate_hz: f64) -> (String, Vec<String>) {
     let mut notes = Vec::new();
-    let mut term = |gyro: bool, which: &str| -> f64 {
-        let axes: Vec<&AxisResult> = r
+    let mut triad = |gyro: bool| -> KalibrNoise {
+        let name = if gyro { "gyroscope" } else { "accelerometer" };
+        let axes: Vec<(&[AllanPoint], &NoiseFit)> = r
             .axes
             .iter()
             .filter(|a| a.imu == imu && a.axis.starts_with(if gyro { "gyro" } else { "accel" }))
+            .map(|a| (a.curve.as_slice(), &a.fit))
             .collect();
-        let mut vals = Vec::new();
-        for a in &axes {
-            let v = if which == "N" {
-                white(&a.fit)
-            } else {
-                rrw(&a.fit).or_else(|| {
-                    let last = a
-                        .curve
-                        .iter()
-                        .filter(|p| {
-                            (p.terms + 2 * p.cluster_size) / p.cluster_size
-                                >= rims_core::allan::MIN_INDEPENDENT_CLUSTERS
-                        })
-                        .next_back()?;
+        match kalibr_noise(&axes) {
+            Some(k) => {
+                if k.random_walk_bound_axes > 0 {
                     notes.push(format!(
-                        "{}: no rate random walk visible up to τ = {:.0} s; writing the upper                          bound σ(τ)·√(3/τ) = {:.3e}",
-                        a.axis,
-                        last.tau_s,
-                        last.adev * (3.0 / last.tau_s).sqrt()
+                        "{name}_random_walk: {} of 3 axes show no rate random walk; the upper \
+                         bound σ(τ)·√(3/τ) at the longest reliable τ is used for them",
+                        k.random_walk_bound_axes
                     ));
-                    Some(last.adev * (3.0 / last.tau_s).sqrt())
-                })
-            };
-            if let Some(v) = v {
-                vals.push(v);
+                }
+                if k.missing_noise_axes > 0 {
+                    notes.push(format!(
+                        "{name}_noise_density: {} of 3 axes have no white-noise estimate",
+                        k.missing_noise_axes
+                    ));
+                }
+                k
+            }
+            None => {
+                notes.push(format!(
+                    "{name}: no white-noise estimate on any axis; written as 0"
+                ));
+                KalibrNoise {
+                    noise_density: 0.0,
+                    random_walk: 0.0,
+                    random_walk_bound_axes: 0,
+                    missing_noise_axes: axes.len(),
+                }
             }
         }
-        if vals.is_empty() {
-            notes.push(format!(
-                "{} {which}: no estimate; written as 0",
-                if gyro { "gyroscope" } else { "accelerometer" }
-            ));
-            return 0.0;
-        }
-        vals.iter().sum::<f64>() / vals.len() as f64
     };
-    let an = term(false, "N");
-    let ak = term(false, "K");
-    let gn = term(true, "N");
-    let gk = term(true, "K");
+    let acc = triad(false);
+    let gyr = triad(true);
     let topic = if imu == "imu1" {
         TOPIC_IMU1
     } else {
@@ -569,10 +564,10 @@ fn kalibr_yaml(r: &AllanResult, imu: &str, rate_hz: f64) -> (String, Vec<String>
         Path::new(&r.recording)
             .file_name()
             .map_or(r.recording.clone(), |f| f.to_string_lossy().into_owned()),
-        yaml_float(an),
-        yaml_float(ak),
-        yaml_float(gn),
-        yaml_float(gk),
+        yaml_float(acc.noise_density),
+        yaml_float(acc.random_walk),
+        yaml_float(gyr.noise_density),
+        yaml_float(gyr.random_walk),
         yaml_float(rate_hz),
     );
     (text, notes)

@@ -5,7 +5,9 @@
 use crate::allan_support;
 
 use allan_support::{load_hipnuc, load_psins, Columns};
-use rims_core::allan::{fit_noise, log_spaced_cluster_sizes, AllanWorkspace};
+use rims_core::allan::{
+    fit_noise, kalibr_noise, log_spaced_cluster_sizes, AllanPoint, AllanWorkspace,
+};
 
 fn reference(name: &str) -> serde_json::Value {
     let path = format!(
@@ -13,6 +15,55 @@ fn reference(name: &str) -> serde_json::Value {
         env!("CARGO_MANIFEST_DIR")
     );
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Kalibr's noise parameters (`allan --kalibr`) from our curves and from allantools' curves
+/// at the same cluster times, through the same fit: gyro and accelerometer, both within
+/// 1e-9 relative (measured ≤ 3.2e-13; returns the worst relative difference).
+fn compare_kalibr(cols: &Columns, reference: &serde_json::Value) -> f64 {
+    let n = reference["n_samples"].as_u64().unwrap() as usize;
+    let sizes = log_spaced_cluster_sizes(n, 10);
+    let mut ws = AllanWorkspace::with_capacity(n);
+    let mut ours = Vec::new();
+    let mut theirs = Vec::new();
+    for (name, y) in &cols.axes {
+        let mut curve = Vec::new();
+        ws.overlapping_adev(y.iter().copied(), cols.rate_hz, &sizes, &mut curve)
+            .unwrap();
+        let r: Vec<AllanPoint> = curve
+            .iter()
+            .zip(reference["axes"][*name]["adev"].as_array().unwrap())
+            .map(|(p, q)| AllanPoint {
+                adev: q.as_f64().unwrap(),
+                ..*p
+            })
+            .collect();
+        let (fo, fr) = (fit_noise(&curve), fit_noise(&r));
+        ours.push((curve, fo));
+        theirs.push((r, fr));
+    }
+    let mut worst = 0.0f64;
+    for triad in [0..3, 3..6] {
+        let pick = |v: &[(Vec<AllanPoint>, rims_core::allan::NoiseFit)]| {
+            let axes: Vec<_> = v[triad.clone()]
+                .iter()
+                .map(|(c, f)| (c.as_slice(), f))
+                .collect();
+            kalibr_noise(&axes).unwrap()
+        };
+        let (a, b) = (pick(&ours), pick(&theirs));
+        eprintln!("kalibr {triad:?}: ours {a:?}\n          allantools {b:?}");
+        assert_eq!(a.random_walk_bound_axes, b.random_walk_bound_axes);
+        for (x, y) in [
+            (a.noise_density, b.noise_density),
+            (a.random_walk, b.random_walk),
+        ] {
+            let rel = (x - y).abs() / y;
+            assert!(rel < 1e-9, "ours {x} allantools {y}");
+            worst = worst.max(rel);
+        }
+    }
+    worst
 }
 
 /// Returns the worst relative difference over all axes and cluster times.
@@ -75,6 +126,8 @@ fn hipnuc_ch104_matches_allantools() {
     let Some(cols) = load_hipnuc() else { return };
     let worst = compare(&cols, &reference("hipnuc_ch104_static_100hz"));
     eprintln!("hipnuc: worst relative difference to allantools {worst:.3e}");
+    let worst = compare_kalibr(&cols, &reference("hipnuc_ch104_static_100hz"));
+    eprintln!("hipnuc: Kalibr parameters, worst relative difference {worst:.3e}");
 }
 
 #[test]
@@ -82,6 +135,8 @@ fn psins_lasergyro_matches_allantools() {
     let Some(cols) = load_psins() else { return };
     let worst = compare(&cols, &reference("psins_lasergyro"));
     eprintln!("psins: worst relative difference to allantools {worst:.3e}");
+    let worst = compare_kalibr(&cols, &reference("psins_lasergyro"));
+    eprintln!("psins: Kalibr parameters, worst relative difference {worst:.3e}");
 }
 
 #[test]
