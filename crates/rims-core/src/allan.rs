@@ -345,12 +345,9 @@ pub fn kalibr_noise(axes: &[(&[AllanPoint], &NoiseFit)]) -> Option<KalibrNoise> 
         }
         let k = fit.rate_random_walk.map(|t| t.value).or_else(|| {
             // The curve at τ is at least K √(τ/3): the longest reliable point bounds K.
-            let last = curve
-                .iter()
-                .filter(|p| {
-                    (p.terms + 2 * p.cluster_size) / p.cluster_size >= MIN_INDEPENDENT_CLUSTERS
-                })
-                .next_back()?;
+            let last = curve.iter().rfind(|p| {
+                (p.terms + 2 * p.cluster_size) / p.cluster_size >= MIN_INDEPENDENT_CLUSTERS
+            })?;
             bound += 1;
             Some(last.adev * (3.0 / last.tau_s).sqrt())
         });
