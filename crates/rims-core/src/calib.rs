@@ -43,7 +43,7 @@
 //! ([`CalibrationReport::parameters`]); [`CalibrationReport::warnings`] says when sources
 //! disagree beyond 3σ or one is ≥ 3× worse than another. Over 20 simulated seeds of the
 //! six-position, rotating-platform and rate-step recordings the normalised errors have an RMS
-//! of 0.71–1.19 per parameter (`cargo test --test integration calib_honest -- --nocapture`).
+//! of 0.71–1.23 per parameter (`cargo test --test integration calib_honest -- --nocapture`).
 //!
 //! Limitations: the Earth's rotation (7.3e-5 rad/s at most) is not modelled, so gyro biases
 //! carry its projection; the gravity magnitude is an input (default [`STANDARD_GRAVITY`]).
