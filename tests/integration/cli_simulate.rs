@@ -449,3 +449,38 @@ fn rotating_platform_scenario_and_calibration_usage_errors() {
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("--base"), "{}", stderr(&out));
 }
+
+/// A scale residual of 1 can cancel a diagonal of the calibrated matrix (truth ± residual):
+/// refused as a setup error that names the key, whatever the seed, never a panic.
+#[test]
+fn singular_calibrated_matrix_is_a_setup_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("residual.toml");
+    std::fs::write(&scenario, "[errors.gyro]\nresidual_scale = 1.0\n").unwrap();
+    let out_path = dir.path().join("x.mcap");
+    for seed in ["1", "2"] {
+        let out = run(&[
+            "simulate",
+            "--scenario",
+            path_str(&scenario),
+            "--seed",
+            seed,
+            "--duration",
+            "1",
+            "-o",
+            path_str(&out_path),
+        ]);
+        assert_eq!(out.status.code(), Some(4), "{}", stderr(&out));
+        assert!(
+            stderr(&out).contains("errors.gyro.residual_scale"),
+            "{}",
+            stderr(&out)
+        );
+        assert!(
+            stderr(&out).contains("must be below 0.1"),
+            "{}",
+            stderr(&out)
+        );
+        assert!(!out_path.exists());
+    }
+}

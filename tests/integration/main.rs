@@ -11,6 +11,7 @@ mod cli_calibrate;
 mod cli_demo;
 mod cli_filter;
 mod cli_info_export;
+mod cli_panic;
 mod cli_simulate;
 mod daemon_control;
 mod daemon_e2e;

@@ -3,7 +3,7 @@
 //! | code | meaning |
 //! |---|---|
 //! | 0 | success |
-//! | 1 | internal or I/O failure not covered below (e.g. cannot write an output file) |
+//! | 1 | internal or I/O failure not covered below (e.g. cannot write an output file); also a panic, which is a bug of `rims-cli` and says so |
 //! | 2 | bad command-line usage or argument values (also clap's own usage errors) |
 //! | 3 | an input file cannot be read or is not a valid recording (not MCAP, wrong schema, missing required channel) |
 //! | 4 | a setup or scenario file is invalid (syntax error, missing key, unusable value) |
@@ -97,4 +97,29 @@ pub fn report(err: &anyhow::Error) -> ExitCode {
     }
     eprintln!("rims-cli: error: {line}");
     ExitCode::from(failure.code())
+}
+
+/// Make every panic, on any thread, print one line that names it a bug of `rims-cli` (with
+/// where it happened, and a backtrace when `RUST_BACKTRACE` asks for one) instead of Rust's
+/// default text. `main` catches the unwinding and exits with code 1.
+pub fn install_panic_hook() {
+    std::panic::set_hook(Box::new(|info| {
+        let what = info
+            .payload()
+            .downcast_ref::<&str>()
+            .copied()
+            .or_else(|| info.payload().downcast_ref::<String>().map(String::as_str))
+            .unwrap_or("(no message)");
+        let place = info
+            .location()
+            .map_or_else(String::new, |l| format!(" at {}:{}", l.file(), l.line()));
+        eprintln!(
+            "rims-cli: internal error (a bug in rims-cli; please report it with the command \
+             line): panicked{place}: {what}"
+        );
+        let trace = std::backtrace::Backtrace::capture();
+        if trace.status() == std::backtrace::BacktraceStatus::Captured {
+            eprintln!("{trace}");
+        }
+    }));
 }

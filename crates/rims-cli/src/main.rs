@@ -44,7 +44,18 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    exit::install_panic_hook();
+    // A panic is a bug: the hook names it; unwinding to here runs the destructors that
+    // remove partial output files, then the process exits with code 1 (not Rust's 101).
+    match std::panic::catch_unwind(|| run(cli)) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => exit::report(&e),
+        Err(_) => ExitCode::from(exit::Failure::Internal.code()),
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
         Command::Filter(args) => commands::filter::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Export(args) => commands::export::run(args),
@@ -55,9 +66,5 @@ fn main() -> ExitCode {
         Command::Allan(args) => commands::allan::run(args),
         Command::Status(args) => commands::status::run(args),
         Command::Mark(args) => commands::mark::run(args),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => exit::report(&e),
     }
 }

@@ -9,5 +9,4 @@ pub mod nav;
 pub mod protocol;
 pub mod sample;
 pub mod setup;
-pub mod sim;
 pub mod time;

@@ -285,53 +285,37 @@ impl Drop for Server {
     }
 }
 
-#[allow(unsafe_code)] // getgrnam_r: NSS lookup of a group name
-fn resolve_group(group: &str) -> io::Result<libc::gid_t> {
-    if let Ok(gid) = group.parse::<libc::gid_t>() {
+/// The gid of `group`: a number as it is, otherwise its name looked up through NSS.
+fn resolve_group(group: &str) -> io::Result<u32> {
+    if let Ok(gid) = group.parse::<u32>() {
         return Ok(gid);
     }
-    let name = std::ffi::CString::new(group)
-        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "group name contains NUL"))?;
-    let mut grp: libc::group = unsafe { std::mem::zeroed() };
-    let mut buf = vec![0 as libc::c_char; 16 * 1024];
-    let mut result: *mut libc::group = std::ptr::null_mut();
-    // SAFETY: every pointer refers to a live, correctly sized buffer for the call's duration.
-    let rc = unsafe {
-        libc::getgrnam_r(
-            name.as_ptr(),
-            &mut grp,
-            buf.as_mut_ptr(),
-            buf.len(),
-            &mut result,
-        )
-    };
-    if rc != 0 || result.is_null() {
-        return Err(io::Error::new(
+    match nix::unistd::Group::from_name(group) {
+        Ok(Some(g)) => Ok(g.gid.as_raw()),
+        Ok(None) => Err(io::Error::new(
             io::ErrorKind::NotFound,
             format!("control.group: no group named {group:?}"),
-        ));
+        )),
+        Err(e) => Err(io::Error::other(format!(
+            "control.group: looking up {group:?}: {e}"
+        ))),
     }
-    Ok(grp.gr_gid)
 }
 
-fn chown_group(path: &Path, gid: libc::gid_t) -> io::Result<()> {
+fn chown_group(path: &Path, gid: u32) -> io::Result<()> {
     std::os::unix::fs::chown(path, None, Some(gid))
 }
 
 /// Wait until `listener` has a connection to accept or `timeout` passed (`poll(2)`, so an
 /// idle socket costs a few wake-ups per second, not one per poll interval of a sleep loop).
-#[allow(unsafe_code)] // poll: one fd, a stack pollfd
 fn wait_readable(listener: &UnixListener, timeout: Duration) {
-    use std::os::fd::AsRawFd;
-    let mut fds = libc::pollfd {
-        fd: listener.as_raw_fd(),
-        events: libc::POLLIN,
-        revents: 0,
+    use rustix::event::{poll, PollFd, PollFlags, Timespec};
+    let mut fds = [PollFd::new(listener, PollFlags::IN)];
+    let timeout = Timespec {
+        tv_sec: timeout.as_secs().min(i64::MAX as u64) as i64,
+        tv_nsec: i64::from(timeout.subsec_nanos()),
     };
-    let ms = timeout.as_millis().min(i32::MAX as u128) as libc::c_int;
-    // SAFETY: `fds` is one valid pollfd for the duration of the call.
-    let rc = unsafe { libc::poll(&mut fds, 1, ms) };
-    if rc < 0 {
+    if poll(&mut fds, Some(&timeout)).is_err() {
         // EINTR or a broken fd: do not spin.
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -606,14 +590,10 @@ pub fn format_utc(t: TimestampNs) -> String {
     )
 }
 
-#[allow(unsafe_code)] // statvfs: free space of the output file system
+/// Free space of the output file system for an unprivileged writer (`statvfs(2)`).
 fn free_disk_bytes(dir: &Path) -> Option<u64> {
-    use std::os::unix::ffi::OsStrExt;
-    let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
-    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    // SAFETY: `c` is a valid path and `st` a properly sized out-parameter.
-    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
-    (rc == 0).then(|| st.f_bavail as u64 * st.f_frsize as u64)
+    let st = rustix::fs::statvfs(dir).ok()?;
+    Some(st.f_bavail.saturating_mul(st.f_frsize))
 }
 
 fn finite(v: f64) -> Value {
@@ -839,5 +819,38 @@ mod tests {
         let v = reply(&c, "{\"cmd\":\"mark\",\"id\":1}");
         assert_eq!(v["ok"], false);
         assert!(v["error"].as_str().unwrap().contains("not recording"));
+    }
+
+    #[test]
+    fn group_lookup_by_number_and_by_name() {
+        assert_eq!(resolve_group("0").unwrap(), 0);
+        // Every Unix system has group 0; its name is `root` on Linux, `wheel` on BSDs.
+        let name = nix::unistd::Group::from_gid(nix::unistd::Gid::from_raw(0))
+            .unwrap()
+            .expect("group 0 exists")
+            .name;
+        assert_eq!(resolve_group(&name).unwrap(), 0);
+        let e = resolve_group("no-such-group-rims-test").unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::NotFound);
+        assert!(e.to_string().contains("no group named"), "{e}");
+    }
+
+    #[test]
+    fn free_disk_space_and_poll_timeout() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(free_disk_bytes(dir.path()).is_some_and(|b| b > 0));
+        assert_eq!(free_disk_bytes(&dir.path().join("missing")), None);
+        let listener = UnixListener::bind(dir.path().join("s.sock")).unwrap();
+        let t0 = std::time::Instant::now();
+        wait_readable(&listener, Duration::from_millis(30));
+        let waited = t0.elapsed();
+        assert!(waited >= Duration::from_millis(25), "{waited:?}");
+        let _client = std::os::unix::net::UnixStream::connect(dir.path().join("s.sock")).unwrap();
+        let t0 = std::time::Instant::now();
+        wait_readable(&listener, Duration::from_secs(10));
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "a pending connection wakes the poll"
+        );
     }
 }

@@ -35,7 +35,7 @@ impl Write for OutFile {
         if let Some(limit) = self.disk_full_after {
             let room = limit.saturating_sub(self.pos);
             if room == 0 {
-                return Err(io::Error::from_raw_os_error(libc::ENOSPC));
+                return Err(io::Error::from(rustix::io::Errno::NOSPC));
             }
             if (buf.len() as u64) > room {
                 buf = &buf[..room as usize];
@@ -248,6 +248,9 @@ mod tests {
         assert_eq!(o.write(&[0; 8]).unwrap(), 8);
         assert_eq!(o.write(&[0; 8]).unwrap(), 2);
         let e = o.write(&[0; 8]).unwrap_err();
-        assert_eq!(e.raw_os_error(), Some(libc::ENOSPC));
+        assert_eq!(
+            e.raw_os_error(),
+            Some(rustix::io::Errno::NOSPC.raw_os_error())
+        );
     }
 }

@@ -446,6 +446,11 @@ impl Default for AccelErrors {
     }
 }
 
+/// Upper bound (exclusive) of the scale and misalignment errors of the sensor model
+/// (`scale_sigma`, `misalignment_sigma_rad`, `residual_scale`, `residual_misalignment_rad`):
+/// they are fractions of the unit scale, and near 1 they can cancel an axis.
+pub const MAX_MATRIX_ERROR: f64 = 0.1;
+
 impl Scenario {
     /// Parse a scenario TOML. Missing keys take the paper defaults; an unknown key, a wrong
     /// type or an unusable value is an error naming the key (with line and column where the
@@ -472,6 +477,9 @@ impl Scenario {
     }
 
     /// Check that every value is usable; the error names the key.
+    ///
+    /// The drawn matrices can still be singular in a rare draw (a scale error many σ
+    /// large): [`crate::Simulator::new`] then fails with the keys to change.
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |key: &str, reason: &str| {
             Err(SimError::Invalid {
@@ -667,6 +675,35 @@ impl Scenario {
         ] {
             non_negative(key, v)?;
         }
+        // Scale and misalignment errors are fractions of the unit scale: a value near 1 can
+        // cancel or invert an axis of the true or the calibrated matrix.
+        let small_fraction = |key: &str, v: f64| {
+            if v < MAX_MATRIX_ERROR {
+                Ok(())
+            } else {
+                bad(
+                    key,
+                    &format!(
+                        "must be below {MAX_MATRIX_ERROR} (a fraction of the unit scale; \
+                         near 1 it cancels an axis of the sensor matrix)"
+                    ),
+                )
+            }
+        };
+        for (key, v) in [
+            ("errors.gyro.scale_sigma", g.scale_sigma),
+            (
+                "errors.gyro.misalignment_sigma_rad",
+                g.misalignment_sigma_rad,
+            ),
+            ("errors.gyro.residual_scale", g.residual_scale),
+            (
+                "errors.gyro.residual_misalignment_rad",
+                g.residual_misalignment_rad,
+            ),
+        ] {
+            small_fraction(key, v)?;
+        }
         finite("errors.gyro.rotation_scale_z", g.rotation_scale_z)?;
         positive(
             "errors.gyro.warmup_time_constant_s",
@@ -703,6 +740,20 @@ impl Scenario {
             ("errors.accel.lsb_mg", a.lsb_mg),
         ] {
             non_negative(key, v)?;
+        }
+        for (key, v) in [
+            ("errors.accel.scale_sigma", a.scale_sigma),
+            (
+                "errors.accel.misalignment_sigma_rad",
+                a.misalignment_sigma_rad,
+            ),
+            ("errors.accel.residual_scale", a.residual_scale),
+            (
+                "errors.accel.residual_misalignment_rad",
+                a.residual_misalignment_rad,
+            ),
+        ] {
+            small_fraction(key, v)?;
         }
         positive(
             "errors.accel.warmup_time_constant_s",

@@ -23,6 +23,7 @@ use rims_core::setup::{matrix_from_rows, rows_from_matrix, ErrorModel, ImuSetup}
 
 use crate::kinematics::BodyTruth;
 use crate::scenario::{ErrorsScenario, ImuScenario};
+use crate::SimError;
 
 /// Standard gravity used to convert mg and µg, m/s².
 pub const G0_M_S2: f64 = 9.806_65;
@@ -175,6 +176,10 @@ impl ImuErrorModel {
     /// Draw the model of IMU `index` (0 or 1) from a scenario's error statistics, for
     /// samples at `rate_hz`. Deterministic in `seed`; the two IMUs use separate streams.
     /// `ideal`: exact calibration and no dynamic errors (noise and quantisation stay).
+    ///
+    /// Fails with [`SimError::Invalid`], naming the scenario keys, when a drawn matrix (the
+    /// true one, or the calibrated one: the truth plus the residual) is singular or nearly so,
+    /// as scale errors near 1 can make it.
     pub fn from_scenario(
         errors: &ErrorsScenario,
         imu: &ImuScenario,
@@ -182,7 +187,7 @@ impl ImuErrorModel {
         ideal: bool,
         rate_hz: f64,
         seed: u64,
-    ) -> Self {
+    ) -> Result<Self, SimError> {
         let mut draw = ChaCha8Rng::seed_from_u64(seed);
         draw.set_stream(10 + index as u64);
         let mut dynamic = ChaCha8Rng::seed_from_u64(seed);
@@ -194,6 +199,13 @@ impl ImuErrorModel {
         let a = &errors.accel;
         let live = if ideal { 0.0 } else { 1.0 };
 
+        let imu_name = format!("imu{}", index + 1);
+        let singular = |what: &str, keys: &str, reason: String| {
+            SimError::Invalid {
+            key: keys.to_string(),
+            reason: format!("{imu_name}'s {what} is not usable ({reason}); these errors must be small against 1"),
+        }
+        };
         let gyro_true = draw_static(
             &mut draw,
             g.bias_sigma_deg_s * deg,
@@ -201,7 +213,14 @@ impl ImuErrorModel {
             g.misalignment_sigma_rad,
             imu.gyro_bias_deg_s.map(|b| Vector3::from(b) * deg),
             imu.gyro_matrix.map(|m| matrix_from_rows(&m)),
-        );
+        )
+        .map_err(|r| {
+            singular(
+                "drawn gyro matrix",
+                "errors.gyro.scale_sigma, errors.gyro.misalignment_sigma_rad",
+                r,
+            )
+        })?;
         let accel_true = draw_static(
             &mut draw,
             a.bias_sigma_mg * mg,
@@ -209,21 +228,42 @@ impl ImuErrorModel {
             a.misalignment_sigma_rad,
             imu.accel_bias_mg.map(|b| Vector3::from(b) * mg),
             imu.accel_matrix.map(|m| matrix_from_rows(&m)),
-        );
+        )
+        .map_err(|r| {
+            singular(
+                "drawn accel matrix",
+                "errors.accel.scale_sigma, errors.accel.misalignment_sigma_rad",
+                r,
+            )
+        })?;
         let gyro_cal = add_residual(
             &mut draw,
             &gyro_true,
             live * g.residual_bias_deg_s * deg,
             live * g.residual_scale,
             live * g.residual_misalignment_rad,
-        );
+        )
+        .map_err(|r| {
+            singular(
+                "calibrated gyro matrix (truth plus residual)",
+                "errors.gyro.residual_scale, errors.gyro.residual_misalignment_rad",
+                r,
+            )
+        })?;
         let accel_cal = add_residual(
             &mut draw,
             &accel_true,
             live * a.residual_bias_mg * mg,
             live * a.residual_scale,
             live * a.residual_misalignment_rad,
-        );
+        )
+        .map_err(|r| {
+            singular(
+                "calibrated accel matrix (truth plus residual)",
+                "errors.accel.residual_scale, errors.accel.residual_misalignment_rad",
+                r,
+            )
+        })?;
         let gyro_warm = live * g.warmup_bias_deg_s * deg * random_signs(&mut draw);
         let accel_warm = live * a.warmup_bias_mg * mg * random_signs(&mut draw);
         let gyro = TriadModel::new(
@@ -256,7 +296,7 @@ impl ImuErrorModel {
         );
         let half = if index == 0 { 0.5 } else { -0.5 };
         let k = live * g.rotation_scale_z * (1.0 + half * g.rotation_scale_mismatch);
-        Self::new(gyro, accel, k, g.warmup_time_constant_s, dynamic)
+        Ok(Self::new(gyro, accel, k, g.warmup_time_constant_s, dynamic))
     }
 
     /// Raw `(gyro rad/s, accel m/s²)` body-frame readings at `t_s` (seconds since the start)
@@ -316,7 +356,7 @@ fn draw_static(
     misalignment_sigma: f64,
     bias: Option<Vector3<f64>>,
     matrix: Option<Matrix3<f64>>,
-) -> ErrorModel {
+) -> Result<ErrorModel, String> {
     // Always draw, so explicit values for one part do not shift the other draws.
     let b = bias_sigma * normal3(rng);
     let mut m = Matrix3::identity();
@@ -331,7 +371,6 @@ fn draw_static(
         }
     }
     ErrorModel::new(matrix.unwrap_or(m), bias.unwrap_or(b))
-        .expect("validated or drawn near identity: invertible")
 }
 
 fn add_residual(
@@ -340,7 +379,7 @@ fn add_residual(
     bias: f64,
     scale: f64,
     misalignment: f64,
-) -> ErrorModel {
+) -> Result<ErrorModel, String> {
     let b = truth.bias + bias * random_signs(rng);
     let mut m = truth.matrix;
     for i in 0..3 {
@@ -349,7 +388,7 @@ fn add_residual(
             m[(i, j)] += sign * if i == j { scale } else { misalignment };
         }
     }
-    ErrorModel::new(m, b).expect("a small residual keeps the matrix invertible")
+    ErrorModel::new(m, b)
 }
 
 fn random_signs(rng: &mut ChaCha8Rng) -> Vector3<f64> {
@@ -367,10 +406,47 @@ mod tests {
         }
     }
 
+    /// A scale residual of 1 (which `Scenario::validate` refuses) cancels a diagonal of the
+    /// calibrated matrix in some draws: those fail with the keys to change, never panic.
+    #[test]
+    fn singular_draws_are_errors_naming_their_keys() {
+        let mut e = ErrorsScenario::default();
+        e.gyro.residual_scale = 1.0;
+        let mut failed = 0;
+        for seed in 0..16 {
+            for index in [0, 1] {
+                let r = ImuErrorModel::from_scenario(
+                    &e,
+                    &ImuScenario::default(),
+                    index,
+                    false,
+                    100.0,
+                    seed,
+                );
+                if let Err(err) = r {
+                    failed += 1;
+                    let text = err.to_string();
+                    assert!(text.contains("errors.gyro.residual_scale"), "{text}");
+                    assert!(text.contains("singular"), "{text}");
+                }
+            }
+        }
+        assert!(
+            failed > 0,
+            "no singular draw in 32: the test no longer reaches the error path"
+        );
+        // ideal: no residual, every draw is usable.
+        for seed in 0..16 {
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, true, 100.0, seed)
+                .unwrap();
+        }
+    }
+
     #[test]
     fn residual_has_the_configured_magnitude() {
         let e = ErrorsScenario::default();
-        let m = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, false, 100.0, 7);
+        let m =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, false, 100.0, 7).unwrap();
         let db = m.gyro.calibrated_model.bias - m.gyro.true_model.bias;
         for v in db.iter() {
             assert!((v.abs() - 0.05f64.to_radians()).abs() < 1e-15);
@@ -386,7 +462,8 @@ mod tests {
     #[test]
     fn ideal_is_exact_calibration_and_noise_only() {
         let e = ErrorsScenario::default();
-        let mut m = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 1, true, 100.0, 7);
+        let mut m =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 1, true, 100.0, 7).unwrap();
         assert_eq!(m.gyro.calibrated_model, m.gyro.true_model);
         assert_eq!(m.rotation_scale_z, 0.0);
         // mean of the corrected reading over many samples is the truth within noise/√n
@@ -408,8 +485,10 @@ mod tests {
     #[test]
     fn rotation_error_has_opposite_sign_on_the_two_platforms() {
         let e = ErrorsScenario::default();
-        let a = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, false, 100.0, 3);
-        let b = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 1, false, 100.0, 3);
+        let a =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, false, 100.0, 3).unwrap();
+        let b =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 1, false, 100.0, 3).unwrap();
         // e_z,i = k_i θ̇_i with θ̇_2 = −θ̇_1: opposite signs, equal up to the mismatch
         let (e1, e2) = (a.rotation_scale_z * 6.0, b.rotation_scale_z * -6.0);
         assert!(e1 > 0.0 && e2 < 0.0);
@@ -420,7 +499,8 @@ mod tests {
     fn noise_sigma_follows_the_density() {
         let mut e = ErrorsScenario::default();
         e.gyro.lsb_deg_s = 0.0;
-        let mut m = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, true, 400.0, 11);
+        let mut m =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, true, 400.0, 11).unwrap();
         let n = 40_000;
         let (mut s, mut s2) = (0.0, 0.0);
         for k in 0..n {
@@ -442,7 +522,8 @@ mod tests {
     fn quantisation_and_saturation() {
         let mut e = ErrorsScenario::default();
         e.gyro.noise_density_deg_s_sqrt_hz = 0.0;
-        let mut m = ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, true, 100.0, 1);
+        let mut m =
+            ImuErrorModel::from_scenario(&e, &ImuScenario::default(), 0, true, 100.0, 1).unwrap();
         let big = BodyTruth {
             gyro_body_rad_s: Vector3::new(0.1, 0.0, 20.0),
             accel_body_m_s2: Vector3::zeros(),

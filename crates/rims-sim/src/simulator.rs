@@ -175,9 +175,10 @@ impl Simulator {
                 .then(|| scenario.earth.latitude_deg.to_radians()),
         );
         let rate = scenario.sampling.imu_rate_hz;
-        let imus = [0, 1].map(|i| {
-            ImuErrorModel::from_scenario(&scenario.errors, scenario.imu(i), i, ideal, rate, seed)
-        });
+        let imus = [
+            ImuErrorModel::from_scenario(&scenario.errors, scenario.imu(0), 0, ideal, rate, seed)?,
+            ImuErrorModel::from_scenario(&scenario.errors, scenario.imu(1), 1, ideal, rate, seed)?,
+        ];
         let setup = Setup {
             trolley: TrolleySetup {
                 encoder_counts_per_metre: scenario.encoder.counts_per_metre,
