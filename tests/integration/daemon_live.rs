@@ -6,9 +6,8 @@
 use crate::daemon_support;
 
 use daemon_support::*;
-use rims_record::cdr::Decoder;
-use rims_record::msg::decode_pose_stamped;
-use rims_record::{ReadOptions, RecordingReader};
+use rims_record::msg::{decode_pose_stamped, decode_rotation_rate};
+use rims_record::{schema, ReadOptions, RecordingReader};
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;
@@ -26,8 +25,8 @@ fn live_topics(path: &Path) -> (Poses, Vec<(u64, f64, f64)>) {
     while let Some(m) = r.next_raw() {
         let m = m.expect("message");
         match m.channel.topic.as_str() {
-            "/nav/pose" | "/nav/rims_pair/pose" => {
-                assert_eq!(m.channel.schema_name, "geometry_msgs/msg/PoseStamped");
+            schema::TOPIC_NAV_POSE | schema::TOPIC_NAV_PAIR_POSE => {
+                assert_eq!(m.channel.schema_name, schema::POSE_STAMPED_SCHEMA_NAME);
                 let (t, frame, p) = decode_pose_stamped(m.data).expect("PoseStamped");
                 assert_eq!(t, m.log_time);
                 poses.push((
@@ -39,13 +38,11 @@ fn live_topics(path: &Path) -> (Poses, Vec<(u64, f64, f64)>) {
                     frame.to_string(),
                 ));
             }
-            "/nav/rotation_rate" => {
-                let mut d = Decoder::new(m.data).unwrap();
-                let t = d.time().unwrap();
-                let _raw = d.f64().unwrap();
-                let smoothed = d.f64().unwrap();
-                let f_rot = d.f64().unwrap();
-                rates.push((t.0, smoothed, f_rot));
+            schema::TOPIC_NAV_ROTATION_RATE => {
+                assert_eq!(m.channel.schema_name, schema::ROTATION_RATE_SCHEMA_NAME);
+                let r = decode_rotation_rate(m.data).expect("RotationRate");
+                assert_eq!(r.t, m.log_time);
+                rates.push((r.t.0, r.omega_rot_smoothed_rad_s, r.f_rot_hz));
             }
             _ => {}
         }
@@ -103,7 +100,7 @@ fn live_poses_are_recorded_and_equal_analyze_causal() {
             max_gap_s(&t)
         );
     }
-    assert!(poses.iter().all(|p| p.5 == "map"));
+    assert!(poses.iter().all(|p| p.5 == schema::NAV_FRAME_ID));
     // The rotation estimate reaches the commanded 180 °/s and tunes the filter to 0.5 Hz.
     // (median: the platforms ramp up at the start and down before the file is closed)
     assert!(rates.len() > 50, "{} rotation-rate records", rates.len());

@@ -20,7 +20,7 @@
 //! * `/nav/pose` — `geometry_msgs/msg/PoseStamped`, frame `map` (local level, x east,
 //!   y north, see `rims_core::frames`), the `fused` method, at [`LiveConfig::pose_rate_hz`];
 //! * `/nav/rims_pair/pose` — the same for `rims_pair`;
-//! * `/nav/rotation_rate` — [`ROTATION_RATE_SCHEMA_NAME`]: `ω_rot`, its smoothed value that
+//! * `/nav/rotation_rate` — `rims_msgs/msg/RotationRate` ([`msg::RotationRate`]): `ω_rot`, its smoothed value that
 //!   drives the filter, and the filter's tuning `f_rot`.
 
 use crate::control::{MarkRequest, RecordingInfo};
@@ -31,7 +31,6 @@ use rims_core::nav::{LivePipeline, Method, NavConfig, Pose};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::setup::Setup;
 use rims_core::time::TimestampNs;
-use rims_record::cdr::Encoder;
 use rims_record::{msg, schema, RecordError};
 use serde::Deserialize;
 use serde_json::{json, Value};
@@ -41,28 +40,6 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// Topic of the `fused` live pose.
-pub const POSE_TOPIC: &str = schema::TOPIC_NAV_POSE;
-/// Topic of the `rims_pair` live pose.
-pub const PAIR_POSE_TOPIC: &str = "/nav/rims_pair/pose";
-/// Frame of the live poses.
-pub const MAP_FRAME_ID: &str = "map";
-/// Topic of the rotation-rate estimate.
-pub const ROTATION_RATE_TOPIC: &str = "/nav/rotation_rate";
-/// ROS 2 name of the rotation-rate message.
-pub const ROTATION_RATE_SCHEMA_NAME: &str = "rims_msgs/msg/RotationRate";
-/// ROS 2 `.msg` text of the rotation-rate message.
-pub const ROTATION_RATE_SCHEMA_TEXT: &str = "\
-# The counter-rotation estimate driving the live rotation filter (see rims_core::frames).
-builtin_interfaces/Time stamp
-float64 omega_rot_rad_s
-float64 omega_rot_smoothed_rad_s
-float64 f_rot_hz
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-";
 /// The live thread's cadence: it wakes once per tick and runs the pipeline over the samples
 /// queued meanwhile (50 wake-ups per second; the poses are published at 20 Hz).
 pub const TICK: Duration = Duration::from_millis(20);
@@ -128,12 +105,7 @@ enum LiveOut {
         topic: &'static str,
         pose: Pose,
     },
-    Rate {
-        t: TimestampNs,
-        omega_rot_rad_s: f64,
-        omega_rot_smoothed_rad_s: f64,
-        f_rot_hz: f64,
-    },
+    Rate(msg::RotationRate),
 }
 
 /// The latest live estimate (for `status`).
@@ -316,7 +288,10 @@ fn run(
                 next_pub = Some(e.t.0 + period_ns);
                 let fused = e.poses[Method::Fused as usize];
                 let pair = e.poses[Method::RimsPair as usize];
-                for (topic, p) in [(POSE_TOPIC, fused), (PAIR_POSE_TOPIC, pair)] {
+                for (topic, p) in [
+                    (schema::TOPIC_NAV_POSE, fused),
+                    (schema::TOPIC_NAV_PAIR_POSE, pair),
+                ] {
                     if let Some(pose) = p {
                         send(LiveOut::Pose {
                             t: e.t,
@@ -325,12 +300,12 @@ fn run(
                         });
                     }
                 }
-                send(LiveOut::Rate {
+                send(LiveOut::Rate(msg::RotationRate {
                     t: e.t,
                     omega_rot_rad_s: e.input.front.omega_rot_rad_s,
                     omega_rot_smoothed_rad_s: e.input.front.omega_rot_smoothed_rad_s,
                     f_rot_hz: e.input.f_rot_hz,
-                });
+                }));
                 *shared.last.lock().unwrap_or_else(|p| p.into_inner()) = Some(Snapshot {
                     t: e.t,
                     stationary: e.stationary,
@@ -441,7 +416,7 @@ impl Hub {
             match o {
                 LiveOut::Pose { t, topic, pose } => {
                     let p = msg::Pose::planar(pose.x_m, pose.y_m, pose.heading_rad);
-                    msg::encode_pose_stamped(&mut buf, t, MAP_FRAME_ID, &p);
+                    msg::encode_pose_stamped(&mut buf, t, schema::NAV_FRAME_ID, &p);
                     w.write_message(
                         topic,
                         schema::POSE_STAMPED_SCHEMA_NAME,
@@ -451,23 +426,14 @@ impl Hub {
                     )?;
                     self.shared.poses_published.fetch_add(1, Ordering::Relaxed);
                 }
-                LiveOut::Rate {
-                    t,
-                    omega_rot_rad_s,
-                    omega_rot_smoothed_rad_s,
-                    f_rot_hz,
-                } => {
-                    let mut e = Encoder::new(&mut buf);
-                    e.time(t);
-                    e.f64(omega_rot_rad_s);
-                    e.f64(omega_rot_smoothed_rad_s);
-                    e.f64(f_rot_hz);
+                LiveOut::Rate(r) => {
+                    msg::encode_rotation_rate(&mut buf, &r);
                     w.write_message(
-                        ROTATION_RATE_TOPIC,
-                        ROTATION_RATE_SCHEMA_NAME,
-                        ROTATION_RATE_SCHEMA_TEXT,
+                        schema::TOPIC_NAV_ROTATION_RATE,
+                        schema::ROTATION_RATE_SCHEMA_NAME,
+                        schema::ROTATION_RATE_SCHEMA,
                         &buf,
-                        t,
+                        r.t,
                     )?;
                 }
             }

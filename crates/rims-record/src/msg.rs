@@ -160,6 +160,41 @@ pub fn decode_pose_stamped(data: &[u8]) -> Result<(TimestampNs, &str, Pose), Cdr
     ))
 }
 
+/// A `rims_msgs/msg/RotationRate`: the live pipeline's counter-rotation estimate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RotationRate {
+    /// Sample time of the estimate.
+    pub t: TimestampNs,
+    /// `ω_rot`, the measured counter-rotation rate, rad/s.
+    pub omega_rot_rad_s: f64,
+    /// Its smoothed value, which tunes the rotation filter, rad/s.
+    pub omega_rot_smoothed_rad_s: f64,
+    /// The rotation filter's tuning `f_rot`, Hz.
+    pub f_rot_hz: f64,
+}
+
+/// Encode `rims_msgs/msg/RotationRate`.
+#[inline]
+pub fn encode_rotation_rate(buf: &mut Vec<u8>, r: &RotationRate) {
+    let mut e = Encoder::new(buf);
+    e.time(r.t);
+    e.f64(r.omega_rot_rad_s);
+    e.f64(r.omega_rot_smoothed_rad_s);
+    e.f64(r.f_rot_hz);
+}
+
+/// Decode `rims_msgs/msg/RotationRate`.
+#[inline]
+pub fn decode_rotation_rate(data: &[u8]) -> Result<RotationRate, CdrError> {
+    let mut d = Decoder::new(data)?;
+    Ok(RotationRate {
+        t: d.time()?,
+        omega_rot_rad_s: d.f64()?,
+        omega_rot_smoothed_rad_s: d.f64()?,
+        f_rot_hz: d.f64()?,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -247,5 +282,25 @@ mod tests {
         let (t2, f, p2) = decode_pose_stamped(&buf).unwrap();
         assert_eq!((t2, f, p2), (t, "nav", pose));
         assert!((p2.heading_rad() - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rotation_rate_layout_and_round_trip() {
+        let r = RotationRate {
+            t: TimestampNs(1_765_000_000_010_000_000),
+            omega_rot_rad_s: 6.25,
+            omega_rot_smoothed_rad_s: 6.2,
+            f_rot_hz: 0.99,
+        };
+        let mut buf = Vec::new();
+        encode_rotation_rate(&mut buf, &r);
+        // encapsulation, stamp (sec, nanosec), then three float64 at CDR offsets 8, 16, 24.
+        assert_eq!(buf.len(), 4 + 8 + 24);
+        assert_eq!(&buf[4..8], &1_765_000_000i32.to_le_bytes());
+        assert_eq!(&buf[8..12], &10_000_000u32.to_le_bytes());
+        assert_eq!(&buf[12..20], &6.25f64.to_le_bytes());
+        assert_eq!(&buf[28..36], &0.99f64.to_le_bytes());
+        assert_eq!(decode_rotation_rate(&buf).unwrap(), r);
+        assert!(decode_rotation_rate(&buf[..30]).is_err());
     }
 }

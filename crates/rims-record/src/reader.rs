@@ -95,8 +95,10 @@ pub enum ChannelKind {
     Platforms,
     /// `/control_point`.
     ControlPoint,
-    /// `/nav/pose` (`geometry_msgs/msg/PoseStamped`).
+    /// `/nav/pose` or `/nav/rims_pair/pose` (`geometry_msgs/msg/PoseStamped`).
     NavPose,
+    /// `/nav/rotation_rate` (`rims_msgs/msg/RotationRate`).
+    RotationRate,
     /// Anything else.
     Other,
 }
@@ -794,7 +796,8 @@ impl RecordingReader {
             TOPIC_ENCODER => ChannelKind::Encoder,
             TOPIC_PLATFORMS => ChannelKind::Platforms,
             TOPIC_CONTROL_POINT => ChannelKind::ControlPoint,
-            TOPIC_NAV_POSE => ChannelKind::NavPose,
+            TOPIC_NAV_POSE | TOPIC_NAV_PAIR_POSE => ChannelKind::NavPose,
+            TOPIC_NAV_ROTATION_RATE => ChannelKind::RotationRate,
             _ => ChannelKind::Other,
         };
         if let Some(expected) = schema_name_for_topic(&c.topic) {
@@ -1004,7 +1007,7 @@ fn decode_record(
             sample: msg::decode_control_point(data).map_err(wrap)?,
             log_time,
         },
-        ChannelKind::NavPose | ChannelKind::Other => Record::Other {
+        ChannelKind::NavPose | ChannelKind::RotationRate | ChannelKind::Other => Record::Other {
             topic: channel.topic.clone(),
             log_time,
         },

@@ -22,16 +22,22 @@ pub const TOPIC_ENCODER: &str = "/encoder";
 pub const TOPIC_PLATFORMS: &str = "/platforms";
 /// Topic of the operator's control-point marks.
 pub const TOPIC_CONTROL_POINT: &str = "/control_point";
-/// Topic of the live navigation solution (written by the daemon when enabled).
+/// Topic of the live navigation solution, the `fused` method (written by the daemon when
+/// enabled).
 pub const TOPIC_NAV_POSE: &str = "/nav/pose";
+/// Topic of the live `rims_pair` solution (written by the daemon beside [`TOPIC_NAV_POSE`]).
+pub const TOPIC_NAV_PAIR_POSE: &str = "/nav/rims_pair/pose";
+/// Topic of the live rotation-rate estimate that tunes the rotation filter.
+pub const TOPIC_NAV_ROTATION_RATE: &str = "/nav/rotation_rate";
 
 /// Channels every analysable recording must have.
 pub const REQUIRED_TOPICS: [&str; 3] = [TOPIC_IMU1, TOPIC_IMU2, TOPIC_PLATFORMS];
 
 /// `header.frame_id` of the encoder, platform and control-point messages.
 pub const TROLLEY_FRAME_ID: &str = "trolley";
-/// `header.frame_id` of `/nav/pose` (local level frame, x east, y north, z up).
-pub const NAV_FRAME_ID: &str = "nav";
+/// `header.frame_id` of `/nav/pose` and `/nav/rims_pair/pose`: the local level navigation
+/// frame (x east, y north, z up), named as ROS names a fixed world frame.
+pub const NAV_FRAME_ID: &str = "map";
 
 /// Schema name of the IMU channels.
 pub const IMU_SCHEMA_NAME: &str = "sensor_msgs/msg/Imu";
@@ -41,8 +47,10 @@ pub const ENCODER_SCHEMA_NAME: &str = "rims_msgs/msg/EncoderCount";
 pub const PLATFORMS_SCHEMA_NAME: &str = "rims_msgs/msg/PlatformState";
 /// Schema name of `/control_point`.
 pub const CONTROL_POINT_SCHEMA_NAME: &str = "rims_msgs/msg/ControlPoint";
-/// Schema name of `/nav/pose`.
+/// Schema name of `/nav/pose` and `/nav/rims_pair/pose`.
 pub const POSE_STAMPED_SCHEMA_NAME: &str = "geometry_msgs/msg/PoseStamped";
+/// Schema name of `/nav/rotation_rate`.
+pub const ROTATION_RATE_SCHEMA_NAME: &str = "rims_msgs/msg/RotationRate";
 
 /// The topic and schema name of a standard channel.
 pub fn schema_name_for_topic(topic: &str) -> Option<&'static str> {
@@ -51,7 +59,8 @@ pub fn schema_name_for_topic(topic: &str) -> Option<&'static str> {
         TOPIC_ENCODER => ENCODER_SCHEMA_NAME,
         TOPIC_PLATFORMS => PLATFORMS_SCHEMA_NAME,
         TOPIC_CONTROL_POINT => CONTROL_POINT_SCHEMA_NAME,
-        TOPIC_NAV_POSE => POSE_STAMPED_SCHEMA_NAME,
+        TOPIC_NAV_POSE | TOPIC_NAV_PAIR_POSE => POSE_STAMPED_SCHEMA_NAME,
+        TOPIC_NAV_ROTATION_RATE => ROTATION_RATE_SCHEMA_NAME,
         _ => return None,
     })
 }
@@ -64,6 +73,7 @@ pub fn schema_text(schema_name: &str) -> Option<&'static str> {
         PLATFORMS_SCHEMA_NAME => PLATFORMS_SCHEMA,
         CONTROL_POINT_SCHEMA_NAME => CONTROL_POINT_SCHEMA,
         POSE_STAMPED_SCHEMA_NAME => POSE_STAMPED_SCHEMA,
+        ROTATION_RATE_SCHEMA_NAME => ROTATION_RATE_SCHEMA,
         _ => return None,
     })
 }
@@ -191,6 +201,19 @@ pub const POSE_STAMPED_SCHEMA: &str = concat!(
     "float64 w 1\n",
 );
 
+/// `rims_msgs/msg/RotationRate` with its dependency (a bare stamp, no frame).
+pub const ROTATION_RATE_SCHEMA: &str = concat!(
+    "# The counter-rotation estimate driving the live rotation filter (see rims_core::frames).\n",
+    "builtin_interfaces/Time stamp\n",
+    "float64 omega_rot_rad_s\n",
+    "float64 omega_rot_smoothed_rad_s\n",
+    "float64 f_rot_hz\n",
+    sep!(),
+    "MSG: builtin_interfaces/Time\n",
+    "int32 sec\n",
+    "uint32 nanosec\n",
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -221,8 +244,24 @@ mod tests {
     }
 
     #[test]
+    fn rotation_rate_schema_has_its_time_dependency() {
+        let text = schema_text(ROTATION_RATE_SCHEMA_NAME).unwrap();
+        let (root, dep) = text.split_once(&format!("{}\n", "=".repeat(80))).unwrap();
+        assert!(root.contains("builtin_interfaces/Time stamp\n"));
+        assert!(dep.starts_with("MSG: builtin_interfaces/Time\n"));
+        assert!(!dep.contains('='));
+    }
+
+    #[test]
     fn topics_map_to_schemas() {
         assert_eq!(schema_name_for_topic(TOPIC_IMU2), Some(IMU_SCHEMA_NAME));
+        for pose in [TOPIC_NAV_POSE, TOPIC_NAV_PAIR_POSE] {
+            assert_eq!(schema_name_for_topic(pose), Some(POSE_STAMPED_SCHEMA_NAME));
+        }
+        assert_eq!(
+            schema_name_for_topic(TOPIC_NAV_ROTATION_RATE),
+            Some(ROTATION_RATE_SCHEMA_NAME)
+        );
         assert_eq!(schema_name_for_topic("/nope"), None);
     }
 }

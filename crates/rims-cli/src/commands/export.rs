@@ -80,6 +80,13 @@ fn columns(kind: ChannelKind) -> &'static [&'static str] {
             "qw",
             "heading_rad",
         ],
+        ChannelKind::RotationRate => &[
+            "stamp_ns",
+            "log_time_ns",
+            "omega_rot_rad_s",
+            "omega_rot_smoothed_rad_s",
+            "f_rot_hz",
+        ],
         ChannelKind::Other => &["log_time_ns", "publish_time_ns", "sequence", "cdr_hex"],
     }
 }
@@ -145,6 +152,16 @@ fn cells<'a>(m: &RawMessage<'a>, hex: &'a mut String) -> Result<Vec<Cell<'a>>, S
                 Cell::F(qz),
                 Cell::F(qw),
                 Cell::F(p.heading_rad()),
+            ]
+        }
+        ChannelKind::RotationRate => {
+            let r = msg::decode_rotation_rate(m.data).map_err(bad)?;
+            vec![
+                Cell::U(r.t.0),
+                lt,
+                Cell::F(r.omega_rot_rad_s),
+                Cell::F(r.omega_rot_smoothed_rad_s),
+                Cell::F(r.f_rot_hz),
             ]
         }
         ChannelKind::Other => {

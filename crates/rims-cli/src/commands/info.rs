@@ -177,13 +177,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             },
         };
         // Catch malformed bodies of standard messages, not just their headers.
-        if let ChannelKind::Imu(_) = m.channel.kind {
-            if msg::decode_imu(m.data).is_err() {
-                return Err(fail(Failure::Input, m.decode().unwrap_err().to_string()));
+        let undecodable = |e: rims_record::cdr::CdrError| {
+            fail(
+                Failure::Input,
+                format!(
+                    "{}: message at log time {} ns: {e}",
+                    m.channel.topic, m.log_time.0
+                ),
+            )
+        };
+        match m.channel.kind {
+            ChannelKind::Imu(_) => {
+                if msg::decode_imu(m.data).is_err() {
+                    return Err(fail(Failure::Input, m.decode().unwrap_err().to_string()));
+                }
             }
-        } else if m.channel.kind != ChannelKind::Other && m.channel.kind != ChannelKind::NavPose {
-            if let Err(e) = m.decode() {
-                return Err(fail(Failure::Input, e.to_string()));
+            ChannelKind::NavPose => {
+                msg::decode_pose_stamped(m.data).map_err(undecodable)?;
+            }
+            ChannelKind::RotationRate => {
+                msg::decode_rotation_rate(m.data).map_err(undecodable)?;
+            }
+            ChannelKind::Other => {}
+            _ => {
+                if let Err(e) = m.decode() {
+                    return Err(fail(Failure::Input, e.to_string()));
+                }
             }
         }
         timings[idx].add(t);
