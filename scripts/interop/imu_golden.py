@@ -4,7 +4,7 @@ docs/recording-format.md, as one hex string. The Rust unit test
 `msg::tests::imu_matches_mcap_ros2_serialiser` (crates/rims-record/src/msg.rs) holds this
 string; regenerate it with:
 
-    .venv/bin/python scripts/interop/imu_golden.py
+    $(scripts/py-venv) scripts/interop/imu_golden.py
 """
 
 import os

@@ -1,7 +1,7 @@
 //! End to end (issue 6, CI): `rims-emulator` + `rims-daemon` for about 20 s with faults
 //! injected (jitter, clock skew, an unplugged IMU, garbage, bit flips, a silent IMU, button
 //! presses), then the recording is checked by `rims-cli info` and by the Python `mcap_ros2`
-//! decoder (`$RIMS_PYTHON`; required under `CI=true`).
+//! decoder (`common::python()`: bootstrapped, or skipped only under `RIMS_SKIP_PYTHON=1`).
 
 use crate::daemon_support;
 
@@ -10,7 +10,7 @@ use rims_core::sample::ImuId;
 use std::process::Command;
 use std::time::Duration;
 
-/// The Python interpreter with `mcap_ros2`, or `None` (skip with a note) outside CI.
+/// The tests' Python (see `common::python`), `None` under the deliberate opt-out.
 fn python() -> Option<String> {
     daemon_support::common::python()
 }

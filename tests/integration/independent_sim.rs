@@ -31,9 +31,9 @@
 //! The seeds are fixed (the same recording every run); `RIMS_ISIM_SEED_OFFSET=n` adds `n` to
 //! each, to run the same checks on other noise realisations.
 //!
-//! The interpreter is found by `common::python()` (`$RIMS_PYTHON`, `python3`, the repo's
-//! `.venv`); it also needs numpy. Without them the test FAILS under `CI=true` and is skipped
-//! with a note otherwise.
+//! The interpreter is `common::python()`: `$RIMS_PYTHON`, or the venv of
+//! `scripts/requirements-test.txt` that it bootstraps into `target/py-venv`; a test FAILS if
+//! it cannot, and is skipped (counted, with a note) only under `RIMS_SKIP_PYTHON=1`.
 
 use crate::common;
 
@@ -72,22 +72,10 @@ struct Run {
     ideal_trajectories: BTreeMap<String, Trajectory>,
 }
 
-/// Python with mcap and numpy, or `None` (skip, outside CI).
+/// The tests' Python (with numpy), or `None` under the deliberate opt-out: see
+/// [`common::python`].
 fn python_with_numpy() -> Option<String> {
-    let py = common::python()?;
-    let ok = Command::new(&py)
-        .args(["-c", "import numpy"])
-        .output()
-        .is_ok_and(|o| o.status.success());
-    if ok {
-        return Some(py);
-    }
-    let msg = format!("{py} cannot import numpy (pip install numpy; .ci/run installs it)");
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{msg}");
-    }
-    eprintln!("SKIPPED (not in CI): {msg}");
-    None
+    common::python()
 }
 
 /// The simulator's `--seed` for a test's base seed (plus `$RIMS_ISIM_SEED_OFFSET`).

@@ -6,8 +6,9 @@
 //!   of the message definitions) is read by `rims-cli info` / `rims-cli export` and by
 //!   `RecordingReader` to exactly the values written.
 //!
-//! The interpreter is `$RIMS_PYTHON` (`.ci/run` points it at a venv), else `python3`. Without
-//! the Python packages these tests FAIL under `CI=true` and are skipped with a note otherwise.
+//! The interpreter is `common::python()`: `$RIMS_PYTHON`, or the venv of
+//! `scripts/requirements-test.txt` that it bootstraps into `target/py-venv`; these tests FAIL
+//! if it cannot, and are skipped (counted, with a note) only under `RIMS_SKIP_PYTHON=1`.
 
 use crate::common;
 

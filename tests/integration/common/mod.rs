@@ -53,34 +53,91 @@ pub fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// The Python interpreter with `mcap` and `mcap_ros2`, or `None` (skip) outside CI.
-/// `$RIMS_PYTHON` if set; otherwise `python3`, then the repository's `.venv` (as `.ci/run`
-/// creates it).
+/// The Python interpreter of the tests' checks against independent implementations (the
+/// `mcap` / `mcap_ros2` interop, the independent simulator, ...), with every package of
+/// `scripts/requirements-test.txt`.
+///
+/// * `$RIMS_PYTHON` if set (an interpreter you provide; nothing is installed into it);
+/// * otherwise the venv `target/py-venv`, which `scripts/py-venv` creates on first use (once
+///   per process here, under a file lock across processes) and re-creates when the list
+///   changes. If it cannot, the calling test FAILS with the script's message, which says
+///   what is missing.
+///
+/// `None` only for the deliberate opt-out `RIMS_SKIP_PYTHON=1` (refused under `CI=true`): the
+/// calling check is then skipped, and every skip prints one line, with the running count,
+/// to the terminal (not to the captured test output).
 #[allow(dead_code)] // not every test binary talks to Python
 pub fn python() -> Option<String> {
-    let candidates = match std::env::var("RIMS_PYTHON") {
-        Ok(py) => vec![py],
-        Err(_) => vec![
-            "python3".to_string(),
-            concat!(env!("CARGO_MANIFEST_DIR"), "/.venv/bin/python").to_string(),
-        ],
-    };
-    for py in &candidates {
-        let ok = Command::new(py)
-            .args(["-c", "import mcap, mcap_ros2.decoder, mcap_ros2.writer"])
-            .output()
-            .is_ok_and(|o| o.status.success());
-        if ok {
-            return Some(py.clone());
-        }
+    if std::env::var_os("RIMS_SKIP_PYTHON").is_some_and(|v| v == "1") {
+        assert!(
+            !std::env::var("CI").is_ok_and(|v| v == "true"),
+            "RIMS_SKIP_PYTHON=1 is not allowed under CI=true: CI runs every Python check"
+        );
+        record_python_skip();
+        return None;
     }
-    let msg = format!(
-        "Python interop side missing: none of {candidates:?} can import mcap and mcap_ros2 \
-         (set RIMS_PYTHON to a venv with `pip install mcap mcap-ros2-support`)"
+    static PYTHON: OnceLock<Result<String, String>> = OnceLock::new();
+    match PYTHON.get_or_init(find_or_bootstrap_python) {
+        Ok(py) => Some(py.clone()),
+        Err(msg) => panic!("{msg}"),
+    }
+}
+
+/// `$RIMS_PYTHON`, or the venv that `scripts/py-venv` keeps in `target/py-venv`.
+fn find_or_bootstrap_python() -> Result<String, String> {
+    if let Ok(py) = std::env::var("RIMS_PYTHON") {
+        return match Command::new(&py).args(["-c", ""]).status() {
+            Ok(s) if s.success() => Ok(py),
+            Ok(s) => Err(format!("RIMS_PYTHON={py} does not run ({s})")),
+            Err(e) => Err(format!("RIMS_PYTHON={py} cannot be started: {e}")),
+        };
+    }
+    // The integration tests' scratch folder is `<target dir>/tmp`.
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .parent()
+        .expect("CARGO_TARGET_TMPDIR is <target>/tmp");
+    let venv = target.join("py-venv");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/py-venv");
+    // stderr goes to the terminal: the first run shows what it installs.
+    let out = Command::new("bash")
+        .arg(&script)
+        .arg(&venv)
+        .stderr(std::process::Stdio::inherit())
+        .output()
+        .map_err(|e| format!("cannot run bash {}: {e}", script.display()))?;
+    if !out.status.success() {
+        return Err(format!(
+            "the Python checks need the venv of scripts/requirements-test.txt and \
+             `scripts/py-venv {}` failed ({}); its last line above says what is missing \
+             (RIMS_SKIP_PYTHON=1 skips these checks deliberately)",
+            venv.display(),
+            out.status
+        ));
+    }
+    let py = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    if py.is_empty() {
+        return Err(format!(
+            "scripts/py-venv {} printed no interpreter",
+            venv.display()
+        ));
+    }
+    Ok(py)
+}
+
+/// Count one deliberately skipped Python check and say so on the terminal.
+fn record_python_skip() {
+    use std::io::Write;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static SKIPPED: AtomicUsize = AtomicUsize::new(0);
+    let n = SKIPPED.fetch_add(1, Ordering::SeqCst) + 1;
+    let thread = std::thread::current();
+    let test = thread.name().unwrap_or("a test");
+    // Written to the process's stderr directly: `eprintln!` would be captured by the
+    // test harness and shown only for failing tests.
+    let _ = writeln!(
+        std::io::stderr().lock(),
+        "RIMS_SKIP_PYTHON=1: skipped the Python check of {test} ({n} Python check{} skipped \
+         so far by this test binary)",
+        if n == 1 { "" } else { "s" }
     );
-    if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{msg}");
-    }
-    eprintln!("SKIPPED (not in CI): {msg}");
-    None
 }
