@@ -18,6 +18,7 @@ fn a_panic_exits_with_code_1_and_names_a_bug() {
             "filter", "--type", "bandstop", "--order", "4", "--fs", "100", "--band", "0.8", "1.25",
         ])
         .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
         .stdout(Stdio::from(writer))
         .stderr(Stdio::piped())
         .output()
