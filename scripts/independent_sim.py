@@ -206,6 +206,24 @@ DEFAULT_COURSE = [
     ("line", 4.0),
 ]
 
+# Named courses (--course): each junction is a stop on a control point.
+COURSE_PRESETS = {
+    # the paper's: a rectangle of straight lines joined by arcs, control points where the lines
+    # meet the arcs (9 with the closing one)
+    "rectangle": ([("line", 10.0), ("arc", (1.5, 90.0)), ("line", 6.0), ("arc", (1.5, 90.0)),
+                   ("line", 10.0), ("arc", (1.5, 90.0)), ("line", 6.0), ("arc", (1.5, 90.0))], False),
+    # one long straight line, stopping every 15 m
+    "straight": ([("line", 15.0), ("line", 15.0), ("line", 15.0), ("line", 15.0)], False),
+    # a closed loop marked on CP1 again at its end
+    "loop": ([("line", 8.0), ("arc", (2.0, 180.0)), ("line", 8.0), ("arc", (2.0, 180.0))], True),
+    # a figure-eight through its centre: r, 270 deg left, 2r, 270 deg right, r (r = 3 m)
+    "figure8": ([("line", 3.0), ("arc", (3.0, 270.0)), ("line", 6.0), ("arc", (3.0, -270.0)),
+                 ("line", 3.0)], True),
+    # the default course pushed backwards throughout (trolley -x first)
+    "backwards": ([("back", 8.0), ("backarc", (1.5, 90.0)), ("back", 6.0), ("backarc", (1.5, -90.0)),
+                   ("back", 5.0), ("backarc", (2.0, -90.0)), ("back", 4.0)], False),
+}
+
 
 def ramp_profile(length, v_max, t_ramp):
     """Raised-cosine speed ramps: returns (duration, v_cruise, t_ramp)."""
@@ -354,8 +372,10 @@ class PlatformRate:
     `steps` = [(t_start, new_rate_rad_s, ramp_s)] (each from the rate the previous steps
     reached). theta, theta', theta'' in closed form (a sum of raised-cosine steps)."""
 
-    def __init__(self, w0, t_on, t_spin, amp, period, t_mod, steps=()):
+    def __init__(self, w0, t_on, t_spin, amp, period, t_mod, steps=(), wander=()):
         self.w0, self.amp, self.period, self.t_mod = w0, amp, period, t_mod
+        # slow wander from t_mod on: w0 * sum a (sin(W v + phi) - sin(phi)), v = t - t_mod
+        self.wander = list(wander)
         self.ramps = [(t_on, w0, t_spin)]  # (start, rate change, duration)
         level = w0
         for t_s, w_new, r_s in steps:
@@ -381,6 +401,12 @@ class PlatformRate:
             th = th + w0 * self.amp * (1.0 - np.cos(om * v)) / om
             w = w + w0 * self.amp * np.sin(om * v)
             wd = wd + np.where(v > 0.0, w0 * self.amp * om * np.cos(om * v), 0.0)
+        v = np.clip(t - self.t_mod, 0.0, None)
+        for amp, om, phi in self.wander:
+            c = self.w0 * amp
+            th = th + c * ((math.cos(phi) - np.cos(om * v + phi)) / om - v * math.sin(phi))
+            w = w + c * (np.sin(om * v + phi) - math.sin(phi))
+            wd = wd + np.where(v > 0.0, c * om * np.cos(om * v + phi), 0.0)
         return th, w, wd
 
 
@@ -453,6 +479,121 @@ def check_kinematics(course, rate, plat_xy, lever, sense, theta0):
         ax_an, ay_an = rot_z_apply(phi, f[:, 0], f[:, 1])
         err = max(np.abs(ax_an - ax_num).max(), np.abs(ay_an - ay_num).max())
         assert err < 2e-4, f"kinematics check failed: {err} m/s^2"
+
+
+# ---------------------------------------------------------------------------------------------
+# Real sensor noise, replayed from static captures (read at run time, never stored)
+# ---------------------------------------------------------------------------------------------
+
+G0 = 9.80665
+ARCSEC = math.pi / 648000.0
+
+# name -> (file under the real-data directory, reader, output quantisation (gyro rad/s,
+# accel m/s^2) of the device, or None where the capture is of increments)
+def _read_hipnuc(path):
+    from scipy.io import loadmat
+
+    m = loadmat(path)
+    return np.radians(np.asarray(m["gyroReading"], dtype=float)), np.asarray(m["accReading"], dtype=float) * G0
+
+
+def _read_adis(path):
+    import warnings
+
+    import rdata
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = rdata.read_rda(path)
+    x = np.asarray(next(iter(d.values())), dtype=float)
+    return np.radians(x[:, 0:3]), x[:, 3:6] * G0
+
+
+def _read_psins(path):
+    with open(path) as fh:
+        lines = [ln for ln in fh if ln.strip() and not ln.startswith("%")]
+    par = [float(v) for v in lines[2].split()]
+    dt = float(lines[1].split()[4]) * 1e-3
+    g = float(lines[1].split()[5])
+    x = np.loadtxt(lines[3:])
+    gyro = x[:, 0:3] * np.array(par[0:3]) * ARCSEC / dt
+    accel = x[:, 3:6] * np.array(par[3:6]) * 1e-6 * g / dt
+    return gyro, accel
+
+
+REPLAY_SOURCES = {
+    "hipnuc": ("static/hipnuc_ch104_static_100hz.mat", _read_hipnuc, (math.radians(0.01), 0.001 * G0)),
+    "adis": ("static/imudata_adis_16405_imu1.rda", _read_adis, (math.radians(0.05), 0.00333 * G0)),
+    "psins": ("static/psins_lasergyro.imu", _read_psins, None),
+}
+
+
+def default_real_data_dir():
+    env = os.environ.get("RIMS_REAL_DATA")
+    if env:
+        return env
+    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "real-data")
+
+
+def adev_1s(x, fs):
+    """Allan deviation at tau = 1 s of the columns of x (non-overlapping clusters)."""
+    m = int(round(fs))
+    k = len(x) // m
+    c = x[: k * m].reshape(k, m, -1).mean(axis=1)
+    return np.sqrt(0.5 * np.mean(np.diff(c, axis=0) ** 2, axis=0))
+
+
+def replay_noise(name, real_data_dir, n, rate_hz, rng):
+    """Two stretches (one per IMU, from disjoint halves of the capture, seeded starts) of n
+    samples of a real static capture's residual (the capture minus its mean per axis), at the
+    capture's own 100 Hz. Returns [(gyro n x 3, accel n x 3)] * 2, the quantisation and the
+    white-noise densities measured on the stretches (Allan deviation at 1 s, rms over axes)."""
+    rel, reader, quant = REPLAY_SOURCES[name]
+    path = os.path.join(real_data_dir, rel)
+    if not os.path.exists(path):
+        raise SystemExit(f"--noise {name}: {path} is missing (set RIMS_REAL_DATA to the real-data directory)")
+    if abs(rate_hz - 100.0) > 1e-9:
+        raise SystemExit(f"--noise {name}: the capture is at 100 Hz; use --rate-hz 100")
+    gyro, accel = reader(path)
+    gyro = gyro - gyro.mean(axis=0)
+    accel = accel - accel.mean(axis=0)
+    total = len(gyro)
+    half = total // 2
+    if n > half:
+        raise SystemExit(f"--noise {name}: the run needs {n} samples per IMU, the capture has {total}")
+    out = []
+    dens = []
+    for i in range(2):
+        start = i * half + int(rng.integers(0, half - n + 1))
+        g, a = gyro[start:start + n].copy(), accel[start:start + n].copy()
+        out.append((g, a))
+        dens.append((float(np.sqrt(np.mean(adev_1s(g, rate_hz) ** 2))),
+                     float(np.sqrt(np.mean(adev_1s(a[:, 0:2], rate_hz) ** 2)))))
+    return out, quant, dens
+
+
+def gauss_markov(rng, n, dt, sigma, tau, cols=3):
+    """First-order Gauss-Markov processes (stationary, std sigma, correlation time tau)."""
+    if sigma <= 0.0:
+        return np.zeros((n, cols))
+    from scipy.signal import lfilter
+
+    phi = math.exp(-dt / tau)
+    q = sigma * math.sqrt(1.0 - phi * phi)
+    e = rng.normal(0.0, 1.0, (n, cols)) * q
+    e[0] = rng.normal(0.0, sigma, cols)
+    return lfilter([1.0], [1.0, -phi], e, axis=0, zi=np.zeros((1, cols)))[0]
+
+
+def residual_matrix(rng, scale, misalign):
+    """I + E: per-axis scale residuals N(0, scale) on the diagonal, small-angle
+    misalignment/non-orthogonality N(0, misalign) off it (six independent terms)."""
+    e = np.diag(rng.normal(0.0, scale, 3)) if scale > 0 else np.zeros((3, 3))
+    if misalign > 0:
+        off = rng.normal(0.0, misalign, (3, 3))
+        np.fill_diagonal(off, 0.0)
+        e += off
+    return np.eye(3) + e
 
 
 # ---------------------------------------------------------------------------------------------
@@ -561,10 +702,11 @@ def setup_toml(a, plat, imus, cps):
             f"accel_bias_m_s2 = {toml_vec(imu['accel_bias_cal'])}",
             f"accel_matrix = {toml_mat(imu['accel_matrix'])}",
         ]
-        if a.gyro_noise > 0.0:
-            lines.append(f"gyro_noise_density_rad_s_sqrt_hz = {a.gyro_noise!r}")
-        if a.accel_noise > 0.0:
-            lines.append(f"accel_noise_density_m_s2_sqrt_hz = {a.accel_noise!r}")
+        gn, an = imu.get("noise", (a.gyro_noise, a.accel_noise))
+        if gn > 0.0:
+            lines.append(f"gyro_noise_density_rad_s_sqrt_hz = {gn!r}")
+        if an > 0.0:
+            lines.append(f"accel_noise_density_m_s2_sqrt_hz = {an!r}")
     lines += ["[course]", f"initial_heading_deg = {a.heading0_deg!r}", "control_points = ["]
     lines += [f"  {{ id = {c['id']}, x = {c['x']!r}, y = {c['y']!r} }}," for c in cps]
     lines += ["]", ""]
@@ -629,8 +771,48 @@ def parse_args(argv):
                    help="scale the calibrated static model's deviation from identity (matrices - I, biases)")
     p.add_argument("--close-on-cp1", action="store_true",
                    help="the course returns to its start and the last stop is marked as CP1 again (no new id)")
+    p.add_argument("--course-preset", choices=sorted(COURSE_PRESETS), default=None,
+                   help="a named course (closed ones are marked on CP1 again at the end); overrides --course")
+    p.add_argument("--rate-wander", type=float, default=0.0,
+                   help="rms relative size of a slow random wander of the rotation rate after the static period")
+    p.add_argument("--rate-wander-period-s", type=float, default=60.0,
+                   help="the wander's shortest period (six sinusoids starting at zero after the static period, "
+                        "periods of 1-4 times this, random signs)")
+    g = p.add_argument_group("calibration residuals (independent per IMU, never mirrored; drawn from the seed)")
+    g.add_argument("--resid-gyro-scale", type=float, default=0.0, help="std of each gyro axis' scale residual")
+    g.add_argument("--resid-gyro-z-scale", default=None, metavar="S1,S2",
+                   help="the z-gyro scale residuals of IMU1 and IMU2, exactly (replaces the drawn ones)")
+    g.add_argument("--resid-gyro-misalign", type=float, default=0.0, help="std of the gyro misalignment terms, rad")
+    g.add_argument("--resid-gyro-bias", type=float, default=0.0, help="std of an extra constant gyro bias, rad/s")
+    g.add_argument("--resid-accel-scale", type=float, default=0.0, help="std of each accelerometer axis' scale residual")
+    g.add_argument("--resid-accel-misalign", type=float, default=0.0, help="std of the accelerometer misalignment terms, rad")
+    g.add_argument("--resid-accel-bias", type=float, default=0.0, help="std of an extra constant accelerometer bias, m/s^2")
+    g = p.add_argument_group("sensor noise")
+    g.add_argument("--noise", choices=["gauss"] + sorted(REPLAY_SOURCES), default="gauss",
+                   help="white Gaussian noise at --gyro-noise/--accel-noise, or the residual of a real static "
+                        "capture (hipnuc: HiPNUC CH104, adis: ADIS16405, psins: PSINS laser gyro) replayed at its "
+                        "own 100 Hz, a different stretch per IMU, with the device's output quantisation")
+    g.add_argument("--noise-scale", type=float, default=1.0, help="multiply the Gaussian noise densities")
+    g.add_argument("--gyro-bias-instability", type=float, default=0.0,
+                   help="std of a Gauss-Markov gyro bias (per axis and IMU), rad/s")
+    g.add_argument("--accel-bias-instability", type=float, default=0.0,
+                   help="std of a Gauss-Markov accelerometer bias (per axis and IMU), m/s^2")
+    g.add_argument("--bias-tau-s", type=float, default=300.0, help="correlation time of those biases, s")
+    g.add_argument("--noise-keys", choices=["auto", "nominal", "measured", "none"], default="auto",
+                   help="noise densities written into the setup: the Gaussian ones (nominal), the replayed "
+                        "stretches' Allan deviation at 1 s (measured), or none; auto = nominal for gauss, "
+                        "measured for a replay")
+    g.add_argument("--real-data", default=None,
+                   help="the real-data directory (default $RIMS_REAL_DATA, else <repo>/../shared/real-data)")
     a = p.parse_args(argv)
+    a.gyro_noise *= a.noise_scale
+    a.accel_noise *= a.noise_scale
     if a.ideal:
+        a.noise = "gauss"
+        a.gyro_bias_instability = a.accel_bias_instability = 0.0
+        a.resid_gyro_scale = a.resid_gyro_misalign = a.resid_gyro_bias = 0.0
+        a.resid_accel_scale = a.resid_accel_misalign = a.resid_accel_bias = 0.0
+        a.resid_gyro_z_scale = None
         a.gyro_noise = a.accel_noise = a.kappa_mean = a.kappa_drift = 0.0
         a.encoder_scale_error = a.tilt_roll_mrad = a.tilt_pitch_mrad = 0.0
     return a
@@ -642,13 +824,27 @@ def main(argv):
     os.makedirs(a.out_dir, exist_ok=True)
     check_cdr_against_docs()
 
-    segments = DEFAULT_COURSE if a.course is None else [tuple(s) for s in json.loads(a.course)]
+    if a.course_preset is not None:
+        segments, closed = COURSE_PRESETS[a.course_preset]
+        a.close_on_cp1 = a.close_on_cp1 or closed
+    else:
+        segments = DEFAULT_COURSE if a.course is None else [tuple(s) for s in json.loads(a.course)]
     course = Course(segments, (a.start_x, a.start_y), math.radians(a.heading0_deg), a.speed, a.ramp_s,
                     a.static_s, a.stop_s, a.final_s)
     w0 = 2.0 * math.pi * a.rot_hz
     steps_r = [tuple(float(v) for v in st.split(":")) for st in a.rate_step]
+    wander = []
+    if a.rate_wander > 0.0:
+        # six components, periods 1-4x the shortest, random phases, rms a.rate_wander overall
+        rng_w = np.random.default_rng([a.seed, 11])
+        per = a.rate_wander_period_s * rng_w.uniform(1.0, 4.0, 6)
+        amp = rng_w.uniform(0.5, 1.0, 6)
+        amp *= a.rate_wander * math.sqrt(2.0) / math.sqrt(np.sum(amp**2))
+        # each starts at zero with a random sign (phase 0 or pi): no step, no mean offset
+        wander = [(float(am), 2.0 * math.pi / float(pr), float(ph))
+                  for am, pr, ph in zip(amp, per, math.pi * rng_w.integers(0, 2, 6))]
     rate = PlatformRate(w0, a.spin_on_s, a.spin_up_s, a.rate_change, a.rate_change_period_s, a.static_s,
-                        [(t_s, 2.0 * math.pi * f_hz, r_s) for t_s, f_hz, r_s in steps_r])
+                        [(t_s, 2.0 * math.pi * f_hz, r_s) for t_s, f_hz, r_s in steps_r], wander)
     plat = [(a.platform_x_m, a.platform_y_m + 0.5 * a.baseline_m), (a.platform_x_m, a.platform_y_m - 0.5 * a.baseline_m)]
     # rotation sense of each platform (+1: counter-clockwise about +z) and initial angles
     senses = (-1.0, 1.0) if a.reverse_rotation else (1.0, -1.0)
@@ -678,6 +874,17 @@ def main(argv):
             r["gyro"][:] = 0.0
             r["accel"][:] = 0.0
 
+    # independent calibration residuals (own random stream: the default recording is unchanged)
+    rng_cal = np.random.default_rng([a.seed, 13])
+    for r in resid:
+        r["gyro_m"] = residual_matrix(rng_cal, a.resid_gyro_scale, a.resid_gyro_misalign)
+        r["accel_m"] = residual_matrix(rng_cal, a.resid_accel_scale, a.resid_accel_misalign)
+        r["gyro"] = r["gyro"] + (rng_cal.normal(0.0, a.resid_gyro_bias, 3) if a.resid_gyro_bias > 0 else 0.0)
+        r["accel"] = r["accel"] + (rng_cal.normal(0.0, a.resid_accel_bias, 3) if a.resid_accel_bias > 0 else 0.0)
+    if a.resid_gyro_z_scale is not None:
+        for r, v in zip(resid, a.resid_gyro_z_scale.split(",")):
+            r["gyro_m"][2, 2] = 1.0 + float(v)
+
     # control points: the start and the end of every segment
     cps = [dict(id=1, x=course.segs[0]["x0"], y=course.segs[0]["y0"])]
     for i, seg in enumerate(course.segs):
@@ -702,6 +909,22 @@ def main(argv):
     omega_nav = (0.0, OMEGA_EARTH * math.cos(lat), OMEGA_EARTH * math.sin(lat))
     t_run = course.duration
 
+    replay, quant, replay_dens = None, None, None
+    if a.noise != "gauss":
+        replay, quant, replay_dens = replay_noise(a.noise, a.real_data or default_real_data_dir(), n, a.rate_hz,
+                                                  np.random.default_rng([a.seed, 17]))
+    rng_bi = np.random.default_rng([a.seed, 19])
+    noise_keys = a.noise_keys
+    if noise_keys == "auto":
+        noise_keys = "nominal" if a.noise == "gauss" else "measured"
+    for i in range(2):
+        if noise_keys == "nominal":
+            imus[i]["noise"] = (a.gyro_noise, a.accel_noise)
+        elif noise_keys == "measured":
+            imus[i]["noise"] = replay_dens[i] if replay_dens is not None else (a.gyro_noise, a.accel_noise)
+        else:
+            imus[i]["noise"] = (0.0, 0.0)
+
     messages = []  # (log_time, topic, stamp, payload)
     for i, sign in enumerate(senses):
         if i == 0:
@@ -715,12 +938,23 @@ def main(argv):
         f, om = sensor_truth(tr, theta0[i] + sign * th, sign * w, sign * wd, plat[i], imus[i]["lever"], a.gravity, tilt, omega_nav)
         kappa = a.kappa_mean + a.kappa_drift * t / t_run
         om[:, 2] += kappa * sign * w  # rotation-correlated: opposite sign on the two IMUs
+        om = om @ resid[i]["gyro_m"].T  # scale and misalignment residuals (identity by default)
+        f = f @ resid[i]["accel_m"].T
         om += resid[i]["gyro"][None, :]
         f += resid[i]["accel"][None, :]
-        om += rng.normal(0.0, a.gyro_noise * math.sqrt(a.rate_hz), om.shape)
-        f += rng.normal(0.0, a.accel_noise * math.sqrt(a.rate_hz), f.shape)
+        if replay is None:
+            om += rng.normal(0.0, a.gyro_noise * math.sqrt(a.rate_hz), om.shape)
+            f += rng.normal(0.0, a.accel_noise * math.sqrt(a.rate_hz), f.shape)
+        else:
+            om += replay[i][0]
+            f += replay[i][1]
+        om += gauss_markov(rng_bi, n, dt, a.gyro_bias_instability, a.bias_tau_s)
+        f += gauss_markov(rng_bi, n, dt, a.accel_bias_instability, a.bias_tau_s)
         raw_om = om @ imus[i]["gyro_matrix"].T + imus[i]["gyro_bias_cal"][None, :]
         raw_f = f @ imus[i]["accel_matrix"].T + imus[i]["accel_bias_cal"][None, :]
+        if quant is not None:  # the device's output resolution
+            raw_om = np.round(raw_om / quant[0]) * quant[0]
+            raw_f = np.round(raw_f / quant[1]) * quant[1]
         topic = f"/imu{i + 1}/data_raw"
         frame = f"imu{i + 1}"
         lat_ns = 2_000_000
@@ -799,11 +1033,15 @@ def main(argv):
     tr = course.state(t10)
     t_settled = a.static_s - (a.spin_on_s + a.spin_up_s) - 1.0
     floor = {}
-    if a.gyro_noise > 0 and a.accel_noise > 0:
-        floor["rims_pair"] = noise_floor(course, legs, a.gyro_noise / math.sqrt(2.0), a.accel_noise / math.sqrt(2.0),
+    gyro_noise, accel_noise = a.gyro_noise, a.accel_noise
+    if replay_dens is not None:  # the replayed stretches' white-noise densities
+        gyro_noise = float(np.mean([d[0] for d in replay_dens]))
+        accel_noise = float(np.mean([d[1] for d in replay_dens]))
+    if gyro_noise > 0 and accel_noise > 0:
+        floor["rims_pair"] = noise_floor(course, legs, gyro_noise / math.sqrt(2.0), accel_noise / math.sqrt(2.0),
                                          t_settled, a.floor_runs, np.random.default_rng(a.seed + 1000))
         # one IMU: its own gyro noise (heading), the pair's accelerometers (as rims_single uses)
-        floor["rims_single"] = noise_floor(course, legs, a.gyro_noise, a.accel_noise / math.sqrt(2.0),
+        floor["rims_single"] = noise_floor(course, legs, gyro_noise, accel_noise / math.sqrt(2.0),
                                            t_settled, a.floor_runs, np.random.default_rng(a.seed + 2000))
     # the single IMU's deterministic heading error from the kappa drift (aligned once, at the
     # end of the static period): integral of (kappa(t) - kappa(t_static)) w_r
@@ -839,6 +1077,11 @@ def main(argv):
             dist_m=tr["dist"].tolist(),
         ),
         noise_floor=floor,
+        # the residual errors each IMU got (after the calibrated model; "true" domain)
+        residuals=[dict(gyro_matrix=r["gyro_m"].tolist(), accel_matrix=r["accel_m"].tolist(),
+                        gyro_bias_rad_s=np.asarray(r["gyro"]).tolist(), accel_bias_m_s2=np.asarray(r["accel"]).tolist())
+                   for r in resid],
+        replayed_noise_density=replay_dens,
         # what the rotation-correlated z-gyro error does to a single IMU aligned once at the end
         # of the static period (the pair cancels it): heading error at the end, and the
         # heading-drift metric of that error alone
