@@ -38,6 +38,19 @@ counter-clockwise from trolley x to body x, trolley_from_body = Rz(theta_i); IMU
   kappa(t) * theta_i' that is common to both sensors, so of opposite sign on the two
   counter-rotating IMUs (the dynamic error the pair cancels, paper section 3);
   then the calibrated static model raw = matrix * true + bias (the setup's SPSE).
+* Scenario knobs (all off by default; each drawn from its own seeded stream, so the default
+  recording does not change): independent per-IMU calibration residuals after the calibrated
+  model (gyro and accelerometer scale, misalignment, bias; never mirrored between the IMUs;
+  `--resid-*`); a slow wander of the platform rate (six sinusoids starting at zero,
+  `--rate-wander`); Gauss-Markov bias instability (`--*-bias-instability`, `--bias-tau-s`);
+  the white noise scaled (`--noise-scale`, e.g. 10 for a WitMotion-class MEMS) or replaced by
+  the residual of a real static capture (`--noise hipnuc|adis|psins`: the capture minus its
+  mean per axis, at its own 100 Hz, one stretch per IMU from disjoint halves of the capture,
+  read at run time from `$RIMS_REAL_DATA` or `<repo>/../shared/real-data` and never stored;
+  the HiPNUC CH104 and ADIS16405 outputs then quantised at the device's resolution, 0.01 and
+  0.05 deg/s, 1 and 3.33 mg); the noise keys written into the setup (`--noise-keys`: the
+  Gaussian densities, the replayed stretches' Allan deviation at 1 s, or none); named courses
+  (`--course-preset rectangle|straight|loop|figure8|backwards`).
 * Encoder: floor(distance * counts_per_metre * (1 + scale_error)), positive forward.
 * IMU2 sampled at an offset from IMU1 (its interval optionally skewed by some ppm); platforms
   and encoder at their own instants;
@@ -48,7 +61,8 @@ lengths, signed turn), the true trajectory of the trolley origin at 10 Hz, and t
 floor of the metrics (Monte Carlo of a reference estimator, see `noise_floor`).
 
 Usage: independent_sim.py OUT_DIR [--seed N] [--rate-hz F] [--rot-hz F] ... (see --help).
-Needs numpy and mcap (`pip install numpy mcap`).
+Needs numpy and mcap (`pip install numpy mcap`); scipy for bias instability and the HiPNUC
+capture, rdata for the ADIS16405 capture (scripts/requirements-test.txt lists them all).
 """
 
 import argparse
