@@ -19,5 +19,6 @@ mod daemon_faults;
 mod daemon_live;
 mod independent_sim;
 mod interop_python;
+mod nav_retuning;
 mod nav_targets;
 mod report_html;

@@ -59,6 +59,7 @@ fn default_paper_scenario_meets_the_targets_over_five_seeds() {
     let table = table.join("\n");
     println!("{table}");
     let (pair, single) = (Method::RimsPair as usize, Method::RimsSingle as usize);
+    // the paper's results (issue 4 targets)
     assert!(drift[pair] <= 0.0015, "rims_pair drift\n{table}");
     assert!(
         drift[single] >= 4.0 * drift[pair],
@@ -70,7 +71,6 @@ fn default_paper_scenario_meets_the_targets_over_five_seeds() {
         "encoder δ\n{table}"
     );
     let fused = delta[Method::Fused as usize];
-    assert!(fused <= 0.003, "fused δ\n{table}");
     for m in Method::ALL {
         assert!(
             fused <= delta[m as usize],
@@ -78,7 +78,34 @@ fn default_paper_scenario_meets_the_targets_over_five_seeds() {
             m.name()
         );
     }
+    // regression guards: every method within 1.3× of what the current code measures
+    for (m, measured_delta, measured_drift) in MEASURED {
+        let (d, h) = (delta[m as usize], drift[m as usize]);
+        assert!(
+            d <= GUARD * measured_delta,
+            "{} δ {d:.5} > {GUARD} × measured {measured_delta}\n{table}",
+            m.name()
+        );
+        assert!(
+            h <= GUARD * measured_drift,
+            "{} drift {h:.6} > {GUARD} × measured {measured_drift}\n{table}",
+            m.name()
+        );
+    }
 }
+
+/// The regression guards' factor over [`MEASURED`].
+const GUARD: f64 = 1.3;
+
+/// Mean δ and heading drift (°/s) per method as the current code measures them here (the
+/// table this test prints; README "Accuracy").
+const MEASURED: [(Method, f64, f64); 5] = [
+    (Method::Zupt, 0.00319, 0.00056),
+    (Method::RimsSingle, 0.00458, 0.0035),
+    (Method::RimsPair, 0.00243, 0.00056),
+    (Method::Encoder, 0.00109, 0.00056),
+    (Method::Fused, 0.00046, 0.00065),
+];
 
 /// Offline `causal` reproduces the live pipeline bit for bit, and the same input gives
 /// bit-identical output twice.
