@@ -18,5 +18,6 @@ mod daemon_faults;
 mod daemon_live;
 mod independent_sim;
 mod interop_python;
+mod nav_hash;
 mod nav_targets;
 mod report_html;
