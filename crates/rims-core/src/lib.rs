@@ -3,6 +3,7 @@
 pub mod allan;
 pub mod calib;
 pub mod clock;
+pub mod dsp;
 pub mod filter;
 pub mod frames;
 pub mod nav;

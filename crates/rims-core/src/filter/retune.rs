@@ -395,7 +395,7 @@ impl RotationFilter {
             },
             live4_f_rot_hz: f64::NAN,
             #[cfg(target_arch = "x86_64")]
-            avx2: simd::has_avx2(),
+            avx2: crate::dsp::lanes::has_avx2_fma(),
             n_sec,
             protos: [NO_PROTO; MAX_SECTIONS],
             a1: [0.0; MAX_SECTIONS],
@@ -605,14 +605,14 @@ impl RotationFilter {
         self.check(state, nch);
         #[cfg(target_arch = "x86_64")]
         {
-            if simd::has_avx512() {
+            if crate::dsp::lanes::has_avx512f_fma() {
                 // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_retuned_avx512(self, state, data, f_rot_hz);
                 }
             }
-            if simd::has_avx2() {
+            if crate::dsp::lanes::has_avx2_fma() {
                 // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
@@ -821,14 +821,14 @@ impl RotationFilter {
     fn frames_fixed(&self, state: &mut BankState, data: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
-            if simd::has_avx512() {
+            if crate::dsp::lanes::has_avx512f_fma() {
                 // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_fixed_avx512(self, state, data);
                 }
             }
-            if simd::has_avx2() {
+            if crate::dsp::lanes::has_avx2_fma() {
                 // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
                 #[allow(unsafe_code)]
                 unsafe {
@@ -973,20 +973,8 @@ impl RotationFilter {
 /// functions are `unsafe` to call: the callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
-pub(crate) mod simd {
+pub(super) mod simd {
     use super::{BankState, RotationFilter};
-
-    /// AVX-512F and FMA.
-    #[inline]
-    pub(super) fn has_avx512() -> bool {
-        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
-    }
-
-    /// AVX2 and FMA (also what the live pipeline's AVX2 copy of its per-epoch work needs).
-    #[inline]
-    pub(crate) fn has_avx2() -> bool {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
 
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn frames_fixed_avx512(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {

@@ -34,10 +34,10 @@
 //! [`FrontEpoch::encoder_count`]: crate::nav::FrontEpoch::encoder_count
 //! [`FrontEpoch::encoder_m`]: crate::nav::FrontEpoch::encoder_m
 
+use crate::dsp::smooth::OnePole;
 use crate::frames::rotate_xy;
-use crate::nav::fusion::OnePole;
 use crate::nav::mechanize::trolley_to_nav;
-use crate::nav::pipeline::Pose;
+use crate::nav::mechanize::Pose;
 use nalgebra::Vector2;
 
 /// Time constant of the live bridge's speed offset `b` (encoder along-track speed minus the
@@ -121,7 +121,7 @@ impl LiveEncoder {
     }
 
     /// One epoch: the encoder method's pose.
-    #[inline(always)]
+    #[inline]
     pub fn step(&mut self, x: &LiveEncoderEpoch) -> Pose {
         let [c, s] = x.heading_unit;
         let (dn, v) = match (self.last_m, x.fresh) {
@@ -245,7 +245,7 @@ impl GapDistributor {
         self.prev_m = encoder_m;
         match (encoder_m, self.last_m) {
             (Some(e), Some(last)) if k > 0 => {
-                let (sn, cs) = crate::nav::trig::sin_cos(psi);
+                let (sn, cs) = crate::dsp::trig::sin_cos(psi);
                 let along = dp[0] * cs + dp[1] * sn;
                 if !fresh {
                     self.gap.push(GapEpoch {
@@ -358,7 +358,7 @@ impl GapDistributor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nav::trig::sin_cos;
+    use crate::dsp::trig::sin_cos;
 
     const DT: f64 = 0.01;
 

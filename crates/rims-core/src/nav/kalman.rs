@@ -24,9 +24,10 @@
 //! two block boundaries. All matrices are fixed-size (stack), so the forward filter never
 //! allocates (the history for the smoother is reserved by the caller).
 
+use crate::dsp::smooth::OnePole;
 use crate::frames::{rotate_xy, wrap_pi};
-use crate::nav::fusion::{origin_accel_from_point, OnePole};
-use crate::nav::pipeline::TURN_RATE_SMOOTHING_S;
+use crate::nav::fusion::origin_accel_from_point;
+use crate::nav::fusion::TURN_RATE_SMOOTHING_S;
 use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -393,7 +394,7 @@ impl FusedFilter {
         }
         // one sin/cos of the propagated heading serves the rotation to the navigation frame,
         // the transition and the block statistics (same values as three separate calls)
-        let (sn, cs) = crate::nav::trig::sin_cos(s.heading_rad);
+        let (sn, cs) = crate::dsp::trig::sin_cos(s.heading_rad);
         let a_n = {
             let v = rotate_xy(Vector2::new(a_t[0], a_t[1]), cs, sn);
             [v.x, v.y]
@@ -492,7 +493,7 @@ impl FusedFilter {
         let p_prior = self.p;
         let n = acc.n as f64;
         let t = acc.t_s.max(1e-9);
-        let (sn, cs) = crate::nav::trig::sin_cos(self.state.heading_rad);
+        let (sn, cs) = crate::dsp::trig::sin_cos(self.state.heading_rad);
         if acc.all_still {
             // ZUPT
             for i in 0..2 {
@@ -529,7 +530,7 @@ impl FusedFilter {
                 .abs();
         if self.cfg.nhc_sigma_m_s > 0.0 && !acc.all_still && turn < self.cfg.nhc_max_turn_rate_rad_s
         {
-            let (sn, cs) = crate::nav::trig::sin_cos(self.state.heading_rad);
+            let (sn, cs) = crate::dsp::trig::sin_cos(self.state.heading_rad);
             let fwd = acc.sum_fwd / n;
             let side = acc.sum_side / n;
             let mut h = Vecn::zeros();

@@ -6,9 +6,10 @@
 //! velocity. All three use the trapezoidal rule, so a constant rate, a constant acceleration
 //! and a linear velocity are integrated exactly.
 
+use crate::dsp::trig::{sin_cos, sin_cos2};
 use crate::frames::rotate_xy;
-use crate::nav::trig::{sin_cos, sin_cos2};
 use nalgebra::Vector2;
+use serde::Serialize;
 
 /// Planar navigation state of the trolley origin.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -83,7 +84,7 @@ impl Mechanizer {
         }
     }
 
-    /// `(sin, cos)` of the current heading ([`crate::nav::trig::sin_cos`]).
+    /// `(sin, cos)` of the current heading ([`crate::dsp::trig::sin_cos`]).
     #[inline]
     pub(crate) fn heading_sin_cos(&mut self) -> (f64, f64) {
         let h = self.state.heading_rad;
@@ -98,14 +99,14 @@ impl Mechanizer {
     }
 
     /// Whether the cached sine and cosine are the current heading's.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn sin_cos_current(&self) -> bool {
         self.sin_cos.0 == self.state.heading_rad.to_bits()
     }
 
     /// The cached `(sin, cos)`, the current heading's (after
     /// [`Mechanizer::update_sin_cos2`] or a rotation by it).
-    #[inline(always)]
+    #[inline]
     pub(crate) fn cached_sin_cos(&self) -> (f64, f64) {
         debug_assert!(self.sin_cos_current());
         (self.sin_cos.1, self.sin_cos.2)
@@ -114,7 +115,7 @@ impl Mechanizer {
     /// Bring the cached sines and cosines of two mechanisers up to their current headings:
     /// both at once, two lanes ([`sin_cos2`]: the bits of [`sin_cos`]), unless both
     /// are current already.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn update_sin_cos2(a: &mut Mechanizer, b: &mut Mechanizer) {
         if a.sin_cos_current() && b.sin_cos_current() {
             return;
@@ -126,7 +127,7 @@ impl Mechanizer {
     }
 
     /// [`trolley_to_nav`] by the current heading.
-    #[inline(always)]
+    #[inline]
     pub fn to_nav(&mut self, v_trolley: [f64; 2]) -> [f64; 2] {
         let (s, c) = self.heading_sin_cos();
         let v = rotate_xy(Vector2::new(v_trolley[0], v_trolley[1]), c, s);
@@ -167,7 +168,7 @@ impl Mechanizer {
     }
 
     /// [`Mechanizer::accel_step`] with `(sin, cos)` of the current heading given.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn accel_step_with(&mut self, a: [f64; 2], dt_s: f64, sin: f64, cos: f64) {
         let v = rotate_xy(Vector2::new(a[0], a[1]), cos, sin);
         self.accel_nav_step([v.x, v.y], dt_s);
@@ -207,12 +208,27 @@ impl Mechanizer {
     /// `v₀ = +0` (held; nothing changes the velocity in between): a zero `prev` leaves
     /// `prev + a` exactly `a` unless that is a zero too, and then `v₁ = +0 + (±0) = +0`
     /// whatever the signs.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn hold_still_zero(&mut self) {
         self.state.v_m_s = [0.0; 2];
         self.prev_accel_nav = [0.0; 2];
         self.has_prev_accel = true;
     }
+}
+
+/// Pose estimate of one method at one epoch.
+#[derive(Clone, Copy, Debug, PartialEq, Default, Serialize)]
+pub struct Pose {
+    /// East, m.
+    pub x_m: f64,
+    /// North, m.
+    pub y_m: f64,
+    /// Heading, rad, counter-clockwise from east (unwrapped).
+    pub heading_rad: f64,
+    /// Velocity east, m/s.
+    pub vx_m_s: f64,
+    /// Velocity north, m/s.
+    pub vy_m_s: f64,
 }
 
 #[cfg(test)]

@@ -3,14 +3,14 @@
 //!
 //! Stages, each its own module and tested unit (sign conventions: [`crate::frames`]):
 //!
-//! 1. [`align`] — time alignment onto IMU1's instants with fixed-capacity buffers;
+//! 1. [`time_align`] — time alignment onto IMU1's instants with fixed-capacity buffers;
 //! 2. [`spse`] — calibrated error models, `true = matrix⁻¹ · (raw − bias)`;
 //! 3. [`platform`] — platform angle from steps (or integrated `ω_rot`), `trolley_from_body = Rz(θ)`;
 //! 4. [`rotation_removal`] — the retuned Butterworth band stop on the trolley-frame
 //!    horizontal accelerations of both IMUs (causal live, zero-phase offline);
 //! 5. [`fusion`] — `ω_rot = (ω₁ − ω₂)/2`, `ω_motion = ω₁ − ω_rot`, the pair mean that cancels
 //!    the turning terms at `±baseline/2`;
-//! 6. [`alignment`] — initial static alignment (gyro bias and platform-rate sensitivity,
+//! 6. [`static_align`] — initial static alignment (gyro bias and platform-rate sensitivity,
 //!    levelling) and zero angular-rate updates at stops;
 //! 7. [`mechanize`] — planar mechanisation from CP1 and `initial_heading_deg`;
 //! 8. [`zupt`] — stop detection and the paper's linear velocity-error correction;
@@ -81,24 +81,28 @@
 //! # Ok::<(), rims_core::nav::NavError>(())
 //! ```
 
-pub mod align;
-pub mod alignment;
+pub mod config;
 pub mod encoder;
+pub mod frontend;
 pub mod fusion;
+pub mod inertial;
 pub mod kalman;
+pub mod live;
 pub mod mechanize;
 pub mod metrics;
 pub mod offline;
-pub mod pipeline;
 pub mod platform;
 pub mod rotation_removal;
 pub mod spse;
-pub mod trig;
+pub mod static_align;
+pub mod time_align;
 pub mod zupt;
 
+pub use config::{Method, NavConfig, NavError};
+pub use frontend::{FrontEpoch, NavInput};
+pub use live::bank::LiveEstimate;
+pub use live::LivePipeline;
+pub use mechanize::Pose;
 pub use offline::{MethodResult, NavOutput, Pipeline, Signals, TrajectoryPoint};
-pub use pipeline::{
-    FrontEpoch, LiveEstimate, LivePipeline, Method, NavConfig, NavError, NavInput, Pose,
-    ZuptCorrection,
-};
 pub use rotation_removal::{FilterTracking, RotationFilterConfig};
+pub use zupt::ZuptCorrection;

@@ -50,13 +50,14 @@ impl StepScale {
     /// `steps = k·quarter + r` with `k` the nearest integer, exactly (`k·quarter` is an
     /// integer below 2⁵³ and the difference of two close doubles is exact), then
     /// `θ = k·π/2 + r·2π/per_rev` with `|r·2π/per_rev| ≤ π/4`, and
-    /// [`crate::nav::trig`]'s kernels take it from there. This is more exact than reducing
+    /// [`crate::dsp::trig`]'s kernels take it from there. This is more exact than reducing
     /// the angle in radians (a rounded multiple of π/2), and cheaper than
-    /// [`StepScale::angle`] followed by [`crate::nav::trig::sin_cos2`], which is the fallback
+    /// [`StepScale::angle`] followed by [`crate::dsp::trig::sin_cos2`], which is the fallback
     /// (other step counts, non-finite or huge steps).
-    #[inline(always)]
+    #[inline]
     fn sin_cos2(&self, steps: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-        use crate::nav::trig::{sin_cos2_reduced_lanes, F2, ROUND};
+        use crate::dsp::lanes::F2;
+        use crate::dsp::trig::{sin_cos2_reduced_lanes, ROUND};
         if let Some((quarter, inv_quarter)) = self.quarter {
             let q = [steps[0] * inv_quarter, steps[1] * inv_quarter];
             // |q| < 2⁵⁰: the rounding trick gives the nearest integer (NaN fails the test)
@@ -70,7 +71,7 @@ impl StepScale {
                 return ([s.lo(), s.hi()], [c.lo(), c.hi()]);
             }
         }
-        crate::nav::trig::sin_cos2([self.angle(steps[0]), self.angle(steps[1])])
+        crate::dsp::trig::sin_cos2([self.angle(steps[0]), self.angle(steps[1])])
     }
 
     /// The angle in `[0, 2π)` of fractional cumulative `steps`.
@@ -97,7 +98,7 @@ fn rem_euclid_by_integer(x: f64, y: f64, inv_y: f64) -> f64 {
 }
 
 /// [`rem_euclid_by_integer`] with its quotient bound `q_max = 2⁵² / y` precomputed.
-#[inline(always)]
+#[inline]
 fn rem_euclid_by_integer_bounded(x: f64, y: f64, inv_y: f64, q_max: f64) -> f64 {
     if !x.is_finite() {
         return x.rem_euclid(y);
@@ -245,7 +246,7 @@ impl PlatformTracker {
 
     /// Angles at this epoch from its step counts, or (without steps) by integrating
     /// `omega_rot_rad_s` over `dt_s`.
-    #[inline(always)]
+    #[inline]
     pub fn update(
         &mut self,
         steps: Option<[f64; 2]>,
@@ -278,7 +279,7 @@ impl PlatformTracker {
                 let d = omega_rot_rad_s * dt_s;
                 self.integrated_rad[0] = (self.integrated_rad[0] + d).rem_euclid(TAU);
                 self.integrated_rad[1] = (self.integrated_rad[1] - d).rem_euclid(TAU);
-                let (sin_theta, cos_theta) = crate::nav::trig::sin_cos2(self.integrated_rad);
+                let (sin_theta, cos_theta) = crate::dsp::trig::sin_cos2(self.integrated_rad);
                 PlatformAngles {
                     sin_theta,
                     cos_theta,

@@ -97,7 +97,7 @@ impl RotationRemover {
 
     /// Filter one frame `[a1x, a1y, a2x, a2y]` (m/s², trolley frame) in place, retuned to
     /// the smoothed measured rate. The first frame initialises the state at rest on itself.
-    #[inline(always)]
+    #[inline]
     pub fn process(&mut self, omega_rot_smoothed_rad_s: f64, frame: &mut [f64; 4]) {
         self.retune(omega_rot_smoothed_rad_s);
         self.filter(frame);
@@ -106,7 +106,7 @@ impl RotationRemover {
     /// The first half of [`RotationRemover::process`]: retune to the smoothed measured rate
     /// as soon as it is known, so that the coefficients' divisions overlap the work that
     /// produces the frame; then [`RotationRemover::filter`].
-    #[inline(always)]
+    #[inline]
     pub fn retune(&mut self, omega_rot_smoothed_rad_s: f64) {
         self.filter
             .retune_live4(self.cfg.f_rot_for(omega_rot_smoothed_rad_s));
@@ -114,7 +114,7 @@ impl RotationRemover {
 
     /// The second half of [`RotationRemover::process`]: filter one frame in place with the
     /// tuning of the last [`RotationRemover::retune`].
-    #[inline(always)]
+    #[inline]
     pub fn filter(&mut self, frame: &mut [f64; 4]) {
         if !self.started {
             self.state.init_steady(frame);

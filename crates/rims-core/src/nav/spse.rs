@@ -58,7 +58,7 @@ impl Planar {
     }
 }
 
-#[inline(always)]
+#[inline]
 fn dot(row: &[f64; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> f64 {
     // the order of nalgebra's `Matrix3 * Vector3` (column by column), so the result is
     // bit-identical to the full correction
@@ -68,9 +68,9 @@ fn dot(row: &[f64; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> f64 {
 
 /// [`dot`] of two rows at once, given as the columns `cols` (lane 0 the first row's), the
 /// same operations lane by lane.
-#[inline(always)]
+#[inline]
 fn dot2(cols: &[[f64; 2]; 3], raw: &Vector3<f64>, bias: &[f64; 3]) -> [f64; 2] {
-    use crate::nav::trig::F2;
+    use crate::dsp::lanes::F2;
     let d = [raw.x - bias[0], raw.y - bias[1], raw.z - bias[2]];
     let c = |j: usize| F2::new(cols[j][0], cols[j][1]);
     let r = c(0) * F2::splat(d[0]) + c(1) * F2::splat(d[1]) + c(2) * F2::splat(d[2]);

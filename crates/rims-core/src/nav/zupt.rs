@@ -15,7 +15,9 @@
 //! [`linear_velocity_correction`] does the offline re-integration; [`SegmentAccumulator`] the
 //! causal closed form (the position correction `e·Σ τ̄_k dt_k / T`).
 
-use crate::nav::align::Ring;
+use crate::dsp::ring::Ring;
+use crate::time::TimestampNs;
+use serde::Serialize;
 
 /// Stop-detector thresholds.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -140,7 +142,7 @@ impl QuietDetector {
     /// filtered acceleration carries transients; `gyro_error` is the current turn-rate error.
     /// `encoder_count` is `None` without an encoder and while it is stale (held): a window
     /// with such a sample gets the IMU criteria only (see [`Self::encoder_decides`]).
-    #[inline(always)]
+    #[inline]
     pub fn push(
         &mut self,
         accel_trolley_m_s2: [f64; 2],
@@ -192,7 +194,7 @@ impl QuietDetector {
     }
 
     /// The tests on the full window whose newest sample is `newest`.
-    #[inline(always)]
+    #[inline]
     fn verdict(
         &mut self,
         newest: WinSample,
@@ -323,6 +325,15 @@ pub fn linear_velocity_correction(
         p[k][1] = p[k - 1][1] + 0.5 * (v[k - 1][1] + v[k][1]) * dt;
     }
     e
+}
+
+/// A ZUPT correction applied at the start of a stop.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ZuptCorrection {
+    /// Start of the stop.
+    pub t: TimestampNs,
+    /// Velocity error found and removed (east/north), m/s.
+    pub velocity_error_m_s: [f64; 2],
 }
 
 #[cfg(test)]

@@ -20,3 +20,4 @@ mod protocol_docs;
 mod protocol_golden;
 mod protocol_proptest;
 mod protocol_witmotion_real;
+mod source_rules;

@@ -369,6 +369,164 @@ impl BiasTrack {
     }
 }
 
+/// Gyro + level error model of one inertial method.
+#[derive(Clone, Debug)]
+pub(crate) struct ErrorState {
+    pub(crate) slope: f64,
+    pub(crate) gyro: BiasTracker,
+    pub(crate) level: [BiasTracker; 2],
+}
+
+pub(crate) struct StopAcc {
+    pub(crate) reg: RateRegression,
+    pub(crate) level: Leveling,
+    pub(crate) t_sum: f64,
+    pub(crate) n: f64,
+}
+
+impl StopAcc {
+    /// Add one stationary sample. The gyro regression takes every settled sample (also
+    /// those before a spin-up, which fix the rate sensitivity); the level only the last
+    /// contiguous settled stretch, since a body-frame bias is constant in the trolley frame
+    /// while the platform stands and averages out only once it turns steadily.
+    /// `settled`: whether the platform rate has settled at this sample
+    /// ([`crate::nav::frontend::settled`]); `omega_rot_rad_s` the smoothed platform rate, `rate`
+    /// the method's turn rate, `accel` its trolley-frame acceleration.
+    pub(crate) fn add(
+        &mut self,
+        settled: bool,
+        omega_rot_rad_s: f64,
+        t_s: f64,
+        rate: f64,
+        accel: [f64; 2],
+    ) {
+        if settled {
+            self.reg.add(omega_rot_rad_s, rate);
+            self.level.add(accel);
+            self.t_sum += t_s;
+            self.n += 1.0;
+        } else {
+            self.level = Leveling::default();
+        }
+    }
+
+    /// [`StopAcc::add`] for the level only (a navigator whose turn rate is
+    /// another's).
+    #[inline]
+    pub(crate) fn add_level_settled(&mut self, settled: bool, t_s: f64, accel: [f64; 2]) {
+        if settled {
+            self.level.add(accel);
+            self.t_sum += t_s;
+            self.n += 1.0;
+        } else {
+            self.level = Leveling::default();
+        }
+    }
+
+    pub(crate) fn new() -> Self {
+        Self {
+            reg: RateRegression::default(),
+            level: Leveling::default(),
+            t_sum: 0.0,
+            n: 0.0,
+        }
+    }
+}
+
+const RATE_SIGMA0: f64 = 1e-5;
+
+pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
+    if acc.n < 1.0 {
+        return;
+    }
+    let t = acc.t_sum / acc.n;
+    if first || !err.gyro.is_initialised() {
+        // the initial alignment; when the first stop had no settled sample (a short initial
+        // static period) it happens at the first stop that has some; without a rate
+        // sensitivity fit (the rate-correlated error then stays in the bias) when the
+        // platform rate did not vary enough there
+        if let Some(fit) = acc.reg.fit(0.5) {
+            err.slope = fit.slope;
+            let r = (fit.residual_std.powi(2) / fit.count).max(1e-16);
+            err.gyro.update(t, fit.bias, r, RATE_SIGMA0);
+        } else if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
+            let r = (s * s / acc.reg.count()).max(1e-16);
+            err.gyro.update(t, m, r, RATE_SIGMA0);
+        }
+    } else if zaru {
+        if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
+            let r = (s * s / acc.reg.count()).max(1e-16);
+            err.gyro.update(t, m, r, RATE_SIGMA0);
+        }
+    }
+    if let Some((m, s)) = acc.level.mean() {
+        for i in 0..2 {
+            // samples after the rotation filter are correlated: inflate
+            let r = (4.0 * s[i] * s[i] / acc.level.count()).max(1e-12);
+            err.level[i].update(t, m[i], r, 0.0);
+        }
+    }
+}
+
+/// A navigator's error model ([`ErrorState`]) as lines in time, refreshed at each stop
+/// update: what every epoch evaluates, without the trackers' `Option`s. A tracker without a
+/// measurement is the zero line (`t_s`, bias and rate 0): `0 + (t − 0).max(0)·0` is the same
+/// `+0` as the tracker's `unwrap_or(0.0)` for every finite `t`.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct ErrorLines {
+    /// Gyro bias line `(t_s, bias, drift rate)`.
+    gyro: (f64, f64, f64),
+    /// Rate sensitivity of the gyro error.
+    slope: f64,
+    /// Level lines per axis `(t_s, bias, drift rate)`.
+    level: [(f64, f64, f64); 2],
+    /// Both level drift rates are zero (the default level model): the level is `level_c`
+    /// at every time.
+    level_const: bool,
+    /// `bias + 0·rate` per axis: `bias + d·rate` for every finite `d ≥ 0` (a signed zero).
+    level_c: [f64; 2],
+}
+
+impl ErrorLines {
+    /// The lines of an error model without measurements: zero everywhere.
+    pub(crate) fn zero() -> Self {
+        Self {
+            level_const: true,
+            ..Self::default()
+        }
+    }
+
+    pub(crate) fn of(err: &ErrorState) -> Self {
+        let line = |b: &BiasTracker| b.line().unwrap_or((0.0, 0.0, 0.0));
+        let level = [line(&err.level[0]), line(&err.level[1])];
+        Self {
+            gyro: line(&err.gyro),
+            slope: err.slope,
+            level,
+            level_const: level[0].2 == 0.0 && level[1].2 == 0.0,
+            level_c: [level[0].1 + 0.0 * level[0].2, level[1].1 + 0.0 * level[1].2],
+        }
+    }
+
+    /// [`BiasTracker::bias_at`] of the gyro (0 before the first measurement) plus the rate
+    /// sensitivity at `omega_rot`.
+    #[inline]
+    pub(crate) fn gyro_error(&self, t_s: f64, omega_rot: f64) -> f64 {
+        let (t, b, r) = self.gyro;
+        (b + (t_s - t).max(0.0) * r) + self.slope * omega_rot
+    }
+
+    /// [`BiasTracker::bias_at`] of both level trackers (0 before the first measurement).
+    #[inline]
+    pub(crate) fn level(&self, t_s: f64) -> [f64; 2] {
+        if self.level_const {
+            return self.level_c;
+        }
+        let at = |(t, b, r): (f64, f64, f64)| b + (t_s - t).max(0.0) * r;
+        [at(self.level[0]), at(self.level[1])]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -25,9 +25,9 @@
 //! (`push_*_ready`): with nothing ready before it, only what the push changed is tested.
 //! The two rotation angles of the IMU2 interpolation are below
 //! `π/4` at any rate that occurs (`|ω·h| < 0.78`, i.e. 12 rev/s at 100 Hz), so their
-//! sines and cosines come from the polynomial kernel of [`crate::nav::trig`] without its
+//! sines and cosines come from the polynomial kernel of [`crate::dsp::trig`] without its
 //! argument reduction — the same operations, so the same bits, as
-//! [`crate::nav::trig::sin_cos`] there — with `sin_cos` itself as the fallback. Both
+//! [`crate::dsp::trig::sin_cos`] there — with `sin_cos` itself as the fallback. Both
 //! angles go through the kernel at once in two SIMD lanes, and the gyro and accelerometer
 //! vectors are rotated and interpolated in two lanes too (SSE2 on x86_64; lane by lane the
 //! scalar operations, so the same bits). The release of an epoch is inlined into the
@@ -35,238 +35,9 @@
 //! rings (`Slots`) are filled at construction and indexed by masked free-running
 //! counters, so a push writes its slot without a first-pass branch or a bounds check.
 
-use crate::nav::pipeline::Recip;
+use crate::dsp::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::time::TimestampNs;
-
-/// A ring buffer of fixed capacity, allocated once.
-///
-/// The storage is reserved in [`Ring::with_capacity`] (rounded up to a power of two, so
-/// that indices wrap by one mask instead of a compare or an integer division) and filled
-/// on the first pass, so no slot needs an `Option` (no tag to write and test per item) and
-/// no push allocates. At most `capacity` items are held: the capacity, [`Ring::is_full`] and
-/// what a push into a full ring drops are those of the capacity asked for, whatever the
-/// storage.
-#[derive(Clone, Debug)]
-pub struct Ring<T: Copy> {
-    /// Slots `0..buf.len()` have been written; `buf.capacity() > mask`. Items are appended
-    /// at `(head + len) & mask`, one slot further each push, so the first pass reaches the
-    /// slots in order.
-    ///
-    /// Invariant (what [`Ring::at`] relies on): `buf.len() == mask + 1` (every slot
-    /// written), or `head + len <= buf.len()`. So every held item's slot,
-    /// `(head + i) & mask` for `i < len`, is below `buf.len()`. It holds when empty
-    /// (`head = len = 0`), and every method keeps it: a push (into a ring that is not full,
-    /// or after dropping the oldest) writes slot `head + len <= buf.len()` (no wrap before
-    /// the storage is full), appending when it is `buf.len()`, so `head + len` stays at
-    /// most `buf.len()`; dropping the oldest moves `head` up by one and `len` down by one
-    /// (no wrap while `head < buf.len() < mask + 1`); `clear` empties; `buf` never shrinks.
-    buf: Vec<T>,
-    /// The storage size (a power of two, at least `cap`) minus 1.
-    mask: usize,
-    cap: usize,
-    head: usize,
-    len: usize,
-}
-
-impl<T: Copy> Ring<T> {
-    /// A ring holding at most `capacity` items (at least 2).
-    pub fn with_capacity(capacity: usize) -> Self {
-        let cap = capacity.max(2);
-        let size = cap.next_power_of_two();
-        Self {
-            buf: Vec::with_capacity(size),
-            mask: size - 1,
-            cap,
-            head: 0,
-            len: 0,
-        }
-    }
-
-    /// `i` wrapped into the storage.
-    #[inline(always)]
-    fn wrap(&self, i: usize) -> usize {
-        i & self.mask
-    }
-
-    #[inline(always)]
-    fn slot(&self, i: usize) -> usize {
-        self.wrap(self.head + i)
-    }
-
-    /// The item in slot `i`, which must hold an item: `i` is `head`, with `len > 0`, or
-    /// `slot(k)` for some `k < len`. Unchecked: those slots are below `buf.len()` (the
-    /// invariant on `buf`; checked in debug builds).
-    #[inline(always)]
-    #[allow(unsafe_code)]
-    fn at(&self, i: usize) -> &T {
-        debug_assert!(i < self.buf.len());
-        // SAFETY: `i` is a held item's slot (the callers), below `buf.len()` (the invariant).
-        unsafe { self.buf.get_unchecked(i) }
-    }
-
-    /// [`Ring::at`], mutably.
-    #[inline(always)]
-    #[allow(unsafe_code)]
-    fn at_mut(&mut self, i: usize) -> &mut T {
-        debug_assert!(i < self.buf.len());
-        // SAFETY: as in `at`.
-        unsafe { self.buf.get_unchecked_mut(i) }
-    }
-
-    /// Number of items held.
-    #[inline]
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    /// Whether the ring is empty.
-    #[inline]
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
-    /// Whether the ring is full.
-    #[inline]
-    pub fn is_full(&self) -> bool {
-        self.len == self.cap
-    }
-
-    /// Append; when full, the oldest item is dropped and returned.
-    #[inline]
-    pub fn push(&mut self, v: T) -> Option<T> {
-        let dropped = if self.len == self.cap {
-            // full, so not empty: `head` holds the oldest item
-            let old = *self.at(self.head);
-            self.head = self.slot(1);
-            self.len -= 1;
-            Some(old)
-        } else {
-            None
-        };
-        // slots are written in order 0, 1, …, size − 1, 0, …: the first pass appends into
-        // the reserved storage (never reallocating), later passes overwrite
-        let idx = self.slot(self.len);
-        if idx < self.buf.len() {
-            self.buf[idx] = v;
-        } else {
-            self.buf.push(v);
-        }
-        self.len += 1;
-        dropped
-    }
-
-    /// Append an item written in place: returns its slot, which holds a stale item (on the
-    /// first pass through the storage, `fill()`) to be overwritten. When full, the oldest item
-    /// is dropped. For large items, which [`Ring::push`] would copy in.
-    #[inline]
-    pub fn push_slot(&mut self, fill: impl FnOnce() -> T) -> &mut T {
-        if self.len == self.cap {
-            self.head = self.slot(1);
-            self.len -= 1;
-        }
-        let idx = self.slot(self.len);
-        if idx >= self.buf.len() {
-            // first pass: slots are reached in order, within the reserved storage
-            self.buf.push(fill());
-        }
-        self.len += 1;
-        // the newest item, `slot(len - 1)`
-        self.at_mut(idx)
-    }
-
-    /// Remove and return the oldest item.
-    #[inline]
-    pub fn pop(&mut self) -> Option<T> {
-        if self.len == 0 {
-            return None;
-        }
-        let v = *self.at(self.head);
-        self.head = self.slot(1);
-        self.len -= 1;
-        Some(v)
-    }
-
-    /// Remove the oldest item and return it by reference (no copy out: for large items).
-    /// The reference is to its slot, which stays untouched until the next push.
-    #[inline]
-    pub fn pop_ref(&mut self) -> Option<&T> {
-        if self.len == 0 {
-            return None;
-        }
-        let i = self.head;
-        self.head = self.slot(1);
-        self.len -= 1;
-        // (held until this call: below `buf.len()`)
-        Some(self.at(i))
-    }
-
-    /// Drop the oldest item (nothing when empty).
-    #[inline]
-    pub fn discard(&mut self) {
-        if self.len > 0 {
-            self.head = self.slot(1);
-            self.len -= 1;
-        }
-    }
-
-    /// The `i`-th oldest item.
-    #[inline]
-    pub fn get(&self, i: usize) -> Option<T> {
-        self.get_ref(i).copied()
-    }
-
-    /// The `i`-th oldest item, by reference.
-    #[inline]
-    pub fn get_ref(&self, i: usize) -> Option<&T> {
-        if i >= self.len {
-            return None;
-        }
-        Some(self.at(self.slot(i)))
-    }
-
-    /// The `i`-th oldest item, mutably.
-    #[inline]
-    pub fn get_mut(&mut self, i: usize) -> Option<&mut T> {
-        if i >= self.len {
-            return None;
-        }
-        let k = self.slot(i);
-        Some(self.at_mut(k))
-    }
-
-    /// The oldest item, by reference (what [`Ring::pop`] would return, without copying it).
-    #[inline]
-    pub fn front(&self) -> Option<&T> {
-        if self.len == 0 {
-            None
-        } else {
-            Some(self.at(self.head))
-        }
-    }
-
-    /// The newest item.
-    #[inline]
-    pub fn last(&self) -> Option<T> {
-        self.last_ref().copied()
-    }
-
-    /// The newest item, by reference.
-    #[inline]
-    pub fn last_ref(&self) -> Option<&T> {
-        if self.len == 0 {
-            None
-        } else {
-            Some(self.at(self.slot(self.len - 1)))
-        }
-    }
-
-    /// Remove everything.
-    pub fn clear(&mut self) {
-        self.head = 0;
-        self.len = 0;
-    }
-}
 
 /// The aligner's buffers: a ring whose storage, exactly a power of two of slots, is written
 /// at construction and never reallocated, indexed by free-running counters. A push writes
@@ -304,42 +75,36 @@ impl<T: Copy> Slots<T> {
     }
 
     /// Slot `i & mask`.
-    #[inline(always)]
-    #[allow(unsafe_code)]
+    #[inline]
     fn at(&self, i: usize) -> &T {
-        debug_assert!(self.buf.len() == self.mask + 1);
-        // SAFETY: `i & mask <= mask < mask + 1 == buf.len()` (the invariant on `buf`)
-        unsafe { self.buf.get_unchecked(i & self.mask) }
+        &self.buf[i & self.mask]
     }
 
     /// [`Slots::at`], mutably.
-    #[inline(always)]
-    #[allow(unsafe_code)]
+    #[inline]
     fn at_mut(&mut self, i: usize) -> &mut T {
-        debug_assert!(self.buf.len() == self.mask + 1);
-        // SAFETY: as in `at`.
-        unsafe { self.buf.get_unchecked_mut(i & self.mask) }
+        &mut self.buf[i & self.mask]
     }
 
     /// Number of items held.
-    #[inline(always)]
+    #[inline]
     fn len(&self) -> usize {
         self.tail.wrapping_sub(self.head)
     }
 
-    #[inline(always)]
+    #[inline]
     fn is_empty(&self) -> bool {
         self.tail == self.head
     }
 
-    #[inline(always)]
+    #[inline]
     fn is_full(&self) -> bool {
         self.len() == self.cap
     }
 
     /// Append; when full, the oldest item is dropped: whether it was. (With `cap` the
     /// storage size, the new item overwrites the oldest one's slot, which is dropped.)
-    #[inline(always)]
+    #[inline]
     fn push(&mut self, v: T) -> bool {
         *self.at_mut(self.tail) = v;
         self.tail = self.tail.wrapping_add(1);
@@ -351,7 +116,7 @@ impl<T: Copy> Slots<T> {
     }
 
     /// The oldest item.
-    #[inline(always)]
+    #[inline]
     fn front(&self) -> Option<&T> {
         if self.is_empty() {
             None
@@ -374,7 +139,7 @@ impl<T: Copy> Slots<T> {
 
     /// Drop items while the second-oldest is at or before `t` (by `time`); then the oldest
     /// item and, if held, the next one (which is after `t`). `None` when empty.
-    #[inline(always)]
+    #[inline]
     fn seek(
         &mut self,
         t: TimestampNs,
@@ -496,18 +261,19 @@ pub struct TimeAligner {
     inv_interval: [Recip; 3],
 }
 
-#[inline(always)]
+#[inline]
 fn lerp(a: f64, b: f64, w: f64) -> f64 {
     a + (b - a) * w
 }
 
-use crate::nav::trig::{kernel_lanes, F2};
+use crate::dsp::lanes::F2;
+use crate::dsp::trig::kernel_lanes;
 
 /// Sines and cosines of two angles (one per lane) below `π/4` in magnitude:
-/// [`crate::nav::trig`]'s kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) in both lanes at
+/// [`crate::dsp::trig`]'s kernel (fdlibm's `__kernel_sin`/`__kernel_cos`) in both lanes at
 /// once. With `|x| < π/4` `trig::sin_cos` reduces by `k = 0` (exactly `r = x`), so this
 /// gives its very bits (checked in the tests).
-#[inline(always)]
+#[inline]
 fn sin_cos_small_lanes(r: F2) -> (F2, F2) {
     kernel_lanes(r)
 }
@@ -567,7 +333,7 @@ impl TimeAligner {
 
     /// Whether a sample at `t` on `stream` is in order; if so, it is recorded as the
     /// stream's newest.
-    #[inline(always)]
+    #[inline]
     fn accept(&mut self, stream: usize, t: TimestampNs) -> bool {
         if t.0 < self.next_t[stream] {
             self.stats.out_of_order += 1;
@@ -592,7 +358,7 @@ impl TimeAligner {
     /// did not before the push (as after a drain): the test then needs only what the push
     /// changed. For IMU2 (and the other streams) that is the stream's gate: IMU1's oldest
     /// sample, its newest and whether its ring is full are what they were.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn push_imu_ready(&mut self, imu: ImuId, s: &ImuSample) -> bool {
         match imu {
             ImuId::Imu1 => {
@@ -638,7 +404,7 @@ impl TimeAligner {
     /// The first `max_wait_ns` of IMU1 data: streams without data are waited for; after
     /// that they are taken to be absent (until they show up). Inlined (no call, which
     /// would make the callers keep their values in saved registers).
-    #[inline(always)]
+    #[inline]
     fn start_wait(&mut self, t: TimestampNs) {
         let first = *self.first_imu1.get_or_insert(t);
         if t.ns_since(first) > self.max_wait_ns {
@@ -654,7 +420,7 @@ impl TimeAligner {
     /// Whether an IMU1 time `t` is below every gate (ready for every stream). Three
     /// compares that mostly stop at the first (IMU2's gate, the latest stream), rather than
     /// a smallest gate kept up to date at every push.
-    #[inline(always)]
+    #[inline]
     fn below_gates(&self, t: u64) -> bool {
         let [g2, gp, ge] = self.gate;
         t < g2 && t < gp && t < ge
@@ -668,7 +434,7 @@ impl TimeAligner {
 
     /// [`Self::push_platforms`], then whether [`Self::ready`]`(false)` holds, provided
     /// that it did not before (see [`Self::push_imu_ready`]).
-    #[inline(always)]
+    #[inline]
     pub(crate) fn push_platforms_ready(&mut self, s: &PlatformSample) -> bool {
         let next = self.next_t[PLATFORMS];
         if !self.accept(PLATFORMS, s.t) {
@@ -724,7 +490,7 @@ impl TimeAligner {
 
     /// [`Self::push_encoder`], then whether [`Self::ready`]`(false)` holds, provided that
     /// it did not before (see [`Self::push_imu_ready`]).
-    #[inline(always)]
+    #[inline]
     pub(crate) fn push_encoder_ready(&mut self, s: &EncoderSample) -> bool {
         if !self.accept(ENCODER, s.t) {
             return false;
@@ -741,7 +507,7 @@ impl TimeAligner {
 
     /// The next aligned epoch, if IMU1's oldest pending sample can be released.
     /// With `flush`, release it even if other streams have not caught up (end of input).
-    #[inline(always)]
+    #[inline]
     pub fn pop(&mut self, flush: bool) -> Option<AlignedEpoch> {
         if !self.ready(flush) {
             return None;
@@ -751,7 +517,7 @@ impl TimeAligner {
 
     /// [`Self::pop`] when the caller has found [`Self::ready`] (for its `flush`): the epoch
     /// of IMU1's oldest sample, which there is.
-    #[inline(always)]
+    #[inline]
     pub(crate) fn pop_ready(&mut self) -> AlignedEpoch {
         debug_assert!(!self.imu1.is_empty());
         let s1 = *self.imu1.at(self.imu1.head);
@@ -776,7 +542,7 @@ impl TimeAligner {
 
     /// The epoch of IMU1's sample `s1`, just taken off its ring. Inlined into the caller
     /// (the drain loop), which writes it in place.
-    #[inline(always)]
+    #[inline]
     fn release(&mut self, s1: ImuSample) -> AlignedEpoch {
         let mut e = AlignedEpoch {
             t: s1.t,
@@ -836,7 +602,7 @@ impl TimeAligner {
 
     /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t` into `out`
     /// (untouched when there are no samples): whether interpolated.
-    #[inline(always)]
+    #[inline]
     fn bracket_imu(
         ring: &mut Slots<ImuSample>,
         t: TimestampNs,
@@ -862,11 +628,11 @@ impl TimeAligner {
     }
 }
 
-/// [`crate::nav::trig::sin_cos`] of two angles (fast turns, NaN).
+/// [`crate::dsp::trig::sin_cos`] of two angles (fast turns, NaN).
 #[cold]
 fn sin_cos_large(x: F2) -> (F2, F2) {
-    let (s0, c0) = crate::nav::trig::sin_cos(x.lo());
-    let (s1, c1) = crate::nav::trig::sin_cos(x.hi());
+    let (s0, c0) = crate::dsp::trig::sin_cos(x.lo());
+    let (s1, c1) = crate::dsp::trig::sin_cos(x.hi());
     (F2::new(s0, s1), F2::new(c0, c1))
 }
 
@@ -874,7 +640,7 @@ fn sin_cos_large(x: F2) -> (F2, F2) {
 /// horizontal components first rotated by `−w·φ` and `b`'s by `(1 − w)·φ` (about z,
 /// [`crate::frames`] conventions). Two lanes: the gyro and the accelerometer (the very
 /// operations of the scalar `interp_rotated_scalar` of the tests, lane by lane).
-#[inline(always)]
+#[inline]
 fn interp_rotated(a: &ImuSample, b: &ImuSample, t: TimestampNs, w: f64, phi: f64) -> ImuSample {
     // lanes: the angles −w·φ and (1 − w)·φ
     let angles = F2::new(-w, 1.0 - w) * F2::splat(phi);
@@ -1052,67 +818,6 @@ mod tests {
         assert!(n >= 4);
     }
 
-    /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the
-    /// oldest item when full, and never grows its storage (a power of two at least the
-    /// capacity), whether the capacity is a power of two or not, also when it is cleared on
-    /// the first pass through its storage (the unchecked slot accesses assert their
-    /// invariant in debug builds).
-    #[test]
-    fn ring_matches_a_bounded_deque() {
-        for (cap, size) in [(5, 8), (4, 4), (2, 2), (9, 16)] {
-            let mut r = Ring::with_capacity(cap);
-            let mut d = std::collections::VecDeque::new();
-            let mut x = 7u64 + cap as u64;
-            for k in 0..3000u64 {
-                x = x
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                if (x >> 20).is_multiple_of(97) {
-                    r.clear();
-                    d.clear();
-                } else if !(x >> 33).is_multiple_of(3) {
-                    let dropped = if (x >> 50).is_multiple_of(2) {
-                        r.push(k)
-                    } else {
-                        let full = r.is_full();
-                        let old = r.front().copied();
-                        *r.push_slot(|| u64::MAX) = k;
-                        if full {
-                            old
-                        } else {
-                            None
-                        }
-                    };
-                    if d.len() == cap {
-                        assert_eq!(dropped, d.pop_front());
-                    } else {
-                        assert_eq!(dropped, None);
-                    }
-                    d.push_back(k);
-                } else if (x >> 40).is_multiple_of(2) {
-                    assert_eq!(r.front().copied(), d.front().copied());
-                    if (x >> 45).is_multiple_of(2) {
-                        assert_eq!(r.pop(), d.pop_front());
-                    } else {
-                        assert_eq!(r.pop_ref().copied(), d.pop_front());
-                    }
-                } else {
-                    r.discard();
-                    d.pop_front();
-                }
-                assert_eq!(r.len(), d.len());
-                assert_eq!(r.is_full(), d.len() == cap);
-                assert_eq!(r.last(), d.back().copied());
-                for i in 0..cap + 1 {
-                    assert_eq!(r.get(i), d.get(i).copied());
-                }
-                assert!(r.buf.capacity() == size && r.buf.len() <= size);
-            }
-            r.clear();
-            assert!(r.is_empty() && r.pop().is_none());
-        }
-    }
-
     /// The aligner's ring behaves like a bounded `VecDeque` through many wrap-arounds of its
     /// storage and of its counters (started just below `usize::MAX`), drops the oldest
     /// item when full (also when the capacity is the storage size, where the new item
@@ -1216,14 +921,14 @@ mod tests {
             let a = [(u - 0.5) * 2.0 * scale, (0.5 - u) * 1.3 * scale];
             let (s, c) = sin_cos_small2(a);
             for i in 0..2 {
-                let (s0, c0) = crate::nav::trig::sin_cos(a[i]);
+                let (s0, c0) = crate::dsp::trig::sin_cos(a[i]);
                 let want = (s0.to_bits(), c0.to_bits());
                 assert_eq!((s[i].to_bits(), c[i].to_bits()), want);
             }
         }
         for a in [0.0, -0.0, SMALL_ANGLE, -SMALL_ANGLE, f64::MIN_POSITIVE] {
             let (s, c) = sin_cos_small2([a, a]);
-            let (s0, c0) = crate::nav::trig::sin_cos(a);
+            let (s0, c0) = crate::dsp::trig::sin_cos(a);
             assert_eq!(
                 (s[0].to_bits(), c[1].to_bits()),
                 (s0.to_bits(), c0.to_bits())
@@ -1247,8 +952,8 @@ mod tests {
             let phi = (next() - 0.5) * 2.0 * SMALL_ANGLE;
             let angles = [-w * phi, (1.0 - w) * phi];
             let s2 = interp_rotated(&a, &b, TimestampNs(3), w, phi);
-            let s = angles.map(|x| crate::nav::trig::sin_cos(x).0);
-            let c = angles.map(|x| crate::nav::trig::sin_cos(x).1);
+            let s = angles.map(|x| crate::dsp::trig::sin_cos(x).0);
+            let c = angles.map(|x| crate::dsp::trig::sin_cos(x).1);
             let s1 = interp_rotated_scalar(&a, &b, TimestampNs(3), w, s, c);
             let bits =
                 |i: &ImuSample| [i.gyro_body_rad_s, i.accel_body_m_s2].map(|v| v.map(f64::to_bits));
@@ -1260,8 +965,9 @@ mod tests {
     /// The aligner as it was before the gates and the two-lane kernel (session 3), kept as
     /// the reference the current one must reproduce bit for bit.
     mod reference {
-        use super::super::{AlignStats, AlignedEpoch, Ring};
-        use crate::nav::pipeline::Recip;
+        use super::super::{AlignStats, AlignedEpoch};
+        use crate::dsp::ring::Ring;
+        use crate::dsp::Recip;
         use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
         use crate::time::TimestampNs;
 
@@ -1448,8 +1154,8 @@ mod tests {
                         let h_ns = b.t.ns_since(a.t) as f64;
                         let w = t.ns_since(a.t) as f64 * inv.of(h_ns);
                         let phi = 0.5 * (a.gyro_body_rad_s.z + b.gyro_body_rad_s.z) * (h_ns * 1e-9);
-                        let (sa, ca) = crate::nav::trig::sin_cos(-w * phi);
-                        let (sb, cb) = crate::nav::trig::sin_cos((1.0 - w) * phi);
+                        let (sa, ca) = crate::dsp::trig::sin_cos(-w * phi);
+                        let (sb, cb) = crate::dsp::trig::sin_cos((1.0 - w) * phi);
                         let lerp_rot =
                             |va: &nalgebra::Vector3<f64>, vb: &nalgebra::Vector3<f64>| {
                                 let ax = ca * va.x - sa * va.y;

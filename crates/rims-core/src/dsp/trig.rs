@@ -45,7 +45,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 ///
 /// Inlined at every use (the navigators' headings, the platform angles' fallback), with the
 /// rare lane-by-lane case out of line.
-#[inline(always)]
+#[inline]
 pub fn sin_cos2(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
     if x[0].is_nan() || x[1].is_nan() || x[0].abs() >= 1_048_576.0 || x[1].abs() >= 1_048_576.0 {
         return sin_cos2_each(x);
@@ -73,7 +73,7 @@ fn sin_cos2_each(x: [f64; 2]) -> ([f64; 2], [f64; 2]) {
 /// `|r_l| ≤ π/4` (a little more is harmless): the kernels and the quadrant selection of
 /// [`sin_cos2`], for callers that reduce more cheaply or more exactly themselves (the
 /// platform angles, reduced in whole quarter turns of steps).
-#[inline(always)]
+#[inline]
 pub(crate) fn sin_cos2_reduced(r: [f64; 2], kf: [f64; 2]) -> ([f64; 2], [f64; 2]) {
     // kf + ROUND is exact (|kf| < 2⁵¹) and carries k in its low bits
     let k_round = F2::new(kf[0], kf[1]) + F2::splat(ROUND);
@@ -84,174 +84,17 @@ pub(crate) fn sin_cos2_reduced(r: [f64; 2], kf: [f64; 2]) -> ([f64; 2], [f64; 2]
 /// [`sin_cos2_reduced`] on lanes, with the quadrants given as `k_round = k + ROUND`
 /// (`k` an integer, `|k| < 2⁵¹`; the sum is exact, and its low mantissa bits are `k`'s
 /// two's complement low bits, so `k mod 4` is its two lowest bits).
-#[inline(always)]
+#[inline]
 pub(crate) fn sin_cos2_reduced_lanes(r: F2, k_round: F2) -> (F2, F2) {
     let (s, c) = kernel_lanes(r);
     // quadrant q: (s, c), (c, −s), (−s, −c), (−c, s); a negation flips the sign bit
     F2::quadrant(s, c, k_round)
 }
 
-/// Two `f64` lanes, operated on lane by lane: SSE2 registers where the build has SSE2
-/// (every x86_64 target: it is part of the baseline), a pair elsewhere. Each lane sees the
-/// very IEEE operations (no fused multiply-add) the scalar code would do, so it gets the
-/// same bits.
-///
-/// The intrinsics are `unsafe` only because they require SSE2, which the `cfg` guarantees.
-#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
-#[allow(unsafe_code)]
-pub(crate) mod lanes {
-    use std::arch::x86_64::{
-        __m128d, _mm_add_pd, _mm_and_si128, _mm_castpd_si128, _mm_castsi128_pd, _mm_cvtsd_f64,
-        _mm_mul_pd, _mm_set1_epi64x, _mm_set1_pd, _mm_set_pd, _mm_setzero_si128, _mm_slli_epi64,
-        _mm_sub_epi64, _mm_sub_pd, _mm_unpackhi_pd, _mm_xor_si128,
-    };
-
-    #[derive(Clone, Copy)]
-    pub(crate) struct F2(__m128d);
-
-    impl F2 {
-        #[inline(always)]
-        pub(crate) fn new(lo: f64, hi: f64) -> Self {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_set_pd(hi, lo) })
-        }
-        #[inline(always)]
-        pub(crate) fn splat(x: f64) -> Self {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_set1_pd(x) })
-        }
-        #[inline(always)]
-        pub(crate) fn lo(self) -> f64 {
-            // SAFETY: SSE2 is enabled (cfg)
-            unsafe { _mm_cvtsd_f64(self.0) }
-        }
-        #[inline(always)]
-        pub(crate) fn hi(self) -> f64 {
-            // SAFETY: SSE2 is enabled (cfg)
-            unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
-        }
-        /// The quadrant selection of `sin_cos`, lane by lane: with `q` the two lowest bits
-        /// of `k_round`'s bit pattern, `(s, c)`, `(c, −s)`, `(−s, −c)`, `(−c, s)` for
-        /// `q = 0, 1, 2, 3` (a swap where bit 0 is set, then sign-bit flips).
-        #[inline(always)]
-        pub(crate) fn quadrant(s: F2, c: F2, k_round: F2) -> (F2, F2) {
-            // SAFETY: SSE2 is enabled (cfg); these are bit operations on register values
-            unsafe {
-                let k = _mm_castpd_si128(k_round.0);
-                let (si, ci) = (_mm_castpd_si128(s.0), _mm_castpd_si128(c.0));
-                // all ones where bit 0 is set: swap
-                let swap = _mm_sub_epi64(_mm_setzero_si128(), _mm_and_si128(k, _mm_set1_epi64x(1)));
-                let d = _mm_and_si128(_mm_xor_si128(si, ci), swap);
-                let (a, b) = (_mm_xor_si128(si, d), _mm_xor_si128(ci, d));
-                // a is negated where bit 1 is set, b where bit 0 xor bit 1 is
-                let bit0 = _mm_slli_epi64::<63>(k);
-                let neg_a = _mm_and_si128(_mm_slli_epi64::<62>(k), _mm_set1_epi64x(i64::MIN));
-                let neg_b = _mm_xor_si128(bit0, neg_a);
-                (
-                    F2(_mm_castsi128_pd(_mm_xor_si128(a, neg_a))),
-                    F2(_mm_castsi128_pd(_mm_xor_si128(b, neg_b))),
-                )
-            }
-        }
-    }
-
-    impl std::ops::Add for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn add(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_add_pd(self.0, o.0) })
-        }
-    }
-    impl std::ops::Sub for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn sub(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_sub_pd(self.0, o.0) })
-        }
-    }
-    impl std::ops::Mul for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn mul(self, o: F2) -> F2 {
-            // SAFETY: SSE2 is enabled (cfg)
-            F2(unsafe { _mm_mul_pd(self.0, o.0) })
-        }
-    }
-}
-
-/// Two `f64` lanes (see the SSE2 version).
-#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-pub(crate) mod lanes {
-    #[derive(Clone, Copy)]
-    pub(crate) struct F2([f64; 2]);
-
-    impl F2 {
-        #[inline(always)]
-        pub(crate) fn new(lo: f64, hi: f64) -> Self {
-            F2([lo, hi])
-        }
-        #[inline(always)]
-        pub(crate) fn splat(x: f64) -> Self {
-            F2([x, x])
-        }
-        #[inline(always)]
-        pub(crate) fn lo(self) -> f64 {
-            self.0[0]
-        }
-        #[inline(always)]
-        pub(crate) fn hi(self) -> f64 {
-            self.0[1]
-        }
-        /// The quadrant selection of `sin_cos` (see the SSE2 version).
-        #[inline(always)]
-        pub(crate) fn quadrant(s: F2, c: F2, k_round: F2) -> (F2, F2) {
-            const SIGN: u64 = 1 << 63;
-            let (mut so, mut co) = ([0.0; 2], [0.0; 2]);
-            for l in 0..2 {
-                let q = k_round.0[l].to_bits() & 3;
-                let (a, b) = if q & 1 == 0 {
-                    (s.0[l], c.0[l])
-                } else {
-                    (c.0[l], s.0[l])
-                };
-                let neg_a = if q & 2 != 0 { SIGN } else { 0 };
-                let neg_b = if q == 1 || q == 2 { SIGN } else { 0 };
-                so[l] = f64::from_bits(a.to_bits() ^ neg_a);
-                co[l] = f64::from_bits(b.to_bits() ^ neg_b);
-            }
-            (F2(so), F2(co))
-        }
-    }
-
-    impl std::ops::Add for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn add(self, o: F2) -> F2 {
-            F2([self.0[0] + o.0[0], self.0[1] + o.0[1]])
-        }
-    }
-    impl std::ops::Sub for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn sub(self, o: F2) -> F2 {
-            F2([self.0[0] - o.0[0], self.0[1] - o.0[1]])
-        }
-    }
-    impl std::ops::Mul for F2 {
-        type Output = F2;
-        #[inline(always)]
-        fn mul(self, o: F2) -> F2 {
-            F2([self.0[0] * o.0[0], self.0[1] * o.0[1]])
-        }
-    }
-}
-
-pub(crate) use lanes::F2;
+use crate::dsp::lanes::F2;
 
 /// [`kernel`] in both lanes at once: the same operations lane by lane, so the same bits.
-#[inline(always)]
+#[inline]
 pub(crate) fn kernel_lanes(r: F2) -> (F2, F2) {
     let k = F2::splat;
     let z = r * r;
@@ -279,7 +122,7 @@ const C5: f64 = 2.087_572_321_298_174_827_90e-9;
 const C6: f64 = -1.135_964_755_778_819_482_65e-11;
 
 /// fdlibm's `__kernel_sin(r, 0, 0)` and `__kernel_cos(r, 0)` for `|r| ≤ π/4`.
-#[inline(always)]
+#[inline]
 fn kernel(r: f64) -> (f64, f64) {
     let z = r * r;
     let ps = S2 + z * (S3 + z * (S4 + z * (S5 + z * S6)));
