@@ -100,8 +100,8 @@ impl RateSteadiness {
 mod tests {
     use super::*;
 
-    /// The smoother as it was before session 5 (a `smoothing` flag tested per sample),
-    /// kept as the reference for the bits.
+    /// A plain reference smoother (a `smoothing` flag tested per sample): the bits
+    /// `OnePole` must reproduce.
     struct OldOnePole {
         tau_s: f64,
         y: f64,

@@ -430,10 +430,10 @@ impl FusedFilter {
         if self.history.is_some() {
             e.left_mul(&mut self.phi);
         }
-        // Reset once, when a rate transient ends. Resetting on every unsettled epoch (as
-        // before) zeroed the bias's cross-covariances each epoch, so under a continuously
-        // changing rate no stop could ever inform the bias again and it leaked into the
-        // velocity and heading (independent simulator, ±35 % over 45 s: 20 mm/m).
+        // Reset once, when a rate transient ends. Resetting on every unsettled epoch would
+        // zero the bias's cross-covariances each epoch, so under a continuously changing
+        // rate no stop could inform the bias again and it would leak into the velocity and
+        // heading (independent simulator, ±35 % over 45 s: 20 mm/m).
         let reset = u.rate_settled && !self.rate_was_settled;
         self.rate_was_settled = u.rate_settled;
         if reset {

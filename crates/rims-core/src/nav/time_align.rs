@@ -962,8 +962,8 @@ mod tests {
         }
     }
 
-    /// The aligner as it was before the gates and the two-lane kernel (session 3), kept as
-    /// the reference the current one must reproduce bit for bit.
+    /// A plain reference aligner (no gates, scalar rotation): the epochs the aligner must
+    /// reproduce bit for bit.
     mod reference {
         use super::super::{AlignStats, AlignedEpoch};
         use crate::dsp::ring::Ring;

@@ -445,8 +445,8 @@ mod tests {
         assert!(out.iter().any(|o| o.1) && out.iter().any(|o| o.2));
     }
 
-    /// The detector as it was before the session-3 rework (plain running sums, `Option`
-    /// counts in the window), kept as the reference for the flags.
+    /// A plain reference detector (plain running sums, `Option` counts in the window): the
+    /// flags the detector must reproduce.
     struct OldDetector {
         cfg: StopConfig,
         margin: usize,
