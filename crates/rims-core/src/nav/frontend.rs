@@ -105,7 +105,7 @@ impl Frontend {
     }
 
     /// [`Frontend::process`] written into `out` (in place, without a copy).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn process_into(
         &mut self,
         e: &AlignedEpoch,

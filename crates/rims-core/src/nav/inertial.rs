@@ -118,7 +118,7 @@ impl InertialNav {
     /// last stop, common to the navigators (read only when `stationary`, advanced by the
     /// caller when not).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub(crate) fn step(
         &mut self,
         kind: Kind,
@@ -136,7 +136,7 @@ impl InertialNav {
     }
 
     /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn enter_stop(&mut self, x: &NavInput, seg: &SegmentAccumulator) {
         // (read only at stationary epochs)
         self.last_correction = None;
@@ -157,7 +157,7 @@ impl InertialNav {
     }
 
     /// At the end of a stop: the stop's measurements update the error model.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn leave_stop(&mut self) {
         if self.in_stop {
             let first = self.stops_done == 0;
@@ -171,7 +171,7 @@ impl InertialNav {
     /// The first half of [`InertialNav::step`] without a lead: the stop bookkeeping and the
     /// heading. The caller then makes sure the mechaniser's sine and cosine are the new
     /// heading's and finishes with [`InertialNav::motion`].
-    #[inline]
+    #[inline(always)]
     pub(crate) fn turn(
         &mut self,
         kind: Kind,
@@ -228,7 +228,7 @@ impl InertialNav {
     /// The second half of [`InertialNav::step`]: velocity and position. When moving, the
     /// mechaniser's cached sine and cosine must be the current heading's (at a stop they
     /// are not needed: [`Mechanizer::hold_still_zero`]).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn motion(
         &mut self,
         x: &NavInput,
@@ -264,7 +264,7 @@ impl InertialNav {
     /// again (bit for bit the same values). This navigator's own turn-rate state is never
     /// used.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub(crate) fn follow(
         &mut self,
         kind: Kind,

@@ -200,6 +200,7 @@ impl PlatformTracker {
     /// commanded rates (rad/s, when given and non-zero) or else at the last step-derived
     /// rates, instead of freezing the angles (a frozen angle makes the single IMU's heading
     /// rate `ω_z,1 − 0`). Without earlier steps it is [`Self::update`] with `held_steps`.
+    #[inline(always)]
     pub fn extrapolate(
         &mut self,
         held_steps: Option<[f64; 2]>,
@@ -246,7 +247,7 @@ impl PlatformTracker {
 
     /// Angles at this epoch from its step counts, or (without steps) by integrating
     /// `omega_rot_rad_s` over `dt_s`.
-    #[inline]
+    #[inline(always)]
     pub fn update(
         &mut self,
         steps: Option<[f64; 2]>,

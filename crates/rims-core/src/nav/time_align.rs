@@ -358,7 +358,7 @@ impl TimeAligner {
     /// did not before the push (as after a drain): the test then needs only what the push
     /// changed. For IMU2 (and the other streams) that is the stream's gate: IMU1's oldest
     /// sample, its newest and whether its ring is full are what they were.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn push_imu_ready(&mut self, imu: ImuId, s: &ImuSample) -> bool {
         match imu {
             ImuId::Imu1 => {
@@ -434,7 +434,7 @@ impl TimeAligner {
 
     /// [`Self::push_platforms`], then whether [`Self::ready`]`(false)` holds, provided
     /// that it did not before (see [`Self::push_imu_ready`]).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn push_platforms_ready(&mut self, s: &PlatformSample) -> bool {
         let next = self.next_t[PLATFORMS];
         if !self.accept(PLATFORMS, s.t) {
@@ -490,7 +490,7 @@ impl TimeAligner {
 
     /// [`Self::push_encoder`], then whether [`Self::ready`]`(false)` holds, provided that
     /// it did not before (see [`Self::push_imu_ready`]).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn push_encoder_ready(&mut self, s: &EncoderSample) -> bool {
         if !self.accept(ENCODER, s.t) {
             return false;
@@ -517,7 +517,7 @@ impl TimeAligner {
 
     /// [`Self::pop`] when the caller has found [`Self::ready`] (for its `flush`): the epoch
     /// of IMU1's oldest sample, which there is.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn pop_ready(&mut self) -> AlignedEpoch {
         debug_assert!(!self.imu1.is_empty());
         let s1 = *self.imu1.at(self.imu1.head);
@@ -542,7 +542,7 @@ impl TimeAligner {
 
     /// The epoch of IMU1's sample `s1`, just taken off its ring. Inlined into the caller
     /// (the drain loop), which writes it in place.
-    #[inline]
+    #[inline(always)]
     fn release(&mut self, s1: ImuSample) -> AlignedEpoch {
         let mut e = AlignedEpoch {
             t: s1.t,

@@ -142,7 +142,7 @@ impl QuietDetector {
     /// filtered acceleration carries transients; `gyro_error` is the current turn-rate error.
     /// `encoder_count` is `None` without an encoder and while it is stale (held): a window
     /// with such a sample gets the IMU criteria only (see [`Self::encoder_decides`]).
-    #[inline]
+    #[inline(always)]
     pub fn push(
         &mut self,
         accel_trolley_m_s2: [f64; 2],

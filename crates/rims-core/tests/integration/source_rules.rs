@@ -20,6 +20,44 @@ const TRICKS_ALLOWED: [&str; 4] = [
     "nav/live/mod.rs",
 ];
 
+/// Per-epoch stage functions the live drain's AVX2 copy must inline to compile them for
+/// AVX2 (`nav/live/mod.rs`, `LivePipeline::drain_one`): `#[inline(always)]` is allowed on
+/// these and nothing else outside [`TRICKS_ALLOWED`].
+const DRAIN_INLINED: [(&str, &str); 22] = [
+    ("nav/time_align.rs", "push_imu_ready"),
+    ("nav/time_align.rs", "push_platforms_ready"),
+    ("nav/time_align.rs", "push_encoder_ready"),
+    ("nav/time_align.rs", "pop_ready"),
+    ("nav/time_align.rs", "release"),
+    ("nav/frontend.rs", "process_into"),
+    ("nav/platform.rs", "update"),
+    ("nav/platform.rs", "extrapolate"),
+    ("nav/zupt.rs", "push"),
+    ("nav/inertial.rs", "step"),
+    ("nav/inertial.rs", "turn"),
+    ("nav/inertial.rs", "motion"),
+    ("nav/inertial.rs", "follow"),
+    ("nav/inertial.rs", "enter_stop"),
+    ("nav/inertial.rs", "leave_stop"),
+    ("nav/live/bank.rs", "commit"),
+    ("nav/live/bank.rs", "emit_oldest"),
+    ("nav/live/bank.rs", "emit"),
+    ("nav/live/bank.rs", "input_slot"),
+    ("nav/live/bank.rs", "push_with"),
+    ("nav/live/bank.rs", "take_ref"),
+    ("nav/live/bank.rs", "flush_with"),
+];
+
+/// The name of the first function declared at or after line `from`.
+fn next_fn(lines: &[&str], from: usize) -> Option<String> {
+    lines[from..].iter().find_map(|l| {
+        let k = l.find("fn ")?;
+        let rest = &l[k + 3..];
+        let end = rest.find(|c: char| !(c.is_alphanumeric() || c == '_'))?;
+        Some(rest[..end].to_string())
+    })
+}
+
 const TRICKS: [&str; 6] = [
     "inline(always)",
     "target_feature(enable",
@@ -88,10 +126,17 @@ fn trick_violations(files: &[(String, String)]) -> Vec<String> {
             continue;
         }
         // test modules too: a trick in a test is still a trick in the crate
-        for (n, line) in text.lines().enumerate() {
+        let lines: Vec<&str> = text.lines().collect();
+        for (n, line) in lines.iter().enumerate() {
             let code = line.split("//").next().unwrap_or("");
             for t in TRICKS {
                 if code.contains(t) {
+                    if t == "inline(always)"
+                        && next_fn(&lines, n)
+                            .is_some_and(|f| DRAIN_INLINED.contains(&(path.as_str(), f.as_str())))
+                    {
+                        continue;
+                    }
                     out.push(format!("{path}:{}: `{t}` outside the allowed files", n + 1));
                 }
             }
@@ -239,9 +284,13 @@ fn planted_violations_are_caught() {
     tricked[i]
         .1
         .push_str("\n#[inline(always)]\nfn planted() {}\n");
+    // (and a drain-inlined name in a file where it is not one)
+    let j = at(&tricked, "nav/spse.rs");
+    tricked[j].1.push_str("\n#[inline(always)]\nfn push() {}\n");
     let v = trick_violations(&tricked);
-    assert_eq!(v.len(), 1, "{v:?}");
-    assert!(v[0].starts_with("nav/zupt.rs:"), "{v:?}");
+    assert_eq!(v.len(), 2, "{v:?}");
+    assert!(v.iter().any(|x| x.starts_with("nav/zupt.rs:")), "{v:?}");
+    assert!(v.iter().any(|x| x.starts_with("nav/spse.rs:")), "{v:?}");
     // the same in a comment is not code
     let mut commented = files.clone();
     commented[i]

@@ -287,7 +287,7 @@ impl NavBank {
 
     /// The slot for the next input, to be written and then [`NavBank::commit`]ted (before
     /// [`NavBank::init`], a scratch slot that `commit` ignores).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn input_slot(&mut self) -> &mut NavInput {
         if self.core.detector.is_none() {
             return &mut self.scratch;
@@ -300,7 +300,7 @@ impl NavBank {
 
     /// Run the stop detector on the input just written into [`NavBank::input_slot`], and
     /// complete the estimates its verdict releases.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn commit(&mut self, sink: &mut impl EstimateSink) {
         let c = &mut self.core;
         let Some(det) = &mut c.detector else {
@@ -353,7 +353,7 @@ impl NavBank {
     }
 
     /// Complete the oldest pending estimate of the delay line (if any) in place.
-    #[inline]
+    #[inline(always)]
     fn emit_oldest(&mut self, quiet: bool, sink: &mut impl EstimateSink) {
         let Some(est) = self.delay.get_mut(self.ready) else {
             return;
@@ -375,7 +375,7 @@ impl NavBank {
 
 impl NavCore {
     /// Complete estimate `est` of its input in place; its ZUPT corrections go to `sink`.
-    #[inline]
+    #[inline(always)]
     pub(crate) fn emit(
         &mut self,
         est: &mut LiveEstimate,
