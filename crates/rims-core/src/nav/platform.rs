@@ -54,7 +54,7 @@ impl StepScale {
     /// the angle in radians (a rounded multiple of π/2), and cheaper than
     /// [`StepScale::angle`] followed by [`crate::dsp::trig::sin_cos2`], which is the fallback
     /// (other step counts, non-finite or huge steps).
-    #[inline]
+    #[inline(always)]
     fn sin_cos2(&self, steps: [f64; 2]) -> ([f64; 2], [f64; 2]) {
         use crate::dsp::lanes::F2;
         use crate::dsp::trig::{sin_cos2_reduced_lanes, ROUND};

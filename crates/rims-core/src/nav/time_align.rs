@@ -602,7 +602,7 @@ impl TimeAligner {
 
     /// Drop samples no longer needed for `t`, then interpolate (or hold) at `t` into `out`
     /// (untouched when there are no samples): whether interpolated.
-    #[inline]
+    #[inline(always)]
     fn bracket_imu(
         ring: &mut Slots<ImuSample>,
         t: TimestampNs,
@@ -640,7 +640,7 @@ fn sin_cos_large(x: F2) -> (F2, F2) {
 /// horizontal components first rotated by `−w·φ` and `b`'s by `(1 − w)·φ` (about z,
 /// [`crate::frames`] conventions). Two lanes: the gyro and the accelerometer (the very
 /// operations of the scalar `interp_rotated_scalar` of the tests, lane by lane).
-#[inline]
+#[inline(always)]
 fn interp_rotated(a: &ImuSample, b: &ImuSample, t: TimestampNs, w: f64, phi: f64) -> ImuSample {
     // lanes: the angles −w·φ and (1 − w)·φ
     let angles = F2::new(-w, 1.0 - w) * F2::splat(phi);

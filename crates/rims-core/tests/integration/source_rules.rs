@@ -23,7 +23,10 @@ const TRICKS_ALLOWED: [&str; 4] = [
 /// Per-epoch stage functions the live drain's AVX2 copy must inline to compile them for
 /// AVX2 (`nav/live/mod.rs`, `LivePipeline::drain_one`): `#[inline(always)]` is allowed on
 /// these and nothing else outside [`TRICKS_ALLOWED`].
-const DRAIN_INLINED: [(&str, &str); 22] = [
+const DRAIN_INLINED: [(&str, &str); 25] = [
+    ("nav/time_align.rs", "bracket_imu"),
+    ("nav/time_align.rs", "interp_rotated"),
+    ("nav/platform.rs", "sin_cos2"),
     ("nav/time_align.rs", "push_imu_ready"),
     ("nav/time_align.rs", "push_platforms_ready"),
     ("nav/time_align.rs", "push_encoder_ready"),
