@@ -1,4 +1,4 @@
-//! Signal-processing building blocks shared by the stages: two-lane arithmetic ([`lanes`],
+//! Signal-processing building blocks shared by the stages: two-lane arithmetic (`lanes`,
 //! the crate's one user of `core::arch`), `sin`/`cos` ([`trig`]), a fixed-capacity ring
 //! ([`ring`]), the platform-rate smoothers ([`smooth`]) and a cached reciprocal
 //! ([`Recip`]). Nothing here knows about navigation.

@@ -253,7 +253,7 @@ impl NavInput {
     /// The fused filter's (stage 10) input for this epoch, exactly as the live pipeline
     /// builds it: the pair's turn rate, the smoothed platform rate, the mean of both IMUs'
     /// filtered accelerations, the encoder distance, the stop detector's verdict
-    /// (`stationary`, from [`LiveEstimate::stationary`]) and whether the platform rate has
+    /// (`stationary`, from [`LiveEstimate::stationary`](crate::nav::LiveEstimate::stationary)) and whether the platform rate has
     /// settled for `cfg`'s settle time.
     pub fn fused_input(&self, stationary: bool, cfg: &NavConfig) -> FusedInput {
         self.fused_input_with(stationary, cfg.settle_s, cfg.settle_periods)

@@ -1,4 +1,4 @@
-//! The causal navigators behind the stop detector's delay line ([`NavBank`]): each epoch's
+//! The causal navigators behind the stop detector's delay line (`NavBank`): each epoch's
 //! [`NavInput`] waits until the detector's verdict for it is known, then every method
 //! completes its [`LiveEstimate`] in place.
 
@@ -25,7 +25,7 @@ pub struct LiveEstimate {
     pub t: TimestampNs,
     /// Whether the trolley is detected standing.
     pub stationary: bool,
-    /// Pose per method ([`Method::ALL`] order); `None` when the method cannot run.
+    /// Pose per method ([`Method::ALL`](crate::nav::Method::ALL) order); `None` when the method cannot run.
     pub poses: [Option<Pose>; 5],
     /// The stages' inputs at this epoch.
     pub input: NavInput,

@@ -2,7 +2,7 @@
 //! ([`crate::nav::time_align`]), stages 1–5 ([`crate::nav::frontend`]), the causal rotation
 //! filter, and the navigators behind the stop detector ([`bank`]).
 //!
-//! [`LivePipeline::drain_one`] is one of the crate's two run-time dispatch points (the
+//! `LivePipeline::drain_one` is one of the crate's two run-time dispatch points (the
 //! other: the filter kernels): the per-epoch work runs as a copy compiled for AVX2 and FMA
 //! where the CPU has them.
 

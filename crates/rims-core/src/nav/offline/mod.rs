@@ -21,7 +21,7 @@
 //! # Memory
 //!
 //! While samples are pushed, the offline pipeline keeps the front end's output for every IMU1
-//! epoch (stages 1–5, the exact [`FrontEpoch`] values), column by column: 121 bytes per
+//! epoch (stages 1–5, the exact [`FrontEpoch`](crate::nav::FrontEpoch) values), column by column: 121 bytes per
 //! epoch. The zero-phase filter runs forward and backward over the whole run, and the smoothed
 //! bias tracks of the ZUPT re-integration need every stop before the first pose can be
 //! computed, so this store is what the offline stages truly need. [`Pipeline::finish_into`]
