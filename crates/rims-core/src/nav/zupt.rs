@@ -15,7 +15,9 @@
 //! [`linear_velocity_correction`] does the offline re-integration; [`SegmentAccumulator`] the
 //! causal closed form (the position correction `e·Σ τ̄_k dt_k / T`).
 
-use crate::nav::align::Ring;
+use crate::dsp::ring::Ring;
+use crate::time::TimestampNs;
+use serde::Serialize;
 
 /// Stop-detector thresholds.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -192,7 +194,7 @@ impl QuietDetector {
     }
 
     /// The tests on the full window whose newest sample is `newest`.
-    #[inline(always)]
+    #[inline]
     fn verdict(
         &mut self,
         newest: WinSample,
@@ -325,6 +327,15 @@ pub fn linear_velocity_correction(
     e
 }
 
+/// A ZUPT correction applied at the start of a stop.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ZuptCorrection {
+    /// Start of the stop.
+    pub t: TimestampNs,
+    /// Velocity error found and removed (east/north), m/s.
+    pub velocity_error_m_s: [f64; 2],
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -434,8 +445,8 @@ mod tests {
         assert!(out.iter().any(|o| o.1) && out.iter().any(|o| o.2));
     }
 
-    /// The detector as it was before the session-3 rework (plain running sums, `Option`
-    /// counts in the window), kept as the reference for the flags.
+    /// A plain reference detector (plain running sums, `Option` counts in the window): the
+    /// flags the detector must reproduce.
     struct OldDetector {
         cfg: StopConfig,
         margin: usize,
