@@ -65,9 +65,17 @@ fn emulator_daemon_twenty_seconds_with_faults_then_cli_and_python_read_it() {
     assert_eq!(files.len(), 1, "{files:?}");
     let file = &files[0];
     let name = file.file_name().unwrap().to_string_lossy().to_string();
+    // Named by date when the machine's clock is synchronised, else by run number.
+    let log = d.log();
+    let form = if log.contains("system clock synchronized") {
+        "rims-YYYYMMDD-HHMMSS.mcap"
+    } else {
+        assert!(log.contains("files are named by run number"), "{log}");
+        "rims-runNNNNNN.mcap"
+    };
     assert!(
-        name.starts_with("rims-") && name.len() == "rims-YYYYMMDD-HHMMSS.mcap".len(),
-        "{name}"
+        name.starts_with(&form[..5]) && name.len() == form.len(),
+        "{name} vs {form}"
     );
     assert!(has_summary(file));
 

@@ -23,7 +23,8 @@ fn last_status(rig: &Rig) -> Status {
 fn bad_config_and_missing_port_never_enable_motors() {
     let _g = serial();
     let rig = Rig::start(&EMU_200HZ);
-    // A mistyped value: key and line named, exit code 2, for check-config and run alike.
+    // A mistyped value: key and line named, exit code 78 (EX_CONFIG), for check-config and run
+    // alike.
     let good = rig.config("rims", &[]);
     let text = std::fs::read_to_string(&good).unwrap();
     let bad = rig.path("bad.toml");
@@ -36,7 +37,7 @@ fn bad_config_and_missing_port_never_enable_motors() {
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(out.status.code(), Some(78), "{args:?}: {err}");
         assert!(err.contains("ports.imu1.baud"), "{err}");
         assert!(err.contains(&format!("bad.toml:{line}")), "{err}");
     }
@@ -51,13 +52,14 @@ fn bad_config_and_missing_port_never_enable_motors() {
         String::from_utf8_lossy(&ok.stderr)
     );
 
-    // A port that does not exist: clear message, exit 2, no command ever reaches the MCU.
+    // A port that does not exist: clear message, exit 69 (EX_UNAVAILABLE: a restart may find
+    // it), no command ever reaches the MCU.
     let missing = rig.path("missing.toml");
     let imu2 = format!("{}/imu2", rig.dir.path().display());
     std::fs::write(&missing, text.replace(&imu2, "/nonexistent/imu2")).unwrap();
     let mut d = Daemon::start(&rig, &missing);
     let status = d.wait(Duration::from_secs(10));
-    assert_eq!(status.code(), Some(2), "{}", d.log());
+    assert_eq!(status.code(), Some(69), "{}", d.log());
     let log = d.log();
     assert!(
         log.contains("cannot open imu2 port /nonexistent/imu2"),

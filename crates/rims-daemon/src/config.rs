@@ -72,7 +72,8 @@ pub struct PortsConfig {
 pub struct RotationConfig {
     /// Platform rate `ω_r`, degrees per second (IMU1 turns at `+rate`, IMU2 at `−rate`).
     pub rate_deg_s: f64,
-    /// Ramp time from standstill to `rate` (and back down on stop), seconds.
+    /// Ramp time from standstill to `rate` (and back down on stop), seconds (default 2).
+    #[serde(default = "default_ramp_s")]
     pub ramp_s: f64,
     /// Home both platforms before starting (default true).
     #[serde(default = "default_true")]
@@ -92,6 +93,9 @@ pub struct RotationConfig {
     pub stall_after_s: f64,
 }
 
+fn default_ramp_s() -> f64 {
+    2.0
+}
 fn default_true() -> bool {
     true
 }
@@ -112,7 +116,9 @@ fn default_stall_after_s() -> f64 {
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RecordingConfig {
-    /// Folder for `rims-YYYYMMDD-HHMMSS.mcap` files (created if missing).
+    /// Folder for the recordings (created if missing; default `/var/lib/rims`, the unit's
+    /// `StateDirectory=`).
+    #[serde(default = "default_output_dir")]
     pub output_dir: PathBuf,
     /// Flush and fsync period, seconds (at most 1).
     #[serde(default = "default_flush_s")]
@@ -131,6 +137,24 @@ pub struct RecordingConfig {
 
 fn default_flush_s() -> f64 {
     1.0
+}
+fn default_output_dir() -> PathBuf {
+    PathBuf::from(DEFAULT_OUTPUT_DIR)
+}
+
+/// Default recording folder (`recording.output_dir`).
+pub const DEFAULT_OUTPUT_DIR: &str = "/var/lib/rims";
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self {
+            output_dir: default_output_dir(),
+            flush_interval_s: default_flush_s(),
+            split_minutes: None,
+            split_megabytes: None,
+            fault_disk_full_after_bytes: None,
+        }
+    }
 }
 
 /// Health thresholds.
@@ -189,6 +213,7 @@ pub struct Config {
 struct RawConfig {
     ports: PortsConfig,
     rotation: RotationConfig,
+    #[serde(default)]
     recording: RecordingConfig,
     #[serde(default)]
     health: HealthConfig,
@@ -207,7 +232,7 @@ struct RawConfig {
 pub struct ConfigError {
     /// File the error is in.
     pub file: String,
-    /// Dotted key (`ports.imu1.baud`), empty for syntax errors.
+    /// Dotted key (`ports.imu1.baud`) or table (`rotation`), empty for syntax errors.
     pub key: String,
     /// One-based line, when known.
     pub line: Option<usize>,
@@ -221,7 +246,9 @@ impl fmt::Display for ConfigError {
         if let Some(line) = self.line {
             write!(f, ":{line}")?;
         }
-        if !self.key.is_empty() {
+        if is_table(&self.key) {
+            write!(f, ": table `[{}]`", self.key)?;
+        } else if !self.key.is_empty() {
             write!(f, ": key `{}`", self.key)?;
         }
         write!(f, ": {}", self.reason)
@@ -264,24 +291,38 @@ impl Config {
             )
         })?;
         let mut unknown: Option<String> = None;
-        let parsed: Result<RawConfig, toml::de::Error> = serde_ignored::deserialize(de, |path| {
+        let mut on_ignored = |path: serde_ignored::Path<'_>| {
             if unknown.is_none() {
                 unknown = Some(path.to_string().replace(".?", ""));
             }
-        });
+        };
+        let mut track = serde_path_to_error::Track::new();
+        let parsed = RawConfig::deserialize(serde_path_to_error::Deserializer::new(
+            serde_ignored::Deserializer::new(de, &mut on_ignored),
+            &mut track,
+        ));
         let config = match parsed {
             Ok(c) => c,
             Err(e) => {
                 let message = e.message().trim().to_string();
-                let line = span_line(text, e.span());
-                let at = line.map(|l| key_at_line(text, l)).unwrap_or_default();
-                let key = match missing_field(&message) {
-                    Some(field) if at.is_empty() => field,
-                    Some(field) => format!("{at}.{field}"),
-                    None => at,
-                };
-                let line = line.or_else(|| locate_key(text, &key));
-                return Err(err(key, line, message));
+                let at = dotted(&track.path());
+                return Err(match missing_field(&message) {
+                    // Missing keys and tables: named by their full path; the line is the
+                    // table that lacks it (none for a missing top-level table).
+                    Some(field) => {
+                        let key = if at.is_empty() {
+                            field
+                        } else {
+                            format!("{at}.{field}")
+                        };
+                        let what = if is_table(&key) { "table" } else { "key" };
+                        err(key, locate_key(text, &at), format!("missing {what}"))
+                    }
+                    None => {
+                        let line = span_line(text, e.span()).or_else(|| locate_key(text, &at));
+                        err(at, line, message)
+                    }
+                });
             }
         };
         if let Some(key) = unknown {
@@ -454,34 +495,46 @@ fn span_line(text: &str, span: Option<std::ops::Range<usize>>) -> Option<usize> 
     Some(before.matches('\n').count() + 1)
 }
 
-/// The dotted key defined on (or the table opened by) a one-based line.
-fn key_at_line(text: &str, line_no: usize) -> String {
-    let mut current = String::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.trim();
-        if let Some(h) = line.strip_prefix('[') {
-            let h = h.trim_start_matches('[');
-            current = h.split(']').next().unwrap_or("").replace(' ', "");
-            if i + 1 == line_no {
-                return current;
-            }
-            continue;
-        }
-        if i + 1 == line_no {
-            return match line.split_once('=') {
-                Some((k, _)) => {
-                    let k = k.trim().trim_matches('"');
-                    if current.is_empty() {
-                        k.to_string()
-                    } else {
-                        format!("{current}.{k}")
-                    }
+/// A serde path as the configuration's dotted key (`ports.imu1.baud`, `setup.course.control_points[1].x`).
+fn dotted(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Map { key } => {
+                if !out.is_empty() {
+                    out.push('.');
                 }
-                None => current,
-            };
+                out.push_str(key);
+            }
+            Segment::Seq { index } => out.push_str(&format!("[{index}]")),
+            Segment::Enum { .. } | Segment::Unknown => {}
         }
     }
-    current
+    out
+}
+
+/// The tables of the file (so a missing one is named `[table]`, not as a key).
+const TABLES: &[&str] = &[
+    "ports",
+    "ports.imu1",
+    "ports.imu2",
+    "ports.mcu",
+    "rotation",
+    "recording",
+    "health",
+    "control",
+    "live",
+    "setup",
+    "setup.trolley",
+    "setup.platforms",
+    "setup.imu1",
+    "setup.imu2",
+    "setup.course",
+];
+
+fn is_table(key: &str) -> bool {
+    TABLES.contains(&key)
 }
 
 /// Best-effort line of a dotted key: the `key =` line inside the table that holds it, else
@@ -576,15 +629,96 @@ mod tests {
         assert!(e.line.is_some());
     }
 
-    #[test]
-    fn missing_key_is_named() {
-        let text: String = EXAMPLE
-            .lines()
-            .filter(|l| !l.starts_with("output_dir"))
+    /// Drop every line for which `drop` says so.
+    fn without(text: &str, drop: impl Fn(&str) -> bool) -> String {
+        text.lines()
+            .filter(|l| !drop(l))
             .map(|l| format!("{l}\n"))
-            .collect();
+            .collect()
+    }
+
+    /// Drop the table `[name]` (header and keys, up to the next header).
+    fn without_table(text: &str, name: &str) -> String {
+        let mut out = String::new();
+        let mut skipping = false;
+        for l in text.lines() {
+            if l.starts_with('[') {
+                skipping = l == format!("[{name}]");
+            }
+            if !skipping {
+                out.push_str(l);
+                out.push('\n');
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn missing_key_is_named_by_its_path() {
+        let text = without(EXAMPLE, |l| l.starts_with("rate_deg_s"));
         let e = Config::parse(&text, "x.toml").unwrap_err();
-        assert!(e.to_string().contains("output_dir"), "{e}");
+        assert_eq!(e.key, "rotation.rate_deg_s", "{e}");
+        let want = text.lines().position(|l| l == "[rotation]").unwrap() + 1;
+        assert_eq!(e.line, Some(want), "{e}");
+        assert!(e.reason.contains("missing"), "{e}");
+        let text = without(EXAMPLE, |l| l.starts_with("protocol = \"mcu\""));
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "ports.mcu.protocol", "{e}");
+        let text = EXAMPLE.replacen("steps_per_revolution = 3200", "", 1);
+        let e = Config::parse(&text, "x.toml").unwrap_err();
+        assert_eq!(e.key, "setup.platforms.steps_per_revolution", "{e}");
+    }
+
+    /// A missing table is named as the table, whatever comes first in the file.
+    #[test]
+    fn missing_table_is_named_by_its_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let start = EXAMPLE.find("[setup.trolley]").unwrap();
+        std::fs::write(
+            dir.path().join("setup.toml"),
+            EXAMPLE[start..].replace("[setup.", "["),
+        )
+        .unwrap();
+        let head = format!("setup_file = \"setup.toml\"\n{}", &EXAMPLE[..start]);
+        for (table, text) in [
+            ("rotation", without_table(EXAMPLE, "rotation")),
+            ("rotation", without_table(&head, "rotation")),
+            ("ports.imu2", without_table(EXAMPLE, "ports.imu2")),
+            ("ports", {
+                let t = without_table(EXAMPLE, "ports.imu1");
+                let t = without_table(&t, "ports.imu2");
+                without_table(&t, "ports.mcu")
+            }),
+        ] {
+            let path = dir.path().join("rims.toml");
+            std::fs::write(&path, &text).unwrap();
+            let e = Config::load(&path).unwrap_err();
+            assert_eq!(e.key, table, "{e}");
+            assert!(e.reason.contains("missing table"), "{e}");
+            assert!(e.to_string().contains(&format!("table `[{table}]`")), "{e}");
+        }
+    }
+
+    /// Keys with a sensible default may be left out: the smallest configuration names the
+    /// ports, the rate and the rig.
+    #[test]
+    fn defaults_fill_the_rest() {
+        let full = Config::parse(EXAMPLE, "rims.toml").unwrap();
+        let start = EXAMPLE.find("[setup.trolley]").unwrap();
+        let ports_end = EXAMPLE.find("[rotation]").unwrap();
+        let minimal = format!(
+            "{}[rotation]\nrate_deg_s = 180.0\n{}",
+            without(&EXAMPLE[..ports_end], |l| l.starts_with("rate_hz")),
+            &EXAMPLE[start..]
+        );
+        let c = Config::parse(&minimal, "min.toml").unwrap();
+        assert_eq!(c.ports, full.ports);
+        assert_eq!(c.rotation, full.rotation);
+        assert_eq!(c.recording, full.recording);
+        assert_eq!(c.health, full.health);
+        assert_eq!(c.control, full.control);
+        assert_eq!(c.live, full.live);
+        assert_eq!(c.recording.output_dir, PathBuf::from(DEFAULT_OUTPUT_DIR));
     }
 
     #[test]

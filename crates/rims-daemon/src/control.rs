@@ -683,6 +683,7 @@ pub fn status_json(ctx: &Context) -> Value {
     json!({
         "state": h.state().name(),
         "time_ns": hostclock::now().0,
+        "host_clock": hostclock::ClockState::at_start().to_json(),
         "uptime_s": ctx.started.elapsed().as_secs_f64(),
         "streams": streams,
         "platforms": {

@@ -14,7 +14,9 @@
 //!   `rims-core` framers; [`stamp`] maps device clocks to the host clock;
 //! * [`writer`] / [`recorder`] — the recording; [`status`] — health counters and `/status`;
 //! * [`platform`] — home, ramp, hold, heartbeat, stall detection, ramp down;
-//! * [`systemd`] — `Type=notify` and the watchdog; [`run`] ties it together;
+//! * [`systemd`] — `Type=notify` and the watchdog; [`logging`] — the journal under systemd,
+//!   stderr elsewhere; [`hostclock`] — the recording's clock and whether the date is trusted;
+//!   [`run`] ties it together;
 //! * [`control`] — the control socket (`rims-cli status`, `rims-cli mark`); [`live`] — live
 //!   navigation recorded on `/nav/pose`;
 //! * [`emulator`] — the rig on pseudo-terminals for tests and benchmarks.
@@ -26,6 +28,7 @@ pub mod emulator;
 pub mod framing;
 pub mod hostclock;
 pub mod live;
+pub mod logging;
 pub mod platform;
 pub mod recorder;
 pub mod run;

@@ -5,9 +5,19 @@
 //! rims-daemon check-config FILE
 //! ```
 //!
-//! Exit codes: 0 stopped cleanly; 1 the recording failed while running (e.g. disk full; what
-//! was written stays readable); 2 bad configuration or a port/file that cannot be opened at
-//! start (motors never enabled).
+//! Exit codes (motors are never enabled when the daemon stops at start, codes ≥ 2), chosen so
+//! the unit's `RestartPreventExitStatus=` can tell a fault that a restart may cure from one it
+//! cannot:
+//!
+//! | code | meaning | restart helps |
+//! |---|---|---|
+//! | 0 | stopped cleanly | — |
+//! | 1 | the recording failed while running (e.g. disk full; what was written stays readable) | maybe |
+//! | 2 | bad command line | no |
+//! | 69 | a serial device missing or not accessible at start (`EX_UNAVAILABLE`) | yes: it may be plugged in |
+//! | 71 | the system refused a thread or signal handler at start (`EX_OSERR`) | maybe |
+//! | 73 | the recording folder or first file cannot be created (`EX_CANTCREAT`) | maybe: a disk may be mounted |
+//! | 78 | bad configuration (`EX_CONFIG`; also `check-config`) | no: fix the file |
 
 use clap::{Parser, Subcommand};
 use rims_daemon::config::{Config, DEFAULT_CONFIG_PATH};
@@ -17,8 +27,16 @@ use std::process::ExitCode;
 
 /// Exit code: the recording failed while running.
 const EXIT_RUNTIME: u8 = 1;
-/// Exit code: bad configuration or start-up failure (nothing was enabled).
-const EXIT_START: u8 = 2;
+/// Exit code: bad command line.
+const EXIT_USAGE: u8 = 2;
+/// Exit code: a serial device is missing or not accessible at start (`EX_UNAVAILABLE`).
+const EXIT_DEVICE: u8 = 69;
+/// Exit code: a thread or signal handler could not be set up at start (`EX_OSERR`).
+const EXIT_OS: u8 = 71;
+/// Exit code: the recording cannot be created at start (`EX_CANTCREAT`).
+const EXIT_CANT_RECORD: u8 = 73;
+/// Exit code: bad configuration (`EX_CONFIG`).
+const EXIT_CONFIG: u8 = 78;
 
 #[derive(Parser)]
 #[command(
@@ -47,18 +65,11 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("RIMS_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    rims_daemon::logging::init();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            let code = if e.use_stderr() { EXIT_START } else { 0 };
+            let code = if e.use_stderr() { EXIT_USAGE } else { 0 };
             let _ = e.print();
             return ExitCode::from(code);
         }
@@ -82,7 +93,7 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("error: {e}");
-                ExitCode::from(EXIT_START)
+                ExitCode::from(EXIT_CONFIG)
             }
         },
         Command::Run { config } => {
@@ -90,7 +101,7 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("error: {e}");
-                    return ExitCode::from(EXIT_START);
+                    return ExitCode::from(EXIT_CONFIG);
                 }
             };
             match run::run(cfg) {
@@ -106,7 +117,13 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("error: {e:#}");
-                    ExitCode::from(EXIT_START)
+                    ExitCode::from(if e.is::<run::DeviceError>() {
+                        EXIT_DEVICE
+                    } else if e.is::<run::StartError>() {
+                        EXIT_CANT_RECORD
+                    } else {
+                        EXIT_OS
+                    })
                 }
             }
         }

@@ -1,4 +1,6 @@
-//! Recording files: `rims-YYYYMMDD-HHMMSS.mcap` (UTC) in the output folder, written through
+//! Recording files: `rims-YYYYMMDD-HHMMSS.mcap` (UTC) in the output folder when the system
+//! clock is synchronised, `rims-runNNNNNN.mcap` from the persistent run counter
+//! ([`RUN_COUNTER_FILE`]) when it is not ([`crate::hostclock::ClockState`]); written through
 //! `rims-record`, flushed and `fsync`ed at least every `recording.flush_interval_s`, split
 //! into a new file by duration or size when configured.
 
@@ -61,12 +63,55 @@ impl Seek for OutFile {
 
 /// One open recording file.
 pub struct Recording {
+    run: u64,
     writer: Option<RecordingWriter<BufWriter<OutFile>>>,
     sync: File,
     path: PathBuf,
     opened: Instant,
     last_fsync: Instant,
     bytes_at_flush: u64,
+}
+
+/// The run counter in the output folder: the number of the last file begun there (one line,
+/// decimal). Every file takes the next number, whatever the clock; it names the file when the
+/// date cannot be trusted.
+pub const RUN_COUNTER_FILE: &str = "rims-run-counter";
+
+/// `rims-runNNNNNN.mcap` for a run number.
+pub fn run_file_name(run: u64) -> String {
+    format!("rims-run{run:06}.mcap")
+}
+
+/// Take the next run number in `dir`: one more than both the counter file and the highest
+/// `rims-runNNNNNN*.mcap` present (so a lost or reset counter never reuses a name there), and
+/// store it (written to a temporary file, `fsync`ed, renamed over the counter).
+pub fn next_run_number(dir: &Path) -> io::Result<u64> {
+    let path = dir.join(RUN_COUNTER_FILE);
+    let stored = match std::fs::read_to_string(&path) {
+        Ok(t) => t.trim().parse::<u64>().unwrap_or(0),
+        Err(e) if e.kind() == io::ErrorKind::NotFound => 0,
+        Err(e) => return Err(e),
+    };
+    let mut highest = stored;
+    for entry in std::fs::read_dir(dir)? {
+        let name = entry?.file_name();
+        let name = name.to_string_lossy();
+        if let Some(rest) = name.strip_prefix("rims-run") {
+            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+            if let Ok(n) = digits.parse::<u64>() {
+                highest = highest.max(n);
+            }
+        }
+    }
+    let next = highest + 1;
+    let tmp = dir.join(format!(".{RUN_COUNTER_FILE}.tmp"));
+    {
+        let mut f = File::create(&tmp)?;
+        writeln!(f, "{next}")?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, &path)?;
+    Ok(next)
 }
 
 /// `rims-YYYYMMDD-HHMMSS.mcap` for a UNIX time in seconds (UTC).
@@ -93,13 +138,35 @@ pub fn file_name(unix_s: u64) -> String {
 }
 
 impl Recording {
-    /// Create a new file in `cfg.output_dir` named after the current UTC time (with `-N`
-    /// appended should that name exist already).
+    /// Create a new file in `cfg.output_dir` named after the current UTC time, or after the
+    /// next run number when the clock is not trusted (with `-N` appended should that name
+    /// exist already).
     pub fn create(cfg: &RecordingConfig, setup_toml: &str) -> Result<Recording, RecordError> {
+        Self::create_with_clock(cfg, setup_toml, &crate::hostclock::ClockState::at_start())
+    }
+
+    /// [`Recording::create`] with the clock's state given.
+    pub fn create_with_clock(
+        cfg: &RecordingConfig,
+        setup_toml: &str,
+        clock: &crate::hostclock::ClockState,
+    ) -> Result<Recording, RecordError> {
         std::fs::create_dir_all(&cfg.output_dir)
             .map_err(|e| RecordError::io(format!("create {}", cfg.output_dir.display()), e))?;
-        let unix_s = crate::hostclock::now().0 / 1_000_000_000;
-        let base = file_name(unix_s);
+        let run = next_run_number(&cfg.output_dir).map_err(|e| {
+            RecordError::io(
+                format!(
+                    "update the run counter {}",
+                    cfg.output_dir.join(RUN_COUNTER_FILE).display()
+                ),
+                e,
+            )
+        })?;
+        let base = if clock.dates_trusted() {
+            file_name(crate::hostclock::now().0 / 1_000_000_000)
+        } else {
+            run_file_name(run)
+        };
         let mut path = cfg.output_dir.join(&base);
         let mut n = 1;
         let file = loop {
@@ -127,8 +194,9 @@ impl Recording {
             OutFile::new(file, cfg.fault_disk_full_after_bytes),
         );
         let writer = RecordingWriter::new(out, setup_toml, options)?;
-        tracing::info!("recording to {}", path.display());
+        tracing::info!("recording to {} (run {run})", path.display());
         Ok(Recording {
+            run,
             writer: Some(writer),
             sync,
             path,
@@ -136,6 +204,11 @@ impl Recording {
             last_fsync: Instant::now(),
             bytes_at_flush: 0,
         })
+    }
+
+    /// The file's run number ([`RUN_COUNTER_FILE`]).
+    pub fn run(&self) -> u64 {
+        self.run
     }
 
     /// The file's path.
@@ -238,6 +311,61 @@ mod tests {
         assert_eq!(file_name(1_797_212_350), "rims-20261214-013910.mcap");
         // Leap day 2024-02-29 23:59:59
         assert_eq!(file_name(1_709_251_199), "rims-20240229-235959.mcap");
+    }
+
+    /// Every file takes the next run number, kept across restarts in the counter file; the
+    /// name is the date only when the clock is synchronised.
+    #[test]
+    fn run_counter_names_files_when_the_clock_is_untrusted() {
+        use crate::hostclock::{ClockState, KernelClock};
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = RecordingConfig {
+            output_dir: dir.path().join("data"),
+            ..RecordingConfig::default()
+        };
+        let now_ns = crate::hostclock::now().0;
+        let kernel = |synchronized| {
+            Some(KernelClock {
+                synchronized,
+                max_error_us: 0,
+                est_error_us: 0,
+            })
+        };
+        let free = ClockState::judge(now_ns, kernel(false), 0);
+        let synced = ClockState::judge(now_ns, kernel(true), 0);
+        let before_build = ClockState::judge(now_ns, kernel(true), u64::MAX);
+        let mut names = Vec::new();
+        for clock in [&free, &free, &synced, &before_build] {
+            let r = Recording::create_with_clock(&cfg, "", clock).unwrap();
+            names.push((r.run(), r.finish().unwrap().0));
+        }
+        let name = |i: usize| {
+            names[i]
+                .1
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .to_string()
+        };
+        assert_eq!(names.iter().map(|n| n.0).collect::<Vec<_>>(), [1, 2, 3, 4]);
+        assert_eq!(name(0), "rims-run000001.mcap");
+        assert_eq!(name(1), "rims-run000002.mcap");
+        let s = now_ns / 1_000_000_000;
+        assert!(
+            [file_name(s), file_name(s + 1), file_name(s + 2)].contains(&name(2)),
+            "{}",
+            name(2)
+        );
+        assert_eq!(name(3), "rims-run000004.mcap");
+        let counter = cfg.output_dir.join(RUN_COUNTER_FILE);
+        assert_eq!(std::fs::read_to_string(&counter).unwrap(), "4\n");
+        // A lost counter does not reuse a name still in the folder.
+        std::fs::remove_file(&counter).unwrap();
+        assert_eq!(next_run_number(&cfg.output_dir).unwrap(), 5);
+        std::fs::write(&counter, "garbage").unwrap();
+        assert_eq!(next_run_number(&cfg.output_dir).unwrap(), 5);
+        std::fs::write(&counter, "41\n").unwrap();
+        assert_eq!(next_run_number(&cfg.output_dir).unwrap(), 42);
     }
 
     #[test]

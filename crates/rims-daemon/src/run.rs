@@ -28,6 +28,13 @@ pub enum Outcome {
 #[error("{0}")]
 pub struct StartError(pub String);
 
+/// A serial port could not be opened at start (missing device, no permission): nothing was
+/// enabled. `rims-daemon` exits with its own code for it, so systemd may retry (the device
+/// may appear) while a bad configuration stops for good.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct DeviceError(pub String);
+
 /// Run the daemon until a signal or a recording failure.
 pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -44,6 +51,14 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     )
     .context("install SIGXFSZ handler")?;
 
+    // The clock is judged once, now, and never waited for.
+    let clock = crate::hostclock::ClockState::at_start();
+    if clock.dates_trusted() {
+        tracing::info!("{}", clock.describe());
+    } else {
+        tracing::warn!("{}", clock.describe());
+    }
+
     // Open all ports first: a missing port stops us before any command is sent.
     let mut ports = Vec::new();
     for (id, pc) in [
@@ -52,7 +67,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         (PortId::Mcu, &cfg.ports.mcu),
     ] {
         let p = open_port(pc).map_err(|e| {
-            StartError(format!(
+            DeviceError(format!(
                 "cannot open {} port {} (ports.{}.path): {e}; motors not enabled",
                 id.name(),
                 pc.path.display(),

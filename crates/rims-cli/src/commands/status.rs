@@ -224,6 +224,21 @@ pub fn render(s: &Value) -> String {
         "rims-daemon: {state} (up {:.1} s)\n",
         num(&s["uptime_s"]).unwrap_or(0.0)
     ));
+    if let Some(trust) = s["host_clock"]["trust"].as_str() {
+        let offset = num(&s["host_clock"]["wall_offset_ns"]).unwrap_or(0.0) * 1e-9;
+        o.push_str(&match trust {
+            "synchronized" => "host clock: synchronized".to_string(),
+            "unsynchronized" => "host clock: NOT synchronized at start (no time service): dates may be wrong, files named by run number".to_string(),
+            "before_build" => "host clock: before the build date at start: dates are wrong, files named by run number".to_string(),
+            other => format!("host clock: {other} (unverified): files named by run number"),
+        });
+        if offset.abs() >= 0.5 {
+            o.push_str(&format!(
+                "; wall clock stepped {offset:+.1} s since start (stamps keep the start mapping)"
+            ));
+        }
+        o.push('\n');
+    }
     o.push_str(&format!(
         "{:<6} {:>4} {:>8} {:>10} {:>6} {:>6} {:>5} {:>6} {:>6} {:>6} {:>7} {:>7}\n",
         "stream",
@@ -347,6 +362,21 @@ mod tests {
         assert!(t.starts_with("rims-daemon: starting"));
         assert!(t.contains("no estimate yet"));
         assert!(t.contains("faults: none"));
+    }
+
+    #[test]
+    fn renders_the_host_clock_state() {
+        let t = render(&json!({"state": "ok", "streams": [],
+            "host_clock": {"trust": "unsynchronized", "wall_offset_ns": 3_600_000_000_000i64}}));
+        assert!(t.contains("host clock: NOT synchronized"), "{t}");
+        assert!(t.contains("files named by run number"), "{t}");
+        assert!(
+            t.contains("wall clock stepped +3600.0 s since start"),
+            "{t}"
+        );
+        let t = render(&json!({"state": "ok", "streams": [],
+            "host_clock": {"trust": "synchronized", "wall_offset_ns": 1000}}));
+        assert!(t.contains("host clock: synchronized\n"), "{t}");
     }
 
     #[test]
