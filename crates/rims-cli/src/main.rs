@@ -40,6 +40,33 @@ enum Command {
     Status(commands::status::Args),
     /// Record a control-point mark through the running daemon.
     Mark(commands::mark::Args),
+    /// Write man pages and shell completions into a folder (packaging only).
+    #[cfg(feature = "gen-docs")]
+    #[command(hide = true)]
+    GenerateDocs {
+        /// Output folder (`man/`, `completions/` inside).
+        out: std::path::PathBuf,
+    },
+}
+
+/// Write the man pages (one per command and subcommand) and the bash, zsh and fish
+/// completions of `cmd` into `out/man` and `out/completions` (for the Debian package).
+#[cfg(feature = "gen-docs")]
+fn generate_docs(mut cmd: clap::Command, out: &std::path::Path) -> std::io::Result<()> {
+    let name = cmd.get_name().to_string();
+    let man = out.join("man");
+    let completions = out.join("completions");
+    std::fs::create_dir_all(&man)?;
+    std::fs::create_dir_all(&completions)?;
+    clap_mangen::generate_to(cmd.clone(), &man)?;
+    for shell in [
+        clap_complete::Shell::Bash,
+        clap_complete::Shell::Zsh,
+        clap_complete::Shell::Fish,
+    ] {
+        clap_complete::generate_to(shell, &mut cmd, &name, &completions)?;
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -55,6 +82,10 @@ fn main() -> ExitCode {
         Command::Allan(args) => commands::allan::run(args),
         Command::Status(args) => commands::status::run(args),
         Command::Mark(args) => commands::mark::run(args),
+        #[cfg(feature = "gen-docs")]
+        Command::GenerateDocs { out } => {
+            generate_docs(<Cli as clap::CommandFactory>::command(), &out).map_err(Into::into)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
