@@ -5,9 +5,19 @@
 //! rims-daemon check-config FILE
 //! ```
 //!
-//! Exit codes: 0 stopped cleanly; 1 the recording failed while running (e.g. disk full; what
-//! was written stays readable); 2 bad configuration or a port/file that cannot be opened at
-//! start (motors never enabled).
+//! Exit codes (motors are never enabled when the daemon stops at start, codes ≥ 2), chosen so
+//! the unit's `RestartPreventExitStatus=` can tell a fault that a restart may cure from one it
+//! cannot:
+//!
+//! | code | meaning | restart helps |
+//! |---|---|---|
+//! | 0 | stopped cleanly | — |
+//! | 1 | the recording failed while running (e.g. disk full; what was written stays readable) | maybe |
+//! | 2 | bad command line | no |
+//! | 69 | a serial device missing or not accessible at start (`EX_UNAVAILABLE`) | yes: it may be plugged in |
+//! | 71 | the system refused a thread or signal handler at start (`EX_OSERR`) | maybe |
+//! | 73 | the recording folder or first file cannot be created (`EX_CANTCREAT`) | maybe: a disk may be mounted |
+//! | 78 | bad configuration (`EX_CONFIG`; also `check-config`) | no: fix the file |
 
 use clap::{Parser, Subcommand};
 use rims_daemon::config::{Config, DEFAULT_CONFIG_PATH};
@@ -17,8 +27,16 @@ use std::process::ExitCode;
 
 /// Exit code: the recording failed while running.
 const EXIT_RUNTIME: u8 = 1;
-/// Exit code: bad configuration or start-up failure (nothing was enabled).
-const EXIT_START: u8 = 2;
+/// Exit code: bad command line.
+const EXIT_USAGE: u8 = 2;
+/// Exit code: a serial device is missing or not accessible at start (`EX_UNAVAILABLE`).
+const EXIT_DEVICE: u8 = 69;
+/// Exit code: a thread or signal handler could not be set up at start (`EX_OSERR`).
+const EXIT_OS: u8 = 71;
+/// Exit code: the recording cannot be created at start (`EX_CANTCREAT`).
+const EXIT_CANT_RECORD: u8 = 73;
+/// Exit code: bad configuration (`EX_CONFIG`).
+const EXIT_CONFIG: u8 = 78;
 
 #[derive(Parser)]
 #[command(
@@ -44,26 +62,56 @@ enum Command {
         /// Configuration file.
         file: PathBuf,
     },
+    /// Write man pages and shell completions into a folder (packaging only).
+    #[cfg(feature = "gen-docs")]
+    #[command(hide = true)]
+    GenerateDocs {
+        /// Output folder (`man/`, `completions/` inside).
+        out: std::path::PathBuf,
+    },
+}
+
+/// Write the man pages (one per command and subcommand) and the bash, zsh and fish
+/// completions of `cmd` into `out/man` and `out/completions` (for the Debian package).
+#[cfg(feature = "gen-docs")]
+fn generate_docs(mut cmd: clap::Command, out: &std::path::Path) -> std::io::Result<()> {
+    let name = cmd.get_name().to_string();
+    let man = out.join("man");
+    let completions = out.join("completions");
+    std::fs::create_dir_all(&man)?;
+    std::fs::create_dir_all(&completions)?;
+    clap_mangen::generate_to(cmd.clone(), &man)?;
+    for shell in [
+        clap_complete::Shell::Bash,
+        clap_complete::Shell::Zsh,
+        clap_complete::Shell::Fish,
+    ] {
+        clap_complete::generate_to(shell, &mut cmd, &name, &completions)?;
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_env("RIMS_LOG")
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    rims_daemon::logging::init();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            let code = if e.use_stderr() { EXIT_START } else { 0 };
+            let code = if e.use_stderr() { EXIT_USAGE } else { 0 };
             let _ = e.print();
             return ExitCode::from(code);
         }
     };
     match cli.command {
+        #[cfg(feature = "gen-docs")]
+        Command::GenerateDocs { out } => {
+            match generate_docs(<Cli as clap::CommandFactory>::command(), &out) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {}: {e}", out.display());
+                    ExitCode::from(EXIT_OS)
+                }
+            }
+        }
         Command::CheckConfig { file } => match Config::load(&file) {
             Ok(c) => {
                 println!(
@@ -82,7 +130,7 @@ fn main() -> ExitCode {
             }
             Err(e) => {
                 eprintln!("error: {e}");
-                ExitCode::from(EXIT_START)
+                ExitCode::from(EXIT_CONFIG)
             }
         },
         Command::Run { config } => {
@@ -90,7 +138,7 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(e) => {
                     eprintln!("error: {e}");
-                    return ExitCode::from(EXIT_START);
+                    return ExitCode::from(EXIT_CONFIG);
                 }
             };
             match run::run(cfg) {
@@ -106,7 +154,13 @@ fn main() -> ExitCode {
                 }
                 Err(e) => {
                     eprintln!("error: {e:#}");
-                    ExitCode::from(EXIT_START)
+                    ExitCode::from(if e.is::<run::DeviceError>() {
+                        EXIT_DEVICE
+                    } else if e.is::<run::StartError>() {
+                        EXIT_CANT_RECORD
+                    } else {
+                        EXIT_OS
+                    })
                 }
             }
         }
