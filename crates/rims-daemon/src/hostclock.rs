@@ -386,7 +386,7 @@ mod tests {
     /// The real kernel answers (outside a seccomp filter) and the build date is plausible.
     #[test]
     fn kernel_state_is_readable() {
-        assert!(BUILD_UNIX_S > 1_700_000_000, "{BUILD_UNIX_S}");
+        const { assert!(BUILD_UNIX_S > 1_700_000_000) };
         let k = kernel_clock().expect("adjtimex(modes=0) needs no privilege");
         assert!(k.max_error_us >= 0, "{k:?}");
         let s = ClockState::at_start();
