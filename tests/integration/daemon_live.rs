@@ -66,10 +66,7 @@ fn wrap_pi(a: f64) -> f64 {
 fn live_poses_are_recorded_and_equal_analyze_causal() {
     let _g = serial();
     let rig = Rig::start(&EMU_200HZ);
-    let cfg = rig.config("rims", &[]);
-    let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str("[live]\npose_rate_hz = 20.0\n");
-    std::fs::write(&cfg, text).unwrap();
+    let cfg = rig.config("rims", &[("live", "pose_rate_hz = 20.0")]);
     let mut d = Daemon::start(&rig, &cfg);
     d.wait_ready();
     std::thread::sleep(Duration::from_secs(6));

@@ -12,6 +12,7 @@ mod cli_demo;
 mod cli_filter;
 mod cli_info_export;
 mod cli_simulate;
+mod daemon_bridge;
 mod daemon_control;
 mod daemon_e2e;
 mod daemon_faults;

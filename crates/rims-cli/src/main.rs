@@ -40,6 +40,10 @@ enum Command {
     Status(commands::status::Args),
     /// Record a control-point mark through the running daemon.
     Mark(commands::mark::Args),
+    /// Start, stop or split the running daemon's recording.
+    Run(commands::run::Args),
+    /// Record an operator note in the running daemon's recording.
+    Note(commands::run::NoteArgs),
 }
 
 fn main() -> ExitCode {
@@ -55,6 +59,8 @@ fn main() -> ExitCode {
         Command::Allan(args) => commands::allan::run(args),
         Command::Status(args) => commands::status::run(args),
         Command::Mark(args) => commands::mark::run(args),
+        Command::Run(args) => commands::run::run(args),
+        Command::Note(args) => commands::run::note(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -127,6 +127,10 @@ pub struct RecordingConfig {
     /// many bytes have been written to a file. Never set it on a real rig.
     #[serde(default)]
     pub fault_disk_full_after_bytes: Option<u64>,
+    /// Start recording when the daemon starts (default true); otherwise the first file opens
+    /// on `rims-cli run start` (or the page's Start).
+    #[serde(default = "default_true")]
+    pub autostart: bool,
 }
 
 fn default_flush_s() -> f64 {
@@ -181,6 +185,63 @@ pub struct Config {
     pub control: crate::control::ControlConfig,
     /// Live navigation (`[live]`).
     pub live: crate::live::LiveConfig,
+    /// The operator bridge (`[bridge]`, read by `rims-bridge`; the daemon only checks it).
+    pub bridge: BridgeConfig,
+}
+
+/// `[bridge]`: what `rims-bridge` serves (the daemon itself never listens on a network).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    /// Address of the operator page and its WebSocket (default `127.0.0.1:8765`; set
+    /// `0.0.0.0:8765` to reach it over the trolley's Wi-Fi).
+    pub listen: String,
+    /// Address of the Foxglove WebSocket protocol server (default `127.0.0.1:8766`).
+    pub foxglove_listen: String,
+    /// File holding the control token (created by `rims-bridge` on first start when
+    /// missing, mode 0640).
+    pub token_file: PathBuf,
+    /// Page and Foxglove clients served at once (each); more are refused.
+    pub max_clients: usize,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:8765".into(),
+            foxglove_listen: "127.0.0.1:8766".into(),
+            token_file: PathBuf::from("/etc/rims/bridge.token"),
+            max_clients: 32,
+        }
+    }
+}
+
+impl BridgeConfig {
+    /// Check the values: `(dotted key, reason)` of the first problem.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (key, addr) in [
+            ("bridge.listen", &self.listen),
+            ("bridge.foxglove_listen", &self.foxglove_listen),
+        ] {
+            if addr.parse::<std::net::SocketAddr>().is_err() {
+                return Err((key, format!("{addr:?} is not an address like 127.0.0.1:8765")));
+            }
+        }
+        // port 0 (any free port, for tests) may be given to both
+        if self.listen == self.foxglove_listen && !self.listen.ends_with(":0") {
+            return Err((
+                "bridge.foxglove_listen",
+                "must differ from bridge.listen".into(),
+            ));
+        }
+        if self.token_file.as_os_str().is_empty() {
+            return Err(("bridge.token_file", "must not be empty".into()));
+        }
+        if self.max_clients == 0 {
+            return Err(("bridge.max_clients", "must be at least 1".into()));
+        }
+        Ok(())
+    }
 }
 
 /// The file as written.
@@ -200,6 +261,8 @@ struct RawConfig {
     control: crate::control::ControlConfig,
     #[serde(default)]
     live: crate::live::LiveConfig,
+    #[serde(default)]
+    bridge: BridgeConfig,
 }
 
 /// A configuration error: the key, its line when known, and what is wrong.
@@ -337,6 +400,7 @@ impl Config {
             setup_file: raw.setup_file,
             control: raw.control,
             live: raw.live,
+            bridge: raw.bridge,
         };
         if let Err((key, reason)) = config.validate() {
             let line = locate_key(text, &key);
@@ -415,7 +479,12 @@ impl Config {
                 return bad("recording.split_megabytes", "must be positive");
             }
         }
-        if let Err((k, r)) = self.control.validate().and(self.live.validate()) {
+        if let Err((k, r)) = self
+            .control
+            .validate()
+            .and(self.live.validate())
+            .and(self.bridge.validate())
+        {
             return bad(k, &r);
         }
         let h = &self.health;

@@ -8,9 +8,17 @@
 //! ← {"ok":true,"status":{"state":"ok","streams":[…],"platforms":{…},"recording":{…},"live":{…},…}}
 //! → {"cmd":"mark","id":12}
 //! ← {"ok":true,"mark":{"id":12,"t_ns":1765700000123456789,"time":"2026-12-14T02:40:00.123456789Z"}}
-//! → {"cmd":"frobnicate"}
-//! ← {"ok":false,"error":"unknown command \"frobnicate\" (known: ping, status, mark)"}
+//! → {"cmd":"run","action":"split"}
+//! ← {"ok":true,"run":{"action":"split","run_id":"rims-20261214-023000","part":1,"file":…}}
+//! → {"cmd":"watch","topics":["pose","status"]}
+//! ← {"ok":true,"watch":{"protocol":1,"topics":["pose","status"]}}
+//! ← {"topic":"pose","t_ns":…,"stationary":true,"poses":{"fused":{…},…},"alignment":{…}}
+//! ← …  (JSON lines until the client leaves)
 //! ```
+//!
+//! Each command is one arm of [`handle_line`]'s match with its own function; commands that
+//! act on the recording go to the writer thread through a bounded queue ([`MarkRequest`],
+//! [`RunRequest`]) and wait for its answer.
 //!
 //! Acquisition never waits for a client: the socket is served by its own threads (an accept
 //! loop and one thread per client, at most [`ControlConfig::max_clients`]), every read and
@@ -20,6 +28,7 @@
 
 use crate::hostclock;
 use crate::live::LiveShared;
+use crate::push::{Push, Topic, Topics, WATCH_QUEUE_CAPACITY};
 use crate::status::{Health, PortId};
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use rims_core::sample::ControlPointMark;
@@ -51,6 +60,18 @@ const ACCEPT_POLL: Duration = Duration::from_millis(200);
 const BUSY_GRACE: Duration = Duration::from_millis(100);
 /// Minimum window of the stream-rate estimate.
 const RATE_WINDOW: Duration = Duration::from_secs(1);
+/// Version of the protocol (`hello`); bumped when a reply or line changes incompatibly.
+pub const PROTOCOL_VERSION: u32 = 1;
+/// The commands, as listed in error replies and `hello`.
+pub const COMMANDS: [&str; 7] = ["hello", "ping", "status", "mark", "run", "note", "watch"];
+/// Longest operator note, bytes.
+pub const MAX_NOTE_BYTES: usize = 1000;
+/// Capacity of the queue of run commands waiting for the writer thread.
+pub const RUN_QUEUE_CAPACITY: usize = 8;
+/// How long a run command waits for the writer (closing and opening a file included).
+const RUN_REPLY_TIMEOUT: Duration = Duration::from_secs(10);
+/// Period of the `status` lines of a watch.
+const WATCH_STATUS_PERIOD: Duration = Duration::from_secs(1);
 
 /// `[control]` in the daemon configuration.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -109,11 +130,47 @@ pub struct MarkRequest {
     pub reply: Sender<Result<(), String>>,
 }
 
+/// A run command for the writer thread.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RunCommand {
+    /// Open a new run (refused while recording).
+    Start,
+    /// Close the file (refused while stopped).
+    Stop,
+    /// Close the file and continue the run in the next part.
+    Split,
+    /// Record an operator note (on `/note` and in `rims.run`).
+    Note(String),
+}
+
+impl RunCommand {
+    /// The action's name in replies and `run` lines.
+    pub fn name(&self) -> &'static str {
+        match self {
+            RunCommand::Start => "start",
+            RunCommand::Stop => "stop",
+            RunCommand::Split => "split",
+            RunCommand::Note(_) => "note",
+        }
+    }
+}
+
+/// A run command on its way to the writer thread.
+pub struct RunRequest {
+    /// What to do.
+    pub cmd: RunCommand,
+    /// The writer's answer: the reply body, or why it was refused.
+    pub reply: Sender<Result<Value, String>>,
+}
+
 /// What the writer thread publishes about the current file (read by `status`).
 #[derive(Default)]
 pub struct RecordingInfo {
     path: Mutex<PathBuf>,
     bytes: AtomicU64,
+    /// A file is open (a run is going on).
+    pub active: AtomicBool,
+    run: Mutex<Option<(String, u32, usize)>>,
     /// Id the next button press will take.
     pub next_button_id: AtomicU32,
     last_mark: Mutex<Option<(u32, TimestampNs, &'static str)>>,
@@ -132,6 +189,19 @@ impl RecordingInfo {
     /// Note a recorded mark (`source`: `"socket"` or `"button"`).
     pub fn note_mark(&self, id: u32, t: TimestampNs, source: &'static str) {
         *self.last_mark.lock().unwrap_or_else(|e| e.into_inner()) = Some((id, t, source));
+    }
+
+    /// Set the current run: `(run id, part, notes so far)`, `None` when stopped.
+    pub fn set_run(&self, run: Option<(String, u32, usize)>) {
+        self.active.store(run.is_some(), Ordering::Relaxed);
+        *self.run.lock().unwrap_or_else(|e| e.into_inner()) = run;
+    }
+
+    fn run_json(&self) -> Value {
+        match &*self.run.lock().unwrap_or_else(|e| e.into_inner()) {
+            None => Value::Null,
+            Some((id, part, notes)) => json!({"run_id": id, "part": part, "notes": notes}),
+        }
     }
 
     fn snapshot(&self) -> (PathBuf, u64, Option<(u32, TimestampNs, &'static str)>) {
@@ -157,6 +227,12 @@ pub struct Context {
     pub output_dir: PathBuf,
     /// Configured platform rate, rad/s.
     pub configured_rate_rad_s: f64,
+    /// The push stream.
+    pub push: Arc<Push>,
+    /// Queue of run commands to the writer.
+    pub run: Sender<RunRequest>,
+    /// The surveyed course (`hello`): `{"initial_heading_deg", "control_points": […]}`.
+    pub course: Value,
     started: Instant,
     rates: Mutex<RateMeter>,
 }
@@ -170,6 +246,8 @@ impl Context {
         live: Arc<LiveShared>,
         output_dir: PathBuf,
         configured_rate_rad_s: f64,
+        push: Arc<Push>,
+        run: Sender<RunRequest>,
     ) -> Self {
         Self {
             health,
@@ -178,6 +256,9 @@ impl Context {
             live,
             output_dir,
             configured_rate_rad_s,
+            push,
+            run,
+            course: Value::Null,
             started: Instant::now(),
             rates: Mutex::new(RateMeter::default()),
         }
@@ -473,10 +554,14 @@ fn serve_client(mut s: UnixStream, ctx: &Context, timeout: Duration) -> io::Resu
     };
     loop {
         match reader.next(&mut s, timeout)? {
-            Line::Complete(line) => {
-                let reply = handle_line(&line, ctx);
-                s.write_all(reply.as_bytes())?;
-            }
+            Line::Complete(line) => match watch_request(&line) {
+                Some(Ok(topics)) => return watch(s, ctx, topics, timeout),
+                Some(Err(e)) => s.write_all(error_reply(&e).as_bytes())?,
+                None => {
+                    let reply = handle_line(&line, ctx);
+                    s.write_all(reply.as_bytes())?;
+                }
+            },
             Line::Closed => return Ok(()),
             Line::TooLong => {
                 let _ = s.write_all(
@@ -516,26 +601,130 @@ fn ok_reply(key: &str, value: Value) -> String {
     s
 }
 
+/// A request line parsed into its JSON object, or the error reply's message.
+fn parse_request(line: &[u8]) -> Result<serde_json::Map<String, Value>, String> {
+    let text = std::str::from_utf8(line)
+        .map_err(|_| "request is not UTF-8".to_string())?
+        .trim();
+    if text.is_empty() {
+        return Err("empty request; send e.g. {\"cmd\":\"status\"}".into());
+    }
+    let v: Value =
+        serde_json::from_str(text).map_err(|e| format!("request is not JSON: {e}"))?;
+    let Value::Object(obj) = v else {
+        return Err("request must be a JSON object like {\"cmd\":\"status\"}".into());
+    };
+    if !obj.get("cmd").is_some_and(Value::is_string) {
+        return Err("request lacks a string \"cmd\"".into());
+    }
+    Ok(obj)
+}
+
+/// `Some` when the line is a `watch` request: its topics, or why they are wrong.
+fn watch_request(line: &[u8]) -> Option<Result<Topics, String>> {
+    let obj = parse_request(line).ok()?;
+    if obj.get("cmd").and_then(Value::as_str) != Some("watch") {
+        return None;
+    }
+    let known = || {
+        Topic::ALL
+            .iter()
+            .map(|t| t.name())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut topics = Topics::default();
+    match obj.get("topics") {
+        None => topics = Topics::all(),
+        Some(Value::Array(list)) if !list.is_empty() => {
+            for t in list {
+                match t.as_str().and_then(Topic::from_name) {
+                    Some(t) => topics.insert(t),
+                    None => {
+                        return Some(Err(format!("unknown watch topic {t} (known: {})", known())))
+                    }
+                }
+            }
+        }
+        Some(other) => {
+            return Some(Err(format!(
+                "watch \"topics\" must be a non-empty list of names ({}), not {other}",
+                known()
+            )))
+        }
+    }
+    Some(Ok(topics))
+}
+
+/// Stream the push topics to `s` until the client leaves, a write times out, or the
+/// publishers drop this watcher for falling behind.
+fn watch(mut s: UnixStream, ctx: &Context, topics: Topics, timeout: Duration) -> io::Result<()> {
+    let sub = ctx.push.subscribe(topics, WATCH_QUEUE_CAPACITY);
+    let result = (|| {
+        s.write_all(
+            ok_reply(
+                "watch",
+                json!({"protocol": PROTOCOL_VERSION, "topics": topics.names()}),
+            )
+            .as_bytes(),
+        )?;
+        let mut next_status = Instant::now();
+        loop {
+            if sub.dropped.load(Ordering::Relaxed) {
+                let _ = s.write_all(
+                    b"{\"topic\":\"dropped\",\"reason\":\"the watcher fell behind (its queue was full); reconnect\"}\n",
+                );
+                return Ok(());
+            }
+            let now = Instant::now();
+            if topics.contains(Topic::Status) && now >= next_status {
+                next_status = now + WATCH_STATUS_PERIOD;
+                let mut line = json!({"topic": "status", "status": status_json(ctx)}).to_string();
+                line.push('\n');
+                s.write_all(line.as_bytes())?;
+            }
+            let wait = if topics.contains(Topic::Status) {
+                next_status.saturating_duration_since(Instant::now())
+            } else {
+                WATCH_STATUS_PERIOD
+            };
+            match sub.rx.recv_timeout(wait.min(timeout)) {
+                Ok(line) => s.write_all(line.as_bytes())?,
+                Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
+                    if !topics.contains(Topic::Status) {
+                        // a keep-alive that also finds a client that has left
+                        s.write_all(b"{\"topic\":\"idle\"}\n")?;
+                    }
+                }
+                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Ok(()),
+            }
+        }
+    })();
+    // tell the publishers this watcher left (they also notice a closed queue)
+    sub.dropped.store(true, Ordering::Relaxed);
+    drop(sub);
+    ctx.push.prune();
+    result
+}
+
 /// Answer one request line (without its newline).
 pub fn handle_line(line: &[u8], ctx: &Context) -> String {
-    let text = match std::str::from_utf8(line) {
-        Ok(t) => t.trim(),
-        Err(_) => return error_reply("request is not UTF-8"),
+    let obj = match parse_request(line) {
+        Ok(o) => o,
+        Err(e) => return error_reply(&e),
     };
-    if text.is_empty() {
-        return error_reply("empty request; send e.g. {\"cmd\":\"status\"}");
-    }
-    let v: Value = match serde_json::from_str(text) {
-        Ok(v) => v,
-        Err(e) => return error_reply(&format!("request is not JSON: {e}")),
-    };
-    let Some(obj) = v.as_object() else {
-        return error_reply("request must be a JSON object like {\"cmd\":\"status\"}");
-    };
-    let Some(cmd) = obj.get("cmd").and_then(Value::as_str) else {
-        return error_reply("request lacks a string \"cmd\"");
-    };
+    let cmd = obj.get("cmd").and_then(Value::as_str).unwrap_or_default();
     match cmd {
+        "hello" => ok_reply(
+            "hello",
+            json!({
+                "protocol": PROTOCOL_VERSION,
+                "daemon": concat!("rims-daemon ", env!("CARGO_PKG_VERSION")),
+                "commands": COMMANDS,
+                "topics": Topic::ALL.map(Topic::name),
+                "course": ctx.course,
+            }),
+        ),
         "ping" => ok_reply("pong", json!(hostclock::now().0)),
         "status" => ok_reply("status", status_json(ctx)),
         "mark" => match obj.get("id") {
@@ -547,8 +736,46 @@ pub fn handle_line(line: &[u8], ctx: &Context) -> String {
                 Some(id) => mark(ctx, id),
             },
         },
+        "run" => match obj.get("action").and_then(Value::as_str) {
+            Some("start") => run_command(ctx, RunCommand::Start),
+            Some("stop") => run_command(ctx, RunCommand::Stop),
+            Some("split") => run_command(ctx, RunCommand::Split),
+            _ => error_reply("run needs an \"action\": \"start\", \"stop\" or \"split\""),
+        },
+        "note" => match obj.get("text").and_then(Value::as_str).map(str::trim) {
+            None | Some("") => error_reply("note needs a non-empty string \"text\""),
+            Some(t) if t.len() > MAX_NOTE_BYTES => error_reply(&format!(
+                "note longer than {MAX_NOTE_BYTES} bytes ({} bytes)",
+                t.len()
+            )),
+            Some(t) => run_command(ctx, RunCommand::Note(t.to_string())),
+        },
+        "watch" => error_reply("watch is served on the connection itself"),
         other => error_reply(&format!(
-            "unknown command {other:?} (known: ping, status, mark)"
+            "unknown command {other:?} (known: {})",
+            COMMANDS.join(", ")
+        )),
+    }
+}
+
+fn run_command(ctx: &Context, cmd: RunCommand) -> String {
+    let name = cmd.name();
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    match ctx.run.try_send(RunRequest { cmd, reply: tx }) {
+        Ok(()) => {}
+        Err(TrySendError::Full(_)) => {
+            return error_reply("too many run commands waiting for the writer; try again")
+        }
+        Err(TrySendError::Disconnected(_)) => {
+            return error_reply("the writer has stopped (the daemon is stopping)")
+        }
+    }
+    match rx.recv_timeout(RUN_REPLY_TIMEOUT) {
+        Ok(Ok(v)) => ok_reply(if name == "note" { "note" } else { "run" }, v),
+        Ok(Err(e)) => error_reply(&format!("{name}: {e}")),
+        Err(_) => error_reply(&format!(
+            "{name}: no answer from the writer within {} s",
+            RUN_REPLY_TIMEOUT.as_secs()
         )),
     }
 }
@@ -570,10 +797,16 @@ fn mark(ctx: &Context, id: u32) -> String {
         }
     }
     match rx.recv_timeout(MARK_REPLY_TIMEOUT) {
-        Ok(Ok(())) => ok_reply(
-            "mark",
-            json!({"id": id, "t_ns": t.0, "time": format_utc(t)}),
-        ),
+        Ok(Ok(())) => {
+            let mut v = json!({"id": id, "t_ns": t.0, "time": format_utc(t)});
+            if ctx.live.stationary() == Some(false) {
+                v["warning"] = json!(
+                    "the trolley is moving: the mark is recorded, but a control point is \
+                     marked standing on it (stop, then mark again)"
+                );
+            }
+            ok_reply("mark", v)
+        }
         Ok(Err(e)) => error_reply(&format!("mark {id} not recorded: {e}")),
         Err(_) => error_reply(&format!(
             "mark {id}: no confirmation from the writer within {} s",
@@ -690,7 +923,10 @@ pub fn status_json(ctx: &Context) -> Value {
             "commanded_rate_rad_s": finite(h.commanded_rate()),
             "measured_rate_rad_s": finite(h.measured_rate()),
         },
+        "clock": hostclock::clock_state().name(),
         "recording": {
+            "active": ctx.recording.active.load(Ordering::Relaxed),
+            "run": ctx.recording.run_json(),
             "file": if file.as_os_str().is_empty() { Value::Null } else {
                 json!(file.display().to_string())
             },
@@ -717,6 +953,8 @@ pub fn start_logged(
     marks: Sender<MarkRequest>,
     recording: Arc<RecordingInfo>,
     live: Arc<LiveShared>,
+    push: Arc<Push>,
+    run: Sender<RunRequest>,
 ) -> Option<Server> {
     if !cfg.control.enabled {
         tracing::info!("control socket disabled (control.enabled = false)");
@@ -725,14 +963,24 @@ pub fn start_logged(
     recording
         .next_button_id
         .store(cfg.control.first_button_mark_id, Ordering::Relaxed);
-    let ctx = Context::new(
+    let mut ctx = Context::new(
         Arc::clone(&health),
         marks,
         recording,
         live,
         cfg.recording.output_dir.clone(),
         cfg.rotation.rate_deg_s.to_radians(),
+        push,
+        run,
     );
+    if let Some(course) = &cfg.setup.course {
+        ctx.course = json!({
+            "initial_heading_deg": course.initial_heading_deg,
+            "control_points": course.control_points.iter().map(|c| json!({
+                "id": c.id, "x_m": c.x, "y_m": c.y
+            })).collect::<Vec<_>>(),
+        });
+    }
     match Server::start(&cfg.control, ctx) {
         Ok(s) => {
             tracing::info!("control socket at {}", s.path().display());
@@ -755,6 +1003,11 @@ pub fn mark_queue() -> (Sender<MarkRequest>, Receiver<MarkRequest>) {
     crossbeam_channel::bounded(MARK_QUEUE_CAPACITY)
 }
 
+/// A run-command queue of the writer's capacity.
+pub fn run_queue() -> (Sender<RunRequest>, Receiver<RunRequest>) {
+    crossbeam_channel::bounded(RUN_QUEUE_CAPACITY)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -774,6 +1027,8 @@ mod tests {
 
     fn ctx() -> (Context, Receiver<MarkRequest>) {
         let (tx, rx) = mark_queue();
+        let (run_tx, run_rx) = run_queue();
+        std::mem::forget(run_rx);
         (
             Context::new(
                 Arc::new(Health::default()),
@@ -782,6 +1037,8 @@ mod tests {
                 Arc::new(LiveShared::default()),
                 PathBuf::from("/"),
                 1.0,
+                Arc::new(Push::default()),
+                run_tx,
             ),
             rx,
         )
@@ -805,6 +1062,10 @@ mod tests {
             "{\"cmd\":\"mark\",\"id\":1.5}",
             "{\"cmd\":\"mark\",\"id\":\"CP3\"}",
             "{\"cmd\":\"mark\",\"id\":4294967296}",
+            "{\"cmd\":\"run\"}",
+            "{\"cmd\":\"run\",\"action\":\"pause\"}",
+            "{\"cmd\":\"note\"}",
+            "{\"cmd\":\"note\",\"text\":\"  \"}",
         ] {
             let v = reply(&c, bad);
             assert_eq!(v["ok"], false, "{bad:?} → {v}");

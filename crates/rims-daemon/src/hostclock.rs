@@ -34,6 +34,51 @@ pub fn now() -> TimestampNs {
     to_host(monotonic_ns())
 }
 
+/// Whether the host clock was synchronised (NTP, PTP, GNSS) when asked: what the `clock`
+/// field of the `rims.run` record says about the absolute time of a recording.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ClockState {
+    /// The kernel says the clock is synchronised.
+    Synchronised,
+    /// The kernel says the clock is not synchronised (absolute times may be off).
+    Unsynchronised,
+    /// Not known (the kernel's status could not be read).
+    Unknown,
+}
+
+impl ClockState {
+    /// The name written to `rims.run` and shown in `status`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockState::Synchronised => "synchronised",
+            ClockState::Unsynchronised => "unsynchronised",
+            ClockState::Unknown => "unknown",
+        }
+    }
+}
+
+/// The host clock's synchronisation state now: the kernel's `STA_UNSYNC` flag
+/// (`adjtimex(2)` in read-only mode); where that call is refused (systemd's
+/// `ProtectClock=`), `systemd-timesyncd`'s `/run/systemd/timesync/synchronized` flag file.
+#[allow(unsafe_code)] // adjtimex with modes = 0: reads the kernel's clock status
+pub fn clock_state() -> ClockState {
+    let mut tx: libc::timex = unsafe { std::mem::zeroed() };
+    // SAFETY: `tx` is a valid, zeroed timex; modes = 0 only reads.
+    let rc = unsafe { libc::adjtimex(&mut tx) };
+    if rc >= 0 {
+        return if rc == libc::TIME_ERROR || tx.status & libc::STA_UNSYNC != 0 {
+            ClockState::Unsynchronised
+        } else {
+            ClockState::Synchronised
+        };
+    }
+    if std::path::Path::new("/run/systemd/timesync/synchronized").exists() {
+        ClockState::Synchronised
+    } else {
+        ClockState::Unknown
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -27,6 +27,7 @@ pub mod framing;
 pub mod hostclock;
 pub mod live;
 pub mod platform;
+pub mod push;
 pub mod recorder;
 pub mod run;
 pub mod stamp;

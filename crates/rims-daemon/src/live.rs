@@ -24,6 +24,7 @@
 //!   drives the filter, and the filter's tuning `f_rot`.
 
 use crate::control::{MarkRequest, RecordingInfo};
+use crate::push::{record_line, Push, Topic};
 use crate::recorder::Recording;
 use crate::status::Health;
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
@@ -80,6 +81,9 @@ pub struct LiveConfig {
     pub pose_rate_hz: f64,
     /// Samples that may wait for the live thread; beyond, samples are skipped (live only).
     pub queue_capacity: usize,
+    /// Settled static time the initial alignment is given before `status` says OK to move,
+    /// s (counted from the first epoch the pipeline's settle criterion accepts).
+    pub align_hold_s: f64,
 }
 
 impl Default for LiveConfig {
@@ -88,6 +92,7 @@ impl Default for LiveConfig {
             enabled: true,
             pose_rate_hz: 20.0,
             queue_capacity: 16_384,
+            align_hold_s: 10.0,
         }
     }
 }
@@ -101,6 +106,9 @@ impl LiveConfig {
         if self.queue_capacity == 0 {
             return Err(("live.queue_capacity", "must be at least 1".into()));
         }
+        if !(self.align_hold_s.is_finite() && self.align_hold_s >= 0.0) {
+            return Err(("live.align_hold_s", "must be zero or positive".into()));
+        }
         Ok(())
     }
 }
@@ -109,6 +117,173 @@ impl LiveConfig {
 /// `rims-cli analyze --causal`).
 pub fn nav_config() -> NavConfig {
     NavConfig::live()
+}
+
+/// Where the initial alignment stands, as the live pipeline judges it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum AlignPhase {
+    /// No estimate yet.
+    #[default]
+    Waiting,
+    /// Standing, the alignment is collecting: keep still.
+    Static,
+    /// The trolley moved before the alignment had its settled time: stop and keep still
+    /// (the pipeline aligns at the next stop with a settled rate).
+    MovedEarly,
+    /// The alignment has its settled time: OK to move.
+    Done,
+}
+
+impl AlignPhase {
+    /// The name in `status`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AlignPhase::Waiting => "waiting",
+            AlignPhase::Static => "static",
+            AlignPhase::MovedEarly => "moved_early",
+            AlignPhase::Done => "done",
+        }
+    }
+}
+
+/// The initial alignment's progress. Samples count for the pipeline's alignment only once
+/// the platform rate has been steady for `max(settle_s, settle_periods / f_rot)`
+/// ([`NavConfig::settle_s`], [`NavConfig::settle_periods`]: the pipeline's own settle
+/// criterion, on the `rate_steady_s` and `ω_rot` of each epoch); `ok_to_move` once settled
+/// samples have come in for [`LiveConfig::align_hold_s`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Alignment {
+    /// The phase.
+    pub phase: AlignPhase,
+    /// How long the platform rate has been steady, s.
+    pub rate_steady_s: f64,
+    /// Steady time the settle criterion asks for at the current rate, s.
+    pub settle_required_s: f64,
+    /// Settled static time collected in the current stop, s.
+    pub settled_s: f64,
+    /// Settled time asked for before moving, s.
+    pub hold_s: f64,
+}
+
+impl Alignment {
+    /// Whether the trolley may move.
+    pub fn ok_to_move(&self) -> bool {
+        self.phase == AlignPhase::Done
+    }
+
+    /// Seconds done and seconds asked for in all (settling, then holding).
+    pub fn progress_s(&self) -> (f64, f64) {
+        (
+            self.rate_steady_s.min(self.settle_required_s) + self.settled_s.min(self.hold_s),
+            self.settle_required_s + self.hold_s,
+        )
+    }
+
+    /// One line for the operator.
+    pub fn message(&self) -> String {
+        let (done, total) = self.progress_s();
+        match self.phase {
+            AlignPhase::Waiting => "waiting for the first estimate".into(),
+            AlignPhase::Static => {
+                format!("initial static: {done:.0} s of {total:.0} s — keep still")
+            }
+            AlignPhase::MovedEarly => format!(
+                "moved before the initial alignment was done: stop and keep still \
+                 ({done:.0} s of {total:.0} s)"
+            ),
+            AlignPhase::Done => "OK to move".into(),
+        }
+    }
+
+    /// The `alignment` object of `status`.
+    pub fn to_json(&self) -> Value {
+        let (done, total) = self.progress_s();
+        json!({
+            "phase": self.phase.name(),
+            "ok_to_move": self.ok_to_move(),
+            "message": self.message(),
+            "progress_s": done,
+            "required_s": total,
+            "rate_steady_s": self.rate_steady_s,
+            "settle_required_s": self.settle_required_s,
+            "settled_s": self.settled_s,
+            "hold_s": self.hold_s,
+        })
+    }
+}
+
+/// Follows [`Alignment`] epoch by epoch.
+#[derive(Clone, Copy, Debug)]
+pub struct AlignmentTracker {
+    settle_s: f64,
+    settle_periods: f64,
+    state: Alignment,
+    last_t: Option<TimestampNs>,
+}
+
+impl AlignmentTracker {
+    /// A tracker with the pipeline's settle criterion from `nav` and the hold of `[live]`.
+    pub fn new(nav: &NavConfig, hold_s: f64) -> Self {
+        Self {
+            settle_s: nav.settle_s,
+            settle_periods: nav.settle_periods,
+            state: Alignment {
+                hold_s,
+                ..Alignment::default()
+            },
+            last_t: None,
+        }
+    }
+
+    /// The steady time the settle criterion asks for at `omega_rot_rad_s`.
+    pub fn settle_required_s(&self, omega_rot_rad_s: f64) -> f64 {
+        let w = omega_rot_rad_s.abs();
+        if w.is_nan() || w <= 1e-3 * std::f64::consts::TAU {
+            self.settle_s
+        } else {
+            self.settle_s
+                .max(self.settle_periods * std::f64::consts::TAU / w)
+        }
+    }
+
+    /// One epoch: its time, whether the trolley stands, how long the rate has been steady
+    /// and the smoothed `ω_rot`.
+    pub fn update(
+        &mut self,
+        t: TimestampNs,
+        stationary: bool,
+        rate_steady_s: f64,
+        omega_rot_rad_s: f64,
+    ) -> Alignment {
+        let dt = self
+            .last_t
+            .map_or(0.0, |p| t.seconds_since(p).clamp(0.0, 1.0));
+        self.last_t = Some(t);
+        let settle_required_s = self.settle_required_s(omega_rot_rad_s);
+        let a = &mut self.state;
+        if a.phase == AlignPhase::Done {
+            return *a;
+        }
+        a.rate_steady_s = rate_steady_s;
+        a.settle_required_s = settle_required_s;
+        if !stationary {
+            if a.phase != AlignPhase::Waiting || a.settled_s > 0.0 {
+                a.phase = AlignPhase::MovedEarly;
+            }
+            a.settled_s = 0.0;
+            return *a;
+        }
+        if a.phase != AlignPhase::MovedEarly {
+            a.phase = AlignPhase::Static;
+        }
+        if rate_steady_s >= a.settle_required_s {
+            a.settled_s += dt;
+            if a.settled_s >= a.hold_s {
+                a.phase = AlignPhase::Done;
+            }
+        }
+        *a
+    }
 }
 
 /// A sample for the live thread.
@@ -145,6 +320,7 @@ struct Snapshot {
     pair: Option<Pose>,
     omega_rot_rad_s: f64,
     f_rot_hz: f64,
+    alignment: Alignment,
 }
 
 /// Counters and the latest estimate of the live pipeline, shared with the control socket.
@@ -201,7 +377,19 @@ impl LiveShared {
                 "omega_rot_rad_s": s.omega_rot_rad_s,
                 "f_rot_hz": s.f_rot_hz,
             })),
+            "alignment": last.map_or_else(
+                || Alignment::default().to_json(),
+                |s| s.alignment.to_json()
+            ),
         })
+    }
+
+    /// Whether the trolley stood at the latest estimate (`None` before the first).
+    pub fn stationary(&self) -> Option<bool> {
+        self.last
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .map(|s| s.stationary)
     }
 }
 
@@ -213,6 +401,7 @@ pub struct Hub {
     shared: Arc<LiveShared>,
     recording: Arc<RecordingInfo>,
     health: Arc<Health>,
+    push: Arc<Push>,
     buf: RefCell<Vec<u8>>,
 }
 
@@ -225,6 +414,7 @@ pub fn start(
     health: Arc<Health>,
     recording: Arc<RecordingInfo>,
     marks: Receiver<MarkRequest>,
+    push: Arc<Push>,
 ) -> (Hub, Option<JoinHandle<()>>) {
     let shared = Arc::new(LiveShared::default());
     let (out_tx, out_rx) = crossbeam_channel::bounded(OUT_QUEUE_CAPACITY);
@@ -235,6 +425,7 @@ pub fn start(
         shared: Arc::clone(&shared),
         recording,
         health,
+        push: Arc::clone(&push),
         buf: RefCell::new(Vec::with_capacity(256)),
     };
     let set_error = |m: String| {
@@ -263,9 +454,10 @@ pub fn start(
     let (tx, rx) = crossbeam_channel::bounded(cfg.queue_capacity);
     let period_ns = (1e9 / cfg.pose_rate_hz) as u64;
     let thread_shared = Arc::clone(&shared);
+    let align = AlignmentTracker::new(&nav_config(), cfg.align_hold_s);
     let spawned = std::thread::Builder::new()
         .name("rims-live".into())
-        .spawn(move || run(nav, rx, out_tx, &thread_shared, period_ns));
+        .spawn(move || run(nav, rx, out_tx, &thread_shared, period_ns, align, &push));
     match spawned {
         Ok(t) => {
             shared.running.store(true, Ordering::Relaxed);
@@ -285,6 +477,8 @@ fn run(
     out: Sender<LiveOut>,
     shared: &LiveShared,
     period_ns: u64,
+    mut align: AlignmentTracker,
+    push: &Push,
 ) {
     let mut next_pub: Option<u64> = None;
     let send = |o: LiveOut| {
@@ -310,6 +504,12 @@ fn run(
             }
             while let Some(e) = nav.poll_ref() {
                 shared.estimates.fetch_add(1, Ordering::Relaxed);
+                let alignment = align.update(
+                    e.t,
+                    e.stationary,
+                    e.input.front.rate_steady_s,
+                    e.input.front.omega_rot_smoothed_rad_s,
+                );
                 if next_pub.is_some_and(|n| e.t.0 < n) {
                     continue;
                 }
@@ -338,6 +538,31 @@ fn run(
                     pair,
                     omega_rot_rad_s: e.input.front.omega_rot_smoothed_rad_s,
                     f_rot_hz: e.input.f_rot_hz,
+                    alignment,
+                });
+                push.publish(Topic::Pose, || {
+                    let mut poses = serde_json::Map::new();
+                    for m in Method::ALL {
+                        poses.insert(m.name().into(), pose_json(e.poses[m as usize]));
+                    }
+                    json!({
+                        "topic": "pose",
+                        "t_ns": e.t.0,
+                        "stationary": e.stationary,
+                        "poses": poses,
+                        "alignment": alignment.to_json(),
+                    })
+                    .to_string()
+                });
+                push.publish(Topic::Rate, || {
+                    json!({
+                        "topic": "rate",
+                        "t_ns": e.t.0,
+                        "omega_rot_rad_s": e.input.front.omega_rot_rad_s,
+                        "omega_rot_smoothed_rad_s": e.input.front.omega_rot_smoothed_rad_s,
+                        "f_rot_hz": e.input.f_rot_hz,
+                    })
+                    .to_string()
                 });
             }
         }
@@ -410,18 +635,59 @@ impl Hub {
     pub fn button_mark(&self, m: &ControlPointMark) {
         self.recording.note_mark(m.id, m.t, "button");
         self.send(LiveIn::Mark(*m));
+        if self.push.wants(Topic::Records) {
+            let mut buf = self.buf.borrow_mut();
+            msg::encode_control_point(&mut buf, m);
+            self.push.publish(Topic::Records, || {
+                record_line(
+                    schema::TOPIC_CONTROL_POINT,
+                    schema::CONTROL_POINT_SCHEMA_NAME,
+                    m.t.0,
+                    &buf,
+                )
+            });
+        }
+        self.push.publish(Topic::Marks, || {
+            json!({"topic": "mark", "id": m.id, "t_ns": m.t.0, "source": "button"}).to_string()
+        });
     }
 
     /// Writer-thread housekeeping: record the marks requested over the control socket (and
     /// acknowledge them; the next button press takes the id after), record the live
     /// results, and publish the current file and size.
-    pub fn drain(&self, rec: &mut Recording, next_mark_id: &mut u32) -> Result<(), RecordError> {
+    pub fn drain(
+        &self,
+        mut rec: Option<&mut Recording>,
+        next_mark_id: &mut u32,
+    ) -> Result<(), RecordError> {
         while let Ok(req) = self.marks.try_recv() {
             let m = req.mark;
-            let written = rec.writer().and_then(|w| w.write_control_point(&m, m.t));
+            let Some(r) = rec.as_deref_mut() else {
+                let _ = req.reply.send(Err(
+                    "not recording: start a run first (rims-cli run start)".into()
+                ));
+                continue;
+            };
+            let written = r.writer().and_then(|w| w.write_control_point(&m, m.t));
             match written {
                 Ok(()) => {
                     let _ = req.reply.send(Ok(()));
+                    if self.push.wants(Topic::Records) {
+                        let mut buf = self.buf.borrow_mut();
+                        msg::encode_control_point(&mut buf, &m);
+                        self.push.publish(Topic::Records, || {
+                            record_line(
+                                schema::TOPIC_CONTROL_POINT,
+                                schema::CONTROL_POINT_SCHEMA_NAME,
+                                m.t.0,
+                                &buf,
+                            )
+                        });
+                    }
+                    self.push.publish(Topic::Marks, || {
+                        json!({"topic": "mark", "id": m.id, "t_ns": m.t.0, "source": "socket"})
+                            .to_string()
+                    });
                     *next_mark_id = m.id.wrapping_add(1);
                     self.recording.note_mark(m.id, m.t, "socket");
                     self.health
@@ -437,19 +703,23 @@ impl Hub {
         }
         let mut buf = self.buf.borrow_mut();
         while let Ok(o) = self.out.try_recv() {
-            let w = rec.writer()?;
             match o {
                 LiveOut::Pose { t, topic, pose } => {
                     let p = msg::Pose::planar(pose.x_m, pose.y_m, pose.heading_rad);
                     msg::encode_pose_stamped(&mut buf, t, MAP_FRAME_ID, &p);
-                    w.write_message(
-                        topic,
-                        schema::POSE_STAMPED_SCHEMA_NAME,
-                        schema::POSE_STAMPED_SCHEMA,
-                        &buf,
-                        t,
-                    )?;
-                    self.shared.poses_published.fetch_add(1, Ordering::Relaxed);
+                    if let Some(r) = rec.as_deref_mut() {
+                        r.writer()?.write_message(
+                            topic,
+                            schema::POSE_STAMPED_SCHEMA_NAME,
+                            schema::POSE_STAMPED_SCHEMA,
+                            &buf,
+                            t,
+                        )?;
+                        self.shared.poses_published.fetch_add(1, Ordering::Relaxed);
+                    }
+                    self.push.publish(Topic::Records, || {
+                        record_line(topic, schema::POSE_STAMPED_SCHEMA_NAME, t.0, &buf)
+                    });
                 }
                 LiveOut::Rate {
                     t,
@@ -462,17 +732,25 @@ impl Hub {
                     e.f64(omega_rot_rad_s);
                     e.f64(omega_rot_smoothed_rad_s);
                     e.f64(f_rot_hz);
-                    w.write_message(
-                        ROTATION_RATE_TOPIC,
-                        ROTATION_RATE_SCHEMA_NAME,
-                        ROTATION_RATE_SCHEMA_TEXT,
-                        &buf,
-                        t,
-                    )?;
+                    if let Some(r) = rec.as_deref_mut() {
+                        r.writer()?.write_message(
+                            ROTATION_RATE_TOPIC,
+                            ROTATION_RATE_SCHEMA_NAME,
+                            ROTATION_RATE_SCHEMA_TEXT,
+                            &buf,
+                            t,
+                        )?;
+                    }
+                    self.push.publish(Topic::Records, || {
+                        record_line(ROTATION_RATE_TOPIC, ROTATION_RATE_SCHEMA_NAME, t.0, &buf)
+                    });
                 }
             }
         }
-        self.recording.set_file(rec.path(), rec.bytes());
+        match rec {
+            Some(r) => self.recording.set_file(r.path(), r.bytes()),
+            None => self.recording.set_file(std::path::Path::new(""), 0),
+        }
         self.recording
             .next_button_id
             .store(*next_mark_id, Ordering::Relaxed);
@@ -506,6 +784,7 @@ mod tests {
             shared: Arc::new(LiveShared::default()),
             recording: Arc::new(RecordingInfo::default()),
             health: Arc::clone(&health),
+            push: Arc::new(Push::default()),
             buf: RefCell::new(Vec::new()),
         };
         for k in 0..5 {

@@ -5,10 +5,9 @@
 use crate::acquisition::{open_port, McuLink, Reader, QUEUE_CAPACITY};
 use crate::config::Config;
 use crate::platform::{Controller, Measured};
-use crate::recorder::Recording;
 use crate::status::{Health, PortId};
 use crate::systemd;
-use crate::writer::{Writer, WriterSummary};
+use crate::writer::{Current, Writer, WriterSummary};
 use anyhow::Context;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -74,20 +73,25 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let measured = Arc::new(Measured::default());
     let link = Arc::new(McuLink::new(cfg.setup.platforms.steps_per_revolution));
     let recording_info = Arc::new(crate::control::RecordingInfo::default());
-    let (marks_tx, marks_rx) = crossbeam_channel::bounded(crate::control::MARK_QUEUE_CAPACITY);
+    let (marks_tx, marks_rx) = crate::control::mark_queue();
+    let (run_tx, run_rx) = crate::control::run_queue();
+    let push = Arc::new(crate::push::Push::default());
     let (live_hub, live_thread) = crate::live::start(
         &cfg.live,
         &setup_toml,
         Arc::clone(&health),
         Arc::clone(&recording_info),
         marks_rx,
+        Arc::clone(&push),
     );
     let control = crate::control::start_logged(
         &cfg,
         Arc::clone(&health),
         marks_tx,
-        recording_info,
+        Arc::clone(&recording_info),
         live_hub.shared(),
+        Arc::clone(&push),
+        run_tx,
     );
     let (tx, rx) = crossbeam_channel::bounded(QUEUE_CAPACITY);
     let readers_stop = Arc::new(AtomicBool::new(false));
@@ -95,9 +99,16 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let controller_stop = Arc::new(AtomicBool::new(false));
     let started = Arc::new(AtomicBool::new(false));
 
-    // The file exists before anything moves.
-    let rec = Recording::create(&cfg.recording, &setup_toml)
-        .map_err(|e| StartError(format!("cannot record: {e}; motors not enabled")))?;
+    // With `recording.autostart`, the file exists before anything moves.
+    let current = if cfg.recording.autostart {
+        Some(
+            Current::start(&cfg, &setup_toml)
+                .map_err(|e| StartError(format!("cannot record: {e}; motors not enabled")))?,
+        )
+    } else {
+        tracing::info!("not recording until a run is started (recording.autostart = false)");
+        None
+    };
     let writer = Writer {
         cfg: cfg.clone(),
         setup_toml,
@@ -106,10 +117,13 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         measured: Arc::clone(&measured),
         finish: Arc::clone(&writer_finish),
         live: live_hub,
+        run_rx,
+        push,
+        recording: recording_info,
     };
     let writer_thread = std::thread::Builder::new()
         .name("rims-writer".into())
-        .spawn(move || writer.run(rec))
+        .spawn(move || writer.run(current))
         .context("spawn writer")?;
 
     let mut reader_threads = Vec::new();

@@ -2,9 +2,16 @@
 //! recording file. It writes every sample, publishes the measured rotation for the platform
 //! controller, watches for silent streams, writes the `/status` record, flushes and `fsync`s
 //! on schedule, splits files, and pings the systemd watchdog from its loop.
+//!
+//! It also runs the run commands of the control socket (start, stop, split, note): between
+//! a `stop` and the next `start` no file is open, the samples still go to the live pipeline,
+//! the platform controller and the push stream. Every file carries a `rims.run` record
+//! (written when it opens and again when it closes, see `docs/recording-format.md`).
 
 use crate::acquisition::Msg;
 use crate::config::Config;
+use crate::control::{RecordingInfo, RunCommand, RunRequest};
+use crate::push::{record_line, Decimator, Push, Topic, RECORD_DECIMATION_NS};
 use crate::framing::McuTelemetry;
 use crate::hostclock;
 use crate::platform::Measured;
@@ -15,7 +22,9 @@ use crossbeam_channel::{Receiver, TryRecvError};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, PlatformSample};
 use rims_core::setup::ErrorModel;
 use rims_core::time::TimestampNs;
-use rims_record::RecordError;
+use rims_record::run::{Note, RunRecord, NOTE_SCHEMA, NOTE_SCHEMA_NAME, RUN_METADATA_NAME, TOPIC_NOTE};
+use rims_record::{msg, schema, RecordError};
+use serde_json::json;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -55,6 +64,96 @@ pub struct Writer {
     pub finish: Arc<AtomicBool>,
     /// Live navigation and the control socket's marks.
     pub live: crate::live::Hub,
+    /// Run commands from the control socket.
+    pub run_rx: Receiver<RunRequest>,
+    /// The push stream.
+    pub push: Arc<Push>,
+    /// What `status` shows of the run.
+    pub recording: Arc<RecordingInfo>,
+}
+
+/// The open file and its run.
+pub struct Current {
+    /// The file.
+    pub rec: Recording,
+    /// Its `rims.run` record as it stands.
+    pub run: RunRecord,
+}
+
+impl Current {
+    /// Open the first part of a new run.
+    pub fn start(cfg: &Config, setup_toml: &str) -> Result<Current, RecordError> {
+        let rec = Recording::create(&cfg.recording, setup_toml)?;
+        let run_id = rec
+            .path()
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        Self::open(
+            rec,
+            RunRecord {
+                run_id,
+                part: 0,
+                run_started_ns: hostclock::now().0,
+                clock: hostclock::clock_state().name().into(),
+                notes: Vec::new(),
+                complete: false,
+            },
+        )
+    }
+
+    fn open(mut rec: Recording, run: RunRecord) -> Result<Current, RecordError> {
+        rec.writer()?
+            .write_metadata(RUN_METADATA_NAME, run.to_metadata())?;
+        Ok(Current { rec, run })
+    }
+
+    /// Close this part (its final `rims.run` record, summary and index) and open the next.
+    fn split(self, cfg: &Config, setup_toml: &str) -> Result<(Current, (PathBuf, u64)), RecordError> {
+        let next = Recording::create(&cfg.recording, setup_toml)?;
+        let mut run = self.run.clone();
+        let closed = self.finish()?;
+        run.part += 1;
+        run.clock = hostclock::clock_state().name().into();
+        run.complete = false;
+        Ok((Self::open(next, run)?, closed))
+    }
+
+    /// Close the file: the final `rims.run` record, summary and index.
+    pub fn finish(mut self) -> Result<(PathBuf, u64), RecordError> {
+        self.run.complete = true;
+        self.rec
+            .writer()?
+            .write_metadata(RUN_METADATA_NAME, self.run.to_metadata())?;
+        self.rec.finish()
+    }
+
+    fn publish_state(&self, info: &RecordingInfo) {
+        info.set_run(Some((
+            self.run.run_id.clone(),
+            self.run.part,
+            self.run.notes.len(),
+        )));
+    }
+}
+
+/// What the push stream taps of the recorded streams.
+struct Tap {
+    imu: [Decimator; 2],
+    platforms: Decimator,
+    encoder: Decimator,
+    buf: Vec<u8>,
+}
+
+impl Tap {
+    fn new() -> Self {
+        Self {
+            imu: [Decimator::new(RECORD_DECIMATION_NS); 2],
+            platforms: Decimator::new(RECORD_DECIMATION_NS),
+            encoder: Decimator::new(RECORD_DECIMATION_NS),
+            buf: Vec::with_capacity(256),
+        }
+    }
 }
 
 struct RateState {
@@ -106,9 +205,9 @@ impl RateState {
 }
 
 impl Writer {
-    /// Run on the freshly created `rec` until `finish` is set and the queue is drained (or the
-    /// recording fails).
-    pub fn run(self, mut rec: Recording) -> Result<WriterSummary, RecordError> {
+    /// Run (on the freshly opened `current`, or stopped when `None`) until `finish` is set
+    /// and the queue is drained (or the recording fails).
+    pub fn run(self, mut current: Option<Current>) -> Result<WriterSummary, RecordError> {
         let cfg = &self.cfg;
         let mut summary = WriterSummary::default();
         let mut watchdog = Watchdog::from_env();
@@ -138,6 +237,11 @@ impl Writer {
         let mut last_buttons: Option<u32> = None;
         let mut next_mark_id: u32 = cfg.control.first_button_mark_id;
         let started = hostclock::monotonic_ns();
+        let mut tap = Tap::new();
+        match &current {
+            Some(c) => c.publish_state(&self.recording),
+            None => self.recording.set_run(None),
+        }
 
         let result: Result<(), RecordError> = (|| {
             let mut next_tick = Instant::now();
@@ -148,12 +252,13 @@ impl Writer {
                 for _ in 0..MAX_PER_TICK {
                     match self.rx.try_recv() {
                         Ok(m) => self.write(
-                            &mut rec,
+                            current.as_mut().map(|c| &mut c.rec),
                             m,
                             &mut rates,
                             &mut summary,
                             &mut last_buttons,
                             &mut next_mark_id,
+                            &mut tap,
                         )?,
                         Err(TryRecvError::Empty) => break,
                         Err(TryRecvError::Disconnected) => {
@@ -162,28 +267,54 @@ impl Writer {
                         }
                     }
                 }
-                self.live.drain(&mut rec, &mut next_mark_id)?;
+                self.live
+                    .drain(current.as_mut().map(|c| &mut c.rec), &mut next_mark_id)?;
+                while let Ok(req) = self.run_rx.try_recv() {
+                    self.run_command(&mut current, req, &mut summary)?;
+                }
                 watchdog.tick();
-                rec.maybe_sync(flush)?;
+                if let Some(c) = current.as_mut() {
+                    c.rec.maybe_sync(flush)?;
+                }
                 if last_status.elapsed() >= status_every {
                     last_status = Instant::now();
                     let mono = hostclock::monotonic_ns();
                     self.check_silence(mono, started, silent_ns);
                     let events = self.health.take_events();
+                    for e in &events {
+                        self.push.publish(Topic::Events, || {
+                            json!({"topic": "event", "t_ns": hostclock::to_host(mono).0, "text": e})
+                                .to_string()
+                        });
+                    }
                     self.health
                         .encode(hostclock::to_host(mono), mono, &events, &mut status_buf);
-                    rec.writer()?.write_message(
-                        STATUS_TOPIC,
-                        STATUS_SCHEMA_NAME,
-                        STATUS_SCHEMA_TEXT,
-                        &status_buf,
-                        hostclock::to_host(mono),
-                    )?;
+                    if let Some(c) = current.as_mut() {
+                        c.rec.writer()?.write_message(
+                            STATUS_TOPIC,
+                            STATUS_SCHEMA_NAME,
+                            STATUS_SCHEMA_TEXT,
+                            &status_buf,
+                            hostclock::to_host(mono),
+                        )?;
+                    }
+                    self.push.publish(Topic::Records, || {
+                        record_line(
+                            STATUS_TOPIC,
+                            STATUS_SCHEMA_NAME,
+                            hostclock::to_host(mono).0,
+                            &status_buf,
+                        )
+                    });
+                    let (file, bytes) = current.as_ref().map_or_else(
+                        || ("not recording".to_string(), 0),
+                        |c| (c.rec.path().display().to_string(), c.rec.bytes()),
+                    );
                     crate::systemd::status(&format!(
                         "{}: {} ({} bytes){}",
                         self.health.state().name(),
-                        rec.path().display(),
-                        rec.bytes(),
+                        file,
+                        bytes,
                         self.health
                             .faults()
                             .first()
@@ -191,12 +322,18 @@ impl Writer {
                             .unwrap_or_default()
                     ));
                 }
-                if rec.should_split(&cfg.recording) {
-                    let next = Recording::create(&cfg.recording, &self.setup_toml)?;
-                    let old = std::mem::replace(&mut rec, next);
-                    summary.files.push(old.finish()?);
-                    self.health
-                        .event(format!("split: now recording to {}", rec.path().display()));
+                if current
+                    .as_ref()
+                    .is_some_and(|c| c.rec.should_split(&cfg.recording))
+                {
+                    if let Some(c) = current.take() {
+                        let (next, closed) = c.split(cfg, &self.setup_toml)?;
+                        summary.files.push(closed);
+                        self.health
+                            .event(format!("split: now recording to {}", next.rec.path().display()));
+                        next.publish_state(&self.recording);
+                        current = Some(next);
+                    }
                 }
                 if disconnected || (self.finish.load(Ordering::Relaxed) && self.rx.is_empty()) {
                     break;
@@ -222,25 +359,131 @@ impl Writer {
                 let events = self.health.take_events();
                 self.health
                     .encode(hostclock::to_host(mono), mono, &events, &mut status_buf);
-                rec.writer()?.write_message(
-                    STATUS_TOPIC,
-                    STATUS_SCHEMA_NAME,
-                    STATUS_SCHEMA_TEXT,
-                    &status_buf,
-                    hostclock::to_host(mono),
-                )?;
-                summary.files.push(rec.finish()?);
+                if let Some(mut c) = current {
+                    c.rec.writer()?.write_message(
+                        STATUS_TOPIC,
+                        STATUS_SCHEMA_NAME,
+                        STATUS_SCHEMA_TEXT,
+                        &status_buf,
+                        hostclock::to_host(mono),
+                    )?;
+                    summary.files.push(c.finish()?);
+                }
+                self.recording.set_run(None);
                 Ok(summary)
             }
             Err(e) => {
-                let path = rec.abandon();
-                tracing::error!(
-                    "recording failed: {e}; what was flushed to {} stays readable",
-                    path.display()
-                );
+                if let Some(c) = current {
+                    let path = c.rec.abandon();
+                    tracing::error!(
+                        "recording failed: {e}; what was flushed to {} stays readable",
+                        path.display()
+                    );
+                }
+                self.recording.set_run(None);
                 Err(e)
             }
         }
+    }
+
+    /// One run command. A file that cannot be opened is the command's error (the daemon
+    /// stays stopped); a file that cannot be closed is a recording failure.
+    fn run_command(
+        &self,
+        current: &mut Option<Current>,
+        req: RunRequest,
+        summary: &mut WriterSummary,
+    ) -> Result<(), RecordError> {
+        let action = req.cmd.name();
+        let file_json = |c: &Current| {
+            json!({
+                "action": action,
+                "run_id": c.run.run_id,
+                "part": c.run.part,
+                "file": c.rec.path().display().to_string(),
+            })
+        };
+        let answer: Result<serde_json::Value, String> = match (req.cmd, current.take()) {
+            (RunCommand::Start, Some(c)) => {
+                let e = format!("already recording to {}", c.rec.path().display());
+                *current = Some(c);
+                Err(e)
+            }
+            (RunCommand::Start, None) => match Current::start(&self.cfg, &self.setup_toml) {
+                Ok(c) => {
+                    let v = file_json(&c);
+                    self.health
+                        .event(format!("run {} started: {}", c.run.run_id, c.rec.path().display()));
+                    c.publish_state(&self.recording);
+                    *current = Some(c);
+                    Ok(v)
+                }
+                Err(e) => Err(format!("cannot open a recording: {e}")),
+            },
+            (RunCommand::Stop | RunCommand::Split | RunCommand::Note(_), None) => {
+                Err("not recording: start a run first (rims-cli run start)".into())
+            }
+            (RunCommand::Stop, Some(c)) => {
+                let mut v = file_json(&c);
+                let run_id = c.run.run_id.clone();
+                let closed = c.finish().inspect_err(|e| {
+                    let _ = req.reply.send(Err(format!("closing the file failed: {e}")));
+                })?;
+                v["bytes"] = json!(closed.1);
+                summary.files.push(closed);
+                self.recording.set_run(None);
+                self.recording.set_file(std::path::Path::new(""), 0);
+                self.health.event(format!("run {run_id} stopped"));
+                Ok(v)
+            }
+            (RunCommand::Split, Some(c)) => {
+                let (next, closed) = c.split(&self.cfg, &self.setup_toml).inspect_err(|e| {
+                    let _ = req.reply.send(Err(format!("split failed: {e}")));
+                })?;
+                let mut v = file_json(&next);
+                v["closed"] = json!({"file": closed.0.display().to_string(), "bytes": closed.1});
+                summary.files.push(closed);
+                self.health
+                    .event(format!("split: now recording to {}", next.rec.path().display()));
+                next.publish_state(&self.recording);
+                *current = Some(next);
+                Ok(v)
+            }
+            (RunCommand::Note(text), Some(mut c)) => {
+                let note = Note {
+                    t: hostclock::now(),
+                    text,
+                };
+                let mut buf = Vec::with_capacity(64 + note.text.len());
+                rims_record::run::encode_note(&mut buf, &note);
+                let written = c.rec.writer().and_then(|w| {
+                    w.write_message(TOPIC_NOTE, NOTE_SCHEMA_NAME, NOTE_SCHEMA, &buf, note.t)
+                });
+                if let Err(e) = written {
+                    let _ = req.reply.send(Err(format!("note not recorded: {e}")));
+                    return Err(e);
+                }
+                self.push.publish(Topic::Records, || {
+                    record_line(TOPIC_NOTE, NOTE_SCHEMA_NAME, note.t.0, &buf)
+                });
+                let v = json!({"t_ns": note.t.0, "text": note.text, "run_id": c.run.run_id});
+                tracing::info!("note: {}", note.text);
+                c.run.notes.push(note);
+                c.publish_state(&self.recording);
+                *current = Some(c);
+                Ok(v)
+            }
+        };
+        if let Ok(v) = &answer {
+            self.push.publish(Topic::Run, || {
+                let mut v = v.clone();
+                v["topic"] = json!("run");
+                v["action"] = json!(action);
+                v.to_string()
+            });
+        }
+        let _ = req.reply.send(answer);
+        Ok(())
     }
 
     fn check_silence(&self, mono: u64, started: u64, silent_ns: u64) {
@@ -268,19 +511,30 @@ impl Writer {
     }
 
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn write(
         &self,
-        rec: &mut Recording,
+        rec: Option<&mut Recording>,
         msg: Msg,
         rates: &mut RateState,
         summary: &mut WriterSummary,
         last_buttons: &mut Option<u32>,
         next_mark_id: &mut u32,
+        tap: &mut Tap,
     ) -> Result<(), RecordError> {
         match msg {
             Msg::Imu { imu, sample } => {
-                rec.writer()?.write_imu(imu, &sample, sample.t)?;
+                if let Some(rec) = rec {
+                    rec.writer()?.write_imu(imu, &sample, sample.t)?;
+                }
                 self.live.imu(imu, &sample);
+                if self.push.wants(Topic::Records) && tap.imu[imu.index()].take(sample.t.0) {
+                    msg::encode_imu(&mut tap.buf, imu, &sample);
+                    let topic = [schema::TOPIC_IMU1, schema::TOPIC_IMU2][imu.index()];
+                    self.push.publish(Topic::Records, || {
+                        record_line(topic, schema::IMU_SCHEMA_NAME, sample.t.0, &tap.buf)
+                    });
+                }
                 summary.samples[imu.index()] += 1;
                 let gz = rates.gyro_model[imu.index()]
                     .correct(&sample.gyro_body_rad_s)
@@ -293,7 +547,7 @@ impl Writer {
                 }
             }
             Msg::Mcu { t, telemetry } => {
-                self.write_mcu(rec, t, &telemetry, rates, last_buttons, next_mark_id)?;
+                self.write_mcu(rec, t, &telemetry, rates, last_buttons, next_mark_id, tap)?;
                 summary.samples[2] += 1;
             }
             Msg::Link { port, up, t } => {
@@ -309,30 +563,49 @@ impl Writer {
     }
 
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn write_mcu(
         &self,
-        rec: &mut Recording,
+        mut rec: Option<&mut Recording>,
         t: TimestampNs,
         m: &McuTelemetry,
         rates: &mut RateState,
         last_buttons: &mut Option<u32>,
         next_mark_id: &mut u32,
+        tap: &mut Tap,
     ) -> Result<(), RecordError> {
-        let w = rec.writer()?;
         let commanded = self.health.commanded_rate();
         let platforms = PlatformSample {
             t,
             commanded_rate_rad_s: [commanded, -commanded],
             steps: m.steps,
         };
-        w.write_platforms(&platforms, t)?;
+        if let Some(rec) = rec.as_deref_mut() {
+            rec.writer()?.write_platforms(&platforms, t)?;
+        }
         self.live.platforms(&platforms);
         let encoder = EncoderSample {
             t,
             count: m.encoder_count,
         };
-        w.write_encoder(&encoder, t)?;
+        if let Some(rec) = rec.as_deref_mut() {
+            rec.writer()?.write_encoder(&encoder, t)?;
+        }
         self.live.encoder(&encoder);
+        if self.push.wants(Topic::Records) {
+            if tap.platforms.take(t.0) {
+                msg::encode_platforms(&mut tap.buf, &platforms);
+                self.push.publish(Topic::Records, || {
+                    record_line(schema::TOPIC_PLATFORMS, schema::PLATFORMS_SCHEMA_NAME, t.0, &tap.buf)
+                });
+            }
+            if tap.encoder.take(t.0) {
+                msg::encode_encoder(&mut tap.buf, &encoder);
+                self.push.publish(Topic::Records, || {
+                    record_line(schema::TOPIC_ENCODER, schema::ENCODER_SCHEMA_NAME, t.0, &tap.buf)
+                });
+            }
+        }
         if let Some(prev) = *last_buttons {
             let presses = m.button_presses.wrapping_sub(prev);
             for _ in 0..presses.min(16) {
@@ -340,7 +613,15 @@ impl Writer {
                     t,
                     id: *next_mark_id,
                 };
-                w.write_control_point(&mark, t)?;
+                // a press while stopped moves the id on (the operator counts presses) but
+                // has no file to go to: it is said so in /status of the next file
+                match rec.as_deref_mut() {
+                    Some(rec) => rec.writer()?.write_control_point(&mark, t)?,
+                    None => self.health.event(format!(
+                        "control point {} pressed while not recording (not recorded)",
+                        mark.id
+                    )),
+                }
                 self.live.button_mark(&mark);
                 self.health
                     .event(format!("control point {} marked (button)", mark.id));

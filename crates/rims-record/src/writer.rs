@@ -488,6 +488,25 @@ impl<W: Write + Seek> RecordingWriter<W> {
         self.write_on(id, log_time)
     }
 
+    /// Write a metadata record (e.g. [`crate::run::RUN_METADATA_NAME`]) into the current
+    /// file; it is indexed in the summary like `rims.setup`.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordError> {
+        let Some(mcap) = self.mcap.as_mut() else {
+            return Err(RecordError::InvalidRequest(
+                "recording writer already failed".into(),
+            ));
+        };
+        let written = mcap.write_metadata(&mcap::records::Metadata {
+            name: name.to_string(),
+            metadata,
+        });
+        written.map_err(|e| self.mcap_err(e))
+    }
+
     /// Close the current chunk, flush and `fsync` now (also done automatically per
     /// [`WriterOptions::flush_interval`]).
     pub fn sync(&mut self) -> Result<(), RecordError> {

@@ -114,6 +114,13 @@ status_interval_s = 0.25
 [control]
 socket = "{d}/rims-daemon.sock"
 {control}
+[live]
+{live}
+[bridge]
+listen = "127.0.0.1:0"
+foxglove_listen = "127.0.0.1:0"
+token_file = "{d}/bridge.token"
+{bridge}
 "#,
             d = self.dir.path().display(),
             p = imu_protocol,
@@ -128,6 +135,8 @@ socket = "{d}/rims-daemon.sock"
             recording = section("recording"),
             health = section("health"),
             control = section("control"),
+            live = section("live"),
+            bridge = section("bridge"),
         );
         let path = self.path("rims.toml");
         std::fs::write(&path, text).expect("write config");

@@ -33,6 +33,9 @@ pub fn run(args: Args) -> Result<()> {
             ack["time"].as_str().unwrap_or("?"),
             ack["t_ns"].as_u64().unwrap_or(0)
         );
+        if let Some(w) = ack["warning"].as_str() {
+            eprintln!("warning: {w}");
+        }
     }
     Ok(())
 }

@@ -8,5 +8,6 @@ pub mod export;
 pub mod filter;
 pub mod info;
 pub mod mark;
+pub mod run;
 pub mod simulate;
 pub mod status;

@@ -270,13 +270,23 @@ pub fn render(s: &Value) -> String {
         rate_deg_s(&p["configured_rate_rad_s"]),
     ));
     let r = &s["recording"];
+    let run = &r["run"];
     o.push_str(&format!(
-        "recording: {}, {}; free disk {}\n",
-        r["file"].as_str().unwrap_or("(no file yet)"),
+        "recording: {}{}, {}; free disk {}\n",
+        if r["active"] == false { "stopped".to_string() } else {
+            r["file"].as_str().unwrap_or("(no file yet)").to_string()
+        },
+        run["run_id"].as_str().map_or(String::new(), |id| format!(
+            " (run {id}, part {}, {} notes)",
+            run["part"], run["notes"]
+        )),
         fmt_bytes(num(&r["bytes"]).unwrap_or(0.0)),
         num(&r["free_disk_bytes"]).map_or("unknown".into(), fmt_bytes),
     ));
     let l = &s["live"];
+    if let Some(m) = l["alignment"]["message"].as_str() {
+        o.push_str(&format!("alignment: {m}\n"));
+    }
     if let Some(e) = l["error"].as_str() {
         o.push_str(&format!("live: off ({e})\n"));
     } else {
