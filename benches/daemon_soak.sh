@@ -15,8 +15,12 @@
 # The last line ("closing note: ...") is meant to be pasted into the issue's closing note.
 # Exit status 1 if a target is missed.
 #
+# With --operator, rims-bridge runs beside the daemon with five operator-page viewers and a
+# Foxglove client subscribed to every channel (benches/operator_clients.py), so that two runs
+# back to back, with and without, give the daemon's CPU cost of the operator's view.
+#
 # Usage: benches/daemon_soak.sh [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion]
-#                               [--no-live] [--no-build]
+#                               [--no-live] [--no-build] [--operator]
 # Targets: no sample lost, CPU <= 5 % of one core, p99 latency <= 2 ms.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,6 +30,7 @@ rate=1000
 protocol=rims
 build=1
 live=true
+operator=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --duration) duration="$2"; shift 2 ;;
@@ -33,16 +38,20 @@ while [ $# -gt 0 ]; do
     --protocol) protocol="$2"; shift 2 ;;
     --no-live) live=false; shift ;;
     --no-build) build=0; shift ;;
-    *) echo "usage: $0 [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion] [--no-live] [--no-build]" >&2; exit 2 ;;
+    --operator) operator=1; shift ;;
+    *) echo "usage: $0 [--duration SECONDS] [--rate HZ] [--protocol rims|witmotion] [--no-live] [--no-build] [--operator]" >&2; exit 2 ;;
   esac
 done
 
 [ "$build" = 1 ] && cargo build --release --quiet -p rims-daemon --bins
+[ "$build" = 1 ] && [ "$operator" = 1 ] && cargo build --release --quiet -p rims-bridge
 bin=target/release
 work=$(mktemp -d)
 emu=
 daemon=
-trap 'kill $emu $daemon 2>/dev/null || true; rm -rf "$work"' EXIT
+bridge=
+clients=
+trap 'kill $emu $daemon $bridge $clients 2>/dev/null || true; rm -rf "$work"' EXIT
 
 "$bin/rims-emulator" --dir "$work" --imu-protocol "$protocol" \
   --imu-rate-hz "$rate" --mcu-rate-hz "$rate" >"$work/emulator.out" 2>"$work/emulator.log" &
@@ -76,12 +85,27 @@ flush_interval_s = 1.0
 socket = "$work/daemon.sock"
 [live]
 enabled = $live
+[bridge]
+listen = "127.0.0.1:0"
+foxglove_listen = "127.0.0.1:0"
+token_file = "$work/bridge.token"
 TOML
 
 "$bin/rims-daemon" run --config "$work/rims.toml" 2>"$work/daemon.log" &
 daemon=$!
 for _ in $(seq 400); do grep -q "ready (" "$work/daemon.log" && break; sleep 0.05; done
 grep -q "ready (" "$work/daemon.log" || { cat "$work/daemon.log"; echo "daemon not ready" >&2; exit 1; }
+if [ "$operator" = 1 ]; then
+  "$bin/rims-bridge" run --config "$work/rims.toml" 2>"$work/bridge.log" &
+  bridge=$!
+  for _ in $(seq 200); do grep -q "following the daemon" "$work/bridge.log" && break; sleep 0.05; done
+  line=$(grep "operator page at" "$work/bridge.log") || { cat "$work/bridge.log"; exit 1; }
+  page_addr=$(echo "$line" | sed -E 's#.*http://([^/]+)/.*#\1#')
+  fox_addr=$(echo "$line" | sed -E 's#.*ws://([0-9.:]+).*#\1#')
+  sleep 1 # the first messages create the Foxglove channels
+  python3 benches/operator_clients.py "$page_addr" "$fox_addr" "$((duration + 8))" 5 >"$work/clients.out" 2>&1 &
+  clients=$!
+fi
 sleep 5 # past the ramp and the first file/status housekeeping
 
 # One request to the daemon's control socket (python3; skipped without it).
@@ -125,6 +149,16 @@ for t in /proc/"$daemon"/task/*; do
 done
 echo "daemon status at the end of the window:"
 ask_status
+if [ "$operator" = 1 ]; then
+  echo "operator clients (5 page viewers, 1 Foxglove subscriber of every channel):"
+  wait "$clients" || echo "operator clients failed" >&2
+  clients=
+  sed 's/^/  /' "$work/clients.out"
+  bcpu=$(awk -v t="$tck" '{print ($14+$15)/t}' "/proc/$bridge/stat")
+  echo "  rims-bridge CPU time over its life: ${bcpu} s"
+  kill -TERM "$bridge"; wait "$bridge" || true
+  bridge=
+fi
 kill -TERM "$daemon"; wait "$daemon" || echo "daemon exited with $?" >&2
 daemon=
 
@@ -155,6 +189,6 @@ v_p99=$(verdict "$(awk -v p="$p99_worst" 'BEGIN{print (p <= 2.0) ? 1 : 0}')")
 echo
 printf 'result: samples lost %s (targets: 0) %s; queue drops %s; daemon CPU %s %% of one core (<= 5 %%) %s, emulator %s %%; worst-stream p99 %s ms (<= 2 ms) %s; file %s bytes\n' \
   "$lost_total" "$v_lost" "$drops_total" "$cpu" "$v_cpu" "$ecpu" "$p99_worst" "$v_p99" "$(stat -c %s "$file")"
-printf 'closing note: benches/daemon_soak.sh --duration %s (%s, %s Hz x 3, live navigation %s, %s cores, load %s -> %s):%s queue drops %s; daemon CPU %s %% of one core (window %.0f s)\n' \
-  "$duration" "$protocol" "$rate" "$live" "$(nproc)" "$load0" "$load1" "$summary" "$drops_total" "$cpu" "$win"
+printf 'closing note: benches/daemon_soak.sh --duration %s (%s, %s Hz x 3, live navigation %s, operator view %s, %s cores, load %s -> %s):%s queue drops %s; daemon CPU %s %% of one core (window %.0f s)\n' \
+  "$duration" "$protocol" "$rate" "$live" "$operator" "$(nproc)" "$load0" "$load1" "$summary" "$drops_total" "$cpu" "$win"
 [ "$ok" = 1 ]

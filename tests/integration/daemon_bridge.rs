@@ -130,7 +130,10 @@ fn push_stream_and_run_control_with_the_run_record() {
         .is_some_and(|c| !c.is_empty()));
     let bad = request(&rig, &json!({"cmd": "watch", "topics": ["nonsense"]}));
     assert_eq!(bad["ok"], false);
-    assert!(bad["error"].as_str().unwrap().contains("unknown watch topic"));
+    assert!(bad["error"]
+        .as_str()
+        .unwrap()
+        .contains("unknown watch topic"));
 
     let (watch, ok) = Watcher::start(&rig, &["pose", "status", "mark", "run", "record"]);
     assert_eq!(ok["ok"], true, "{ok}");
@@ -139,7 +142,10 @@ fn push_stream_and_run_control_with_the_run_record() {
     assert_eq!(st["recording"]["active"], false, "{st}");
     assert!(rig.recordings().is_empty());
     let m = request(&rig, &json!({"cmd": "mark", "id": 3}));
-    assert!(m["error"].as_str().unwrap().contains("not recording"), "{m}");
+    assert!(
+        m["error"].as_str().unwrap().contains("not recording"),
+        "{m}"
+    );
     let o = cli(&rig, &["note", "too", "early"]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("not recording"));
@@ -148,7 +154,10 @@ fn push_stream_and_run_control_with_the_run_record() {
     let o = cli(&rig, &["run", "start"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let o = cli(&rig, &["run", "start"]);
-    assert!(!o.status.success(), "a second start while recording is refused");
+    assert!(
+        !o.status.success(),
+        "a second start while recording is refused"
+    );
     std::thread::sleep(Duration::from_millis(800));
     let o = cli(&rig, &["note", "rail", "joint", "at", "CP2"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -162,7 +171,10 @@ fn push_stream_and_run_control_with_the_run_record() {
     assert_eq!(st["recording"]["run"]["notes"], 1, "{st}");
     assert!(st["clock"].is_string());
     let a = &st["live"]["alignment"];
-    assert!(a["phase"].is_string() && a["ok_to_move"].is_boolean(), "{a}");
+    assert!(
+        a["phase"].is_string() && a["ok_to_move"].is_boolean(),
+        "{a}"
+    );
     let n = request(&rig, &json!({"cmd": "note", "text": "second part"}));
     assert_eq!(n["ok"], true, "{n}");
     std::thread::sleep(Duration::from_millis(800));
@@ -178,8 +190,14 @@ fn push_stream_and_run_control_with_the_run_record() {
 
     // The push stream: poses at the live rate, decimated records, the run's changes.
     let poses = watch.of("pose");
-    let span = poses.last().unwrap().0.duration_since(poses[0].0).as_secs_f64();
+    let span = poses
+        .last()
+        .unwrap()
+        .0
+        .duration_since(poses[0].0)
+        .as_secs_f64();
     let rate = (poses.len() - 1) as f64 / span;
+    eprintln!("watch: pose lines at {rate:.2} Hz");
     assert!((15.0..=26.0).contains(&rate), "pose lines at {rate:.1} Hz");
     let p = &poses.last().unwrap().1;
     for m in ["zupt", "rims_single", "rims_pair", "encoder", "fused"] {
@@ -193,13 +211,21 @@ fn push_stream_and_run_control_with_the_run_record() {
         .collect();
     let imu_span = (imu1.last().unwrap() - imu1[0]) as f64 * 1e-9;
     let imu_rate = (imu1.len() - 1) as f64 / imu_span;
-    assert!(imu_rate <= 50.5 && imu_rate > 35.0, "/imu1 records at {imu_rate:.1} Hz");
+    eprintln!("watch: /imu1 records at {imu_rate:.2} Hz");
+    assert!(
+        imu_rate <= 50.5 && imu_rate > 35.0,
+        "/imu1 records at {imu_rate:.1} Hz"
+    );
     let runs: Vec<String> = watch
         .of("run")
         .iter()
         .map(|(_, v)| v["action"].as_str().unwrap().to_string())
         .collect();
-    assert_eq!(runs, ["start", "note", "split", "note", "stop", "start"], "{runs:?}");
+    assert_eq!(
+        runs,
+        ["start", "note", "split", "note", "stop", "start"],
+        "{runs:?}"
+    );
     assert!(watch.of("mark").iter().any(|(_, v)| v["id"] == 5));
     assert!(!watch.of("status").is_empty());
 
@@ -255,9 +281,14 @@ impl Bridge {
             page: String::new(),
             foxglove: String::new(),
         };
-        wait_for(Duration::from_secs(20), || b.text().contains("operator page at"));
+        wait_for(Duration::from_secs(20), || {
+            b.text().contains("operator page at")
+        });
         let text = b.text();
-        let line = text.lines().find(|l| l.contains("operator page at")).unwrap();
+        let line = text
+            .lines()
+            .find(|l| l.contains("operator page at"))
+            .unwrap();
         let after = |key: &str| {
             let i = line.find(key).unwrap() + key.len();
             line[i..]
@@ -269,7 +300,9 @@ impl Bridge {
         b.page = after("http://");
         b.foxglove = after("ws://");
         // the daemon link is up once the first status arrives
-        wait_for(Duration::from_secs(10), || b.text().contains("following the daemon"));
+        wait_for(Duration::from_secs(10), || {
+            b.text().contains("following the daemon")
+        });
         b
     }
 
@@ -348,7 +381,10 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
     let token = std::fs::read_to_string(rig.path("bridge.token")).unwrap();
     let token = token.trim();
     use std::os::unix::fs::PermissionsExt;
-    let mode = std::fs::metadata(rig.path("bridge.token")).unwrap().permissions().mode();
+    let mode = std::fs::metadata(rig.path("bridge.token"))
+        .unwrap()
+        .permissions()
+        .mode();
     assert_eq!(mode & 0o777, 0o640, "token file mode {mode:o}");
 
     // The page: one self-contained document.
@@ -358,7 +394,9 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
     for external in ["src=", "href=", "@import", "url("] {
         assert!(!body.contains(external), "the page loads {external}…");
     }
-    assert!(http_get(&bridge.page, "/nothing").0.starts_with("HTTP/1.1 404"));
+    assert!(http_get(&bridge.page, "/nothing")
+        .0
+        .starts_with("HTTP/1.1 404"));
 
     // Bad clients first, kept open for the rest of the test.
     let idle: Vec<TcpStream> = (0..100)
@@ -381,7 +419,10 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
     let mut channels: Vec<Value> = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(10);
     while !channels.iter().any(|c| c["topic"] == "/nav/pose") {
-        assert!(Instant::now() < deadline, "no /nav/pose advertised: {channels:?}");
+        assert!(
+            Instant::now() < deadline,
+            "no /nav/pose advertised: {channels:?}"
+        );
         let v = read_json(&mut fox);
         if v["op"] == "advertise" {
             channels.extend(v["channels"].as_array().unwrap().iter().cloned());
@@ -407,10 +448,16 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
     let r = page_reply(&mut page);
     assert_eq!(r["ok"], false);
     assert!(r["error"].as_str().unwrap().contains("not JSON"), "{r}");
-    page.send(Message::text(json!({"cmd": "mark", "id": 76, "req": 1}).to_string()))
-        .unwrap();
+    page.send(Message::text(
+        json!({"cmd": "mark", "id": 76, "req": 1}).to_string(),
+    ))
+    .unwrap();
     let r = page_reply(&mut page);
-    assert_eq!((r["ok"].clone(), r["req"].clone()), (json!(false), json!(1)), "{r}");
+    assert_eq!(
+        (r["ok"].clone(), r["req"].clone()),
+        (json!(false), json!(1)),
+        "{r}"
+    );
     assert!(r["error"].as_str().unwrap().contains("token"), "{r}");
     let wrong = format!("{}x", &token[..token.len() - 1]);
     page.send(Message::text(
@@ -444,7 +491,14 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
     }
     let span = (received.last().unwrap().0 - received[0].0) as f64 * 1e-9;
     let fox_rate = (received.len() - 1) as f64 / span;
-    assert!((15.5..=26.0).contains(&fox_rate), "/nav/pose over Foxglove at {fox_rate:.1} Hz");
+    eprintln!(
+        "/nav/pose over Foxglove: {} messages at {fox_rate:.2} Hz",
+        received.len()
+    );
+    assert!(
+        (15.5..=26.0).contains(&fox_rate),
+        "/nav/pose over Foxglove at {fox_rate:.1} Hz"
+    );
     for (t, payload) in &received {
         let (stamp, frame, _) = rims_record::msg::decode_pose_stamped(payload).expect("decode");
         assert_eq!((stamp.0, frame), (*t, "map"));
@@ -462,7 +516,11 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
             }
         }
     }
-    assert!(page_poses >= 30, "{page_poses} pose lines in 2 s on the page socket");
+    eprintln!("{page_poses} pose lines in 2 s on the page socket");
+    assert!(
+        page_poses >= 30,
+        "{page_poses} pose lines in 2 s on the page socket"
+    );
     // The page that never read has been dropped by now or is still within its budget;
     // either way the others were served. Close everything.
     drop(idle);
@@ -488,10 +546,17 @@ fn bridge_serves_foxglove_and_the_page_and_contains_bad_clients() {
         .map(|m| (m.1, &m.2))
         .collect();
     for (t, payload) in &received {
-        assert_eq!(poses.get(t), Some(&payload), "live /nav/pose at {t} differs from the file");
+        assert_eq!(
+            poses.get(t),
+            Some(&payload),
+            "live /nav/pose at {t} differs from the file"
+        );
     }
     let (records, _) = read_all(&files[0]);
-    for imu in [rims_core::sample::ImuId::Imu1, rims_core::sample::ImuId::Imu2] {
+    for imu in [
+        rims_core::sample::ImuId::Imu1,
+        rims_core::sample::ImuId::Imu2,
+    ] {
         let gap = max_gap_s(&imu_times(&records, imu));
         assert!(gap < 0.1, "{imu:?}: gap of {gap:.3} s");
     }
@@ -510,7 +575,10 @@ fn chromium() -> Option<PathBuf> {
         "{} missing: .ci/run installs Debian's chromium",
         p.display()
     );
-    eprintln!("skipped: {} missing (apt-get install chromium)", p.display());
+    eprintln!(
+        "skipped: {} missing (apt-get install chromium)",
+        p.display()
+    );
     None
 }
 
@@ -620,7 +688,7 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     let scenario = dir.path().join("short.toml");
     std::fs::write(
         &scenario,
-        "name = \"short-static\"\n[course]\ninitial_static_s = 8.0\n",
+        "name = \"short-static\"\n[course]\ninitial_static_s = 16.0\n",
     )
     .unwrap();
     let mut args = EMU_200HZ.to_vec();
@@ -650,7 +718,11 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     std::thread::sleep(Duration::from_secs(3));
     let n1 = b.eval("window.rimsStats.poses").as_u64().unwrap();
     let rate = (n1 - n0) as f64 / t0.elapsed().as_secs_f64();
-    assert!(rate >= 15.0, "the page shows {rate:.1} pose updates a second");
+    eprintln!("the page showed {rate:.1} pose updates a second");
+    assert!(
+        rate >= 15.0,
+        "the page shows {rate:.1} pose updates a second"
+    );
     // The position on the page follows the trolley once it leaves CP1.
     let pos = |b: &mut Browser| {
         let v = b.eval("[window.rimsStats.last.x_m, window.rimsStats.last.y_m]");
@@ -661,12 +733,15 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
         let p = pos(&mut b);
         (p.0 - start.0).hypot(p.1 - start.1) > 1.0
     });
-    // The alignment banner said OK to move before the trolley left.
+    // The alignment was done before the trolley left: 16 s standing cover the spin-up, the
+    // settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold.
     let banner = b.eval("document.getElementById('align').textContent");
-    assert!(banner.as_str().is_some_and(|t| !t.is_empty()), "{banner}");
+    assert_eq!(banner, "OK to move");
 
     // Mark with the token (the page's own button).
-    b.eval("document.getElementById('markid').value = 42; document.getElementById('mark').click(); 0");
+    b.eval(
+        "document.getElementById('markid').value = 42; document.getElementById('mark').click(); 0",
+    );
     wait_for(Duration::from_secs(10), || {
         b.eval("window.rimsStats.replies.filter(r => r.cmd === 'mark' && r.ok).length")
             .as_u64()
@@ -681,7 +756,10 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
            if (m.topic === 'reply') { s.close(); ok(m); } }; })",
     );
     assert_eq!(refused["ok"], false, "{refused}");
-    assert!(refused["error"].as_str().unwrap().contains("token"), "{refused}");
+    assert!(
+        refused["error"].as_str().unwrap().contains("token"),
+        "{refused}"
+    );
 
     // The screenshot of docs/operator.md.
     std::thread::sleep(Duration::from_secs(2));
@@ -708,5 +786,9 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
         .map(|m| rims_record::msg::decode_control_point(&m.2).unwrap().id)
         .filter(|&id| id == 42 || id == 43)
         .collect();
-    assert_eq!(cps, [42], "the page's mark is recorded, the raw frame is not");
+    assert_eq!(
+        cps,
+        [42],
+        "the page's mark is recorded, the raw frame is not"
+    );
 }

@@ -60,7 +60,10 @@ impl Hub {
     /// Publish a daemon line of `topic` to every page.
     pub fn publish(&self, topic: &str, line: &str) {
         let line: Arc<str> = Arc::from(line);
-        if matches!(topic, "status" | "pose" | "rate" | "run" | "mark" | "hello" | "link") {
+        if matches!(
+            topic,
+            "status" | "pose" | "rate" | "run" | "mark" | "hello" | "link"
+        ) {
             self.latest
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
@@ -71,12 +74,18 @@ impl Hub {
 
     /// The daemon's `hello` (protocol, course).
     pub fn set_hello(&self, hello: &Value) {
-        self.publish("hello", &json!({"topic": "hello", "daemon": hello}).to_string());
+        self.publish(
+            "hello",
+            &json!({"topic": "hello", "daemon": hello}).to_string(),
+        );
     }
 
     /// The daemon link went up or down.
     pub fn set_link(&self, up: bool) {
-        self.publish("link", &json!({"topic": "link", "connected": up}).to_string());
+        self.publish(
+            "link",
+            &json!({"topic": "link", "connected": up}).to_string(),
+        );
     }
 
     fn snapshot(&self) -> Vec<Arc<str>> {
@@ -210,9 +219,16 @@ async fn connection(
     };
     let mut headers = [httparse::EMPTY_HEADER; 32];
     let mut req = httparse::Request::new(&mut headers);
-    if !matches!(req.parse(&buf[..head_len]), Ok(httparse::Status::Complete(_))) {
-        sock.write_all(&http_response("400 Bad Request", "text/plain", b"bad request\n"))
-            .await?;
+    if !matches!(
+        req.parse(&buf[..head_len]),
+        Ok(httparse::Status::Complete(_))
+    ) {
+        sock.write_all(&http_response(
+            "400 Bad Request",
+            "text/plain",
+            b"bad request\n",
+        ))
+        .await?;
         return Ok(());
     }
     let header = |name: &str| {
@@ -242,9 +258,8 @@ async fn connection(
                 return Ok(());
             }
             let _active = Held(Arc::clone(&slots.active));
-            let accept = tokio_tungstenite::tungstenite::handshake::derive_accept_key(
-                key.as_bytes(),
-            );
+            let accept =
+                tokio_tungstenite::tungstenite::handshake::derive_accept_key(key.as_bytes());
             sock.write_all(
                 format!(
                     "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\n\
@@ -275,8 +290,12 @@ async fn connection(
             Ok(())
         }
         (Some("GET"), _, _) => {
-            sock.write_all(&http_response("404 Not Found", "text/plain", b"not found\n"))
-                .await?;
+            sock.write_all(&http_response(
+                "404 Not Found",
+                "text/plain",
+                b"not found\n",
+            ))
+            .await?;
             Ok(())
         }
         _ => {
@@ -357,7 +376,11 @@ pub async fn control_frame(control: &Control, text: &str) -> Value {
         return reply(&req, false, "a control frame needs a string \"cmd\"");
     };
     let request = match cmd {
-        "mark" => match v.get("id").and_then(Value::as_u64).and_then(|i| u32::try_from(i).ok()) {
+        "mark" => match v
+            .get("id")
+            .and_then(Value::as_u64)
+            .and_then(|i| u32::try_from(i).ok())
+        {
             Some(id) => json!({"cmd": "mark", "id": id}),
             None => return reply(&req, false, "mark needs an \"id\" 0..=4294967295"),
         },

@@ -224,7 +224,10 @@ impl BridgeConfig {
             ("bridge.foxglove_listen", &self.foxglove_listen),
         ] {
             if addr.parse::<std::net::SocketAddr>().is_err() {
-                return Err((key, format!("{addr:?} is not an address like 127.0.0.1:8765")));
+                return Err((
+                    key,
+                    format!("{addr:?} is not an address like 127.0.0.1:8765"),
+                ));
             }
         }
         // port 0 (any free port, for tests) may be given to both

@@ -609,8 +609,7 @@ fn parse_request(line: &[u8]) -> Result<serde_json::Map<String, Value>, String> 
     if text.is_empty() {
         return Err("empty request; send e.g. {\"cmd\":\"status\"}".into());
     }
-    let v: Value =
-        serde_json::from_str(text).map_err(|e| format!("request is not JSON: {e}"))?;
+    let v: Value = serde_json::from_str(text).map_err(|e| format!("request is not JSON: {e}"))?;
     let Value::Object(obj) = v else {
         return Err("request must be a JSON object like {\"cmd\":\"status\"}".into());
     };

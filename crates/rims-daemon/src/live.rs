@@ -664,7 +664,7 @@ impl Hub {
             let m = req.mark;
             let Some(r) = rec.as_deref_mut() else {
                 let _ = req.reply.send(Err(
-                    "not recording: start a run first (rims-cli run start)".into()
+                    "not recording: start a run first (rims-cli run start)".into(),
                 ));
                 continue;
             };

@@ -275,7 +275,12 @@ mod tests {
 
     #[test]
     fn record_lines_are_json_with_base64() {
-        let l = record_line("/nav/pose", "geometry_msgs/msg/PoseStamped", 7, &[0, 1, 2, 255]);
+        let l = record_line(
+            "/nav/pose",
+            "geometry_msgs/msg/PoseStamped",
+            7,
+            &[0, 1, 2, 255],
+        );
         let v: serde_json::Value = serde_json::from_str(&l).unwrap();
         assert_eq!(v["cdr"], "AAEC/w==");
         assert_eq!(v["log_time_ns"], 7);

@@ -11,10 +11,10 @@
 use crate::acquisition::Msg;
 use crate::config::Config;
 use crate::control::{RecordingInfo, RunCommand, RunRequest};
-use crate::push::{record_line, Decimator, Push, Topic, RECORD_DECIMATION_NS};
 use crate::framing::McuTelemetry;
 use crate::hostclock;
 use crate::platform::Measured;
+use crate::push::{record_line, Decimator, Push, Topic, RECORD_DECIMATION_NS};
 use crate::recorder::Recording;
 use crate::status::{Health, PortId, STATUS_SCHEMA_NAME, STATUS_SCHEMA_TEXT, STATUS_TOPIC};
 use crate::systemd::Watchdog;
@@ -22,7 +22,9 @@ use crossbeam_channel::{Receiver, TryRecvError};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, PlatformSample};
 use rims_core::setup::ErrorModel;
 use rims_core::time::TimestampNs;
-use rims_record::run::{Note, RunRecord, NOTE_SCHEMA, NOTE_SCHEMA_NAME, RUN_METADATA_NAME, TOPIC_NOTE};
+use rims_record::run::{
+    Note, RunRecord, NOTE_SCHEMA, NOTE_SCHEMA_NAME, RUN_METADATA_NAME, TOPIC_NOTE,
+};
 use rims_record::{msg, schema, RecordError};
 use serde_json::json;
 use std::path::PathBuf;
@@ -109,7 +111,11 @@ impl Current {
     }
 
     /// Close this part (its final `rims.run` record, summary and index) and open the next.
-    fn split(self, cfg: &Config, setup_toml: &str) -> Result<(Current, (PathBuf, u64)), RecordError> {
+    fn split(
+        self,
+        cfg: &Config,
+        setup_toml: &str,
+    ) -> Result<(Current, (PathBuf, u64)), RecordError> {
         let next = Recording::create(&cfg.recording, setup_toml)?;
         let mut run = self.run.clone();
         let closed = self.finish()?;
@@ -329,8 +335,10 @@ impl Writer {
                     if let Some(c) = current.take() {
                         let (next, closed) = c.split(cfg, &self.setup_toml)?;
                         summary.files.push(closed);
-                        self.health
-                            .event(format!("split: now recording to {}", next.rec.path().display()));
+                        self.health.event(format!(
+                            "split: now recording to {}",
+                            next.rec.path().display()
+                        ));
                         next.publish_state(&self.recording);
                         current = Some(next);
                     }
@@ -412,8 +420,11 @@ impl Writer {
             (RunCommand::Start, None) => match Current::start(&self.cfg, &self.setup_toml) {
                 Ok(c) => {
                     let v = file_json(&c);
-                    self.health
-                        .event(format!("run {} started: {}", c.run.run_id, c.rec.path().display()));
+                    self.health.event(format!(
+                        "run {} started: {}",
+                        c.run.run_id,
+                        c.rec.path().display()
+                    ));
                     c.publish_state(&self.recording);
                     *current = Some(c);
                     Ok(v)
@@ -443,8 +454,10 @@ impl Writer {
                 let mut v = file_json(&next);
                 v["closed"] = json!({"file": closed.0.display().to_string(), "bytes": closed.1});
                 summary.files.push(closed);
-                self.health
-                    .event(format!("split: now recording to {}", next.rec.path().display()));
+                self.health.event(format!(
+                    "split: now recording to {}",
+                    next.rec.path().display()
+                ));
                 next.publish_state(&self.recording);
                 *current = Some(next);
                 Ok(v)
@@ -596,13 +609,23 @@ impl Writer {
             if tap.platforms.take(t.0) {
                 msg::encode_platforms(&mut tap.buf, &platforms);
                 self.push.publish(Topic::Records, || {
-                    record_line(schema::TOPIC_PLATFORMS, schema::PLATFORMS_SCHEMA_NAME, t.0, &tap.buf)
+                    record_line(
+                        schema::TOPIC_PLATFORMS,
+                        schema::PLATFORMS_SCHEMA_NAME,
+                        t.0,
+                        &tap.buf,
+                    )
                 });
             }
             if tap.encoder.take(t.0) {
                 msg::encode_encoder(&mut tap.buf, &encoder);
                 self.push.publish(Topic::Records, || {
-                    record_line(schema::TOPIC_ENCODER, schema::ENCODER_SCHEMA_NAME, t.0, &tap.buf)
+                    record_line(
+                        schema::TOPIC_ENCODER,
+                        schema::ENCODER_SCHEMA_NAME,
+                        t.0,
+                        &tap.buf,
+                    )
                 });
             }
         }

@@ -71,7 +71,10 @@ impl RunRecord {
             ("version".to_string(), RUN_RECORD_VERSION.to_string()),
             ("run_id".to_string(), self.run_id.clone()),
             ("part".to_string(), self.part.to_string()),
-            ("run_started_ns".to_string(), self.run_started_ns.to_string()),
+            (
+                "run_started_ns".to_string(),
+                self.run_started_ns.to_string(),
+            ),
             ("clock".to_string(), self.clock.clone()),
             (
                 "notes".to_string(),
@@ -94,22 +97,23 @@ impl RunRecord {
         };
         let notes: serde_json::Value = serde_json::from_str(get("notes")?)
             .map_err(|e| RunRecordError(format!("`notes` is not JSON: {e}")))?;
-        let notes = notes
-            .as_array()
-            .ok_or_else(|| RunRecordError("`notes` is not an array".into()))?
-            .iter()
-            .map(|n| {
-                Ok(Note {
-                    t: TimestampNs(n["t_ns"].as_u64().ok_or_else(|| {
-                        RunRecordError("a note lacks an integer `t_ns`".into())
-                    })?),
-                    text: n["text"]
-                        .as_str()
-                        .ok_or_else(|| RunRecordError("a note lacks a string `text`".into()))?
-                        .to_string(),
+        let notes =
+            notes
+                .as_array()
+                .ok_or_else(|| RunRecordError("`notes` is not an array".into()))?
+                .iter()
+                .map(|n| {
+                    Ok(Note {
+                        t: TimestampNs(n["t_ns"].as_u64().ok_or_else(|| {
+                            RunRecordError("a note lacks an integer `t_ns`".into())
+                        })?),
+                        text: n["text"]
+                            .as_str()
+                            .ok_or_else(|| RunRecordError("a note lacks a string `text`".into()))?
+                            .to_string(),
+                    })
                 })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
+                .collect::<Result<Vec<_>, _>>()?;
         Ok(RunRecord {
             run_id: get("run_id")?.clone(),
             part: u32::try_from(num("part")?)

@@ -273,7 +273,9 @@ pub fn render(s: &Value) -> String {
     let run = &r["run"];
     o.push_str(&format!(
         "recording: {}{}, {}; free disk {}\n",
-        if r["active"] == false { "stopped".to_string() } else {
+        if r["active"] == false {
+            "stopped".to_string()
+        } else {
             r["file"].as_str().unwrap_or("(no file yet)").to_string()
         },
         run["run_id"].as_str().map_or(String::new(), |id| format!(
