@@ -118,9 +118,23 @@ impl Watcher {
 fn push_stream_and_run_control_with_the_run_record() {
     let _g = serial();
     let rig = Rig::start(&EMU_200HZ);
-    let cfg = rig.config("rims", &[("recording", "autostart = false")]);
+    let cfg = rig.config(
+        "rims",
+        &[
+            ("recording", "autostart = false"),
+            ("rotation", "stop_with_recording = true"),
+        ],
+    );
     let mut d = Daemon::start(&rig, &cfg);
     d.wait_ready();
+    let commanded = |rig: &Rig| {
+        control_status(rig)["platforms"]["commanded_rate_rad_s"]
+            .as_f64()
+            .unwrap()
+    };
+    let full = 180f64.to_radians();
+    // rotation.stop_with_recording: the platforms stand until the run starts
+    assert_eq!(commanded(&rig), 0.0);
 
     let hello = request(&rig, &json!({"cmd": "hello"}));
     assert_eq!(hello["ok"], true, "{hello}");
@@ -153,6 +167,9 @@ fn push_stream_and_run_control_with_the_run_record() {
     std::thread::sleep(Duration::from_secs(3));
     let o = cli(&rig, &["run", "start"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    wait_for(Duration::from_secs(5), || {
+        (commanded(&rig) - full).abs() < 1e-9
+    });
     let o = cli(&rig, &["run", "start"]);
     assert!(
         !o.status.success(),
@@ -183,6 +200,7 @@ fn push_stream_and_run_control_with_the_run_record() {
     let o = cli(&rig, &["run", "stop"]);
     assert!(!o.status.success(), "stop while stopped is refused");
     assert_eq!(control_status(&rig)["recording"]["active"], false);
+    wait_for(Duration::from_secs(5), || commanded(&rig) == 0.0);
     std::thread::sleep(Duration::from_millis(500));
     assert!(cli(&rig, &["run", "start"]).status.success());
     std::thread::sleep(Duration::from_millis(800));

@@ -90,6 +90,11 @@ pub struct RotationConfig {
     /// How long the deviation must last before it is flagged, seconds.
     #[serde(default = "default_stall_after_s")]
     pub stall_after_s: f64,
+    /// Ramp the platforms down while no file is open (`rims-cli run stop`, or before the
+    /// first `run start` with `recording.autostart = false`) and up again on `run start`.
+    /// Default false: they keep turning between runs, keeping their thermal state.
+    #[serde(default)]
+    pub stop_with_recording: bool,
 }
 
 fn default_true() -> bool {

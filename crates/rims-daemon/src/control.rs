@@ -168,8 +168,8 @@ pub struct RunRequest {
 pub struct RecordingInfo {
     path: Mutex<PathBuf>,
     bytes: AtomicU64,
-    /// A file is open (a run is going on).
-    pub active: AtomicBool,
+    /// A file is open (a run is going on); shared with the platform controller.
+    pub active: Arc<AtomicBool>,
     run: Mutex<Option<(String, u32, usize)>>,
     /// Id the next button press will take.
     pub next_button_id: AtomicU32,
@@ -239,6 +239,7 @@ pub struct Context {
 
 impl Context {
     /// A context for a server.
+    #[allow(clippy::too_many_arguments)] // each is one shared handle; a builder adds nothing
     pub fn new(
         health: Arc<Health>,
         marks: Sender<MarkRequest>,

@@ -150,6 +150,9 @@ pub struct Controller {
     pub stop: Arc<AtomicBool>,
     /// Set by the controller once it has given the start-up its best (READY may go out).
     pub started: Arc<AtomicBool>,
+    /// Whether a file is open; with `rotation.stop_with_recording` the platforms stand
+    /// while it is not.
+    pub recording: Arc<AtomicBool>,
 }
 
 /// The controller's cadence (ramp steps, heartbeats, monitoring); heartbeats go out every
@@ -261,6 +264,32 @@ impl Controller {
                 enabled = true;
                 ramp_start = now;
             }
+            // `rotation.stop_with_recording`: stand while no file is open, spin up again
+            // when the next run starts (a ramp from wherever the rate is).
+            let want =
+                if cfg.rotation.stop_with_recording && !self.recording.load(Ordering::Relaxed) {
+                    0.0
+                } else {
+                    rate
+                };
+            if want != profile.to_rad_s {
+                let here = profile.rate_at(now.duration_since(ramp_start).as_secs_f64());
+                profile = RateProfile {
+                    from_rad_s: here,
+                    to_rad_s: want,
+                    ramp_s: ramp_s * ((want - here).abs() / rate.abs().max(1e-9)).min(1.0),
+                };
+                ramp_start = now;
+                monitor.reset();
+                tracing::info!(
+                    "platforms {} (rotation.stop_with_recording)",
+                    if want == 0.0 {
+                        "stopping with the recording"
+                    } else {
+                        "spinning up for the run"
+                    }
+                );
+            }
             if last_hb.elapsed() >= heartbeat {
                 self.link.send(McuCommand::Heartbeat);
                 last_hb = now;
@@ -272,7 +301,11 @@ impl Controller {
                 self.link.send(McuCommand::SetRates([current, -current]));
                 self.health.set_commanded_rate(current);
             }
-            if profile.done(t) {
+            if profile.done(t) && profile.to_rad_s == 0.0 {
+                // standing by request: nothing to monitor, nothing to wait for
+                self.health.set_fault("platforms", None);
+                self.started.store(true, Ordering::Relaxed);
+            } else if profile.done(t) {
                 let verdict = monitor.check(
                     t0.elapsed().as_secs_f64(),
                     current,

@@ -109,6 +109,11 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         tracing::info!("not recording until a run is started (recording.autostart = false)");
         None
     };
+    // What the controller reads for `rotation.stop_with_recording`, set before it starts.
+    let recording_active = Arc::clone(&recording_info.active);
+    if let Some(c) = &current {
+        c.publish_state(&recording_info);
+    }
     let writer = Writer {
         cfg: cfg.clone(),
         setup_toml,
@@ -151,6 +156,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         measured: Arc::clone(&measured),
         stop: Arc::clone(&controller_stop),
         started: Arc::clone(&started),
+        recording: Arc::clone(&recording_active),
     };
     let ccfg = cfg.clone();
     let controller_thread = std::thread::Builder::new()

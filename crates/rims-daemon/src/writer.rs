@@ -134,7 +134,8 @@ impl Current {
         self.rec.finish()
     }
 
-    fn publish_state(&self, info: &RecordingInfo) {
+    /// Show this run in `status` (and to the platform controller).
+    pub fn publish_state(&self, info: &RecordingInfo) {
         info.set_run(Some((
             self.run.run_id.clone(),
             self.run.part,
