@@ -20,9 +20,6 @@ pub struct Foxglove {
 pub fn schema_text(name: &str) -> Option<&'static str> {
     rims_record::schema::schema_text(name).or(match name {
         rims_daemon::status::STATUS_SCHEMA_NAME => Some(rims_daemon::status::STATUS_SCHEMA_TEXT),
-        rims_daemon::live::ROTATION_RATE_SCHEMA_NAME => {
-            Some(rims_daemon::live::ROTATION_RATE_SCHEMA_TEXT)
-        }
         rims_record::run::NOTE_SCHEMA_NAME => Some(rims_record::run::NOTE_SCHEMA),
         _ => None,
     })

@@ -57,21 +57,10 @@ impl ClockState {
     }
 }
 
-/// The host clock's synchronisation state now: the kernel's `STA_UNSYNC` flag
-/// (`adjtimex(2)` in read-only mode); where that call is refused (systemd's
-/// `ProtectClock=`), `systemd-timesyncd`'s `/run/systemd/timesync/synchronized` flag file.
-#[allow(unsafe_code)] // adjtimex with modes = 0: reads the kernel's clock status
+/// The host clock's synchronisation state now, from `systemd-timesyncd`'s flag file
+/// `/run/systemd/timesync/synchronized` (present once it has synchronised the clock):
+/// `Synchronised` when present, `Unknown` otherwise (another time daemon, or none).
 pub fn clock_state() -> ClockState {
-    let mut tx: libc::timex = unsafe { std::mem::zeroed() };
-    // SAFETY: `tx` is a valid, zeroed timex; modes = 0 only reads.
-    let rc = unsafe { libc::adjtimex(&mut tx) };
-    if rc >= 0 {
-        return if rc == libc::TIME_ERROR || tx.status & libc::STA_UNSYNC != 0 {
-            ClockState::Unsynchronised
-        } else {
-            ClockState::Synchronised
-        };
-    }
     if std::path::Path::new("/run/systemd/timesync/synchronized").exists() {
         ClockState::Synchronised
     } else {
