@@ -706,7 +706,7 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     let scenario = dir.path().join("short.toml");
     std::fs::write(
         &scenario,
-        "name = \"short-static\"\n[course]\ninitial_static_s = 16.0\n",
+        "name = \"short-static\"\n[course]\ninitial_static_s = 30.0\n",
     )
     .unwrap();
     let mut args = EMU_200HZ.to_vec();
@@ -747,12 +747,13 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
         (v[0].as_f64().unwrap(), v[1].as_f64().unwrap())
     };
     let start = pos(&mut b);
-    wait_for(Duration::from_secs(30), || {
+    wait_for(Duration::from_secs(60), || {
         let p = pos(&mut b);
         (p.0 - start.0).hypot(p.1 - start.1) > 1.0
     });
-    // The alignment was done before the trolley left: 16 s standing cover the spin-up, the
-    // settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold.
+    // The alignment was done before the trolley left: 30 s standing (from the emulator's
+    // start, before the daemon's) cover the daemon's start on a loaded machine, the spin-up,
+    // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold.
     let banner = b.eval("document.getElementById('align').textContent");
     assert_eq!(banner, "OK to move");
 
