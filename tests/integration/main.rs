@@ -14,6 +14,7 @@ mod cli_filter;
 mod cli_info_export;
 mod cli_panic;
 mod cli_simulate;
+mod daemon_bridge;
 mod daemon_control;
 mod daemon_e2e;
 mod daemon_faults;

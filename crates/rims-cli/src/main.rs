@@ -40,6 +40,10 @@ enum Command {
     Status(commands::status::Args),
     /// Record a control-point mark through the running daemon.
     Mark(commands::mark::Args),
+    /// Start, stop or split the running daemon's recording.
+    Run(commands::run::Args),
+    /// Record an operator note in the running daemon's recording.
+    Note(commands::run::NoteArgs),
     /// Write man pages and shell completions into a folder (packaging only).
     #[cfg(feature = "gen-docs")]
     #[command(hide = true)]
@@ -93,6 +97,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Allan(args) => commands::allan::run(args),
         Command::Status(args) => commands::status::run(args),
         Command::Mark(args) => commands::mark::run(args),
+        Command::Run(args) => commands::run::run(args),
+        Command::Note(args) => commands::run::note(args),
         #[cfg(feature = "gen-docs")]
         Command::GenerateDocs { out } => {
             generate_docs(<Cli as clap::CommandFactory>::command(), &out).map_err(Into::into)

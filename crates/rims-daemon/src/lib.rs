@@ -30,6 +30,7 @@ pub mod hostclock;
 pub mod live;
 pub mod logging;
 pub mod platform;
+pub mod push;
 pub mod recorder;
 pub mod run;
 pub mod stamp;
