@@ -254,7 +254,10 @@ fn push_stream_and_run_control_with_the_run_record() {
     for (i, r) in runs.iter().enumerate() {
         assert_eq!(r.len(), 2, "file {i}: {r:?}");
         assert!(!r[0].complete && r[1].complete);
-        assert!(["synchronized", "unsynchronized", "before_build", "unknown"].contains(&r[1].clock.as_str()));
+        assert!(
+            ["synchronized", "unsynchronized", "before_build", "unknown"]
+                .contains(&r[1].clock.as_str())
+        );
     }
     let (first, second, third) = (&runs[0][1], &runs[1][1], &runs[2][1]);
     assert_eq!(first.run_id, second.run_id);
