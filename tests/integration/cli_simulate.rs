@@ -388,7 +388,9 @@ fn six_position_scenario_calibrates_back_to_its_truth() {
         ]);
         assert!(out.status.success(), "{}", stderr(&out));
         assert!(model.exists());
-        let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let doc: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let rep = &doc["imus"][0];
+        assert_eq!(rep["imu"], format!("imu{imu}"), "{doc}");
         let accel = &cal.true_models[imu - 1].1;
         let a = &rep["accel"];
         let (bias, std) = (json_vec(&a["bias_m_s2"]), json_vec(&a["bias_std_m_s2"]));
