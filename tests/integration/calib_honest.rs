@@ -7,10 +7,11 @@
 //! The scenario keeps white noise and quantisation but switches off the slow sensor dynamics
 //! and the Earth rate, so the static error model is a well-defined truth.
 
+use crate::common;
 use rims_core::calib::{calibrate, CalibrationOptions, CalibrationReport};
 use rims_core::sample::{ImuId, ImuSample, PlatformSample};
 use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan};
-use rims_sim::{Scenario, SimEvent};
+use rims_sim::SimEvent;
 use std::collections::BTreeMap;
 
 const SEEDS: u64 = 20;
@@ -20,24 +21,9 @@ const SEEDS: u64 = 20;
 /// slightly (see `check`).
 const RATES: [f64; 4] = [3.0, -3.0, 6.1, -6.1];
 
-fn static_errors_scenario() -> Scenario {
-    let mut s = Scenario::default();
-    s.earth.enabled = false;
-    let g = &mut s.errors.gyro;
-    g.bias_random_walk_deg_s_sqrt_s = 0.0;
-    g.warmup_bias_deg_s = 0.0;
-    g.scale_random_walk_sqrt_s = 0.0;
-    g.rotation_scale_z = 0.0;
-    let a = &mut s.errors.accel;
-    a.bias_random_walk_ug_sqrt_s = 0.0;
-    a.warmup_bias_mg = 0.0;
-    a.scale_random_walk_sqrt_s = 0.0;
-    s
-}
-
 /// Normalised errors per parameter name, appended to `z`.
 fn collect(plan: &CalibrationPlan, seed: u64, z: &mut BTreeMap<String, Vec<f64>>) {
-    let scenario = static_errors_scenario();
+    let scenario = common::static_errors_scenario();
     let run = generate(&scenario, plan, seed).unwrap();
     let platforms: Vec<PlatformSample> = run
         .events

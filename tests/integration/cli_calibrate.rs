@@ -9,30 +9,12 @@ use common::{run_cli, text};
 use rims_core::setup::ErrorModel;
 use rims_record::{RecordingWriter, WriterOptions};
 use rims_sim::calibration::{generate, CalibrationKind, CalibrationPlan, CalibrationRun};
-use rims_sim::{Scenario, SimEvent};
+use rims_sim::SimEvent;
 use std::path::Path;
 use std::process::Output;
 
 fn calibrate(args: &[&str]) -> Output {
     run_cli(&[&["calibrate"], args].concat())
-}
-
-/// The default scenario with the slow sensor dynamics (bias random walk, warm-up drift,
-/// scale random walk, rotation-correlated z scale) switched off and no Earth rate: what is
-/// left is the static error model to recover, white noise and quantisation.
-fn static_errors_scenario() -> Scenario {
-    let mut s = Scenario::default();
-    s.earth.enabled = false;
-    let g = &mut s.errors.gyro;
-    g.bias_random_walk_deg_s_sqrt_s = 0.0;
-    g.warmup_bias_deg_s = 0.0;
-    g.scale_random_walk_sqrt_s = 0.0;
-    g.rotation_scale_z = 0.0;
-    let a = &mut s.errors.accel;
-    a.bias_random_walk_ug_sqrt_s = 0.0;
-    a.warmup_bias_mg = 0.0;
-    a.scale_random_walk_sqrt_s = 0.0;
-    s
 }
 
 fn write(run: &CalibrationRun, path: &Path) {
@@ -127,7 +109,7 @@ fn check_matrix(name: &str, est: [[f64; 3]; 3], truth: &ErrorModel, tol: f64) ->
 
 #[test]
 fn six_position_recovers_the_simulated_model() {
-    let scenario = static_errors_scenario();
+    let scenario = common::static_errors_scenario();
     let run = generate(
         &scenario,
         &CalibrationPlan::new(CalibrationKind::SixPosition),
@@ -210,7 +192,7 @@ fn six_position_recovers_the_simulated_model() {
 
 #[test]
 fn rotating_platform_gives_the_z_gyro_scale() {
-    let scenario = static_errors_scenario();
+    let scenario = common::static_errors_scenario();
     let run = generate(
         &scenario,
         &CalibrationPlan::new(CalibrationKind::RotatingPlatform),
@@ -264,7 +246,7 @@ fn refuses_recordings_that_cannot_calibrate() {
     let dir = tempfile::tempdir().unwrap();
     // Too few orientations: the platform recording without its platform channel is one
     // static orientation; the refusal names the reason and exits with 5.
-    let scenario = static_errors_scenario();
+    let scenario = common::static_errors_scenario();
     let mut run = generate(
         &scenario,
         &CalibrationPlan::new(CalibrationKind::RotatingPlatform),

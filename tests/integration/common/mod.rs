@@ -141,3 +141,21 @@ fn record_python_skip() {
         if n == 1 { "" } else { "s" }
     );
 }
+
+/// The default scenario with the slow sensor dynamics (bias random walk, warm-up drift,
+/// scale random walk, rotation-correlated z scale) switched off and no Earth rate: what is
+/// left is the static error model to recover, white noise and quantisation.
+pub fn static_errors_scenario() -> rims_sim::Scenario {
+    let mut s = rims_sim::Scenario::default();
+    s.earth.enabled = false;
+    let g = &mut s.errors.gyro;
+    g.bias_random_walk_deg_s_sqrt_s = 0.0;
+    g.warmup_bias_deg_s = 0.0;
+    g.scale_random_walk_sqrt_s = 0.0;
+    g.rotation_scale_z = 0.0;
+    let a = &mut s.errors.accel;
+    a.bias_random_walk_ug_sqrt_s = 0.0;
+    a.warmup_bias_mg = 0.0;
+    a.scale_random_walk_sqrt_s = 0.0;
+    s
+}
