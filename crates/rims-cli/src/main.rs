@@ -86,6 +86,8 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
+    // the kernels' switch (docs/architecture.md): a typo must not silently mean `detect`
+    exit::WithFailure::failure(rims_core::dsp::SimdMode::from_env(), exit::Failure::Usage)?;
     match cli.command {
         Command::Filter(args) => commands::filter::run(args),
         Command::Info(args) => commands::info::run(args),

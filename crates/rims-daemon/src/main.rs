@@ -141,6 +141,12 @@ fn main() -> ExitCode {
                     return ExitCode::from(EXIT_CONFIG);
                 }
             };
+            // the kernels' switch (docs/architecture.md): a typo must not silently mean `detect`
+            if let Err(e) = rims_core::dsp::SimdMode::from_env() {
+                eprintln!("error: {e}");
+                return ExitCode::from(EXIT_CONFIG);
+            }
+            tracing::info!("kernels: {}", rims_core::dsp::SimdMode::kernels());
             match run::run(cfg) {
                 Ok(Outcome::Stopped(summary)) => {
                     for (path, bytes) in &summary.files {

@@ -164,16 +164,156 @@ mod imp {
 
 pub(crate) use imp::F2;
 
-/// Whether the CPU has AVX2 and FMA (the filter kernels' and the live drain's wide copies).
+/// How the filter kernels round a multiply followed by an add (`a·b + c`): the one place
+/// their arithmetic depends on the CPU.
+///
+/// [`Fused`] is [`f64::mul_add`] (one rounding): an instruction where the code is compiled
+/// for hardware FMA (the AVX2 and AVX-512 copies, aarch64, an x86-64 build with
+/// `target-feature=+fma`), but a call to the C library's `fma` elsewhere, which on a CPU
+/// without FMA is a software emulation many times slower. [`Unfused`] is `a * b + c` (two
+/// roundings, two instructions on any CPU). [`Portable`] is what the portable copy uses.
+pub(crate) trait MulAdd {
+    /// `a·b + c`, rounded as the implementor says.
+    fn mul_add(a: f64, b: f64, c: f64) -> f64;
+}
+
+/// `a·b + c` with one rounding ([`f64::mul_add`]).
+pub(crate) enum Fused {}
+
+/// `a·b + c` with two roundings (a multiply, then an add).
+#[cfg_attr(
+    any(target_arch = "aarch64", target_feature = "fma"),
+    allow(dead_code) // (the tests' comparison only)
+)]
+pub(crate) enum Unfused {}
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn mul_add(a: f64, b: f64, c: f64) -> f64 {
+        a.mul_add(b, c)
+    }
+}
+
+impl MulAdd for Unfused {
+    #[inline(always)]
+    fn mul_add(a: f64, b: f64, c: f64) -> f64 {
+        a * b + c
+    }
+}
+
+/// Whether the build's target itself has hardware FMA, so that the portable copy can fuse
+/// without calling the C library (aarch64 always has it).
+pub(crate) const PORTABLE_FUSED: bool = cfg!(any(target_arch = "aarch64", target_feature = "fma"));
+
+/// The rounding of the portable copy of the kernels: [`Fused`] where the build's target has
+/// hardware FMA ([`PORTABLE_FUSED`]), [`Unfused`] elsewhere (x86-64 baseline builds).
+#[cfg(any(target_arch = "aarch64", target_feature = "fma"))]
+pub(crate) type Portable = Fused;
+/// The rounding of the portable copy of the kernels (see the other definition).
+#[cfg(not(any(target_arch = "aarch64", target_feature = "fma")))]
+pub(crate) type Portable = Unfused;
+
+/// Which kernels the run-time dispatch may choose: the environment variable
+/// [`SimdMode::ENV`] (`RIMS_SIMD`), read once per process, the first time a filter or a
+/// live pipeline is built.
+///
+/// * unset, empty or `detect` — [`SimdMode::Detect`]: the widest copies the CPU has
+///   (AVX-512F + FMA, AVX2 + FMA on x86-64);
+/// * `portable` — [`SimdMode::Portable`]: never the wide copies, as on a CPU without AVX2
+///   and FMA (`RIMS_SIMD=portable rims-cli analyze …` measures and checks that path on any
+///   machine).
+///
+/// The programs check the variable at start ([`SimdMode::from_env`]) and refuse any other
+/// value; the library, which cannot report, takes an unknown value as `detect`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SimdMode {
+    /// The widest kernels the CPU has.
+    Detect,
+    /// The portable kernels only.
+    Portable,
+}
+
+/// An unknown value of [`SimdMode::ENV`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "environment variable {}={value:?}: expected `detect` or `portable`",
+    SimdMode::ENV
+)]
+pub struct SimdModeError {
+    /// The value found.
+    pub value: String,
+}
+
+impl SimdMode {
+    /// The environment variable read by [`SimdMode::current`].
+    pub const ENV: &'static str = "RIMS_SIMD";
+
+    /// Parse a value of [`SimdMode::ENV`] (`None`: not set).
+    pub fn parse(value: Option<&str>) -> Result<SimdMode, SimdModeError> {
+        match value {
+            None | Some("") | Some("detect") => Ok(SimdMode::Detect),
+            Some("portable") => Ok(SimdMode::Portable),
+            Some(v) => Err(SimdModeError {
+                value: v.to_string(),
+            }),
+        }
+    }
+
+    /// The mode the environment asks for now (read afresh; for the programs' check at start).
+    pub fn from_env() -> Result<SimdMode, SimdModeError> {
+        match std::env::var(Self::ENV) {
+            Ok(v) => Self::parse(Some(&v)),
+            Err(std::env::VarError::NotPresent) => Ok(SimdMode::Detect),
+            Err(std::env::VarError::NotUnicode(v)) => Err(SimdModeError {
+                value: v.to_string_lossy().into_owned(),
+            }),
+        }
+    }
+
+    /// The mode of this process: [`SimdMode::from_env`] the first time it is called (an
+    /// unknown value counts as [`SimdMode::Detect`]), the same answer ever after, so every
+    /// filter and pipeline of a process runs the same kernels.
+    pub fn current() -> SimdMode {
+        static MODE: std::sync::OnceLock<SimdMode> = std::sync::OnceLock::new();
+        *MODE.get_or_init(|| Self::from_env().unwrap_or(SimdMode::Detect))
+    }
+
+    /// The kernels this process runs, for logs and benchmarks: `avx512f+fma`, `avx2+fma`,
+    /// `portable, fused` (hardware FMA in the build's target) or `portable, unfused`.
+    pub fn kernels() -> &'static str {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if has_avx512f_fma() {
+                return "avx512f+fma";
+            }
+            if has_avx2_fma() {
+                return "avx2+fma";
+            }
+        }
+        if PORTABLE_FUSED {
+            "portable, fused"
+        } else {
+            "portable, unfused"
+        }
+    }
+}
+
+/// Whether the wide copies (filter kernels, live drain) run: the CPU has AVX2 and FMA and
+/// [`SimdMode::current`] allows them.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub(crate) fn has_avx2_fma() -> bool {
-    std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    SimdMode::current() == SimdMode::Detect
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
 }
 
-/// Whether the CPU has AVX-512F and FMA (the filter kernels' widest copies).
+/// Whether the filter kernels' widest copies run: the CPU has AVX-512F and FMA and
+/// [`SimdMode::current`] allows them.
 #[cfg(target_arch = "x86_64")]
 #[inline]
 pub(crate) fn has_avx512f_fma() -> bool {
-    std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
+    SimdMode::current() == SimdMode::Detect
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("fma")
 }

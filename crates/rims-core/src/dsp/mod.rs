@@ -1,9 +1,11 @@
 //! Signal-processing building blocks shared by the stages: two-lane arithmetic (`lanes`,
 //! the crate's one user of `core::arch`), `sin`/`cos` ([`trig`]), a fixed-capacity ring
 //! ([`ring`]), the platform-rate smoothers ([`smooth`]) and a cached reciprocal
-//! ([`Recip`]). Nothing here knows about navigation.
+//! ([`Recip`]), and the switch of the run-time kernel dispatch ([`SimdMode`]). Nothing here
+//! knows about navigation.
 
 pub(crate) mod lanes;
+pub use lanes::{SimdMode, SimdModeError};
 pub mod ring;
 pub mod smooth;
 pub mod trig;

@@ -35,13 +35,26 @@
 //! A retune evaluates one `tan` (a rational approximation accurate to about one ulp on the
 //! range in use, [`tan_pade`]) and one division per four sections (their `1/(1 + g·(g + k))`
 //! from one reciprocal and prefix products); then each sample of each channel costs seven
-//! floating-point operations per section, five of them fused multiply-adds
-//! ([`f64::mul_add`]: a single rounding, so every machine gives the same bits; on x86 CPUs
-//! without FMA the portable fallback calls the C library's `fma`, correct but slower).
-//! State is laid out in groups of [`LANES`] channels, `[section][lane]`, so the inner loop
-//! runs across channels on fixed-width arrays, compiled for AVX-512 or AVX2 (with FMA) when
-//! the CPU has them (chosen at run time, bit-identical to the portable code); one retune is
-//! shared by every channel. Blocks of frames go through chunked kernels that keep the state
+//! floating-point operations per section, five of them multiply-adds. State is laid out in
+//! groups of [`LANES`] channels, `[section][lane]`, so the inner loop runs across channels on
+//! fixed-width arrays, compiled for AVX-512 or AVX2 (with FMA) when the CPU has them and
+//! [`crate::dsp::SimdMode`] allows them (chosen once, when the filter is built); one retune
+//! is shared by every channel.
+//!
+//! # Rounding: what is bit-identical with what
+//!
+//! The multiply-adds are fused (one rounding, [`f64::mul_add`]) wherever the code is
+//! compiled for hardware FMA: the AVX2 and AVX-512 copies, and the portable copy on aarch64
+//! (or an x86-64 build with `target-feature=+fma`). The portable copy of an x86-64 baseline
+//! build, which runs on CPUs without AVX2 and FMA and under `RIMS_SIMD=portable`, multiplies
+//! and adds separately (two roundings): a fused multiply-add there would be a call to the C
+//! library's software `fma`, many times slower. So:
+//!
+//! * every path of one process gives the same bits: frame by frame, blocks, retuned blocks,
+//!   the live four-channel calls (one choice per filter, made at construction);
+//! * the AVX2, AVX-512 and aarch64 kernels give the same bits as each other;
+//! * the unfused portable kernels differ from them in the last bits (about 1e-15 relative
+//!   per section). Blocks of frames go through chunked kernels that keep the state
 //! in registers and compute the retuned coefficients of many frames at once, vectorised
 //! across frames ([`RotationFilter::process_block_retuned`]). Numbers:
 //! `benches/filter_loop.rs`.
@@ -54,6 +67,7 @@ use self::block::{
 };
 use super::design::{buttap, butter_sos, FilterKind, Sos, MAX_ORDER};
 use super::FilterError;
+use crate::dsp::lanes::{MulAdd, Portable, PORTABLE_FUSED};
 use nalgebra::Complex;
 use std::f64::consts::PI;
 
@@ -196,9 +210,13 @@ pub struct RotationFilter {
     /// The rate given to [`RotationFilter::retune_live4`] when the general code runs (it
     /// retunes in [`RotationFilter::process_live4`]).
     live4_f_rot_hz: f64,
-    /// The CPU has AVX2 and FMA (checked once, at construction).
+    /// The AVX2 + FMA kernels run (CPU and [`crate::dsp::SimdMode`] checked once, at
+    /// construction).
     #[cfg(target_arch = "x86_64")]
     avx2: bool,
+    /// The AVX-512F + FMA kernels run (checked once, at construction).
+    #[cfg(target_arch = "x86_64")]
+    avx512: bool,
     /// Number of second-order sections: the first `n_sec` entries of the arrays below.
     n_sec: usize,
     // Section constants and per-section coefficients, struct of fixed-size arrays: no
@@ -396,6 +414,8 @@ impl RotationFilter {
             live4_f_rot_hz: f64::NAN,
             #[cfg(target_arch = "x86_64")]
             avx2: crate::dsp::lanes::has_avx2_fma(),
+            #[cfg(target_arch = "x86_64")]
+            avx512: crate::dsp::lanes::has_avx512f_fma(),
             n_sec,
             protos: [NO_PROTO; MAX_SECTIONS],
             a1: [0.0; MAX_SECTIONS],
@@ -605,22 +625,22 @@ impl RotationFilter {
         self.check(state, nch);
         #[cfg(target_arch = "x86_64")]
         {
-            if crate::dsp::lanes::has_avx512f_fma() {
-                // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
+            if self.avx512 {
+                // SAFETY: the CPU supports AVX-512F and FMA (`self.avx512` is set only then).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_retuned_avx512(self, state, data, f_rot_hz);
                 }
             }
-            if crate::dsp::lanes::has_avx2_fma() {
-                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
+            if self.avx2 {
+                // SAFETY: the CPU supports AVX2 and FMA (`self.avx2` is set only then).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_retuned_avx2(self, state, data, f_rot_hz);
                 }
             }
         }
-        self.frames_retuned_portable(state, data, f_rot_hz)
+        self.frames_retuned_portable::<Portable>(state, data, f_rot_hz)
     }
 
     /// Retune to `f_rot_hz` (as [`RotationFilter::retune`]) and filter one frame of exactly
@@ -648,7 +668,9 @@ impl RotationFilter {
     /// before the frame: retune now, so that the coefficients' divisions run while the caller
     /// computes the frame, then [`RotationFilter::process_live4`] filters it. Bit-identical to
     /// `retune_process4`. These are inlined into the caller and compiled for its target
-    /// features (the live pipeline's AVX2 copy of its per-epoch work).
+    /// features (the live pipeline's AVX2 copy of its per-epoch work). Where the wide kernels
+    /// run (an x86-64 CPU with AVX2 and FMA), call them from code compiled for FMA only:
+    /// elsewhere each fused multiply-add is a call to the C library's `fma`.
     #[inline(always)]
     pub fn retune_live4(&mut self, f_rot_hz: f64) {
         match self.live4_sections {
@@ -669,11 +691,42 @@ impl RotationFilter {
     pub fn process_live4(&mut self, state: &mut BankState, frame: &mut [f64; 4]) {
         self.check(state, 4);
         match self.live4_sections {
-            1 => self.process4_sections::<1>(state, frame),
-            2 => self.process4_sections::<2>(state, frame),
-            3 => self.process4_sections::<3>(state, frame),
-            4 => self.process4_sections::<4>(state, frame),
+            1 => self.process_live4_sections::<1>(state, frame),
+            2 => self.process_live4_sections::<2>(state, frame),
+            3 => self.process_live4_sections::<3>(state, frame),
+            4 => self.process_live4_sections::<4>(state, frame),
             _ => self.retune_process4_any(self.live4_f_rot_hz, state, frame),
+        }
+    }
+
+    /// Whether this filter's kernels fuse their multiply-adds (module docs: the wide kernels
+    /// always do, the portable ones where the build's target has FMA).
+    #[inline(always)]
+    fn fused(&self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            PORTABLE_FUSED || self.avx2 || self.avx512
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            PORTABLE_FUSED
+        }
+    }
+
+    /// [`RotationFilter::process_live4`] for `S ≤ PASS` sections: fused where the wide
+    /// kernels run (the caller is then their copy of the live drain, compiled for FMA), as
+    /// the portable kernels round elsewhere, so that it gives the bits of
+    /// [`RotationFilter::process`].
+    #[inline(always)]
+    fn process_live4_sections<const S: usize>(
+        &mut self,
+        state: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
+        if self.fused() {
+            self.process4_sections::<crate::dsp::lanes::Fused, S>(state, frame)
+        } else {
+            self.process4_sections::<Portable, S>(state, frame)
         }
     }
 
@@ -696,7 +749,7 @@ impl RotationFilter {
                 }
             }
         }
-        self.retune_process4_sections::<S>(f_rot_hz, state, frame)
+        self.retune_process4_sections::<Portable, S>(f_rot_hz, state, frame)
     }
 
     /// [`RotationFilter::retune_process4`] for any spec.
@@ -712,13 +765,13 @@ impl RotationFilter {
                 }
             }
         }
-        self.retune_process4_portable(f_rot_hz, state, frame)
+        self.retune_process4_portable::<Portable>(f_rot_hz, state, frame)
     }
 
     /// [`RotationFilter::retune_process4`] for any spec, portable code: `retune`, then the
     /// sections and one-poles on four lanes.
     #[inline(always)]
-    fn retune_process4_portable(
+    fn retune_process4_portable<M: MulAdd>(
         &mut self,
         f_rot_hz: f64,
         state: &mut BankState,
@@ -739,7 +792,7 @@ impl RotationFilter {
         for (((((&a1, &a2), &d), &m0), &c), (s1, s2)) in coeffs.zip(states) {
             let t1: &mut [f64; 4] = (&mut s1[..4]).try_into().expect("four lanes");
             let t2: &mut [f64; 4] = (&mut s2[..4]).try_into().expect("four lanes");
-            section_step(&mut x, t1, t2, a1, a2, d, m0, c);
+            section_step::<M, 4>(&mut x, t1, t2, a1, a2, d, m0, c);
         }
         let np = self.one_poles.len();
         for (&gg, p) in self
@@ -758,14 +811,14 @@ impl RotationFilter {
     /// [`RotationFilter::process`], with the section count known at compile time (fixed-size
     /// arrays throughout: no per-element bounds checks).
     #[inline(always)]
-    fn retune_process4_sections<const S: usize>(
+    fn retune_process4_sections<M: MulAdd, const S: usize>(
         &mut self,
         f_rot_hz: f64,
         state: &mut BankState,
         frame: &mut [f64; 4],
     ) {
         self.retune_sections::<S>(f_rot_hz);
-        self.process4_sections::<S>(state, frame);
+        self.process4_sections::<M, S>(state, frame);
     }
 
     /// The retune half of [`RotationFilter::retune_process4_sections`]: `retune` for one pass
@@ -789,7 +842,11 @@ impl RotationFilter {
     /// The filtering half of [`RotationFilter::retune_process4_sections`]: one frame of four
     /// channels through `S` sections with the current coefficients.
     #[inline(always)]
-    fn process4_sections<const S: usize>(&mut self, state: &mut BankState, frame: &mut [f64; 4]) {
+    fn process4_sections<M: MulAdd, const S: usize>(
+        &mut self,
+        state: &mut BankState,
+        frame: &mut [f64; 4],
+    ) {
         let m0: [f64; S] = *self.m0.first_chunk().expect("S ≤ MAX_SECTIONS");
         let a1: [f64; S] = *self.a1.first_chunk().expect("S ≤ MAX_SECTIONS");
         let a2: [f64; S] = *self.a2.first_chunk().expect("S ≤ MAX_SECTIONS");
@@ -800,7 +857,7 @@ impl RotationFilter {
         for s in 0..S {
             let t1 = s1[s].first_chunk_mut::<4>().expect("four lanes");
             let t2 = s2[s].first_chunk_mut::<4>().expect("four lanes");
-            section_step(&mut x, t1, t2, a1[s], a2[s], d[s], m0[s], c[s]);
+            section_step::<M, 4>(&mut x, t1, t2, a1[s], a2[s], d[s], m0[s], c[s]);
         }
         *frame = x;
     }
@@ -814,71 +871,77 @@ impl RotationFilter {
         );
     }
 
-    /// Frames with fixed coefficients, on the widest SIMD the CPU has. Every path performs
-    /// the same IEEE operations (fused multiply-adds included) in the same order, so results
-    /// are bit-identical.
+    /// Frames with fixed coefficients, on the widest SIMD the CPU has (and
+    /// [`crate::dsp::SimdMode`] allows). The wide paths perform the same IEEE operations
+    /// (fused multiply-adds included) in the same order, so they are bit-identical to each
+    /// other; the portable path rounds as [`Portable`] says (module docs).
     #[inline]
     fn frames_fixed(&self, state: &mut BankState, data: &mut [f64]) {
         #[cfg(target_arch = "x86_64")]
         {
-            if crate::dsp::lanes::has_avx512f_fma() {
-                // SAFETY: the CPU supports AVX-512F and FMA (checked on the line above).
+            if self.avx512 {
+                // SAFETY: the CPU supports AVX-512F and FMA (`self.avx512` is set only then).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_fixed_avx512(self, state, data);
                 }
             }
-            if crate::dsp::lanes::has_avx2_fma() {
-                // SAFETY: the CPU supports AVX2 and FMA (checked on the line above).
+            if self.avx2 {
+                // SAFETY: the CPU supports AVX2 and FMA (`self.avx2` is set only then).
                 #[allow(unsafe_code)]
                 unsafe {
                     return simd::frames_fixed_avx2(self, state, data);
                 }
             }
         }
-        self.frames_fixed_portable(state, data)
+        self.frames_fixed_portable::<Portable>(state, data)
     }
 
     /// Frames with fixed coefficients, portable code: short blocks frame by frame, longer
     /// ones through the chunked kernel ([`block`]).
     #[inline(always)]
-    fn frames_fixed_portable(&self, state: &mut BankState, data: &mut [f64]) {
+    fn frames_fixed_portable<M: MulAdd>(&self, state: &mut BankState, data: &mut [f64]) {
         let nch = state.n_channels.max(1);
         if data.len() >= MIN_BLOCK_FRAMES * nch {
-            self.block_fixed(state, data);
+            self.block_fixed::<M>(state, data);
         } else {
-            self.frames_fixed_reference(state, data);
+            self.frames_fixed_reference::<M>(state, data);
         }
     }
 
     /// Frames with fixed coefficients, one frame at a time (the reference for the block
     /// kernels).
     #[inline(always)]
-    fn frames_fixed_reference(&self, state: &mut BankState, data: &mut [f64]) {
+    fn frames_fixed_reference<M: MulAdd>(&self, state: &mut BankState, data: &mut [f64]) {
         let nch = state.n_channels.max(1);
         for frame in data.chunks_exact_mut(nch) {
-            self.frame_kernel(state, frame);
+            self.frame_kernel::<M>(state, frame);
         }
     }
 
     /// Frames, retuning before each one, portable code: short blocks frame by frame, longer
     /// ones through the chunked kernel ([`block`]).
     #[inline(always)]
-    fn frames_retuned_portable(&mut self, state: &mut BankState, data: &mut [f64], rates: &[f64]) {
+    fn frames_retuned_portable<M: MulAdd>(
+        &mut self,
+        state: &mut BankState,
+        data: &mut [f64],
+        rates: &[f64],
+    ) {
         let nch = state.n_channels.max(1);
         if rates.len() >= MIN_BLOCK_FRAMES {
-            self.block_retuned(state, data, rates);
+            self.block_retuned::<M>(state, data, rates);
         } else {
             for (frame, &f) in data.chunks_exact_mut(nch).zip(rates) {
                 self.retune(f);
-                self.frame_kernel(state, frame);
+                self.frame_kernel::<M>(state, frame);
             }
         }
     }
 
     /// One frame through every section, channel groups of [`LANES`] as fixed-width arrays.
     #[inline(always)]
-    fn frame_kernel(&self, state: &mut BankState, frame: &mut [f64]) {
+    fn frame_kernel<M: MulAdd>(&self, state: &mut BankState, frame: &mut [f64]) {
         let ns = self.n_sec;
         let np = self.one_poles.len();
         let nch = frame.len();
@@ -887,9 +950,9 @@ impl RotationFilter {
         while start < nch {
             let len = (nch - start).min(LANES);
             if len <= LANES / 2 {
-                self.group_kernel::<{ LANES / 2 }>(state, frame, start, len, g, ns, np);
+                self.group_kernel::<M, { LANES / 2 }>(state, frame, start, len, g, ns, np);
             } else {
-                self.group_kernel::<LANES>(state, frame, start, len, g, ns, np);
+                self.group_kernel::<M, LANES>(state, frame, start, len, g, ns, np);
             }
             start += LANES;
             g += 1;
@@ -899,7 +962,7 @@ impl RotationFilter {
     /// One group of up to `W ≤ LANES` channels (state stride stays `LANES`).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn group_kernel<const W: usize>(
+    fn group_kernel<M: MulAdd, const W: usize>(
         &self,
         state: &mut BankState,
         frame: &mut [f64],
@@ -919,7 +982,7 @@ impl RotationFilter {
             let mut t2 = [0.0; W];
             t1.copy_from_slice(&state.s1[o..o + W]);
             t2.copy_from_slice(&state.s2[o..o + W]);
-            section_step(&mut x, &mut t1, &mut t2, a1, a2, d, m0, c);
+            section_step::<M, W>(&mut x, &mut t1, &mut t2, a1, a2, d, m0, c);
             state.s1[o..o + W].copy_from_slice(&t1);
             state.s2[o..o + W].copy_from_slice(&t2);
         }
@@ -969,21 +1032,22 @@ impl RotationFilter {
     }
 }
 
-/// The same kernels compiled for wider vector units, chosen at run time. `#[target_feature]`
-/// functions are `unsafe` to call: the callers check the CPU first.
+/// The same kernels compiled for wider vector units, with fused multiply-adds, chosen at run
+/// time. `#[target_feature]` functions are `unsafe` to call: the callers check the CPU first.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 pub(super) mod simd {
     use super::{BankState, RotationFilter};
+    use crate::dsp::lanes::Fused;
 
     #[target_feature(enable = "avx512f,fma")]
     pub(super) unsafe fn frames_fixed_avx512(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
-        f.frames_fixed_portable(s, d)
+        f.frames_fixed_portable::<Fused>(s, d)
     }
 
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn frames_fixed_avx2(f: &RotationFilter, s: &mut BankState, d: &mut [f64]) {
-        f.frames_fixed_portable(s, d)
+        f.frames_fixed_portable::<Fused>(s, d)
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -993,7 +1057,7 @@ pub(super) mod simd {
         s: &mut BankState,
         frame: &mut [f64; 4],
     ) {
-        f.retune_process4_sections::<S>(f_rot_hz, s, frame)
+        f.retune_process4_sections::<Fused, S>(f_rot_hz, s, frame)
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -1003,7 +1067,7 @@ pub(super) mod simd {
         s: &mut BankState,
         frame: &mut [f64; 4],
     ) {
-        f.retune_process4_portable(f_rot_hz, s, frame)
+        f.retune_process4_portable::<Fused>(f_rot_hz, s, frame)
     }
 
     #[target_feature(enable = "avx512f,fma")]
@@ -1013,7 +1077,7 @@ pub(super) mod simd {
         d: &mut [f64],
         r: &[f64],
     ) {
-        f.frames_retuned_portable(s, d, r)
+        f.frames_retuned_portable::<Fused>(s, d, r)
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -1023,7 +1087,7 @@ pub(super) mod simd {
         d: &mut [f64],
         r: &[f64],
     ) {
-        f.frames_retuned_portable(s, d, r)
+        f.frames_retuned_portable::<Fused>(s, d, r)
     }
 }
 
@@ -1155,8 +1219,11 @@ mod tests {
         }
     }
 
+    /// The dispatched kernels equal the portable code compiled with their rounding, bit for
+    /// bit; the unfused portable code stays within 1e-12 relative of the fused one.
     #[test]
     fn simd_paths_are_bit_identical_to_portable_code() {
+        use crate::dsp::lanes::{Fused, Unfused};
         let spec = RotationFilterSpec::bandstop(4, [0.8, 1.25])
             .with_second_harmonic(2, [0.9, 1.1])
             .with_lowpass(3, 0.5);
@@ -1174,13 +1241,36 @@ mod tests {
             sa.init_steady(&data[..nch]);
             sb.init_steady(&data[..nch]);
             let (mut a, mut b) = (data.clone(), data.clone());
+            let (mut fc, mut sc, mut c) = (fa.clone(), sa.clone(), data.clone());
             fa.process_block_retuned(&mut sa, &mut a, &rates);
-            fb.frames_retuned_portable(&mut sb, &mut b, &rates);
+            if fb.fused() {
+                fb.frames_retuned_portable::<Fused>(&mut sb, &mut b, &rates);
+            } else {
+                fb.frames_retuned_portable::<Unfused>(&mut sb, &mut b, &rates);
+            }
             assert_eq!(a, b, "retuned, {nch} channels");
             fa.process_block(&mut sa, &mut a);
-            fb.frames_fixed_portable(&mut sb, &mut b);
+            if fb.fused() {
+                fb.frames_fixed_portable::<Fused>(&mut sb, &mut b);
+            } else {
+                fb.frames_fixed_portable::<Unfused>(&mut sb, &mut b);
+            }
             assert_eq!(a, b, "fixed, {nch} channels");
             assert_eq!(sa, sb);
+            // the other rounding: close, not equal
+            if fb.fused() {
+                fc.frames_retuned_portable::<Unfused>(&mut sc, &mut c, &rates);
+                fc.frames_fixed_portable::<Unfused>(&mut sc, &mut c);
+            } else {
+                fc.frames_retuned_portable::<Fused>(&mut sc, &mut c, &rates);
+                fc.frames_fixed_portable::<Fused>(&mut sc, &mut c);
+            }
+            let worst = a
+                .iter()
+                .zip(&c)
+                .map(|(x, y)| (x - y).abs() / x.abs().max(1.0))
+                .fold(0.0, f64::max);
+            assert!(worst > 0.0 && worst < 1e-12, "fused vs unfused: {worst:e}");
         }
     }
 

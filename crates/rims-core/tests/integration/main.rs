@@ -14,6 +14,7 @@ mod filter_retune;
 mod filter_scipy_reference;
 mod nav_alloc;
 mod nav_pipeline;
+mod no_software_fma;
 mod protocol_alloc;
 mod protocol_clock;
 mod protocol_docs;

@@ -26,6 +26,7 @@
 //! live on the stack.
 
 use super::{tan_pade_core, BankState, Base, RotationFilter, LANES, TAN_EXACT_ABOVE};
+use crate::dsp::lanes::MulAdd;
 
 /// Frames per chunk.
 pub(super) const CHUNK: usize = 128;
@@ -40,15 +41,16 @@ pub(super) const MIN_BLOCK_FRAMES: usize = 8;
 /// One step of a TPT state-variable section on `W` lanes: input/output `x`, integrator
 /// states `t1` (band) and `t2` (low). Shared by every path so that all give the same bits.
 ///
-/// Seven operations, five of them fused multiply-adds ([`f64::mul_add`], one rounding each,
-/// identical on every machine). With `v3 = x − t2` and `v1 = a1·t1 + a2·v3`: output
+/// Seven operations, five of them multiply-adds rounded as `M` says ([`MulAdd`]: fused, one
+/// rounding each and the same bits on every machine that fuses, in the wide copies and on
+/// aarch64; unfused in the portable copy of x86-64 baseline builds). With `v3 = x − t2` and `v1 = a1·t1 + a2·v3`: output
 /// `t2 + m0·v3 + c·v1`, states `2·v1 − t1` and `t2 + d·v1`. `a1·t1` is formed first (off
 /// the recurrence), so the state recurrence is three dependent operations: subtract, then
-/// two fused multiply-adds. A constant input with the states at rest `(0, x)` gives
+/// two multiply-adds. A constant input with the states at rest `(0, x)` gives
 /// `v3 = v1 = 0`, so the output is `x` exactly and the states stay put.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(super) fn section_step<const W: usize>(
+pub(super) fn section_step<M: MulAdd, const W: usize>(
     x: &mut [f64; W],
     t1: &mut [f64; W],
     t2: &mut [f64; W],
@@ -60,10 +62,10 @@ pub(super) fn section_step<const W: usize>(
 ) {
     for l in 0..W {
         let v3 = x[l] - t2[l];
-        let v1 = a2.mul_add(v3, a1 * t1[l]);
-        x[l] = c.mul_add(v1, m0.mul_add(v3, t2[l]));
-        t1[l] = 2.0f64.mul_add(v1, -t1[l]);
-        t2[l] = d.mul_add(v1, t2[l]);
+        let v1 = M::mul_add(a2, v3, a1 * t1[l]);
+        x[l] = M::mul_add(c, v1, M::mul_add(m0, v3, t2[l]));
+        t1[l] = M::mul_add(2.0, v1, -t1[l]);
+        t2[l] = M::mul_add(d, v1, t2[l]);
     }
 }
 
@@ -186,7 +188,7 @@ impl<const S: usize> Coefs<S> for ChunkCoefs {
 /// Run `S` consecutive sections over the rows of `rows` (`W` values each, at most [`CHUNK`]
 /// rows), states at `s1`/`s2` (`S` blocks of [`LANES`]).
 #[inline(always)]
-fn pass<const S: usize, const W: usize, C: Coefs<S>>(
+fn pass<M: MulAdd, const S: usize, const W: usize, C: Coefs<S>>(
     rows: &mut [f64],
     coefs: &C,
     m0: &[f64],
@@ -206,7 +208,7 @@ fn pass<const S: usize, const W: usize, C: Coefs<S>>(
         let mut x = *row;
         for s in 0..S {
             let (a1, a2, d, c) = coefs.get(s, n);
-            section_step(&mut x, &mut t1[s], &mut t2[s], a1, a2, d, m[s], c);
+            section_step::<M, W>(&mut x, &mut t1[s], &mut t2[s], a1, a2, d, m[s], c);
         }
         *row = x;
     }
@@ -367,7 +369,12 @@ impl RotationFilter {
 
     /// All sections of one channel group over `rows`, fixed coefficients.
     #[inline(always)]
-    fn group_fixed<const W: usize>(&self, state: &mut BankState, g: usize, rows: &mut [f64]) {
+    fn group_fixed<M: MulAdd, const W: usize>(
+        &self,
+        state: &mut BankState,
+        g: usize,
+        rows: &mut [f64],
+    ) {
         let ns = self.n_sec;
         let np = self.one_poles.len();
         let base = g * ns * LANES;
@@ -376,10 +383,10 @@ impl RotationFilter {
             let o = base + s0 * LANES;
             let (s1, s2) = (&mut state.s1[o..], &mut state.s2[o..]);
             match ns - s0 {
-                1 => self.pass_fixed::<1, W>(s0, rows, s1, s2),
-                2 => self.pass_fixed::<2, W>(s0, rows, s1, s2),
-                3 => self.pass_fixed::<3, W>(s0, rows, s1, s2),
-                _ => self.pass_fixed::<PASS, W>(s0, rows, s1, s2),
+                1 => self.pass_fixed::<M, 1, W>(s0, rows, s1, s2),
+                2 => self.pass_fixed::<M, 2, W>(s0, rows, s1, s2),
+                3 => self.pass_fixed::<M, 3, W>(s0, rows, s1, s2),
+                _ => self.pass_fixed::<M, PASS, W>(s0, rows, s1, s2),
             }
             s0 += PASS;
         }
@@ -390,7 +397,7 @@ impl RotationFilter {
     }
 
     #[inline(always)]
-    fn pass_fixed<const S: usize, const W: usize>(
+    fn pass_fixed<M: MulAdd, const S: usize, const W: usize>(
         &self,
         s0: usize,
         rows: &mut [f64],
@@ -407,12 +414,12 @@ impl RotationFilter {
         c.a2.copy_from_slice(&self.a2[s0..s0 + S]);
         c.d.copy_from_slice(&self.d[s0..s0 + S]);
         c.c.copy_from_slice(&self.c[s0..s0 + S]);
-        pass::<S, W, _>(rows, &c, &self.m0[s0..], s1, s2);
+        pass::<M, S, W, _>(rows, &c, &self.m0[s0..], s1, s2);
     }
 
     /// All sections of one channel group over `rows`, coefficients per frame.
     #[inline(always)]
-    fn group_retuned<const W: usize>(
+    fn group_retuned<M: MulAdd, const W: usize>(
         &self,
         state: &mut BankState,
         g: usize,
@@ -431,19 +438,19 @@ impl RotationFilter {
             match ns - s0 {
                 1 => {
                     self.chunk_coefs::<1>(s0, tuning, coefs);
-                    pass::<1, W, _>(rows, coefs, m0, s1, s2);
+                    pass::<M, 1, W, _>(rows, coefs, m0, s1, s2);
                 }
                 2 => {
                     self.chunk_coefs::<2>(s0, tuning, coefs);
-                    pass::<2, W, _>(rows, coefs, m0, s1, s2);
+                    pass::<M, 2, W, _>(rows, coefs, m0, s1, s2);
                 }
                 3 => {
                     self.chunk_coefs::<3>(s0, tuning, coefs);
-                    pass::<3, W, _>(rows, coefs, m0, s1, s2);
+                    pass::<M, 3, W, _>(rows, coefs, m0, s1, s2);
                 }
                 _ => {
                     self.chunk_coefs::<PASS>(s0, tuning, coefs);
-                    pass::<PASS, W, _>(rows, coefs, m0, s1, s2);
+                    pass::<M, PASS, W, _>(rows, coefs, m0, s1, s2);
                 }
             }
             s0 += PASS;
@@ -462,7 +469,7 @@ impl RotationFilter {
     /// One chunk of one channel group (channels `start..start + L`, rows of `W ≥ L` lanes):
     /// in place when a frame is exactly one row, else through `buf`.
     #[inline(always)]
-    fn chunk_group<const L: usize, const W: usize>(
+    fn chunk_group<M: MulAdd, const L: usize, const W: usize>(
         &self,
         state: &mut BankState,
         g: usize,
@@ -471,23 +478,36 @@ impl RotationFilter {
         tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
     ) {
         let nch = state.n_channels;
-        let run = |state: &mut BankState, rows: &mut [f64]| match tuned {
-            Some((tuning, coefs)) => self.group_retuned::<W>(state, g, rows, tuning, coefs),
-            None => self.group_fixed::<W>(state, g, rows),
-        };
         if L == W && nch == W {
-            run(state, chunk);
+            self.group_any::<M, W>(state, g, chunk, tuned);
         } else {
             let start = g * LANES;
             let rows = gather::<L, W>(buf, chunk, nch, start);
-            run(state, rows);
+            self.group_any::<M, W>(state, g, rows, tuned);
             scatter::<L, W>(rows, chunk, nch, start);
+        }
+    }
+
+    /// All sections of one channel group over `rows`, fixed or retuned. (A method, not a
+    /// closure: a closure is not `#[inline(always)]`, and one left out of line is compiled
+    /// without the caller's target features, its fused multiply-adds calls of `fma`.)
+    #[inline(always)]
+    fn group_any<M: MulAdd, const W: usize>(
+        &self,
+        state: &mut BankState,
+        g: usize,
+        rows: &mut [f64],
+        tuned: Option<(&ChunkTuning, &mut ChunkCoefs)>,
+    ) {
+        match tuned {
+            Some((tuning, coefs)) => self.group_retuned::<M, W>(state, g, rows, tuning, coefs),
+            None => self.group_fixed::<M, W>(state, g, rows),
         }
     }
 
     /// Every channel group of one chunk.
     #[inline(always)]
-    fn chunk_all_groups(
+    fn chunk_all_groups<M: MulAdd>(
         &self,
         state: &mut BankState,
         chunk: &mut [f64],
@@ -498,32 +518,37 @@ impl RotationFilter {
         for g in 0..nch.div_ceil(LANES) {
             let t = tuned.as_mut().map(|(t, c)| (*t, &mut **c));
             match nch - g * LANES {
-                1 => self.chunk_group::<1, 4>(state, g, chunk, buf, t),
-                2 => self.chunk_group::<2, 4>(state, g, chunk, buf, t),
-                3 => self.chunk_group::<3, 4>(state, g, chunk, buf, t),
-                4 => self.chunk_group::<4, 4>(state, g, chunk, buf, t),
-                5 => self.chunk_group::<5, 8>(state, g, chunk, buf, t),
-                6 => self.chunk_group::<6, 8>(state, g, chunk, buf, t),
-                7 => self.chunk_group::<7, 8>(state, g, chunk, buf, t),
-                _ => self.chunk_group::<8, 8>(state, g, chunk, buf, t),
+                1 => self.chunk_group::<M, 1, 4>(state, g, chunk, buf, t),
+                2 => self.chunk_group::<M, 2, 4>(state, g, chunk, buf, t),
+                3 => self.chunk_group::<M, 3, 4>(state, g, chunk, buf, t),
+                4 => self.chunk_group::<M, 4, 4>(state, g, chunk, buf, t),
+                5 => self.chunk_group::<M, 5, 8>(state, g, chunk, buf, t),
+                6 => self.chunk_group::<M, 6, 8>(state, g, chunk, buf, t),
+                7 => self.chunk_group::<M, 7, 8>(state, g, chunk, buf, t),
+                _ => self.chunk_group::<M, 8, 8>(state, g, chunk, buf, t),
             }
         }
     }
 
     /// A block of whole frames with fixed coefficients (chunked kernel).
     #[inline(always)]
-    pub(super) fn block_fixed(&self, state: &mut BankState, data: &mut [f64]) {
+    pub(super) fn block_fixed<M: MulAdd>(&self, state: &mut BankState, data: &mut [f64]) {
         let nch = state.n_channels;
         let mut buf = [0.0; CHUNK * LANES];
         for chunk in data.chunks_mut(CHUNK * nch) {
-            self.chunk_all_groups(state, chunk, &mut buf, None);
+            self.chunk_all_groups::<M>(state, chunk, &mut buf, None);
         }
     }
 
     /// A block of whole frames retuned before each frame (chunked kernel). `rates` has one
     /// entry per frame.
     #[inline(always)]
-    pub(super) fn block_retuned(&mut self, state: &mut BankState, data: &mut [f64], rates: &[f64]) {
+    pub(super) fn block_retuned<M: MulAdd>(
+        &mut self,
+        state: &mut BankState,
+        data: &mut [f64],
+        rates: &[f64],
+    ) {
         let nch = state.n_channels;
         let mut cur = self.f_rot_hz;
         let mut tuning = ChunkTuning {
@@ -539,7 +564,7 @@ impl RotationFilter {
         let mut buf = [0.0; CHUNK * LANES];
         for (chunk, r) in data.chunks_mut(CHUNK * nch).zip(rates.chunks(CHUNK)) {
             self.chunk_tuning(r, &mut cur, &mut tuning);
-            self.chunk_all_groups(state, chunk, &mut buf, Some((&tuning, &mut coefs)));
+            self.chunk_all_groups::<M>(state, chunk, &mut buf, Some((&tuning, &mut coefs)));
         }
         // Leave the coefficients where frame-by-frame retuning would have left them.
         self.retune(cur);

@@ -44,7 +44,7 @@ fn front_and_filter(
     x.f_rot_hz = f_rot;
 }
 
-/// Whether the CPU has AVX2 and FMA (x86-64 only).
+/// Whether the AVX2 + FMA copy runs: the CPU has both and `RIMS_SIMD` allows it (x86-64 only).
 fn has_x86_64_v3() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
