@@ -5,14 +5,13 @@
 //! rate. Its output, [`FrontEpoch`], and with the filtered accelerations [`NavInput`], is
 //! what every navigator reads.
 
-use crate::dsp::lanes::F2;
 use crate::dsp::smooth::{OnePole, RateSteadiness};
 use crate::dsp::Recip;
 use crate::frames::TAU;
 use crate::nav::config::{NavConfig, NavError};
-use crate::nav::fusion::{pair_mean, split_counter_rotation};
+use crate::nav::fusion::{origin_accel_from_point, pair_mean, split_counter_rotation};
 use crate::nav::kalman::FusedInput;
-use crate::nav::platform::{AngleSource, PlatformTracker};
+use crate::nav::platform::{body_xy_to_trolley, AngleSource, PlatformTracker};
 use crate::nav::rotation_removal::RotationRemover;
 use crate::nav::spse::SpseCorrector;
 use crate::nav::time_align::AlignedEpoch;
@@ -60,8 +59,8 @@ pub(crate) struct Frontend {
     steady: RateSteadiness,
     last_t: Option<TimestampNs>,
     enc0: Option<f64>,
-    /// Per IMU the lever arm `r` (x, y) and `ẑ×r`, m.
-    lever_m: Option<[[[f64; 2]; 2]; 2]>,
+    /// Per IMU the body-frame lever arm `r` (x, y), m.
+    lever_m: Option<[[f64; 2]; 2]>,
     /// The previous epoch's calibrated z rates (read only when `dt > 0`, i.e. from the
     /// second epoch on, when they are set).
     last_wz: [f64; 2],
@@ -82,7 +81,7 @@ impl Frontend {
             lever_m: cfg.lever_arm_compensation.then(|| {
                 let l = |i: usize| {
                     let r = &setup.imu(i).lever_arm_m;
-                    [[r[0], r[1]], [-r[1], r[0]]]
+                    [r[0], r[1]]
                 };
                 [l(0), l(1)]
             }),
@@ -173,12 +172,12 @@ impl Frontend {
         let steady = self.steady.update(smoothed, omega_rot, dt);
         out.rate_steady_s = steady;
         let (sin_t, cos_t) = (angles.sin_theta, angles.cos_theta);
-        let mut fb = [[0.0; 2]; 2];
+        let mut accel = [[0.0; 2]; 2];
         for (i, c) in [c1, c2].iter().enumerate() {
             let mut f = c.accel_xy_m_s2;
             if let Some(lever) = self.lever_m {
                 // the sensor turns with the body at ω_z (platform and trolley together):
-                // remove its centripetal and tangential specific force about the axis
+                // remove its turning terms about the axis at its body-frame lever arm
                 let w = c.gyro_z_rad_s;
                 let wd = if dt > 0.0 {
                     (w - self.last_wz[i]) * inv_dt
@@ -186,23 +185,10 @@ impl Frontend {
                     0.0
                 };
                 self.last_wz[i] = w;
-                // the specific force at body-frame lever arm r of a body turning about z at
-                // ω with angular acceleration ω̇, `−ω²·r + ω̇·ẑ×r`, on the (x, y) lanes
-                // (`x − y·b` as `x + y·(−b)`: the same bits)
-                let [r, zr] = lever[i];
-                let l =
-                    F2::splat(-w * w) * F2::new(r[0], r[1]) + F2::splat(wd) * F2::new(zr[0], zr[1]);
-                let fl = F2::new(f[0], f[1]) - l;
-                f = [fl.lo(), fl.hi()];
+                f = origin_accel_from_point(f, lever[i], w, wd);
             }
-            fb[i] = f;
+            accel[i] = body_xy_to_trolley(f[0], f[1], cos_t[i], sin_t[i]);
         }
-        // `body_xy_to_trolley` of both IMUs at once, IMU i in lane i
-        let (fx, fy) = (F2::new(fb[0][0], fb[1][0]), F2::new(fb[0][1], fb[1][1]));
-        let (s, co) = (F2::new(sin_t[0], sin_t[1]), F2::new(cos_t[0], cos_t[1]));
-        let ax = co * fx - s * fy;
-        let ay = s * fx + co * fy;
-        let mut accel = [[ax.lo(), ay.lo()], [ax.hi(), ay.hi()]];
         if !e.imu2_present {
             accel[1] = accel[0];
         }
@@ -303,6 +289,21 @@ impl NavInput {
     }
 }
 
+/// How long the platform rate must be steady, s, before a sample at rest counts for static
+/// alignment ([`settled`]): `max(settle_s, settle_periods / f_rot)` at the smoothed
+/// platform rate `omega_rot_rad_s` (just `settle_s` at or below 1 mHz, or without a rate).
+/// [`settled`] tests the same condition without the division.
+pub fn settle_time_s(omega_rot_rad_s: f64, settle_s: f64, settle_periods: f64) -> f64 {
+    let w = omega_rot_rad_s.abs();
+    if w.is_nan() || w <= 1e-3 * TAU {
+        settle_s
+    } else {
+        settle_s.max(settle_periods * TAU / w)
+    }
+}
+
+/// Whether the platform rate at `x` has been steady long enough for a sample at rest to
+/// count for static alignment (see [`settle_time_s`]).
 pub(crate) fn settled(x: &NavInput, settle_s: f64, settle_periods: f64) -> bool {
     // steady for max(settle_s, settle_periods / f_rot) (f_rot > 1 mHz), without dividing:
     // steady ≥ periods / f  ⇔  steady · |ω| ≥ periods · 2π

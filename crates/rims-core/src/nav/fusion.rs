@@ -26,6 +26,10 @@ pub fn turning_accel_trolley(p_m: [f64; 2], psi_dot_rad_s: f64, psi_ddot_rad_s2:
 }
 
 /// Acceleration of the trolley origin from that of a point at `p_m` (trolley frame).
+///
+/// The formula holds in any frame turning at `psi_dot_rad_s` about z: the front end applies
+/// it in each IMU's body frame, with the body-frame lever arm and the IMU's own z rate, to
+/// move the sensor's specific force to its platform axis.
 #[inline]
 pub fn origin_accel_from_point(
     accel_point_trolley_m_s2: [f64; 2],
