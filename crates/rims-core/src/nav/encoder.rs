@@ -167,13 +167,7 @@ impl LiveEncoder {
         };
         self.p[0] += dn[0];
         self.p[1] += dn[1];
-        Pose {
-            x_m: self.p[0],
-            y_m: self.p[1],
-            heading_rad: x.heading_rad,
-            vx_m_s: v[0],
-            vy_m_s: v[1],
-        }
+        Pose::new(self.p, v, x.heading_rad)
     }
 }
 
@@ -342,16 +336,7 @@ impl GapDistributor {
         } else {
             [0.0; 2]
         };
-        out(
-            k,
-            &Pose {
-                x_m: self.p[0],
-                y_m: self.p[1],
-                heading_rad,
-                vx_m_s: v[0],
-                vy_m_s: v[1],
-            },
-        );
+        out(k, &Pose::new(self.p, v, heading_rad));
     }
 }
 

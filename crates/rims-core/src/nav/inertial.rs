@@ -305,14 +305,7 @@ impl InertialNav {
 
     #[inline]
     pub(crate) fn pose(&self) -> Pose {
-        let s = self.mech.state;
-        Pose {
-            x_m: s.p_m[0],
-            y_m: s.p_m[1],
-            heading_rad: s.heading_rad,
-            vx_m_s: s.v_m_s[0],
-            vy_m_s: s.v_m_s[1],
-        }
+        Pose::from(&self.mech.state)
     }
 }
 

@@ -28,6 +28,7 @@ use crate::dsp::smooth::OnePole;
 use crate::frames::{rotate_xy, wrap_pi};
 use crate::nav::fusion::origin_accel_from_point;
 use crate::nav::fusion::TURN_RATE_SMOOTHING_S;
+use crate::nav::mechanize::{heading_trapezoid, velocity_position_trapezoid};
 use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
@@ -379,7 +380,7 @@ impl FusedFilter {
         // nominal propagation (trapezoid on rate and acceleration)
         let rate = u.omega_motion_rad_s - s.gyro_bias_rad_s - s.rate_coeff * u.omega_rot_rad_s;
         let prev_rate = self.prev_rate.unwrap_or(rate);
-        s.heading_rad += 0.5 * (prev_rate + rate) * dt;
+        s.heading_rad = heading_trapezoid(s.heading_rad, prev_rate, rate, dt);
         self.prev_rate = Some(rate);
         let mut a_t = [
             u.accel_trolley_m_s2[0] - s.accel_bias_m_s2[0],
@@ -400,14 +401,7 @@ impl FusedFilter {
             [v.x, v.y]
         };
         let prev_a = self.prev_a_nav.unwrap_or(a_n);
-        let v0 = s.v_m_s;
-        let v1 = [
-            v0[0] + 0.5 * (prev_a[0] + a_n[0]) * dt,
-            v0[1] + 0.5 * (prev_a[1] + a_n[1]) * dt,
-        ];
-        s.p_m[0] += 0.5 * (v0[0] + v1[0]) * dt;
-        s.p_m[1] += 0.5 * (v0[1] + v1[1]) * dt;
-        s.v_m_s = v1;
+        (s.v_m_s, s.p_m) = velocity_position_trapezoid(s.v_m_s, s.p_m, prev_a, a_n, dt);
         self.prev_a_nav = Some(a_n);
         // error-state transition Φ = I + F·dt, sparse: only rows IP.., IV.., IPSI carry
         // off-diagonal terms

@@ -48,6 +48,42 @@ impl Default for Mechanizer {
     }
 }
 
+/// One trapezoid step of a heading over `dt_s`: `ψ + ½(ω_prev + ω)·dt`, with the turn rate
+/// `prev_rate_rad_s` of the previous epoch and `rate_rad_s` of this one (the step of every
+/// navigator: live, offline and the fused filter).
+#[inline]
+pub fn heading_trapezoid(
+    heading_rad: f64,
+    prev_rate_rad_s: f64,
+    rate_rad_s: f64,
+    dt_s: f64,
+) -> f64 {
+    heading_rad + 0.5 * (prev_rate_rad_s + rate_rad_s) * dt_s
+}
+
+/// One trapezoid step of velocity and position over `dt_s` with the navigation-frame
+/// accelerations of the previous epoch (`prev_accel_nav_m_s2`) and of this one:
+/// `v₁ = v₀ + ½(a₀ + a₁)·dt`, `p₁ = p₀ + ½(v₀ + v₁)·dt`. Returns `(v₁, p₁)`.
+#[inline]
+pub fn velocity_position_trapezoid(
+    v_m_s: [f64; 2],
+    p_m: [f64; 2],
+    prev_accel_nav_m_s2: [f64; 2],
+    accel_nav_m_s2: [f64; 2],
+    dt_s: f64,
+) -> ([f64; 2], [f64; 2]) {
+    let (v0, a0, a1) = (v_m_s, prev_accel_nav_m_s2, accel_nav_m_s2);
+    let v1 = [
+        v0[0] + 0.5 * (a0[0] + a1[0]) * dt_s,
+        v0[1] + 0.5 * (a0[1] + a1[1]) * dt_s,
+    ];
+    let p1 = [
+        p_m[0] + 0.5 * (v0[0] + v1[0]) * dt_s,
+        p_m[1] + 0.5 * (v0[1] + v1[1]) * dt_s,
+    ];
+    (v1, p1)
+}
+
 /// Rotate a trolley-frame horizontal vector into the navigation frame.
 #[inline]
 pub fn trolley_to_nav(v_trolley: [f64; 2], heading_rad: f64) -> [f64; 2] {
@@ -143,7 +179,8 @@ impl Mechanizer {
             self.has_prev_rate = true;
         }
         if !hold {
-            self.state.heading_rad += 0.5 * (self.prev_rate + rate_rad_s) * dt_s;
+            self.state.heading_rad =
+                heading_trapezoid(self.state.heading_rad, self.prev_rate, rate_rad_s, dt_s);
         }
         self.prev_rate = rate_rad_s;
     }
@@ -181,15 +218,9 @@ impl Mechanizer {
             self.prev_accel_nav = a;
             self.has_prev_accel = true;
         }
-        let prev = self.prev_accel_nav;
-        let v0 = self.state.v_m_s;
-        let v1 = [
-            v0[0] + 0.5 * (prev[0] + a[0]) * dt_s,
-            v0[1] + 0.5 * (prev[1] + a[1]) * dt_s,
-        ];
-        self.state.p_m[0] += 0.5 * (v0[0] + v1[0]) * dt_s;
-        self.state.p_m[1] += 0.5 * (v0[1] + v1[1]) * dt_s;
-        self.state.v_m_s = v1;
+        let s = &mut self.state;
+        (s.v_m_s, s.p_m) =
+            velocity_position_trapezoid(s.v_m_s, s.p_m, self.prev_accel_nav, a, dt_s);
         self.prev_accel_nav = a;
     }
 
@@ -229,6 +260,27 @@ pub struct Pose {
     pub vx_m_s: f64,
     /// Velocity north, m/s.
     pub vy_m_s: f64,
+}
+
+impl Pose {
+    /// The pose at position `p_m` (east, north), velocity `v_m_s` and heading `heading_rad`.
+    #[inline]
+    pub fn new(p_m: [f64; 2], v_m_s: [f64; 2], heading_rad: f64) -> Self {
+        Self {
+            x_m: p_m[0],
+            y_m: p_m[1],
+            heading_rad,
+            vx_m_s: v_m_s[0],
+            vy_m_s: v_m_s[1],
+        }
+    }
+}
+
+impl From<&PlanarState> for Pose {
+    #[inline]
+    fn from(s: &PlanarState) -> Self {
+        Pose::new(s.p_m, s.v_m_s, s.heading_rad)
+    }
 }
 
 #[cfg(test)]

@@ -9,11 +9,11 @@ use crate::nav::encoder::GapDistributor;
 use crate::nav::frontend::settled;
 use crate::nav::fusion::{origin_accel_from_point, TURN_RATE_SMOOTHING_S};
 use crate::nav::inertial::{method_accel, method_rate, Kind};
+use crate::nav::kalman::FusedState;
 use crate::nav::kalman::{for_each_epoch_correction, rts_smooth};
 use crate::nav::live::bank::{BankMode, FusedSetup, NavBank};
 use crate::nav::live::initial_pose;
-use crate::nav::mechanize::trolley_to_nav;
-use crate::nav::mechanize::Pose;
+use crate::nav::mechanize::{heading_trapezoid, trolley_to_nav, velocity_position_trapezoid, Pose};
 use crate::nav::metrics::{MarkAcc, Plan, TravelAcc};
 use crate::nav::static_align::{stop_update, ErrorState, StopAcc};
 use crate::nav::static_align::{BiasTrack, BiasTracker};
@@ -21,7 +21,11 @@ use crate::nav::zupt::linear_velocity_correction;
 use crate::nav::zupt::ZuptCorrection;
 use crate::setup::ControlPoint;
 
-use super::*;
+use super::store::{
+    encoder_step, initial_static_notes, motion_start, stop_intervals, Ctx, Emit, FrontStore,
+    PairOut, Store, Streamed, Tracker,
+};
+use super::{EpochSignals, OutputSink, Pipeline, RunInfo};
 
 impl Pipeline {
     /// Offline stages: zero-phase filter, smoothed error tracks, exact ZUPT re-integration,
@@ -218,20 +222,12 @@ pub(super) fn fused_track(st: &Store<'_>, fc: &FusedSetup, fs: f64, out: &mut im
     let sm = rts_smooth(f.history());
     let mut g = new(0);
     let mut next = 0usize;
-    let pose = |s: &crate::nav::kalman::FusedState, c: ([f64; 2], [f64; 2], f64)| Pose {
-        x_m: s.p_m[0] + c.0[0],
-        y_m: s.p_m[1] + c.0[1],
-        heading_rad: s.heading_rad + c.2,
-        vx_m_s: s.v_m_s[0] + c.1[0],
-        vy_m_s: s.v_m_s[1] + c.1[1],
+    let pose = |s: &FusedState, c: ([f64; 2], [f64; 2], f64)| {
+        let p = [s.p_m[0] + c.0[0], s.p_m[1] + c.0[1]];
+        let v = [s.v_m_s[0] + c.1[0], s.v_m_s[1] + c.1[1]];
+        Pose::new(p, v, s.heading_rad + c.2)
     };
-    let uncorrected = |s: &crate::nav::kalman::FusedState| Pose {
-        x_m: s.p_m[0],
-        y_m: s.p_m[1],
-        heading_rad: s.heading_rad,
-        vx_m_s: s.v_m_s[0],
-        vy_m_s: s.v_m_s[1],
-    };
+    let uncorrected = |s: &FusedState| Pose::new(s.p_m, s.v_m_s, s.heading_rad);
     for_each_epoch_correction(f.history(), &sm, n, |j, c| {
         while next < j.min(n) {
             g.step(&input(next));
@@ -292,7 +288,7 @@ impl Heading {
         let h = if hold || k == 0 {
             psi_prev
         } else {
-            psi_prev + 0.5 * (pr + r) * f.dt_s
+            heading_trapezoid(psi_prev, pr, r, f.dt_s)
         };
         self.psi = h;
         let rate = if flags[k] { 0.0 } else { r };
@@ -444,14 +440,7 @@ pub(super) fn reintegrate(
             }
             let an = trolley_to_nav(a, h);
             let ap = a_prev.unwrap_or(an);
-            let v = [
-                v_prev[0] + 0.5 * (ap[0] + an[0]) * dt,
-                v_prev[1] + 0.5 * (ap[1] + an[1]) * dt,
-            ];
-            let p = [
-                p_prev[0] + 0.5 * (v_prev[0] + v[0]) * dt,
-                p_prev[1] + 0.5 * (v_prev[1] + v[1]) * dt,
-            ];
+            let (v, p) = velocity_position_trapezoid(v_prev, p_prev, ap, an, dt);
             a_prev = Some(an);
             v_prev = v;
             p_prev = p;
@@ -504,14 +493,5 @@ pub(super) fn reintegrate(
 /// One pose of an inertial method to `out`.
 #[inline]
 pub(super) fn emit_pose(out: &mut impl Emit, k: usize, h: f64, v: [f64; 2], p: [f64; 2]) {
-    out.pose(
-        k,
-        &Pose {
-            x_m: p[0],
-            y_m: p[1],
-            heading_rad: h,
-            vx_m_s: v[0],
-            vy_m_s: v[1],
-        },
-    );
+    out.pose(k, &Pose::new(p, v, h));
 }
