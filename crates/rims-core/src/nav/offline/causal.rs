@@ -11,7 +11,8 @@ use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformS
 use crate::setup::ControlPoint;
 use crate::time::TimestampNs;
 
-use super::*;
+use super::store::{encoder_step, motion_start, stop_intervals, Ctx, Streamed, Tracker};
+use super::{EpochSignals, Event, OutputSink, RunInfo, TrackSink};
 
 /// Causal (or too short for the offline stages): what the live pipeline produced. `first`
 /// holds what the sink and the metrics need before the first estimate (every epoch's time

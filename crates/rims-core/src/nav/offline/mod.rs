@@ -73,8 +73,8 @@ mod causal;
 mod reintegrate;
 mod store;
 
-use causal::*;
-use store::*;
+use causal::{stream_causal, CausalRun};
+use store::{encoder_step, path_step, FrontStore};
 
 /// One trajectory point.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -647,6 +647,7 @@ impl Pipeline {
 
 #[cfg(test)]
 mod tests {
+    use super::store::{motion_start, stop_intervals, Ctx, Tracker};
     use super::*;
     use crate::nav::metrics::{compute, MarkAcc, Plan, TrackView};
 

@@ -11,7 +11,7 @@ use crate::nav::platform::AngleSource;
 use crate::nav::zupt::ZuptCorrection;
 use crate::time::TimestampNs;
 
-use super::*;
+use super::TrackSink;
 
 /// What the streaming stages hand back for the metrics and the output.
 pub(super) struct Streamed {
