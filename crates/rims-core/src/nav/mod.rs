@@ -105,4 +105,5 @@ pub use live::LivePipeline;
 pub use mechanize::Pose;
 pub use offline::{MethodResult, NavOutput, Pipeline, Signals, TrajectoryPoint};
 pub use rotation_removal::{FilterTracking, RotationFilterConfig};
+pub use static_align::AlignmentProgress;
 pub use zupt::ZuptCorrection;

@@ -433,6 +433,32 @@ impl StopAcc {
     }
 }
 
+/// How far a navigator's static alignment has got, for the operator ("stand still until
+/// `ok_to_move`"), from the criterion the alignment itself applies: at a stop, a sample
+/// counts for the gyro-error fit and the levelling when the platform rate has been steady
+/// for `required_s` = max(`settle_s`, `settle_periods` rotation periods)
+/// ([`crate::nav::frontend::settle_time_s`]); when the stop ends, its counted samples update
+/// the error model, and the first such stop is the initial alignment. A stop without a
+/// counted sample leaves the model as it was.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AlignmentProgress {
+    /// Whether the trolley is standing (the stop detector's verdict at the newest
+    /// navigated epoch).
+    pub stationary: bool,
+    /// Seconds of samples this stop has counted so far (0 while moving).
+    pub static_s: f64,
+    /// How long the platform rate has been steady, s (newest epoch).
+    pub rate_steady_s: f64,
+    /// How long it must be steady before samples count, s: max(`settle_s`,
+    /// `settle_periods / f_rot`) at the current smoothed platform rate.
+    pub required_s: f64,
+    /// The initial alignment is done (a stop with counted samples has ended).
+    pub aligned: bool,
+    /// Moving now leaves the navigator aligned: it is already, or the trolley stands and
+    /// the current stop has counted samples (their update happens when the stop ends).
+    pub ok_to_move: bool,
+}
+
 const RATE_SIGMA0: f64 = 1e-5;
 
 pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
@@ -483,7 +509,7 @@ pub(crate) struct ErrorLines {
     /// Both level drift rates are zero (the default level model): the level is `level_c`
     /// at every time.
     level_const: bool,
-    /// `bias + 0·rate` per axis: `bias + d·rate` for every finite `d ≥ 0` (a signed zero).
+    /// The constant level per axis (its bias).
     level_c: [f64; 2],
 }
 
@@ -504,7 +530,7 @@ impl ErrorLines {
             slope: err.slope,
             level,
             level_const: level[0].2 == 0.0 && level[1].2 == 0.0,
-            level_c: [level[0].1 + 0.0 * level[0].2, level[1].1 + 0.0 * level[1].2],
+            level_c: [level[0].1, level[1].1],
         }
     }
 

@@ -119,3 +119,71 @@ fn missing_streams_degrade_with_reasons() {
         pair.metrics.notes
     );
 }
+
+/// The live pipeline's static-alignment progress on the synthetic run (rest 20 s with the
+/// platforms turning at 1 rev/s from the start, a drive, rest): nothing counts until the
+/// rate has been steady for max(2 s, 3 periods) = 3 s, then the standing seconds count and
+/// moving is fine; once the trolley drives, the initial alignment is done.
+#[test]
+fn live_alignment_progress_follows_the_alignment_criterion() {
+    use rims_core::nav::LivePipeline;
+    let setup = nav_synth::setup(true, 4.0);
+    let cfg = NavConfig::live();
+    let mut live = LivePipeline::new(&setup, &cfg).unwrap();
+    let before = live.alignment();
+    assert!(!before.ok_to_move && !before.aligned && before.static_s == 0.0);
+    let mut seen = Vec::new();
+    for e in nav_synth::events(50.0, 4.0, true, true, true) {
+        let t = match &e {
+            Ev::Imu(id, s) => {
+                live.push_imu(*id, s);
+                s.t
+            }
+            Ev::Enc(s) => {
+                live.push_encoder(s);
+                s.t
+            }
+            Ev::Plat(s) => {
+                live.push_platforms(s);
+                s.t
+            }
+            Ev::Mark(s) => {
+                live.push_control_point(s);
+                s.t
+            }
+        };
+        while live.poll_ref().is_some() {}
+        let ts = t.seconds_since(rims_core::time::TimestampNs(nav_synth::T0_NS));
+        for probe in [1.0, 10.0, 19.0, 30.0] {
+            let new = seen.last().is_none_or(|l: &(f64, _)| l.0 != probe);
+            if new && (ts - probe).abs() < 1e-9 && matches!(e, Ev::Imu(..)) {
+                seen.push((probe, live.alignment()));
+            }
+        }
+    }
+    assert_eq!(seen.len(), 4, "{seen:?}");
+    for (t, a) in &seen {
+        assert!((a.required_s - 3.0).abs() < 1e-9, "{t}: {a:?}");
+    }
+    let (_, a1) = seen[0];
+    assert!(
+        a1.stationary && !a1.ok_to_move && !a1.aligned && a1.static_s == 0.0,
+        "{a1:?}"
+    );
+    assert!(a1.rate_steady_s < 3.0, "{a1:?}");
+    // the navigators run behind the newest epoch by the stop detector's delay line
+    // (measured 0.36 s on this run)
+    for (t, a) in &seen[1..3] {
+        assert!(a.stationary && a.ok_to_move && !a.aligned, "{t}: {a:?}");
+        let want = t - 3.0 - 0.36;
+        assert!(
+            (a.static_s - want).abs() < 0.015,
+            "{t}: {a:?} (want ≈ {want} s)"
+        );
+    }
+    let (_, a4) = seen[3];
+    assert!(
+        !a4.stationary && a4.aligned && a4.ok_to_move && a4.static_s == 0.0,
+        "{a4:?}"
+    );
+}

@@ -7,12 +7,13 @@ use crate::dsp::Recip;
 use crate::frames::rotate_xy;
 use crate::nav::config::NavConfig;
 use crate::nav::encoder::{LiveEncoder, LiveEncoderEpoch};
-use crate::nav::frontend::{settled, NavInput};
+use crate::nav::frontend::{settle_time_s, settled, NavInput};
 use crate::nav::fusion::pair_mean;
 use crate::nav::inertial::{InertialNav, Kind};
 use crate::nav::kalman::{FusedFilter, KalmanConfig};
 use crate::nav::mechanize::{Mechanizer, Pose};
 use crate::nav::platform::AngleSource;
+use crate::nav::static_align::AlignmentProgress;
 use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig, ZuptCorrection};
 use crate::setup::Setup;
 use crate::time::TimestampNs;
@@ -165,6 +166,8 @@ pub(crate) struct NavCore {
     /// Step only the pair's navigator ([`BankMode::StopFlags`]).
     flags_only: bool,
     inv_dt: Recip,
+    /// The epoch interval [`NavBank::init`] was given, s.
+    dt_s: f64,
     /// The motion segment since the last stop: the same for every navigator (they all
     /// enter and leave stops at the same epochs), read by them at stationary epochs,
     /// advanced in [`NavCore::emit`] at the others.
@@ -228,6 +231,7 @@ impl NavBank {
             live_fused: cfg.live_fused && mode == BankMode::Live,
             flags_only: mode == BankMode::StopFlags,
             inv_dt: Recip::new(),
+            dt_s: 0.0,
             seg: SegmentAccumulator::default(),
         };
         Self {
@@ -247,10 +251,39 @@ impl NavBank {
         let d = QuietDetector::new(c.cfg_stop, dt_s);
         self.delay = Ring::with_capacity(2 * d.lag() + 4 + keep);
         self.keep_capacity = keep;
+        c.dt_s = dt_s;
         c.detector = Some(d);
         if c.live_fused {
             c.fused = Some(c.fused_setup.filter(dt_s, 0));
         }
+    }
+
+    /// The static-alignment progress of the pair's navigator (IMU1's without IMU2), as of
+    /// the newest navigated epoch, with the platform rate of the newest epoch pushed
+    /// ([`AlignmentProgress`]); `None` before [`NavBank::init`].
+    pub(crate) fn alignment(
+        &self,
+        settle_s: f64,
+        settle_periods: f64,
+    ) -> Option<AlignmentProgress> {
+        let c = &self.core;
+        c.detector.as_ref()?;
+        let nav = &c.navs[if c.has_pair { 2 } else { 1 }];
+        let (steady_s, omega) = self.delay.last_ref().map_or((0.0, f64::NAN), |e| {
+            let f = &e.input.front;
+            (f.rate_steady_s, f.omega_rot_smoothed_rad_s)
+        });
+        let aligned = nav.err.gyro.is_initialised();
+        let stationary = nav.in_stop;
+        let counted = if stationary { nav.acc.n } else { 0.0 };
+        Some(AlignmentProgress {
+            stationary,
+            static_s: counted * c.dt_s,
+            rate_steady_s: steady_s,
+            required_s: settle_time_s(omega, settle_s, settle_periods),
+            aligned,
+            ok_to_move: aligned || counted >= 1.0,
+        })
     }
 
     /// The fused filter's setup (the offline pass runs the filter itself, with its smoother).
@@ -491,14 +524,8 @@ impl NavCore {
                 self.navs[2].settle_s,
                 self.navs[2].settle_periods,
             ));
-            let s = f.state;
-            poses[4] = Some(Pose {
-                x_m: s.p_m[0],
-                y_m: s.p_m[1],
-                heading_rad: s.heading_rad,
-                vx_m_s: s.v_m_s[0],
-                vy_m_s: s.v_m_s[1],
-            });
+            let s = &f.state;
+            poses[4] = Some(Pose::new(s.p_m, s.v_m_s, s.heading_rad));
         }
         *est_t = x.front.t;
         *est_stationary = stationary;

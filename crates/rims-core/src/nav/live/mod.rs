@@ -9,9 +9,10 @@
 pub mod bank;
 
 use crate::nav::config::{NavConfig, NavError};
-use crate::nav::frontend::{FrontEpoch, Frontend, NavInput};
+use crate::nav::frontend::{settle_time_s, FrontEpoch, Frontend, NavInput};
 use crate::nav::live::bank::{BankMode, LiveEstimate, NavBank, PendingSink};
 use crate::nav::rotation_removal::RotationRemover;
+use crate::nav::static_align::AlignmentProgress;
 use crate::nav::time_align::{AlignStats, AlignedEpoch, TimeAligner};
 use crate::nav::zupt::ZuptCorrection;
 use crate::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
@@ -186,7 +187,27 @@ impl LivePipeline {
         }
     }
 
-    /// Alignment counters.
+    /// How far static alignment has got: what the operator view shows before the trolley
+    /// moves ("stand still" until [`AlignmentProgress::ok_to_move`]). It is the pair's
+    /// navigator's (`rims_pair`; IMU1's `rims_single` without IMU2), by the criterion that
+    /// alignment applies (see [`AlignmentProgress`]); before the sample rate is known (the
+    /// first two IMU1 samples), nothing counted and not aligned.
+    pub fn alignment(&self) -> AlignmentProgress {
+        let (settle_s, periods) = (self.cfg.settle_s, self.cfg.settle_periods);
+        self.bank
+            .as_ref()
+            .and_then(|b| b.alignment(settle_s, periods))
+            .unwrap_or(AlignmentProgress {
+                stationary: false,
+                static_s: 0.0,
+                rate_steady_s: 0.0,
+                required_s: settle_time_s(f64::NAN, settle_s, periods),
+                aligned: false,
+                ok_to_move: false,
+            })
+    }
+
+    /// Time-alignment counters.
     pub fn align_stats(&self) -> AlignStats {
         self.aligner.stats()
     }
