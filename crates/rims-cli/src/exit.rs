@@ -9,9 +9,36 @@
 //! | 4 | a setup or scenario file is invalid (syntax error, missing key, unusable value) |
 //! | 5 | the data cannot support the request (e.g. calibration positions do not span 3D) |
 //! | 6 | the daemon cannot be reached or refused the request (`status`, `mark`) |
+//! | 141 | stdout's reader went away (`rims-cli analyze x.mcap \| head -1`): the process stops quietly, with the status a shell gives a process ended by `SIGPIPE` (128 + 13), so that `set -o pipefail` still sees the output was cut; partial output files are removed as on any failure |
 
 use std::fmt;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// The exit status when stdout's reader has gone away (a closed pipe): 128 + `SIGPIPE`.
+pub const BROKEN_PIPE_CODE: u8 = 141;
+
+/// Set by the panic hook when the panic is `print!`'s failure on a closed stdout pipe.
+static STDOUT_CLOSED: AtomicBool = AtomicBool::new(false);
+
+/// Whether a panic (already caught) was `print!` failing on a closed stdout pipe, not a bug.
+pub fn stdout_closed() -> bool {
+    STDOUT_CLOSED.load(Ordering::Relaxed)
+}
+
+/// Whether a panic message is the standard library's `print!` failing on a closed pipe.
+fn is_stdout_broken_pipe(message: &str) -> bool {
+    message.starts_with("failed printing to stdout") && message.contains("Broken pipe")
+}
+
+/// Whether an untagged error comes from writing into a closed pipe (stdout's reader went
+/// away): an [`std::io::ErrorKind::BrokenPipe`] anywhere in its chain.
+fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
 
 /// Categories of failure, each with its exit code.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -82,12 +109,14 @@ impl<T, E: fmt::Display> WithFailure<T> for Result<T, E> {
     }
 }
 
-/// Print the error chain on one line to stderr and turn it into the exit code.
+/// Print the error chain on one line to stderr and turn it into the exit code; an untagged
+/// broken pipe (stdout's reader went away) exits quietly with [`BROKEN_PIPE_CODE`].
 pub fn report(err: &anyhow::Error) -> ExitCode {
-    let failure = err
-        .chain()
-        .find_map(|e| e.downcast_ref::<Tagged>())
-        .map_or(Failure::Internal, |t| t.failure);
+    let tagged = err.chain().find_map(|e| e.downcast_ref::<Tagged>());
+    if tagged.is_none() && is_broken_pipe(err) {
+        return ExitCode::from(BROKEN_PIPE_CODE);
+    }
+    let failure = tagged.map_or(Failure::Internal, |t| t.failure);
     let mut line = String::new();
     for (i, cause) in err.chain().enumerate() {
         if i > 0 {
@@ -101,7 +130,9 @@ pub fn report(err: &anyhow::Error) -> ExitCode {
 
 /// Make every panic, on any thread, print one line that names it a bug of `rims-cli` (with
 /// where it happened, and a backtrace when `RUST_BACKTRACE` asks for one) instead of Rust's
-/// default text. `main` catches the unwinding and exits with code 1.
+/// default text. `main` catches the unwinding and exits with code 1. The one panic that is
+/// not a bug, `print!` on a closed stdout pipe, prints nothing and sets [`stdout_closed`]
+/// (`main` exits with [`BROKEN_PIPE_CODE`]).
 pub fn install_panic_hook() {
     std::panic::set_hook(Box::new(|info| {
         let what = info
@@ -110,6 +141,10 @@ pub fn install_panic_hook() {
             .copied()
             .or_else(|| info.payload().downcast_ref::<String>().map(String::as_str))
             .unwrap_or("(no message)");
+        if is_stdout_broken_pipe(what) {
+            STDOUT_CLOSED.store(true, Ordering::Relaxed);
+            return;
+        }
         let place = info
             .location()
             .map_or_else(String::new, |l| format!(" at {}:{}", l.file(), l.line()));

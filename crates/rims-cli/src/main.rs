@@ -81,11 +81,22 @@ fn main() -> ExitCode {
     match std::panic::catch_unwind(|| run(cli)) {
         Ok(Ok(())) => ExitCode::SUCCESS,
         Ok(Err(e)) => exit::report(&e),
+        Err(_) if exit::stdout_closed() => ExitCode::from(exit::BROKEN_PIPE_CODE),
         Err(_) => ExitCode::from(exit::Failure::Internal.code()),
     }
 }
 
+/// The environment variable that makes a debug build panic before running its command:
+/// the trigger of the test that a panic is reported as a bug (`tests/integration/cli_panic.rs`).
+/// Release builds ignore it.
+#[cfg(debug_assertions)]
+const DEBUG_PANIC_ENV: &str = "RIMS_CLI_DEBUG_PANIC";
+
 fn run(cli: Cli) -> anyhow::Result<()> {
+    #[cfg(debug_assertions)]
+    if std::env::var_os(DEBUG_PANIC_ENV).is_some() {
+        panic!("{DEBUG_PANIC_ENV} is set (the panic test's trigger in debug builds)");
+    }
     match cli.command {
         Command::Filter(args) => commands::filter::run(args),
         Command::Info(args) => commands::info::run(args),
