@@ -112,29 +112,6 @@ impl InertialNav {
         self.lines.level(t_s)
     }
 
-    /// One epoch ([`InertialNav::turn`] then [`InertialNav::motion`]). `kind` is this
-    /// navigator's (a constant at each call, so that its matches fold); `settled`:
-    /// [`settled`] of `x` (read only when `stationary`); `seg`: the motion segment since the
-    /// last stop, common to the navigators (read only when `stationary`, advanced by the
-    /// caller when not).
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    pub(crate) fn step(
-        &mut self,
-        kind: Kind,
-        x: &NavInput,
-        t_s: f64,
-        inv_dt: f64,
-        stationary: bool,
-        settled: bool,
-        seg: &SegmentAccumulator,
-    ) -> Pose {
-        let turn = self.turn(kind, x, t_s, stationary, settled, seg);
-        // brings the cached sine and cosine up to the heading
-        self.mech.heading_sin_cos();
-        self.motion(x, t_s, inv_dt, stationary, turn)
-    }
-
     /// At the start of a stop: the ZUPT correction, a fresh stop accumulator.
     #[inline(always)]
     pub(crate) fn enter_stop(&mut self, x: &NavInput, seg: &SegmentAccumulator) {
@@ -172,16 +149,16 @@ impl InertialNav {
     /// heading. The caller then makes sure the mechaniser's sine and cosine are the new
     /// heading's and finishes with [`InertialNav::motion`].
     #[inline(always)]
-    pub(crate) fn turn(
-        &mut self,
-        kind: Kind,
-        x: &NavInput,
-        t_s: f64,
-        stationary: bool,
-        settled: bool,
-        seg: &SegmentAccumulator,
-    ) -> Turn {
+    fn turn(&mut self, kind: Kind, e: &NavEpoch<'_>) -> Turn {
         debug_assert_eq!(kind, self.kind);
+        let NavEpoch {
+            x,
+            t_s,
+            stationary,
+            settled,
+            seg,
+            ..
+        } = *e;
         let rate_raw = method_rate(kind, &x.front);
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
@@ -229,14 +206,14 @@ impl InertialNav {
     /// mechaniser's cached sine and cosine must be the current heading's (at a stop they
     /// are not needed: [`Mechanizer::hold_still_zero`]).
     #[inline(always)]
-    pub(crate) fn motion(
-        &mut self,
-        x: &NavInput,
-        t_s: f64,
-        inv_dt: f64,
-        stationary: bool,
-        turn: Turn,
-    ) -> Pose {
+    fn motion(&mut self, e: &NavEpoch<'_>, turn: Turn) -> Pose {
+        let NavEpoch {
+            x,
+            t_s,
+            inv_dt,
+            stationary,
+            ..
+        } = *e;
         if stationary {
             self.mech.hold_still_zero();
         } else {
@@ -263,22 +240,23 @@ impl InertialNav {
     /// cosine `(s, c)` and the turning terms are taken from it instead of being computed
     /// again (bit for bit the same values). This navigator's own turn-rate state is never
     /// used.
-    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    pub(crate) fn follow(
+    fn follow(
         &mut self,
         kind: Kind,
-        x: &NavInput,
-        t_s: f64,
-        inv_dt: f64,
-        stationary: bool,
-        settled: bool,
-        seg: &SegmentAccumulator,
+        e: &NavEpoch<'_>,
         l: &InertialNav,
-        s: f64,
-        c: f64,
+        (s, c): (f64, f64),
     ) -> Pose {
         debug_assert_eq!(kind, self.kind);
+        let NavEpoch {
+            x,
+            t_s,
+            inv_dt,
+            stationary,
+            settled,
+            seg,
+        } = *e;
         let a_raw = method_accel(kind, x);
         let dt = x.front.dt_s;
         if stationary {
@@ -306,6 +284,79 @@ impl InertialNav {
     #[inline]
     pub(crate) fn pose(&self) -> Pose {
         Pose::from(&self.mech.state)
+    }
+}
+
+/// One epoch as every navigator reads it: the input, its time since the first epoch, the
+/// stop detector's verdict and what it implies for static alignment, and the motion segment
+/// since the last stop (common to the navigators).
+#[derive(Clone, Copy)]
+pub(crate) struct NavEpoch<'a> {
+    /// The epoch's input.
+    pub(crate) x: &'a NavInput,
+    /// Seconds since the first epoch.
+    pub(crate) t_s: f64,
+    /// `1/dt` of the epoch (0 when `dt` is 0).
+    pub(crate) inv_dt: f64,
+    /// The trolley is standing.
+    pub(crate) stationary: bool,
+    /// Standing with the platform rate settled ([`crate::nav::frontend::settled`]): the
+    /// sample counts for static alignment.
+    pub(crate) settled: bool,
+    /// The motion segment since the last stop, read only at stationary epochs (the caller
+    /// advances it at the others).
+    pub(crate) seg: &'a SegmentAccumulator,
+}
+
+/// The poses of the three inertial navigators at one epoch and the pair's heading sine and
+/// cosine (what the encoder method rotates by).
+pub(crate) struct NavsEpoch {
+    /// `zupt`, `rims_single`, `rims_pair` ([`crate::nav::Method::ALL`] order); `None`
+    /// where a navigator was not run.
+    pub(crate) poses: [Option<Pose>; 3],
+    /// `(sin, cos)` of the pair's heading after the epoch.
+    pub(crate) pair_sin_cos: (f64, f64),
+}
+
+/// One epoch of the three inertial navigators `[zupt, single, pair]`, or of the pair alone
+/// (`pair_only`: the offline stop-flag pass). This is the one entry point per epoch; inside,
+/// the pair runs first: its heading, then the single IMU's, the sines and cosines of both
+/// at once, the pair's velocity and position, `zupt` taking the pair's heading and turning
+/// terms (it integrates the same turn rate), and the single IMU's velocity and position.
+#[inline(always)]
+pub(crate) fn navigators_epoch(
+    navs: &mut [InertialNav; 3],
+    e: &NavEpoch<'_>,
+    pair_only: bool,
+) -> NavsEpoch {
+    let [zupt, single, pair] = navs;
+    if pair_only {
+        let turn = pair.turn(Kind::Pair, e);
+        // brings the cached sine and cosine up to the heading
+        pair.mech.heading_sin_cos();
+        let p = pair.motion(e, turn);
+        return NavsEpoch {
+            poses: [None, None, Some(p)],
+            pair_sin_cos: pair.mech.cached_sin_cos(),
+        };
+    }
+    // both headings first, then their sines and cosines together
+    let turn_pair = pair.turn(Kind::Pair, e);
+    let turn_single = single.turn(Kind::Single, e);
+    if e.stationary {
+        // no rotation at a stop (`hold_still_zero`) but the encoder's heading unit (the
+        // pair holds its heading at stops: the cache is current)
+        pair.mech.heading_sin_cos();
+    } else {
+        Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
+    }
+    let sc = pair.mech.cached_sin_cos();
+    let p2 = pair.motion(e, turn_pair);
+    let p0 = zupt.follow(Kind::Zupt, e, pair, sc);
+    let p1 = single.motion(e, turn_single);
+    NavsEpoch {
+        poses: [Some(p0), Some(p1), Some(p2)],
+        pair_sin_cos: sc,
     }
 }
 

@@ -36,7 +36,7 @@ const DRAIN_INLINED: [(&str, &str); 25] = [
     ("nav/platform.rs", "update"),
     ("nav/platform.rs", "extrapolate"),
     ("nav/zupt.rs", "push"),
-    ("nav/inertial.rs", "step"),
+    ("nav/inertial.rs", "navigators_epoch"),
     ("nav/inertial.rs", "turn"),
     ("nav/inertial.rs", "motion"),
     ("nav/inertial.rs", "follow"),

@@ -9,9 +9,9 @@ use crate::nav::config::NavConfig;
 use crate::nav::encoder::{LiveEncoder, LiveEncoderEpoch};
 use crate::nav::frontend::{settle_time_s, settled, NavInput};
 use crate::nav::fusion::pair_mean;
-use crate::nav::inertial::{InertialNav, Kind};
+use crate::nav::inertial::{navigators_epoch, InertialNav, Kind, NavEpoch};
 use crate::nav::kalman::{FusedFilter, KalmanConfig};
-use crate::nav::mechanize::{Mechanizer, Pose};
+use crate::nav::mechanize::Pose;
 use crate::nav::platform::AngleSource;
 use crate::nav::static_align::AlignmentProgress;
 use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig, ZuptCorrection};
@@ -446,42 +446,20 @@ impl NavCore {
         let flags_only = self.flags_only;
         let settled = stationary && settled(x, self.navs[2].settle_s, self.navs[2].settle_periods);
         let leaving_stop = !stationary && self.navs[2].in_stop;
-        let seg = &self.seg;
-        // the pair first: `zupt` takes its heading and turning terms
-        let [zupt, single, pair] = &mut self.navs;
-        let (s_pair, c_pair);
-        if !flags_only {
-            // both headings first, then their sines and cosines together
-            let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
-            let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
-            if stationary {
-                // no rotation at a stop (`hold_still_zero`) but the encoder's heading unit
-                // (the pair holds its heading at stops: the cache is current)
-                pair.mech.heading_sin_cos();
-            } else {
-                Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
-            }
-            (s_pair, c_pair) = pair.mech.cached_sin_cos();
-            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair));
-            poses[0] = Some(zupt.follow(
-                Kind::Zupt,
+        let navs = navigators_epoch(
+            &mut self.navs,
+            &NavEpoch {
                 x,
                 t_s,
                 inv_dt,
                 stationary,
                 settled,
-                seg,
-                pair,
-                s_pair,
-                c_pair,
-            ));
-            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single));
-        } else {
-            poses[2] = Some(pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg));
-            (s_pair, c_pair) = pair.mech.cached_sin_cos();
-            poses[0] = None;
-            poses[1] = None;
-        }
+                seg: &self.seg,
+            },
+            flags_only,
+        );
+        [poses[0], poses[1], poses[2]] = navs.poses;
+        let (s_pair, c_pair) = navs.pair_sin_cos;
         if leaving_stop {
             self.seg.start();
         }
