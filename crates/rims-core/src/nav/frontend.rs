@@ -290,9 +290,10 @@ impl NavInput {
 }
 
 /// How long the platform rate must be steady, s, before a sample at rest counts for static
-/// alignment ([`settled`]): `max(settle_s, settle_periods / f_rot)` at the smoothed
+/// alignment: `max(settle_s, settle_periods / f_rot)` at the smoothed
 /// platform rate `omega_rot_rad_s` (just `settle_s` at or below 1 mHz, or without a rate).
-/// [`settled`] tests the same condition without the division.
+/// The per-sample test (`settled` in this file) checks the same condition without the
+/// division.
 pub fn settle_time_s(omega_rot_rad_s: f64, settle_s: f64, settle_periods: f64) -> f64 {
     let w = omega_rot_rad_s.abs();
     if w.is_nan() || w <= 1e-3 * TAU {
