@@ -1,8 +1,12 @@
 //! Shared by the process-level tests: the workspace's binaries, built once per test binary.
 //!
-//! Every test builds them with the same command, `cargo build --workspace --bins` (the same
-//! profile as the test), so the feature set is the same everywhere and, after the first test
-//! binary (or `.ci/run`'s pre-build), the build is a no-op.
+//! Every test builds them with the same command, `cargo build --workspace --bins --examples`
+//! (the same profile as the test), so the feature set is the same everywhere and, after the
+//! first test binary (or `.ci/run`'s pre-build), the build is a no-op. `--examples` makes
+//! cargo resolve features with the dev-dependencies, as `cargo test --workspace` does: the
+//! libraries the tests were built with are reused, and only the binaries the test build did
+//! not make (`rims-cli`, `rims-bridge`) are compiled. Without it the dev-dependencies' extra
+//! features (e.g. serde's `alloc`) give every workspace library a second build.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -20,13 +24,16 @@ pub fn bin(name: &str) -> PathBuf {
             .expect("target/<profile>")
             .to_path_buf();
         let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.args(["build", "--quiet", "--workspace", "--bins"])
+        cmd.args(["build", "--quiet", "--workspace", "--bins", "--examples"])
             .current_dir(env!("CARGO_MANIFEST_DIR"));
         if profile_dir.ends_with("release") {
             cmd.arg("--release");
         }
         let status = cmd.status().expect("run cargo build");
-        assert!(status.success(), "cargo build --workspace --bins failed");
+        assert!(
+            status.success(),
+            "cargo build --workspace --bins --examples failed"
+        );
         profile_dir
     });
     dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX))
