@@ -109,6 +109,12 @@ class Cdr:
         self._align(8)
         self.buf += struct.pack("<d", v)
 
+    def f64s(self, vs):
+        """Consecutive f64s: aligned once (each one ends on an 8-byte boundary), packed in
+        one call."""
+        self._align(8)
+        self.buf += struct.pack(f"<{len(vs)}d", *vs)
+
     def string(self, s):
         b = s.encode() + b"\x00"
         self.u32(len(b))  # length includes the terminating NUL
@@ -123,19 +129,15 @@ class Cdr:
 def cdr_imu(t_ns, frame_id, gyro, accel):
     c = Cdr()
     c.header(t_ns, frame_id)
-    for _ in range(4):  # orientation: all zero, no estimate
-        c.f64(0.0)
-    c.f64(-1.0)  # orientation_covariance[0] = -1
-    for _ in range(8):
-        c.f64(0.0)
-    for v in gyro:
-        c.f64(float(v))
-    for _ in range(9):
-        c.f64(0.0)
-    for v in accel:
-        c.f64(float(v))
-    for _ in range(9):
-        c.f64(0.0)
+    c.f64s(
+        (0.0,) * 4  # orientation: all zero, no estimate
+        + (-1.0,)  # orientation_covariance[0] = -1
+        + (0.0,) * 8
+        + tuple(float(v) for v in gyro)
+        + (0.0,) * 9  # angular_velocity_covariance
+        + tuple(float(v) for v in accel)
+        + (0.0,) * 9  # linear_acceleration_covariance
+    )
     return bytes(c.buf)
 
 
