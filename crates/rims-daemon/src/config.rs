@@ -217,6 +217,8 @@ pub struct Config {
     pub live: crate::live::LiveConfig,
     /// The operator bridge (`[bridge]`, read by `rims-bridge`; the daemon only checks it).
     pub bridge: BridgeConfig,
+    /// The guided calibration (`[calibration]`).
+    pub calibration: crate::guided::GuidedConfig,
 }
 
 /// `[bridge]`: what `rims-bridge` serves (the daemon itself never listens on a network).
@@ -297,6 +299,8 @@ struct RawConfig {
     live: crate::live::LiveConfig,
     #[serde(default)]
     bridge: BridgeConfig,
+    #[serde(default)]
+    calibration: crate::guided::GuidedConfig,
 }
 
 /// A configuration error: the key, its line when known, and what is wrong.
@@ -451,6 +455,7 @@ impl Config {
             control: raw.control,
             live: raw.live,
             bridge: raw.bridge,
+            calibration: raw.calibration,
         };
         if let Err((key, reason)) = config.validate() {
             let line = locate_key(text, &key);
@@ -534,6 +539,7 @@ impl Config {
             .validate()
             .and(self.live.validate())
             .and(self.bridge.validate())
+            .and(self.calibration.validate())
         {
             return bad(k, &r);
         }

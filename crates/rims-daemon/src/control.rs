@@ -63,7 +63,16 @@ const RATE_WINDOW: Duration = Duration::from_secs(1);
 /// Version of the protocol (`hello`); bumped when a reply or line changes incompatibly.
 pub const PROTOCOL_VERSION: u32 = 1;
 /// The commands, as listed in error replies and `hello`.
-pub const COMMANDS: [&str; 7] = ["hello", "ping", "status", "mark", "run", "note", "watch"];
+pub const COMMANDS: [&str; 8] = [
+    "hello",
+    "ping",
+    "status",
+    "mark",
+    "run",
+    "note",
+    "watch",
+    "calibration",
+];
 /// Longest operator note, bytes.
 pub const MAX_NOTE_BYTES: usize = 1000;
 /// Capacity of the queue of run commands waiting for the writer thread.
@@ -141,6 +150,10 @@ pub enum RunCommand {
     Split,
     /// Record an operator note (on `/note` and in `rims.run`).
     Note(String),
+    /// Begin a guided calibration (refused while one is going on).
+    CalibrationStart,
+    /// Abort the guided calibration (its file is kept, nothing is computed).
+    CalibrationAbort,
 }
 
 impl RunCommand {
@@ -151,6 +164,8 @@ impl RunCommand {
             RunCommand::Stop => "stop",
             RunCommand::Split => "split",
             RunCommand::Note(_) => "note",
+            RunCommand::CalibrationStart => "start",
+            RunCommand::CalibrationAbort => "abort",
         }
     }
 }
@@ -233,6 +248,8 @@ pub struct Context {
     pub run: Sender<RunRequest>,
     /// The surveyed course (`hello`): `{"initial_heading_deg", "control_points": […]}`.
     pub course: Value,
+    /// The guided calibration's state (`status`).
+    pub calibration: Arc<crate::calibration::CalibrationShared>,
     started: Instant,
     rates: Mutex<RateMeter>,
 }
@@ -260,6 +277,7 @@ impl Context {
             push,
             run,
             course: Value::Null,
+            calibration: Arc::default(),
             started: Instant::now(),
             rates: Mutex::new(RateMeter::default()),
         }
@@ -734,6 +752,14 @@ pub fn handle_line(line: &[u8], ctx: &Context) -> String {
             )),
             Some(t) => run_command(ctx, RunCommand::Note(t.to_string())),
         },
+        "calibration" => match obj.get("action").and_then(Value::as_str) {
+            Some("start") => run_command(ctx, RunCommand::CalibrationStart),
+            Some("abort") => run_command(ctx, RunCommand::CalibrationAbort),
+            Some("status") => ok_reply("calibration", ctx.calibration.json()),
+            _ => error_reply(
+                "calibration needs an \"action\": \"start\", \"abort\" or \"status\"",
+            ),
+        },
         "watch" => error_reply("watch is served on the connection itself"),
         other => error_reply(&format!(
             "unknown command {other:?} (known: {})",
@@ -744,6 +770,10 @@ pub fn handle_line(line: &[u8], ctx: &Context) -> String {
 
 fn run_command(ctx: &Context, cmd: RunCommand) -> String {
     let name = cmd.name();
+    let cmd_kind = match &cmd {
+        RunCommand::Note(_) => RunCommand::Note(String::new()),
+        other => other.clone(),
+    };
     let (tx, rx) = crossbeam_channel::bounded(1);
     match ctx.run.try_send(RunRequest { cmd, reply: tx }) {
         Ok(()) => {}
@@ -755,7 +785,14 @@ fn run_command(ctx: &Context, cmd: RunCommand) -> String {
         }
     }
     match rx.recv_timeout(RUN_REPLY_TIMEOUT) {
-        Ok(Ok(v)) => ok_reply(if name == "note" { "note" } else { "run" }, v),
+        Ok(Ok(v)) => ok_reply(
+            match &cmd_kind {
+                RunCommand::Note(_) => "note",
+                RunCommand::CalibrationStart | RunCommand::CalibrationAbort => "calibration",
+                _ => "run",
+            },
+            v,
+        ),
         Ok(Err(e)) => error_reply(&format!("{name}: {e}")),
         Err(_) => error_reply(&format!(
             "{name}: no answer from the writer within {} s",
@@ -921,6 +958,7 @@ pub fn status_json(ctx: &Context) -> Value {
             })),
         },
         "live": ctx.live.status_json(),
+        "calibration": ctx.calibration.json(),
         "faults": h.faults(),
     })
 }
@@ -936,6 +974,7 @@ pub fn start_logged(
     live: Arc<LiveShared>,
     push: Arc<Push>,
     run: Sender<RunRequest>,
+    calibration: Arc<crate::calibration::CalibrationShared>,
 ) -> Option<Server> {
     if !cfg.control.enabled {
         tracing::info!("control socket disabled (control.enabled = false)");
@@ -954,6 +993,7 @@ pub fn start_logged(
         push,
         run,
     );
+    ctx.calibration = calibration;
     if let Some(course) = &cfg.setup.course {
         ctx.course = json!({
             "initial_heading_deg": course.initial_heading_deg,
@@ -1047,6 +1087,8 @@ mod tests {
             "{\"cmd\":\"run\",\"action\":\"pause\"}",
             "{\"cmd\":\"note\"}",
             "{\"cmd\":\"note\",\"text\":\"  \"}",
+            "{\"cmd\":\"calibration\"}",
+            "{\"cmd\":\"calibration\",\"action\":\"go\"}",
         ] {
             let v = reply(&c, bad);
             assert_eq!(v["ok"], false, "{bad:?} → {v}");

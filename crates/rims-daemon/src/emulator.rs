@@ -19,8 +19,13 @@
 //! | `ignore-commands SECONDS` | the MCU ignores every command, heartbeats included |
 //! | `stall PLATFORM FRACTION SECONDS` | platform `1`, `2` or `both` misses this fraction of its steps (`1`: it stalls, does not turn at all) while the MCU reports the steps as commanded |
 //! | `press` | the operator presses the MCU's marker button |
+//! | `pose IMUS AXIS SECONDS` | the IMU is turned (in a calibration cube standing on its platform) until body axis `AXIS` (`+x`, `-x`, `+y`, `-y`, `+z`, `-z`) points up; `mounted` puts it back on its mount |
+//! | `turn IMUS REVOLUTIONS SECONDS` | the IMU turns that many whole revolutions about the vertical (signed) |
 //!
-//! `PORT` is `imu1`, `imu2`, `mcu` or `all`. The emulator's state (motors, rates, counters,
+//! `PORT` is `imu1`, `imu2`, `mcu` or `all`; `IMUS` is `1`, `2` or `both`. The guided
+//! calibration (`rims-cli guided-calibration`) asks the operator for exactly these poses and
+//! turns. The true error models the emulated IMUs carry are written to `DIR/truth.json`
+//! (`{"imu1": {"gyro_matrix", "gyro_bias_rad_s", "accel_matrix", "accel_bias_m_s2"}, …}`). The emulator's state (motors, rates, counters,
 //! the UNIX time of its start = simulation time 0) is written to `DIR/state.json` every
 //! 100 ms for tests to read, and the simulated rig's setup to `DIR/setup.toml` (to embed in
 //! the daemon's configuration).
@@ -245,6 +250,9 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
     let setup_path = opts.dir.join("setup.toml");
     std::fs::write(&setup_path, sim.setup().to_toml_string())
         .with_context(|| format!("write {}", setup_path.display()))?;
+    let truth_path = opts.dir.join("truth.json");
+    std::fs::write(&truth_path, truth_json(&sim).to_string())
+        .with_context(|| format!("write {}", truth_path.display()))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5eed);
 
     let mut ports = [
@@ -305,7 +313,7 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
             .is_some_and(|(t, _)| elapsed.as_secs_f64() >= *t)
         {
             let (_, cmd) = schedule.pop_front().expect("front exists");
-            apply(&cmd, &mut ports, &mut mcu, now);
+            apply(&cmd, &mut ports, &mut mcu, &mut sim, now);
         }
         if let Ok((stream, _)) = listener.accept() {
             let _ = stream.set_nonblocking(true);
@@ -320,7 +328,7 @@ pub fn run(opts: Options) -> anyhow::Result<()> {
                     Ok(_) => {
                         let reply = match parse_command(line.trim()) {
                             Ok(_) => {
-                                apply(line.trim(), &mut ports, &mut mcu, now);
+                                apply(line.trim(), &mut ports, &mut mcu, &mut sim, now);
                                 "ok\n".to_string()
                             }
                             Err(e) => format!("error: {e}\n"),
@@ -587,6 +595,41 @@ enum Cmd {
     IgnoreCommands(f64),
     Press,
     Stall(Vec<usize>, f64, f64),
+    Pose(Vec<usize>, nalgebra::Rotation3<f64>, f64),
+    Turn(Vec<usize>, f64, f64),
+}
+
+/// `platform_from_sensor` of the calibration pose with body axis `name` up (`mounted`: the
+/// mount itself, which is also `+z`).
+pub fn pose_attitude(name: &str) -> Option<nalgebra::Rotation3<f64>> {
+    use nalgebra::{Rotation3, Vector3};
+    use std::f64::consts::{FRAC_PI_2, PI};
+    let x = Vector3::x_axis();
+    let y = Vector3::y_axis();
+    Some(match name {
+        "+z" | "mounted" => Rotation3::identity(),
+        "-z" => Rotation3::from_axis_angle(&x, PI),
+        "+x" => Rotation3::from_axis_angle(&y, -FRAC_PI_2),
+        "-x" => Rotation3::from_axis_angle(&y, FRAC_PI_2),
+        "+y" => Rotation3::from_axis_angle(&x, FRAC_PI_2),
+        "-y" => Rotation3::from_axis_angle(&x, -FRAC_PI_2),
+        _ => return None,
+    })
+}
+
+/// The emulated IMUs' true error models (`truth.json`).
+fn truth_json(sim: &Simulator) -> serde_json::Value {
+    use rims_core::setup::rows_from_matrix;
+    let one = |i: usize| {
+        let m = sim.imu_error_model(i);
+        serde_json::json!({
+            "gyro_matrix": rows_from_matrix(&m.gyro.true_model.matrix),
+            "gyro_bias_rad_s": m.gyro.true_model.bias.as_slice(),
+            "accel_matrix": rows_from_matrix(&m.accel.true_model.matrix),
+            "accel_bias_m_s2": m.accel.true_model.bias.as_slice(),
+        })
+    };
+    serde_json::json!({"imu1": one(0), "imu2": one(1)})
 }
 
 fn parse_command(line: &str) -> anyhow::Result<Cmd> {
@@ -640,12 +683,41 @@ fn parse_command(line: &str) -> anyhow::Result<Cmd> {
             }
             Cmd::Stall(platforms, fraction, num(w.get(3), "seconds")?)
         }
+        Some(cmd @ ("pose" | "turn")) => {
+            let imus = match w.get(1).copied() {
+                Some("1") => vec![0],
+                Some("2") => vec![1],
+                Some("both") => vec![0, 1],
+                Some(other) => bail!("unknown IMU {other:?} (1, 2, both)"),
+                None => bail!("missing IMU (1, 2, both)"),
+            };
+            if cmd == "pose" {
+                let axis = w.get(2).context("missing axis (+x, -x, +y, -y, +z, -z, mounted)")?;
+                let r = pose_attitude(axis).with_context(|| {
+                    format!("unknown axis {axis:?} (+x, -x, +y, -y, +z, -z, mounted)")
+                })?;
+                Cmd::Pose(imus, r, num(w.get(3), "seconds")?)
+            } else {
+                let s = w.get(2).context("missing revolutions")?;
+                let revs: f64 = s.parse().with_context(|| format!("bad revolutions {s:?}"))?;
+                if !revs.is_finite() || revs.abs() > 100.0 {
+                    bail!("revolutions must be a number within ±100");
+                }
+                Cmd::Turn(imus, revs, num(w.get(3), "seconds")?)
+            }
+        }
         Some(other) => bail!("unknown command {other:?}"),
         None => bail!("empty command"),
     })
 }
 
-fn apply(line: &str, ports: &mut [EmuPort; 3], mcu: &mut McuModel, now: Instant) {
+fn apply(
+    line: &str,
+    ports: &mut [EmuPort; 3],
+    mcu: &mut McuModel,
+    sim: &mut Simulator,
+    now: Instant,
+) {
     let Ok(cmd) = parse_command(line) else {
         return;
     };
@@ -676,6 +748,20 @@ fn apply(line: &str, ports: &mut [EmuPort; 3], mcu: &mut McuModel, now: Instant)
             for i in ps {
                 mcu.stall[i].fraction = fraction;
                 mcu.stall[i].until = until(s);
+            }
+        }
+        Cmd::Pose(imus, r, s) => {
+            for i in imus {
+                if let Err(e) = sim.reorient_imu(i, r, s) {
+                    eprintln!("rims-emulator: {line}: {e}");
+                }
+            }
+        }
+        Cmd::Turn(imus, revs, s) => {
+            for i in imus {
+                if let Err(e) = sim.turn_imu(i, revs, s) {
+                    eprintln!("rims-emulator: {line}: {e}");
+                }
             }
         }
     }

@@ -18,14 +18,17 @@
 //!   stderr elsewhere; [`hostclock`] — the recording's clock and whether the date is trusted;
 //!   [`run`] ties it together;
 //! * [`control`] — the control socket (`rims-cli status`, `rims-cli mark`); [`live`] — live
-//!   navigation recorded on `/nav/pose`;
+//!   navigation recorded on `/nav/pose`; [`guided`] and [`calibration`] — the guided
+//!   calibration (`rims-cli guided-calibration`) and its result;
 //! * [`emulator`] — the rig on pseudo-terminals for tests and benchmarks.
 
 pub mod acquisition;
+pub mod calibration;
 pub mod config;
 pub mod control;
 pub mod emulator;
 pub mod framing;
+pub mod guided;
 pub mod hostclock;
 pub mod live;
 pub mod logging;

@@ -153,6 +153,8 @@ pub struct Controller {
     /// Whether a file is open; with `rotation.stop_with_recording` the platforms stand
     /// while it is not.
     pub recording: Arc<AtomicBool>,
+    /// A guided calibration commanding the platform rate (it overrides the configured one).
+    pub calibration: Arc<crate::calibration::CalibrationShared>,
 }
 
 /// The controller's cadence (ramp steps, heartbeats, monitoring); heartbeats go out every
@@ -266,12 +268,17 @@ impl Controller {
             }
             // `rotation.stop_with_recording`: stand while no file is open, spin up again
             // when the next run starts (a ramp from wherever the rate is).
-            let want =
-                if cfg.rotation.stop_with_recording && !self.recording.load(Ordering::Relaxed) {
-                    0.0
-                } else {
-                    rate
-                };
+            // A guided calibration commands its own rates (zero while the IMUs are off the
+            // platforms).
+            let calibrating = self.calibration.commanded_rate();
+            let want = if let Some(r) = calibrating {
+                r
+            } else if cfg.rotation.stop_with_recording && !self.recording.load(Ordering::Relaxed)
+            {
+                0.0
+            } else {
+                rate
+            };
             if want != profile.to_rad_s {
                 let here = profile.rate_at(now.duration_since(ramp_start).as_secs_f64());
                 profile = RateProfile {
@@ -281,14 +288,18 @@ impl Controller {
                 };
                 ramp_start = now;
                 monitor.reset();
-                tracing::info!(
-                    "platforms {} (rotation.stop_with_recording)",
-                    if want == 0.0 {
-                        "stopping with the recording"
-                    } else {
-                        "spinning up for the run"
-                    }
-                );
+                if calibrating.is_some() {
+                    tracing::info!("platforms to {want:.3} rad/s (guided calibration)");
+                } else {
+                    tracing::info!(
+                        "platforms {}",
+                        if want == 0.0 {
+                            "stopping with the recording (rotation.stop_with_recording)"
+                        } else {
+                            "back to the configured rate"
+                        }
+                    );
+                }
             }
             if last_hb.elapsed() >= heartbeat {
                 self.link.send(McuCommand::Heartbeat);

@@ -33,11 +33,14 @@ pub enum Topic {
     /// Recorded messages: topic, schema, log time and the CDR payload (base64), exactly as
     /// written to the file; IMU, platform and encoder messages decimated to ≤ 50 Hz.
     Records,
+    /// The guided calibration: its current step (as in `status`), on every change and
+    /// twice a second while it runs.
+    Calibration,
 }
 
 impl Topic {
     /// Every topic.
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 8] = [
         Topic::Pose,
         Topic::Rate,
         Topic::Status,
@@ -45,6 +48,7 @@ impl Topic {
         Topic::Marks,
         Topic::Run,
         Topic::Records,
+        Topic::Calibration,
     ];
 
     /// The name in `watch` requests and in each line's `"topic"`.
@@ -57,6 +61,7 @@ impl Topic {
             Topic::Marks => "mark",
             Topic::Run => "run",
             Topic::Records => "record",
+            Topic::Calibration => "calibration",
         }
     }
 

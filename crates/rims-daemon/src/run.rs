@@ -91,6 +91,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
     let (marks_tx, marks_rx) = crate::control::mark_queue();
     let (run_tx, run_rx) = crate::control::run_queue();
     let push = Arc::new(crate::push::Push::default());
+    let calibration = Arc::new(crate::calibration::CalibrationShared::default());
     let (live_hub, live_thread) = crate::live::start(
         &cfg.live,
         &setup_toml,
@@ -107,6 +108,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         live_hub.shared(),
         Arc::clone(&push),
         run_tx,
+        Arc::clone(&calibration),
     );
     let (tx, rx) = crossbeam_channel::bounded(QUEUE_CAPACITY);
     let readers_stop = Arc::new(AtomicBool::new(false));
@@ -140,6 +142,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         run_rx,
         push,
         recording: recording_info,
+        calibration: Arc::clone(&calibration),
     };
     let writer_thread = std::thread::Builder::new()
         .name("rims-writer".into())
@@ -172,6 +175,7 @@ pub fn run(cfg: Config) -> anyhow::Result<Outcome> {
         stop: Arc::clone(&controller_stop),
         started: Arc::clone(&started),
         recording: Arc::clone(&recording_active),
+        calibration,
     };
     let ccfg = cfg.clone();
     let controller_thread = std::thread::Builder::new()

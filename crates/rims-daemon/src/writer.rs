@@ -9,6 +9,8 @@
 //! (written when it opens and again when it closes, see `docs/recording-format.md`).
 
 use crate::acquisition::Msg;
+use crate::calibration::{CalibrationShared, Session, CALIBRATION_DIR};
+use crate::guided::{Guide, Progress};
 use crate::config::Config;
 use crate::control::{RecordingInfo, RunCommand, RunRequest};
 use crate::framing::McuTelemetry;
@@ -72,6 +74,8 @@ pub struct Writer {
     pub push: Arc<Push>,
     /// What `status` shows of the run.
     pub recording: Arc<RecordingInfo>,
+    /// The guided calibration's shared state.
+    pub calibration: Arc<CalibrationShared>,
 }
 
 /// The open file and its run.
@@ -85,7 +89,15 @@ pub struct Current {
 impl Current {
     /// Open the first part of a new run.
     pub fn start(cfg: &Config, setup_toml: &str) -> Result<Current, RecordError> {
-        let rec = Recording::create(&cfg.recording, setup_toml)?;
+        Self::start_in(&cfg.recording, setup_toml)
+    }
+
+    /// Open the first part of a new run with these recording settings.
+    pub fn start_in(
+        cfg: &crate::config::RecordingConfig,
+        setup_toml: &str,
+    ) -> Result<Current, RecordError> {
+        let rec = Recording::create(cfg, setup_toml)?;
         let run_id = rec
             .path()
             .file_stem()
@@ -245,6 +257,7 @@ impl Writer {
         let mut next_mark_id: u32 = cfg.control.first_button_mark_id;
         let started = hostclock::monotonic_ns();
         let mut tap = Tap::new();
+        let mut session: Option<Session> = None;
         match &current {
             Some(c) => c.publish_state(&self.recording),
             None => self.recording.set_run(None),
@@ -266,6 +279,7 @@ impl Writer {
                             &mut last_buttons,
                             &mut next_mark_id,
                             &mut tap,
+                            session.as_mut().map(|s| &mut s.guide),
                         )?,
                         Err(TryRecvError::Empty) => break,
                         Err(TryRecvError::Disconnected) => {
@@ -277,7 +291,34 @@ impl Writer {
                 self.live
                     .drain(current.as_mut().map(|c| &mut c.rec), &mut next_mark_id)?;
                 while let Ok(req) = self.run_rx.try_recv() {
-                    self.run_command(&mut current, req, &mut summary)?;
+                    match req.cmd {
+                        RunCommand::CalibrationStart => {
+                            self.calibration_start(&mut current, &mut session, req, &mut summary)?
+                        }
+                        RunCommand::CalibrationAbort => {
+                            let answer = match session.as_mut() {
+                                Some(s) => {
+                                    s.aborted = true;
+                                    Ok(json!({"action": "abort"}))
+                                }
+                                None => Err("no guided calibration is going on".to_string()),
+                            };
+                            let _ = req.reply.send(answer);
+                        }
+                        RunCommand::Start | RunCommand::Stop | RunCommand::Split
+                            if session.is_some() =>
+                        {
+                            let _ = req.reply.send(Err(
+                                "a guided calibration is recording; abort it first \
+                                 (rims-cli guided-calibration --abort)"
+                                    .into(),
+                            ));
+                        }
+                        _ => self.run_command(&mut current, req, &mut summary)?,
+                    }
+                }
+                if session.is_some() {
+                    self.calibration_tick(&mut current, &mut session, &mut summary)?;
                 }
                 watchdog.tick();
                 if let Some(c) = current.as_mut() {
@@ -329,9 +370,10 @@ impl Writer {
                             .unwrap_or_default()
                     ));
                 }
-                if current
-                    .as_ref()
-                    .is_some_and(|c| c.rec.should_split(&cfg.recording))
+                if session.is_none()
+                    && current
+                        .as_ref()
+                        .is_some_and(|c| c.rec.should_split(&cfg.recording))
                 {
                     if let Some(c) = current.take() {
                         let (next, closed) = c.split(cfg, &self.setup_toml)?;
@@ -432,6 +474,11 @@ impl Writer {
                 }
                 Err(e) => Err(format!("cannot open a recording: {e}")),
             },
+            (RunCommand::CalibrationStart | RunCommand::CalibrationAbort, c) => {
+                // answered by the writer loop, which owns the session
+                *current = c;
+                Err("not a run command".into())
+            }
             (RunCommand::Stop | RunCommand::Split | RunCommand::Note(_), None) => {
                 Err("not recording: start a run first (rims-cli run start)".into())
             }
@@ -500,6 +547,254 @@ impl Writer {
         Ok(())
     }
 
+    /// Begin a guided calibration: close the run's file, open the calibration recording,
+    /// stand the platforms.
+    fn calibration_start(
+        &self,
+        current: &mut Option<Current>,
+        session: &mut Option<Session>,
+        req: RunRequest,
+        summary: &mut WriterSummary,
+    ) -> Result<(), RecordError> {
+        if session.is_some() {
+            let _ = req
+                .reply
+                .send(Err("a guided calibration is already going on".into()));
+            return Ok(());
+        }
+        let resume = current.is_some();
+        if let Some(c) = current.take() {
+            let run_id = c.run.run_id.clone();
+            let closed = c.finish().inspect_err(|e| {
+                let _ = req.reply.send(Err(format!("closing the file failed: {e}")));
+            })?;
+            summary.files.push(closed);
+            self.recording.set_run(None);
+            self.health
+                .event(format!("run {run_id} stopped for a guided calibration"));
+        }
+        let mut rec_cfg = self.cfg.recording.clone();
+        rec_cfg.output_dir = rec_cfg.output_dir.join(CALIBRATION_DIR);
+        rec_cfg.split_minutes = None;
+        rec_cfg.split_megabytes = None;
+        let mut c = match Current::start_in(&rec_cfg, &self.setup_toml) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = req.reply.send(Err(format!(
+                    "cannot open the calibration recording in {}: {e}",
+                    rec_cfg.output_dir.display()
+                )));
+                if resume {
+                    self.resume_run(current);
+                }
+                return Ok(());
+            }
+        };
+        let guide = Guide::new(
+            &self.cfg.calibration,
+            self.cfg.setup.platforms.steps_per_revolution,
+        );
+        let file = c.rec.path().display().to_string();
+        let steps = guide.steps().len();
+        self.write_note(
+            &mut c,
+            format!("guided calibration started: {steps} steps"),
+        )?;
+        c.publish_state(&self.recording);
+        *current = Some(c);
+        self.calibration.command(Some(0.0));
+        self.calibration.set(json!({
+            "active": true,
+            "state": "recording",
+            "file": file,
+            "started_ns": hostclock::now().0,
+            "plan": guide.plan_json(),
+            "current": guide.step_json(),
+        }));
+        self.health
+            .event(format!("guided calibration started: recording to {file}"));
+        let _ = req.reply.send(Ok(json!({
+            "action": "start",
+            "file": file,
+            "steps": steps,
+            "plan": guide.plan_json(),
+        })));
+        *session = Some(Session {
+            last_progress: guide.progress(),
+            guide,
+            resume,
+            last_publish: Instant::now() - Duration::from_secs(1),
+            aborted: false,
+        });
+        self.publish_calibration();
+        Ok(())
+    }
+
+    /// Publish the calibration's state on the push stream.
+    fn publish_calibration(&self) {
+        self.push.publish(Topic::Calibration, || {
+            let mut v = json!({"topic": "calibration"});
+            v["calibration"] = self.calibration.json();
+            v.to_string()
+        });
+    }
+
+    /// Follow the guide: command its platform rate, note finished steps, publish the state,
+    /// and close the session when it is over.
+    fn calibration_tick(
+        &self,
+        current: &mut Option<Current>,
+        session: &mut Option<Session>,
+        summary: &mut WriterSummary,
+    ) -> Result<(), RecordError> {
+        let Some(s) = session.as_mut() else {
+            return Ok(());
+        };
+        self.calibration
+            .command(Some(s.guide.platform_rate_rad_s()));
+        let progress = s.guide.progress();
+        let changed = progress != s.last_progress;
+        if changed {
+            s.last_progress = progress;
+            if let (Some(&(i, t0, t1)), Some(c)) = (s.guide.completed().last(), current.as_mut()) {
+                let text = format!(
+                    "calibration step {} of {} done ({:.1} s): {}",
+                    i + 1,
+                    s.guide.steps().len(),
+                    t1.saturating_sub(t0) as f64 * 1e-9,
+                    s.guide.steps()[i].instruction()
+                );
+                tracing::info!("{text}");
+                self.write_note(c, text)?;
+            }
+        }
+        if changed || s.last_publish.elapsed() >= Duration::from_millis(500) {
+            s.last_publish = Instant::now();
+            self.calibration
+                .update(json!({"current": s.guide.step_json()}));
+            self.publish_calibration();
+        }
+        let over = s.aborted || matches!(progress, Progress::Done | Progress::TimedOut(_));
+        if !over {
+            return Ok(());
+        }
+        let Some(s) = session.take() else {
+            return Ok(());
+        };
+        self.calibration.command(None);
+        let closed = match current.take() {
+            Some(c) => Some(c.finish()?),
+            None => None,
+        };
+        self.recording.set_run(None);
+        self.recording.set_file(std::path::Path::new(""), 0);
+        let path = closed.as_ref().map(|(p, _)| p.clone());
+        if let Some(c) = closed {
+            summary.files.push(c);
+        }
+        match (s.aborted, progress, path) {
+            (false, Progress::Done, Some(path)) => {
+                self.calibration.update(json!({"active": false, "state": "computing"}));
+                self.health.event(format!(
+                    "guided calibration recorded ({}); computing",
+                    path.display()
+                ));
+                let shared = Arc::clone(&self.calibration);
+                let push = Arc::clone(&self.push);
+                let health = Arc::clone(&self.health);
+                let setup = self.cfg.setup.clone();
+                let gravity = self.cfg.calibration.gravity_m_s2;
+                let spawned = std::thread::Builder::new()
+                    .name("rims-calibration".into())
+                    .spawn(move || {
+                        let v = match crate::calibration::compute(&path, &setup, gravity) {
+                            Ok(o) => {
+                                health.event(format!(
+                                    "guided calibration done: {} (apply with rims-cli calibrate --apply)",
+                                    o.toml.display()
+                                ));
+                                json!({"state": "done", "result": o.toml.display().to_string(),
+                                       "report": o.json.display().to_string(), "summary": o.summary})
+                            }
+                            Err(e) => {
+                                health.event(format!("guided calibration failed: {e}"));
+                                json!({"state": "failed", "error": e})
+                            }
+                        };
+                        shared.update(v);
+                        push.publish(Topic::Calibration, || {
+                            json!({"topic": "calibration", "calibration": shared.json()}).to_string()
+                        });
+                    });
+                if spawned.is_err() {
+                    self.calibration.update(json!({"state": "failed",
+                        "error": "cannot start the calibration thread"}));
+                }
+            }
+            (true, _, _) => {
+                self.calibration
+                    .update(json!({"active": false, "state": "aborted"}));
+                self.health.event("guided calibration aborted".to_string());
+            }
+            (false, Progress::TimedOut(i), _) => {
+                let e = format!(
+                    "step {} ({}) not done within calibration.step_timeout_s = {} s",
+                    i + 1,
+                    s.guide.steps()[i].instruction(),
+                    self.cfg.calibration.step_timeout_s
+                );
+                self.health.event(format!("guided calibration failed: {e}"));
+                self.calibration
+                    .update(json!({"active": false, "state": "failed", "error": e}));
+            }
+            _ => {
+                self.calibration.update(json!({"active": false, "state": "failed",
+                    "error": "the calibration recording was lost"}));
+            }
+        }
+        self.publish_calibration();
+        if s.resume {
+            self.resume_run(current);
+        }
+        Ok(())
+    }
+
+    /// Start a new run after a calibration interrupted one.
+    fn resume_run(&self, current: &mut Option<Current>) {
+        match Current::start(&self.cfg, &self.setup_toml) {
+            Ok(c) => {
+                self.health.event(format!(
+                    "run {} started after the calibration: {}",
+                    c.run.run_id,
+                    c.rec.path().display()
+                ));
+                c.publish_state(&self.recording);
+                *current = Some(c);
+            }
+            Err(e) => self
+                .health
+                .event(format!("cannot start a run after the calibration: {e}")),
+        }
+    }
+
+    /// Record an operator-style note (`/note` and `rims.run`) in `c`.
+    fn write_note(&self, c: &mut Current, text: String) -> Result<(), RecordError> {
+        let note = Note {
+            t: hostclock::now(),
+            text,
+        };
+        let mut buf = Vec::with_capacity(64 + note.text.len());
+        rims_record::run::encode_note(&mut buf, &note);
+        c.rec
+            .writer()?
+            .write_message(TOPIC_NOTE, NOTE_SCHEMA_NAME, NOTE_SCHEMA, &buf, note.t)?;
+        self.push.publish(Topic::Records, || {
+            record_line(TOPIC_NOTE, NOTE_SCHEMA_NAME, note.t.0, &buf)
+        });
+        c.run.notes.push(note);
+        Ok(())
+    }
+
     fn check_silence(&self, mono: u64, started: u64, silent_ns: u64) {
         for p in PortId::ALL {
             let last = self
@@ -535,11 +830,15 @@ impl Writer {
         last_buttons: &mut Option<u32>,
         next_mark_id: &mut u32,
         tap: &mut Tap,
+        guide: Option<&mut Guide>,
     ) -> Result<(), RecordError> {
         match msg {
             Msg::Imu { imu, sample } => {
                 if let Some(rec) = rec {
                     rec.writer()?.write_imu(imu, &sample, sample.t)?;
+                }
+                if let Some(g) = guide {
+                    g.imu(imu, &sample);
                 }
                 self.live.imu(imu, &sample);
                 if self.push.wants(Topic::Records) && tap.imu[imu.index()].take(sample.t.0) {
@@ -562,6 +861,14 @@ impl Writer {
             }
             Msg::Mcu { t, telemetry } => {
                 self.write_mcu(rec, t, &telemetry, rates, last_buttons, next_mark_id, tap)?;
+                if let Some(g) = guide {
+                    let c = self.health.commanded_rate();
+                    g.platforms(&PlatformSample {
+                        t,
+                        commanded_rate_rad_s: [c, -c],
+                        steps: telemetry.steps,
+                    });
+                }
                 summary.samples[2] += 1;
             }
             Msg::Link { port, up, t } => {

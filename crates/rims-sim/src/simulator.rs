@@ -8,6 +8,7 @@ use rims_core::time::TimestampNs;
 use crate::course::{Course, TrolleyState};
 use crate::kinematics::{body_truth, Environment, SensorMount};
 use crate::platform::{steps_from_angle, PlatformKinematics};
+use crate::reorient::Reorientation;
 use crate::scenario::Scenario;
 use crate::sensor::ImuErrorModel;
 use crate::SimError;
@@ -124,6 +125,7 @@ pub struct Simulator {
     encoder_counts_per_metre_true: f64,
     initial_heading_rad: f64,
     last_t_s: f64,
+    reorient: [Reorientation; 2],
 }
 
 impl Simulator {
@@ -229,6 +231,7 @@ impl Simulator {
                 * (1.0 + live * scenario.encoder.scale_error),
             initial_heading_rad,
             last_t_s: 0.0,
+            reorient: [Reorientation::mounted(); 2],
             course,
         };
         sim.next_mark = sim.mark_ns(0);
@@ -305,6 +308,61 @@ impl Simulator {
         Ok(())
     }
 
+    /// External control (hardware emulator): from the current simulation time on, turn IMU
+    /// `index` (0 or 1) against its platform to `platform_from_sensor` over `duration_s`
+    /// (the sensor taken into a calibration cube; identity puts it back on its mount). See
+    /// [`Reorientation`]. Only when `platforms.external_control`.
+    pub fn reorient_imu(
+        &mut self,
+        index: usize,
+        platform_from_sensor: nalgebra::Rotation3<f64>,
+        duration_s: f64,
+    ) -> Result<(), SimError> {
+        self.check_reorient(index, duration_s)?;
+        let t = self.last_t_s;
+        self.reorient[index] = self.reorient[index].then_to(t, platform_from_sensor, duration_s);
+        Ok(())
+    }
+
+    /// External control: turn IMU `index` by `revolutions` whole turns about the platform
+    /// axis (the vertical on a level trolley) over `duration_s`, ending where it started.
+    pub fn turn_imu(
+        &mut self,
+        index: usize,
+        revolutions: f64,
+        duration_s: f64,
+    ) -> Result<(), SimError> {
+        self.check_reorient(index, duration_s)?;
+        let t = self.last_t_s;
+        let r = &self.reorient[index];
+        let axis = r.at(t).0.inverse() * Vector3::z();
+        self.reorient[index] = r.then_turn(
+            t,
+            nalgebra::Unit::new_normalize(axis),
+            revolutions * std::f64::consts::TAU,
+            duration_s,
+        );
+        Ok(())
+    }
+
+    /// IMU `index`'s attitude against its platform at the current simulation time.
+    pub fn imu_attitude(&self, index: usize) -> nalgebra::Rotation3<f64> {
+        self.reorient[index.min(1)].at(self.last_t_s).0
+    }
+
+    fn check_reorient(&self, index: usize, duration_s: f64) -> Result<(), SimError> {
+        if !self.scenario.platforms.external_control {
+            return Err(SimError::NotExternal);
+        }
+        if index > 1 || !duration_s.is_finite() || duration_s < 0.0 {
+            return Err(SimError::Invalid {
+                key: "IMU reorientation".into(),
+                reason: "needs IMU index 0 or 1 and a finite, non-negative duration".into(),
+            });
+        }
+        Ok(())
+    }
+
     /// The trolley's true state at `t_s` seconds after the start.
     pub fn trolley_state(&self, t_s: f64) -> TrolleyState {
         self.course.state_at(t_s)
@@ -340,7 +398,10 @@ impl Simulator {
         let t_s = rel_ns as f64 * 1e-9;
         let trolley = self.course.state_at(t_s);
         let platform = self.platforms[i].state_at(t_s);
-        let truth = body_truth(&trolley, &platform, &self.mounts[i], &self.env);
+        let mut truth = body_truth(&trolley, &platform, &self.mounts[i], &self.env);
+        if !self.reorient[i].is_mounted() {
+            truth = self.reorient[i].apply(t_s, &truth);
+        }
         let (gyro, accel) = self.imus[i].measure(t_s, &truth, platform.rate_rad_s);
         ImuSample {
             t: TimestampNs(self.start_ns + rel_ns),
