@@ -44,6 +44,9 @@ enum Command {
     Run(commands::run::Args),
     /// Record an operator note in the running daemon's recording.
     Note(commands::run::NoteArgs),
+    /// Run a guided calibration in the running daemon (poses, turns, platform rates) and
+    /// wait for its result.
+    GuidedCalibration(commands::guided::Args),
     /// Write man pages and shell completions into a folder (packaging only).
     #[cfg(feature = "gen-docs")]
     #[command(hide = true)]
@@ -99,6 +102,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Mark(args) => commands::mark::run(args),
         Command::Run(args) => commands::run::run(args),
         Command::Note(args) => commands::run::note(args),
+        Command::GuidedCalibration(args) => commands::guided::run(args),
         #[cfg(feature = "gen-docs")]
         Command::GenerateDocs { out } => {
             generate_docs(<Cli as clap::CommandFactory>::command(), &out).map_err(Into::into)

@@ -32,7 +32,20 @@ pub enum Method {
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// The calibration recording (`.mcap`).
-    pub recording: PathBuf,
+    #[arg(required_unless_present = "apply")]
+    pub recording: Option<PathBuf>,
+    /// Merge this calibration result (the `[imu1]`/`[imu2]` tables of the daemon's guided
+    /// calibration, `<output_dir>/calibration/NAME.toml`, or of `calibrate -o`) into the
+    /// daemon's configuration instead: shows the changes, asks, keeps a backup.
+    #[arg(long, value_name = "RESULT.toml", conflicts_with = "recording")]
+    pub apply: Option<PathBuf>,
+    /// With --apply: the daemon configuration to change (its `[setup.imuN]` tables, or the
+    /// file its `setup_file` names).
+    #[arg(long, value_name = "rims.toml", default_value = "/etc/rims/rims.toml", requires = "apply")]
+    pub config: PathBuf,
+    /// With --apply: do not ask for confirmation.
+    #[arg(long, requires = "apply")]
+    pub yes: bool,
     /// Only this IMU (default: every IMU in the recording).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
     pub imu: Option<u8>,
@@ -172,6 +185,15 @@ struct Json<'a> {
 
 /// Run `rims-cli calibrate`.
 pub fn run(args: Args) -> Result<()> {
+    if let Some(result) = &args.apply {
+        return super::apply::apply(result, &args.config, args.yes);
+    }
+    let Some(recording) = args.recording.clone() else {
+        return Err(fail(
+            Failure::Usage,
+            "give a calibration recording (or --apply RESULT)",
+        ));
+    };
     if !(args.gravity.is_finite() && (9.0..10.5).contains(&args.gravity)) {
         return Err(fail(
             Failure::Usage,
@@ -190,7 +212,7 @@ pub fn run(args: Args) -> Result<()> {
     let only = args
         .imu
         .map(|i| if i == 1 { ImuId::Imu1 } else { ImuId::Imu2 });
-    let input = read(&args.recording, only)?;
+    let input = read(&recording, only)?;
     for w in &input.warnings {
         eprintln!("rims-cli: warning: {w}");
     }
@@ -212,7 +234,7 @@ pub fn run(args: Args) -> Result<()> {
             if only.is_some() || input.imus.len() == 1 {
                 return Err(fail(
                     Failure::Data,
-                    format!("{}: no {} samples", args.recording.display(), imu.name()),
+                    format!("{}: no {} samples", recording.display(), imu.name()),
                 ));
             }
             eprintln!(
@@ -248,7 +270,7 @@ pub fn run(args: Args) -> Result<()> {
         if !toml_text.is_empty() {
             toml_text.push('\n');
         }
-        toml_text.push_str(&setup_toml(&args.recording, imu, &imu_setup, &report)?);
+        toml_text.push_str(&setup_toml(&recording, imu, &imu_setup, &report)?);
         reports.push((imu, samples, report));
     }
 
@@ -264,7 +286,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(path) = &args.report {
         let html = crate::report::calibration::render(
-            &args.recording.display().to_string(),
+            &recording.display().to_string(),
             &reports
                 .iter()
                 .map(|(imu, s, r)| (*imu, s.as_slice(), r))
@@ -285,7 +307,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     if args.json {
         let doc = Json {
-            recording: args.recording.display().to_string(),
+            recording: recording.display().to_string(),
             imus: reports
                 .iter()
                 .map(|(imu, _, r)| ImuJson {

@@ -349,6 +349,10 @@ pub fn render(s: &Value) -> String {
             m["next_button_id"].as_u64().unwrap_or(0)
         )),
     }
+    if let Some(line) = super::guided::status_line(&s["calibration"]) {
+        o.push_str(&line);
+        o.push('\n');
+    }
     let faults: Vec<&str> = s["faults"]
         .as_array()
         .map(|a| a.iter().filter_map(Value::as_str).collect())
