@@ -5,6 +5,7 @@
 pub mod common;
 mod daemon_support;
 
+mod allan_adis_real;
 mod calib_honest;
 mod cli_allan;
 mod cli_analyze;
@@ -18,6 +19,7 @@ mod daemon_bridge;
 mod daemon_control;
 mod daemon_e2e;
 mod daemon_faults;
+mod daemon_guided_calibration;
 mod daemon_live;
 mod independent_sim;
 mod interop_python;

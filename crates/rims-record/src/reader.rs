@@ -365,6 +365,7 @@ pub struct RecordingReader {
     by_id: Vec<Option<usize>>,
     channels: Vec<ChannelInfo>,
     setup_toml: Option<String>,
+    run_metadata: Option<std::collections::BTreeMap<String, String>>,
     summary: Option<SummaryStats>,
     options: ReadOptions,
     warnings: Vec<String>,
@@ -433,6 +434,7 @@ impl RecordingReader {
             by_id: Vec::new(),
             channels: Vec::new(),
             setup_toml: None,
+            run_metadata: None,
             summary: None,
             options,
             warnings: Vec::new(),
@@ -486,6 +488,14 @@ impl RecordingReader {
     /// The embedded `setup.toml` text, once seen (our writer puts it before the first message).
     pub fn setup_toml(&self) -> Option<&str> {
         self.setup_toml.as_deref()
+    }
+
+    /// The file's `rims.run` record as read so far (the last one wins: a cleanly closed part
+    /// has `complete = true`); `None` when there was none (a file not written by the daemon).
+    pub fn run_record(&self) -> Option<Result<crate::run::RunRecord, crate::run::RunRecordError>> {
+        self.run_metadata
+            .as_ref()
+            .map(crate::run::RunRecord::from_metadata)
     }
 
     /// The embedded setup, parsed and validated.
@@ -766,6 +776,10 @@ impl RecordingReader {
                 ));
             }
             R::Channel(c) => self.add_channel(c)?,
+            R::Metadata(m) if m.name == crate::run::RUN_METADATA_NAME => {
+                // the last one of the file counts (written again when the part closes)
+                self.run_metadata = Some(m.metadata);
+            }
             R::Metadata(m) if m.name == SETUP_METADATA_NAME => {
                 match m.metadata.get(SETUP_METADATA_KEY) {
                     Some(text) => self.setup_toml = Some(text.clone()),

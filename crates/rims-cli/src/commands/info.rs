@@ -131,7 +131,27 @@ struct Report {
     missing_required: Vec<String>,
     setup: Option<SetupReport>,
     setup_error: Option<String>,
+    run: Option<RunReport>,
+    run_error: Option<String>,
     warnings: Vec<String>,
+}
+
+/// The file's `rims.run` record.
+#[derive(Serialize)]
+struct RunReport {
+    run_id: String,
+    part: u32,
+    run_started_ns: u64,
+    clock: String,
+    complete: bool,
+    notes: Vec<NoteReport>,
+}
+
+/// One operator note of the run record.
+#[derive(Serialize)]
+struct NoteReport {
+    t_ns: u64,
+    text: String,
 }
 
 fn stamp_of(kind: ChannelKind, data: &[u8]) -> Option<u64> {
@@ -267,6 +287,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         Err(e) => (None, Some(e.to_string())),
     };
+    let (run, run_error) = match reader.run_record() {
+        Some(Ok(r)) => (
+            Some(RunReport {
+                run_id: r.run_id,
+                part: r.part,
+                run_started_ns: r.run_started_ns,
+                clock: r.clock,
+                complete: r.complete,
+                notes: r
+                    .notes
+                    .into_iter()
+                    .map(|n| NoteReport {
+                        t_ns: n.t.0,
+                        text: n.text,
+                    })
+                    .collect(),
+            }),
+            None,
+        ),
+        Some(Err(e)) => (None, Some(e.to_string())),
+        None => (None, None),
+    };
     let report = Report {
         path: args.recording.display().to_string(),
         file_bytes,
@@ -280,6 +322,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         missing_required,
         setup,
         setup_error,
+        run,
+        run_error,
         warnings: reader.warnings(),
     };
     if args.json {
@@ -400,6 +444,31 @@ fn print_text(r: &Report) {
             "MISSING required channels: {}",
             r.missing_required.join(", ")
         );
+    }
+    println!();
+    match (&r.run, &r.run_error) {
+        (Some(run), _) => {
+            println!(
+                "run        {} part {}, started {}, clock {}, {}",
+                run.run_id,
+                run.part,
+                fmt_time(run.run_started_ns),
+                run.clock,
+                if run.complete {
+                    "complete (closed cleanly)"
+                } else {
+                    "NOT complete (the part was not closed cleanly)"
+                }
+            );
+            if run.notes.is_empty() {
+                println!("  notes    none");
+            }
+            for n in &run.notes {
+                println!("  note     {}  {}", fmt_time(n.t_ns), n.text);
+            }
+        }
+        (None, Some(e)) => println!("run        INVALID: {e}"),
+        (None, None) => println!("run        no rims.run record (not written by rims-daemon)"),
     }
     println!();
     match (&r.setup, &r.setup_error) {
