@@ -8,6 +8,15 @@ The JSON holds RIMS's convention `raw = matrix · true + bias`: matrix = K R, pl
 gravity as imucal used them. The Rust test (crates/rims-core/tests/integration/
 calib_ferraris.rs) runs rims_core::calib::calibrate on the same recording and compares.
 
+The session's own section list ends each rotation section while the device is still
+settling (up to 0.06° of the turn about x lies after the listed end, 1.7e-4 of a turn):
+imucal sums the rate over the listed samples only, so that part is lost to its gyro scale,
+while RIMS integrates from rest to rest. The gyro matrix the test compares with is therefore
+imucal's calibration with each rotation section widened to the whole turn, from the last
+still sample before it to the first still one after it (still: the largest rate deviation
+from imucal's static bias within 10 samples below 0.3 °/s, above the 0.06 °/s quantisation
+noise); imucal's result on the list as shipped is kept as `gyro_matrix_listed_sections`.
+
 Usage (a throwaway venv; nothing is installed into the project):
     python3 -m venv /tmp/calenv && /tmp/calenv/bin/pip install imucal
     /tmp/calenv/bin/python scripts/gen_imucal_reference.py
@@ -30,6 +39,30 @@ OUT = os.path.join(REPO, "crates", "rims-core", "tests", "data", "calib", "imuca
 RATE_HZ = 102.4
 
 
+STILL_DEG_S = 0.3
+STILL_SAMPLES = 10
+
+
+def whole_turn_sections(data, sections, bias_deg_s):
+    """The section list with each rotation section widened to the whole turn: moved out to
+    the nearest run of STILL_SAMPLES samples whose rate deviates from the static bias by
+    less than STILL_DEG_S. Returns (sections, rotation angle added per turn in degrees)."""
+    rate = np.abs(data[["gyr_x", "gyr_y", "gyr_z"]].to_numpy() - bias_deg_s).max(axis=1)
+    gyr = data[["gyr_x", "gyr_y", "gyr_z"]].to_numpy() - bias_deg_s
+    out = {k: dict(v) for k, v in sections.items()}
+    added = {}
+    for k in ("x_rot", "y_rot", "z_rot"):
+        start, end = sections[k]["start"], sections[k]["end"]
+        while rate[start - STILL_SAMPLES:start].max() >= STILL_DEG_S:
+            start -= 1
+        while rate[end:end + STILL_SAMPLES].max() >= STILL_DEG_S:
+            end += 1
+        out[k] = {"start": int(start), "end": int(end)}
+        extra = (gyr[start:sections[k]["start"]].sum(axis=0) + gyr[sections[k]["end"]:end].sum(axis=0)) / RATE_HZ
+        added[k] = extra.tolist()
+    return out, added
+
+
 def main():
     data = pd.read_csv(os.path.join(REAL, "imucal_example_ferraris_session.csv"), index_col=0)
     with open(os.path.join(REAL, "imucal_example_ferraris_session_list.json")) as f:
@@ -37,7 +70,10 @@ def main():
     section_list = pd.DataFrame(sections).T
     regions = ferraris_regions_from_section_list(data, section_list)
     cal = FerrarisCalibration()
-    info = cal.compute(regions, RATE_HZ, from_acc_unit="m/s^2", from_gyr_unit="deg/s")
+    listed = cal.compute(regions, RATE_HZ, from_acc_unit="m/s^2", from_gyr_unit="deg/s")
+    whole, widened = whole_turn_sections(data, sections, listed.b_g)
+    regions_whole = ferraris_regions_from_section_list(data, pd.DataFrame(whole).T)
+    info = cal.compute(regions_whole, RATE_HZ, from_acc_unit="m/s^2", from_gyr_unit="deg/s")
     deg = np.pi / 180.0
     acc_m = info.K_a @ info.R_a
     gyr_m = info.K_g @ info.R_g
@@ -51,6 +87,9 @@ def main():
         # imucal works in the input's unit (deg/s): its bias is converted here.
         "gyro_bias_rad_s": (info.b_g * deg).tolist(),
         "gyro_g_sensitivity_rad_s_per_m_s2": (info.K_ga * deg).tolist(),
+        "rotation_sections_whole_turns": {k: whole[k] for k in ("x_rot", "y_rot", "z_rot")},
+        "turn_outside_listed_sections_deg": widened,
+        "gyro_matrix_listed_sections": (listed.K_g @ listed.R_g).tolist(),
     }
     os.makedirs(os.path.dirname(OUT), exist_ok=True)
     with open(OUT, "w") as f:

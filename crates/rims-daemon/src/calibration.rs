@@ -91,6 +91,8 @@ pub struct Session {
     pub last_publish: std::time::Instant,
     /// Abort requested.
     pub aborted: bool,
+    /// Completed steps already written as notes.
+    pub noted: usize,
 }
 
 /// The result of [`compute`]: the files written and a summary for `status`.

@@ -625,6 +625,7 @@ impl Writer {
             resume,
             last_publish: Instant::now() - Duration::from_secs(1),
             aborted: false,
+            noted: 0,
         });
         self.publish_calibration();
         Ok(())
@@ -656,7 +657,11 @@ impl Writer {
         let changed = progress != s.last_progress;
         if changed {
             s.last_progress = progress;
-            if let (Some(&(i, t0, t1)), Some(c)) = (s.guide.completed().last(), current.as_mut()) {
+        }
+        while s.noted < s.guide.completed().len() {
+            let (i, t0, t1) = s.guide.completed()[s.noted];
+            s.noted += 1;
+            if let Some(c) = current.as_mut() {
                 let text = format!(
                     "calibration step {} of {} done ({:.1} s): {}",
                     i + 1,

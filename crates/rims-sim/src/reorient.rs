@@ -12,7 +12,7 @@
 //! attitude are continuous.
 
 use crate::kinematics::BodyTruth;
-use nalgebra::{Rotation3, Unit, Vector3};
+use nalgebra::{Rotation3, Unit, UnitQuaternion, Vector3};
 use std::f64::consts::PI;
 
 /// The sensor's attitude on its platform: a rest, or one move from a rest to the next.
@@ -76,7 +76,9 @@ impl Reorientation {
     ) -> Self {
         let from = self.at(t0_s).0;
         let delta = from.inverse() * platform_from_sensor;
-        let (axis, angle) = delta
+        // through the quaternion: a half turn has no antisymmetric part to read the axis
+        // from (`Rotation3::axis_angle` gives none or a wrong one), its vector part is unit
+        let (axis, angle) = UnitQuaternion::from_rotation_matrix(&delta)
             .axis_angle()
             .unwrap_or((Vector3::z_axis(), 0.0));
         self.then_turn(t0_s, axis, angle, duration_s)
@@ -153,5 +155,15 @@ mod tests {
         let t2 = r.then_turn(5.0, Unit::new_normalize(v), TAU, 3.0);
         assert!((t2.end().matrix() - r.end().matrix()).norm() < 1e-9);
         assert!(t2.at(6.5).1.norm() > 1.0);
+        // a half turn after a whole one (rounding noise in the attitude) lands on the pose
+        let y_down = Rotation3::from_axis_angle(&Vector3::x_axis(), -FRAC_PI_2);
+        let y_up = Rotation3::from_axis_angle(&Vector3::x_axis(), FRAC_PI_2);
+        let r = Reorientation::mounted().then_to(0.0, y_up, 1.0);
+        let v = r.end().inverse() * Vector3::z();
+        let r = r.then_turn(2.0, Unit::new_normalize(v), TAU, 2.0);
+        for target in [y_down, y_up, Rotation3::identity()] {
+            let r2 = r.then_to(5.0, target, 1.0);
+            assert!((r2.end().matrix() - target.matrix()).norm() < 1e-9, "{target:?}");
+        }
     }
 }
