@@ -56,10 +56,12 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
     ]);
     let cfg = rig.config("rims", &[]);
     let mut text = std::fs::read_to_string(&cfg).unwrap();
-    text.push_str(
+    // the local gravity is the emulated one (the fit's scale is relative to it)
+    text.push_str(&format!(
         "[calibration]\nhold_s = 3.0\nplatform_hold_s = 3.0\nstep_timeout_s = 60.0\n\
-         platform_rates_deg_s = [180.0, -180.0, 360.0, -360.0]\n",
-    );
+         platform_rates_deg_s = [180.0, -180.0, 360.0, -360.0]\ngravity_m_s2 = {}\n",
+        common::static_errors_scenario().gravity_m_s2
+    ));
     std::fs::write(&cfg, text).unwrap();
     let mut daemon = Daemon::start(&rig, &cfg);
     daemon.wait_ready();

@@ -152,7 +152,8 @@ fn ferraris_session_calibrates() {
 /// end): imucal's x gyro scale on the list as shipped is 1.7e-4 larger than on the whole turn
 /// (`gyro_matrix_listed_sections`), 2.9σ combined of the 3.8σ by which it differs from RIMS,
 /// which integrates rest to rest. The reference is therefore imucal with each rotation
-/// section widened to the whole turn (still to still, independent of RIMS's detector).
+/// section widened to the whole turn (still to still, independent of RIMS's detector);
+/// measured worst |z| 2.28 (the z gyro scale), the x gyro scale at −0.89.
 #[test]
 fn ferraris_session_agrees_with_imucal() {
     let Some(s) = allan_support::load_ferraris() else {
