@@ -121,7 +121,13 @@ fn adis16405_kalibr_matches_allantools() {
             .collect();
         for (p, q) in curve.iter().zip(&r) {
             let rel = (p.adev - q.adev).abs() / q.adev;
-            assert!(rel < 0.01, "axis {k} τ {} s: ours {} allantools {}", p.tau_s, p.adev, q.adev);
+            assert!(
+                rel < 0.01,
+                "axis {k} τ {} s: ours {} allantools {}",
+                p.tau_s,
+                p.adev,
+                q.adev
+            );
             worst_curve = worst_curve.max(rel);
         }
         let (fo, fr) = (fit_noise(&curve), fit_noise(&r));

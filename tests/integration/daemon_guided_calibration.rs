@@ -3,9 +3,10 @@
 //! each pose and turn the daemon announces in `status` (`pose …`/`turn …` on the emulator's
 //! control socket) while the daemon commands the platform rates itself; the daemon records
 //! the session under `out/calibration/`, computes the calibration and writes its result; the
-//! recovered parameters must match the emulator's true error models (`truth.json`) within
-//! 4σ of the reported uncertainty; `rims-cli calibrate --apply` then merges the result into
-//! the setup after a confirmation, keeping a backup.
+//! recovered parameters must match the emulator's true error models (`truth.json`): each
+//! within 3.5σ of the reported uncertainty (measured worst 2.50σ of 48), and the normalised
+//! errors' RMS within 0.6–1.4 (measured 0.92), so the σ are honest; `rims-cli calibrate
+//! --apply` then merges the result into the setup after a confirmation, keeping a backup.
 
 use crate::daemon_support::{bins, common, control_status, serial, wait_for, Daemon, Rig};
 use std::io::Write;
@@ -85,10 +86,7 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
         match c["state"].as_str() {
             Some("recording") => {}
             Some("computing" | "done") => break,
-            Some(other) => panic!(
-                "calibration {other}: {c}\ndaemon log:\n{}",
-                daemon.log()
-            ),
+            Some(other) => panic!("calibration {other}: {c}\ndaemon log:\n{}", daemon.log()),
             None => {}
         }
         let cur = &c["current"];
@@ -118,25 +116,39 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
         if let Some(s) = cli.try_wait().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(120), "rims-cli did not finish");
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "rims-cli did not finish"
+        );
         std::thread::sleep(Duration::from_millis(100));
     };
     let mut out = String::new();
     std::io::Read::read_to_string(cli.stdout.as_mut().unwrap(), &mut out).unwrap();
     let err = std::fs::read_to_string(&cli_err).unwrap();
-    assert!(status.success(), "guided-calibration failed: {err}\n{}", daemon.log());
+    assert!(
+        status.success(),
+        "guided-calibration failed: {err}\n{}",
+        daemon.log()
+    );
     eprintln!("{err}");
     assert!(err.contains("step 1/"), "{err}");
     let fin: serde_json::Value = serde_json::from_str(out.trim()).expect("final JSON");
     assert_eq!(fin["state"], "done", "{fin}");
     let result = std::path::PathBuf::from(fin["result"].as_str().unwrap());
     let report = std::path::PathBuf::from(fin["report"].as_str().unwrap());
-    assert!(result.starts_with(rig.out().join("calibration")), "{result:?}");
+    assert!(
+        result.starts_with(rig.out().join("calibration")),
+        "{result:?}"
+    );
     assert!(result.with_extension("mcap").exists());
     // `rims-cli info` shows the session's run record, every step done as a note.
     let info = common::run_cli(&["info", result.with_extension("mcap").to_str().unwrap()]);
     let shown = common::text(&info.stdout);
-    assert!(info.status.success(), "{shown}{}", common::text(&info.stderr));
+    assert!(
+        info.status.success(),
+        "{shown}{}",
+        common::text(&info.stderr)
+    );
     assert!(shown.contains("complete (closed cleanly)"), "{shown}");
     assert!(shown.contains("guided calibration started"), "{shown}");
     assert!(shown.contains("calibration step 15 of 15 done"), "{shown}");
@@ -145,12 +157,13 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
         control_status(&rig)["recording"]["active"] == true
     });
 
-    // Recovered parameters against the emulator's truth, within 4σ.
+    // Recovered parameters against the emulator's truth.
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rig.path("truth.json")).unwrap()).unwrap();
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     let mut worst = 0.0f64;
+    let mut z2 = Vec::new();
     for imu in doc["imus"].as_array().unwrap() {
         let name = imu["imu"].as_str().unwrap();
         let params = imu["parameters"].as_array().unwrap();
@@ -169,10 +182,16 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
             let e = v - truth_of(&truth[name], pname);
             eprintln!("{name} {pname}: error {e:+.3e}, σ {s:.2e} ({:+.2}σ)", e / s);
             worst = worst.max((e / s).abs());
-            assert!(e.abs() < 4.0 * s, "{name} {pname}: off by {e:e}, σ {s:e}");
+            z2.push((e / s).powi(2));
+            assert!(e.abs() < 3.5 * s, "{name} {pname}: off by {e:e}, σ {s:e}");
         }
     }
-    eprintln!("worst |error|/σ {worst:.2}");
+    let rms = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
+    eprintln!("worst |error|/σ {worst:.2}, RMS {rms:.2} over {}", z2.len());
+    assert!(
+        (0.6..=1.4).contains(&rms),
+        "normalised errors' RMS {rms:.2}"
+    );
 
     // --apply: refused without confirmation, applied with --yes, backup kept.
     let setup_path = rig.path("setup.toml");
@@ -203,7 +222,9 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
     ]);
     assert!(yes.status.success(), "{}", common::text(&yes.stderr));
     let after = std::fs::read_to_string(&setup_path).unwrap();
-    let merged = rims_core::setup::Setup::from_toml_str(&after).unwrap().setup;
+    let merged = rims_core::setup::Setup::from_toml_str(&after)
+        .unwrap()
+        .setup;
     let res: toml::Table = toml::from_str(&std::fs::read_to_string(&result).unwrap()).unwrap();
     let want: rims_core::setup::ImuSetup = res["imu2"].clone().try_into().unwrap();
     assert_eq!(merged.imu2.gyro_matrix, want.gyro_matrix);
@@ -212,7 +233,11 @@ fn guided_calibration_recovers_the_emulated_imus_and_applies() {
     let backups: Vec<_> = std::fs::read_dir(rig.dir.path())
         .unwrap()
         .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().starts_with("setup.toml.bak-"))
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with("setup.toml.bak-")
+        })
         .collect();
     assert_eq!(backups.len(), 1);
     assert_eq!(std::fs::read_to_string(backups[0].path()).unwrap(), before);

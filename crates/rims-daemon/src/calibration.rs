@@ -143,7 +143,8 @@ pub fn compute(recording: &Path, setup: &Setup, gravity_m_s2: f64) -> Result<Out
             k,
             setup.platforms.steps_per_revolution,
         ));
-        let report = calibrate(samples, platform, &opts).map_err(|e| format!("{}: {e}", imu.name()))?;
+        let report =
+            calibrate(samples, platform, &opts).map_err(|e| format!("{}: {e}", imu.name()))?;
         let mut imu_setup = setup.imu(k).clone();
         if let Some(a) = &report.accel {
             imu_setup.accel_bias_m_s2 = a.bias_m_s2;

@@ -756,9 +756,7 @@ pub fn handle_line(line: &[u8], ctx: &Context) -> String {
             Some("start") => run_command(ctx, RunCommand::CalibrationStart),
             Some("abort") => run_command(ctx, RunCommand::CalibrationAbort),
             Some("status") => ok_reply("calibration", ctx.calibration.json()),
-            _ => error_reply(
-                "calibration needs an \"action\": \"start\", \"abort\" or \"status\"",
-            ),
+            _ => error_reply("calibration needs an \"action\": \"start\", \"abort\" or \"status\""),
         },
         "watch" => error_reply("watch is served on the connection itself"),
         other => error_reply(&format!(

@@ -692,14 +692,18 @@ fn parse_command(line: &str) -> anyhow::Result<Cmd> {
                 None => bail!("missing IMU (1, 2, both)"),
             };
             if cmd == "pose" {
-                let axis = w.get(2).context("missing axis (+x, -x, +y, -y, +z, -z, mounted)")?;
+                let axis = w
+                    .get(2)
+                    .context("missing axis (+x, -x, +y, -y, +z, -z, mounted)")?;
                 let r = pose_attitude(axis).with_context(|| {
                     format!("unknown axis {axis:?} (+x, -x, +y, -y, +z, -z, mounted)")
                 })?;
                 Cmd::Pose(imus, r, num(w.get(3), "seconds")?)
             } else {
                 let s = w.get(2).context("missing revolutions")?;
-                let revs: f64 = s.parse().with_context(|| format!("bad revolutions {s:?}"))?;
+                let revs: f64 = s
+                    .parse()
+                    .with_context(|| format!("bad revolutions {s:?}"))?;
                 if !revs.is_finite() || revs.abs() > 100.0 {
                     bail!("revolutions must be a number within ±100");
                 }

@@ -82,7 +82,10 @@ impl GuidedConfig {
             ));
         }
         if !(positive(self.pose_tolerance_deg) && self.pose_tolerance_deg < 45.0) {
-            return Err(("calibration.pose_tolerance_deg", "must be in (0, 45)".into()));
+            return Err((
+                "calibration.pose_tolerance_deg",
+                "must be in (0, 45)".into(),
+            ));
         }
         if !positive(self.still_gyro_rad_s) {
             return Err(("calibration.still_gyro_rad_s", "must be positive".into()));
@@ -472,7 +475,10 @@ impl Guide {
         let (held, needed) = match kind {
             StepKind::Platform(_) => (self.platform.hold_s, self.cfg.platform_hold_s),
             _ => (
-                self.imu.iter().map(|t| t.hold_s).fold(f64::INFINITY, f64::min),
+                self.imu
+                    .iter()
+                    .map(|t| t.hold_s)
+                    .fold(f64::INFINITY, f64::min),
                 self.cfg.hold_s,
             ),
         };

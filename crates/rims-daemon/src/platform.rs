@@ -273,8 +273,7 @@ impl Controller {
             let calibrating = self.calibration.commanded_rate();
             let want = if let Some(r) = calibrating {
                 r
-            } else if cfg.rotation.stop_with_recording && !self.recording.load(Ordering::Relaxed)
-            {
+            } else if cfg.rotation.stop_with_recording && !self.recording.load(Ordering::Relaxed) {
                 0.0
             } else {
                 rate

@@ -10,10 +10,10 @@
 
 use crate::acquisition::Msg;
 use crate::calibration::{CalibrationShared, Session, CALIBRATION_DIR};
-use crate::guided::{Guide, Progress};
 use crate::config::Config;
 use crate::control::{RecordingInfo, RunCommand, RunRequest};
 use crate::framing::McuTelemetry;
+use crate::guided::{Guide, Progress};
 use crate::hostclock;
 use crate::platform::Measured;
 use crate::push::{record_line, Decimator, Push, Topic, RECORD_DECIMATION_NS};
@@ -596,10 +596,7 @@ impl Writer {
         );
         let file = c.rec.path().display().to_string();
         let steps = guide.steps().len();
-        self.write_note(
-            &mut c,
-            format!("guided calibration started: {steps} steps"),
-        )?;
+        self.write_note(&mut c, format!("guided calibration started: {steps} steps"))?;
         c.publish_state(&self.recording);
         *current = Some(c);
         self.calibration.command(Some(0.0));
@@ -699,7 +696,8 @@ impl Writer {
         }
         match (s.aborted, progress, path) {
             (false, Progress::Done, Some(path)) => {
-                self.calibration.update(json!({"active": false, "state": "computing"}));
+                self.calibration
+                    .update(json!({"active": false, "state": "computing"}));
                 self.health.event(format!(
                     "guided calibration recorded ({}); computing",
                     path.display()
@@ -753,7 +751,8 @@ impl Writer {
                     .update(json!({"active": false, "state": "failed", "error": e}));
             }
             _ => {
-                self.calibration.update(json!({"active": false, "state": "failed",
+                self.calibration
+                    .update(json!({"active": false, "state": "failed",
                     "error": "the calibration recording was lost"}));
             }
         }

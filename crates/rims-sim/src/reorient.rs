@@ -163,7 +163,10 @@ mod tests {
         let r = r.then_turn(2.0, Unit::new_normalize(v), TAU, 2.0);
         for target in [y_down, y_up, Rotation3::identity()] {
             let r2 = r.then_to(5.0, target, 1.0);
-            assert!((r2.end().matrix() - target.matrix()).norm() < 1e-9, "{target:?}");
+            assert!(
+                (r2.end().matrix() - target.matrix()).norm() < 1e-9,
+                "{target:?}"
+            );
         }
     }
 }

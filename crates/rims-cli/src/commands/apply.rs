@@ -52,7 +52,10 @@ fn read_result(path: &Path) -> Result<Vec<(&'static str, ImuSetup)>> {
             let imu: ImuSetup = v.clone().try_into().map_err(|e| {
                 fail(
                     Failure::Input,
-                    format!("{}: [{name}] is not an IMU setup table: {e}", path.display()),
+                    format!(
+                        "{}: [{name}] is not an IMU setup table: {e}",
+                        path.display()
+                    ),
                 )
             })?;
             rims_core::setup::ErrorModel::new(
@@ -65,12 +68,7 @@ fn read_result(path: &Path) -> Result<Vec<(&'static str, ImuSetup)>> {
                     imu.accel_bias_m_s2.into(),
                 )
             })
-            .map_err(|e| {
-                fail(
-                    Failure::Input,
-                    format!("{}: [{name}]: {e}", path.display()),
-                )
-            })?;
+            .map_err(|e| fail(Failure::Input, format!("{}: [{name}]: {e}", path.display())))?;
             out.push((name, imu));
         }
     }
@@ -107,9 +105,12 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
     let imus = read_result(result)?;
     let config_text = std::fs::read_to_string(config)
         .map_err(|e| fail(Failure::Input, format!("{}: {e}", config.display())))?;
-    let config_doc: toml_edit::DocumentMut = config_text
-        .parse()
-        .map_err(|e| fail(Failure::Input, format!("{}: not TOML: {e}", config.display())))?;
+    let config_doc: toml_edit::DocumentMut = config_text.parse().map_err(|e| {
+        fail(
+            Failure::Input,
+            format!("{}: not TOML: {e}", config.display()),
+        )
+    })?;
     let (file, nested) = target(config, &config_doc)?;
     let text = if file == config {
         config_text
@@ -117,7 +118,11 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
         std::fs::read_to_string(&file).map_err(|e| {
             fail(
                 Failure::Input,
-                format!("{} (setup_file of {}): {e}", file.display(), config.display()),
+                format!(
+                    "{} (setup_file of {}): {e}",
+                    file.display(),
+                    config.display()
+                ),
             )
         })?
     };
@@ -174,8 +179,12 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
     let new_text = doc.to_string();
     // The merged file must still be a valid setup.
     let check = if nested {
-        let t: toml::Table = toml::from_str(&new_text).map_err(|e| fail(Failure::Internal, e.to_string()))?;
-        let setup = t.get("setup").cloned().unwrap_or(toml::Value::Table(toml::Table::new()));
+        let t: toml::Table =
+            toml::from_str(&new_text).map_err(|e| fail(Failure::Internal, e.to_string()))?;
+        let setup = t
+            .get("setup")
+            .cloned()
+            .unwrap_or(toml::Value::Table(toml::Table::new()));
         toml::to_string(&setup).map_err(|e| fail(Failure::Internal, e.to_string()))?
     } else {
         new_text.clone()
@@ -188,10 +197,19 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
     })?;
     let mut err = std::io::stderr().lock();
     if changes.is_empty() {
-        writeln!(err, "{}: already holds this calibration; nothing to change", file.display())?;
+        writeln!(
+            err,
+            "{}: already holds this calibration; nothing to change",
+            file.display()
+        )?;
         return Ok(());
     }
-    writeln!(err, "changes to {} (from {}):", file.display(), result.display())?;
+    writeln!(
+        err,
+        "changes to {} (from {}):",
+        file.display(),
+        result.display()
+    )?;
     for (key, old, new) in &changes {
         writeln!(err, "- {key} = {old}")?;
         writeln!(err, "+ {key} = {new}")?;
@@ -200,7 +218,10 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
     if !yes {
         let stdin = std::io::stdin();
         if !stdin.is_terminal() {
-            writeln!(err, "apply these changes? [y/N] (reading the answer from stdin)")?;
+            writeln!(
+                err,
+                "apply these changes? [y/N] (reading the answer from stdin)"
+            )?;
         } else {
             write!(err, "apply these changes? [y/N] ")?;
         }
@@ -226,7 +247,10 @@ pub fn apply(result: &Path, config: &Path, yes: bool) -> Result<()> {
     std::fs::copy(&file, &backup).map_err(|e| {
         fail(
             Failure::Internal,
-            format!("cannot keep a backup {}: {e}; nothing changed", backup.display()),
+            format!(
+                "cannot keep a backup {}: {e}; nothing changed",
+                backup.display()
+            ),
         )
     })?;
     let tmp = file.with_file_name(format!(".{name}.tmp"));

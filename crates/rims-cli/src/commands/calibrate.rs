@@ -41,7 +41,12 @@ pub struct Args {
     pub apply: Option<PathBuf>,
     /// With --apply: the daemon configuration to change (its `[setup.imuN]` tables, or the
     /// file its `setup_file` names).
-    #[arg(long, value_name = "rims.toml", default_value = "/etc/rims/rims.toml", requires = "apply")]
+    #[arg(
+        long,
+        value_name = "rims.toml",
+        default_value = "/etc/rims/rims.toml",
+        requires = "apply"
+    )]
     pub config: PathBuf,
     /// With --apply: do not ask for confirmation.
     #[arg(long, requires = "apply")]

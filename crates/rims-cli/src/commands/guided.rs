@@ -91,12 +91,11 @@ pub fn run(args: Args) -> Result<()> {
             )
         };
         // print when the step, the indication or the whole seconds held change
-        let key: String = line
-            .split(" — ")
-            .next()
-            .unwrap_or("")
-            .to_string()
-            + &format!("{}", c["current"]["held_s"].as_f64().unwrap_or(0.0) as u64 / 5);
+        let key: String = line.split(" — ").next().unwrap_or("").to_string()
+            + &format!(
+                "{}",
+                c["current"]["held_s"].as_f64().unwrap_or(0.0) as u64 / 5
+            );
         if key != last_line {
             writeln!(err, "{line}")?;
             err.flush()?;
