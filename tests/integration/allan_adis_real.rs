@@ -2,7 +2,8 @@
 //! `fit_noise` on the overlapping Allan curves at `log_spaced_cluster_sizes(n, 10)`) on the
 //! real ADIS16405 static capture (2.78 h at 100 Hz, an R `.rda` in
 //! `../shared/real-data/static`), against the same fit on `allantools.oadev`'s curves of the
-//! same data; the curves themselves within 1 %. The `.rda` is read at test time by the PyPI
+//! same data; both, and the curves themselves, within 1e-10 relative (measured 2.7e-11 for
+//! the curves, 2.5e-12 for the Kalibr parameters: floating-point summation order). The `.rda` is read at test time by the PyPI
 //! `rdata` package (and allantools run there too): nothing derived from the file is committed.
 //! Under `CI=true` a missing file fails the test.
 
@@ -122,7 +123,7 @@ fn adis16405_kalibr_matches_allantools() {
         for (p, q) in curve.iter().zip(&r) {
             let rel = (p.adev - q.adev).abs() / q.adev;
             assert!(
-                rel < 0.01,
+                rel < 1e-10,
                 "axis {k} τ {} s: ours {} allantools {}",
                 p.tau_s,
                 p.adev,
@@ -152,7 +153,7 @@ fn adis16405_kalibr_matches_allantools() {
         ] {
             assert!(x > 0.0 && y > 0.0);
             let rel = (x - y).abs() / y;
-            assert!(rel < 1e-9, "{name}: ours {x} allantools {y}");
+            assert!(rel < 1e-10, "{name}: ours {x} allantools {y}");
             worst = worst.max(rel);
         }
     }

@@ -964,6 +964,7 @@ pub fn status_json(ctx: &Context) -> Value {
 /// Start the control socket of a daemon run, unless `control.enabled = false`. A socket that
 /// cannot be served is logged and noted as an event, and the daemon records without it:
 /// the recording matters more than the remote control.
+#[allow(clippy::too_many_arguments)] // each is one shared handle; a builder adds nothing
 pub fn start_logged(
     cfg: &crate::config::Config,
     health: Arc<Health>,

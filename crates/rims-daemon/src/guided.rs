@@ -421,9 +421,8 @@ impl Guide {
         if dt < WINDOW_S {
             return;
         }
-        for k in 0..2 {
-            pt.rate_rad_s[k] = (p.steps[k] - s0[k]) as f64 / self.steps_per_rev * TAU / dt;
-        }
+        let spr = self.steps_per_rev;
+        pt.rate_rad_s = [0, 1].map(|k| (p.steps[k] - s0[k]) as f64 / spr * TAU / dt);
         pt.last = Some((t, p.steps));
         if let StepKind::Platform(r) = self.steps[i] {
             let tol = RATE_TOLERANCE * r.abs() + 0.01;
