@@ -28,7 +28,7 @@ use crate::push::{record_line, Push, Topic};
 use crate::recorder::Recording;
 use crate::status::Health;
 use crossbeam_channel::{Receiver, Sender, TryRecvError, TrySendError};
-use rims_core::nav::{LivePipeline, Method, NavConfig, Pose};
+use rims_core::nav::{AlignmentProgress, LivePipeline, Method, NavConfig, Pose};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::setup::Setup;
 use rims_core::time::TimestampNs;
@@ -123,11 +123,10 @@ impl AlignPhase {
     }
 }
 
-/// The initial alignment's progress. Samples count for the pipeline's alignment only once
-/// the platform rate has been steady for `max(settle_s, settle_periods / f_rot)`
-/// ([`NavConfig::settle_s`], [`NavConfig::settle_periods`]: the pipeline's own settle
-/// criterion, on the `rate_steady_s` and `ω_rot` of each epoch); `ok_to_move` once settled
-/// samples have come in for [`LiveConfig::align_hold_s`].
+/// The initial alignment's progress, from the live pipeline's own criterion
+/// ([`LivePipeline::alignment`]: samples count for static alignment once the platform rate has
+/// been steady for `max(settle_s, settle_periods / f_rot)`); `ok_to_move` once the pipeline has
+/// counted [`LiveConfig::align_hold_s`] of them in one stop.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Alignment {
     /// The phase.
@@ -192,58 +191,29 @@ impl Alignment {
 /// Follows [`Alignment`] epoch by epoch.
 #[derive(Clone, Copy, Debug)]
 pub struct AlignmentTracker {
-    settle_s: f64,
-    settle_periods: f64,
     state: Alignment,
-    last_t: Option<TimestampNs>,
 }
 
 impl AlignmentTracker {
-    /// A tracker with the pipeline's settle criterion from `nav` and the hold of `[live]`.
-    pub fn new(nav: &NavConfig, hold_s: f64) -> Self {
+    /// A tracker asking for `hold_s` of counted static samples (`[live] align_hold_s`).
+    pub fn new(hold_s: f64) -> Self {
         Self {
-            settle_s: nav.settle_s,
-            settle_periods: nav.settle_periods,
             state: Alignment {
                 hold_s,
                 ..Alignment::default()
             },
-            last_t: None,
         }
     }
 
-    /// The steady time the settle criterion asks for at `omega_rot_rad_s`.
-    pub fn settle_required_s(&self, omega_rot_rad_s: f64) -> f64 {
-        let w = omega_rot_rad_s.abs();
-        if w.is_nan() || w <= 1e-3 * std::f64::consts::TAU {
-            self.settle_s
-        } else {
-            self.settle_s
-                .max(self.settle_periods * std::f64::consts::TAU / w)
-        }
-    }
-
-    /// One epoch: its time, whether the trolley stands, how long the rate has been steady
-    /// and the smoothed `ω_rot`.
-    pub fn update(
-        &mut self,
-        t: TimestampNs,
-        stationary: bool,
-        rate_steady_s: f64,
-        omega_rot_rad_s: f64,
-    ) -> Alignment {
-        let dt = self
-            .last_t
-            .map_or(0.0, |p| t.seconds_since(p).clamp(0.0, 1.0));
-        self.last_t = Some(t);
-        let settle_required_s = self.settle_required_s(omega_rot_rad_s);
+    /// One epoch's alignment progress as the live pipeline judges it.
+    pub fn update(&mut self, p: &AlignmentProgress) -> Alignment {
         let a = &mut self.state;
         if a.phase == AlignPhase::Done {
             return *a;
         }
-        a.rate_steady_s = rate_steady_s;
-        a.settle_required_s = settle_required_s;
-        if !stationary {
+        a.rate_steady_s = p.rate_steady_s;
+        a.settle_required_s = p.required_s;
+        if !p.stationary {
             if a.phase != AlignPhase::Waiting || a.settled_s > 0.0 {
                 a.phase = AlignPhase::MovedEarly;
             }
@@ -253,11 +223,9 @@ impl AlignmentTracker {
         if a.phase != AlignPhase::MovedEarly {
             a.phase = AlignPhase::Static;
         }
-        if rate_steady_s >= a.settle_required_s {
-            a.settled_s += dt;
-            if a.settled_s >= a.hold_s {
-                a.phase = AlignPhase::Done;
-            }
+        a.settled_s = p.static_s;
+        if p.static_s > 0.0 && a.settled_s >= a.hold_s {
+            a.phase = AlignPhase::Done;
         }
         *a
     }
@@ -426,7 +394,7 @@ pub fn start(
     let (tx, rx) = crossbeam_channel::bounded(cfg.queue_capacity);
     let period_ns = (1e9 / cfg.pose_rate_hz) as u64;
     let thread_shared = Arc::clone(&shared);
-    let align = AlignmentTracker::new(&nav_config(), cfg.align_hold_s);
+    let align = AlignmentTracker::new(cfg.align_hold_s);
     let spawned = std::thread::Builder::new()
         .name("rims-live".into())
         .spawn(move || run(nav, rx, out_tx, &thread_shared, period_ns, align, &push));
@@ -474,14 +442,11 @@ fn run(
                 LiveIn::Platforms(s) => nav.push_platforms(&s),
                 LiveIn::Mark(m) => nav.push_control_point(&m),
             }
+            // the pipeline's alignment as of the epochs drained so far (`poll_ref` borrows it)
+            let progress = nav.alignment();
             while let Some(e) = nav.poll_ref() {
                 shared.estimates.fetch_add(1, Ordering::Relaxed);
-                let alignment = align.update(
-                    e.t,
-                    e.stationary,
-                    e.input.front.rate_steady_s,
-                    e.input.front.omega_rot_smoothed_rad_s,
-                );
+                let alignment = align.update(&progress);
                 if next_pub.is_some_and(|n| e.t.0 < n) {
                     continue;
                 }
