@@ -3,22 +3,34 @@
 //!
 //! Nominal state (planar, trolley origin): position `p` and velocity `v` (east/north),
 //! heading `ψ`, the pair's turn-rate error `b_g + c·ω_rot` (bias and sensitivity to the
-//! platform rate), trolley-frame accelerometer biases `b_a` (level/leakage) and the encoder
-//! scale error `k` (`v_encoder = (1 + k)·v_forward`). Errors are `δ = true − estimate`, with
+//! platform rate), trolley-frame accelerometer biases `b_a` (level/leakage), the encoder
+//! scale error `k` (`d_encoder = (1 + k)·d_forward`) and a clone `p_c` of the position at
+//! the start of the current measurement block. Errors are `δ = true − estimate`, with
 //! `nav_from_trolley = Rz(ψ)` ([`crate::frames`]):
 //!
 //! ```text
 //! δṗ = δv
 //! δv̇ = J·Rz(ψ)·(a − b_a)·δψ − Rz(ψ)·δb_a + noise          J = [[0, −1], [1, 0]]
-//! δψ̇ = −δb_g − ω_rot·δc + noise
-//! δḃ_g, δḃ_a = random walks;  δċ = δk̇ = 0
+//! δψ̇ = −δb_g − ω_rot·δc + noise          (0 at a stop: the heading is held)
+//! δḃ_g, δḃ_a = random walks;  δċ = δk̇ = δṗ_c = 0
 //! ```
 //!
 //! Propagation runs every IMU epoch; measurements are applied at block boundaries
-//! (`block_s`, default 0.1 s): at stops ZUPT (`v = 0`) and ZARU (the mean turn rate is
-//! `b_g + c·ω_rot`); the encoder's mean forward speed over the block; while going straight,
-//! the non-holonomic constraint (no sideways velocity). Each update is injected into the
-//! nominal state and the error reset. For reprocessing the forward pass keeps, per block,
+//! (`block_s`, default 0.1 s): at stops ZUPT (`v = 0`) and, over blocks where the platform
+//! rate has settled, ZARU (the mean turn rate is `b_g + c·ω_rot`); the encoder's distance
+//! over the block against the block's forward displacement `u(ψ)ᵀ(p − p_c)`, and the
+//! non-holonomic constraint (no sideways displacement `u⊥(ψ)ᵀ(p − p_c)`), every
+//! displacement projected on the heading at the middle of its epoch. The clone makes both
+//! exact for the whole block: a mean speed taken as the velocity at the block's end would
+//! leave about half of every block's velocity error in the position. After the updates the
+//! clone is reset to the position (`δp_c ← δp`, the first factor of the next block's
+//! transition). Each update is injected into the nominal state and the error reset.
+//!
+//! The accelerations are the rotation filter's output, whose error is not the sensors'
+//! white noise alone: the band stop also removes part of the trolley's own starts and stops
+//! (most at slow rotation). That error is in the process noise
+//! ([`KalmanConfig::rotation_filter_accel_noise_m_s2_sqrt_hz`], added to the sensors'
+//! density), so the filter does not hold the inertial distance above the encoder's. For reprocessing the forward pass keeps, per block,
 //! the prior and posterior covariances and the block transition; the RTS pass then smooths
 //! the block states, and each epoch gets the smoothed correction interpolated between its
 //! two block boundaries. All matrices are fixed-size (stack), so the forward filter never
@@ -33,7 +45,7 @@ use nalgebra::{SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// Number of error states.
-pub const N: usize = 10;
+pub const N: usize = 12;
 type Mat = SMatrix<f64, N, N>;
 type Vecn = SVector<f64, N>;
 
@@ -44,6 +56,7 @@ const IBG: usize = 5;
 const IC: usize = 6;
 const IBA: usize = 7;
 const IK: usize = 9;
+const IPC: usize = 10;
 
 /// Noise and timing of the fused filter.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -51,10 +64,17 @@ const IK: usize = 9;
 pub struct KalmanConfig {
     /// Measurement block length, s.
     pub block_s: f64,
-    /// White noise of the pair's horizontal acceleration, m/s²/√Hz (`None`: from the setup,
-    /// else 1e-3).
+    /// White noise of the pair's horizontal acceleration, m/s²/√Hz (`None`: from the setup's
+    /// noise keys, else measured over the initial static period, else 1e-3).
     pub accel_noise_m_s2_sqrt_hz: Option<f64>,
-    /// White noise of the pair's turn rate, rad/s/√Hz (`None`: from the setup, else 1e-4).
+    /// Error of the rotation filter's output on the trolley's own accelerations, as a white
+    /// density added (root sum square) to the sensors', m/s²/√Hz. On a recording of the
+    /// independent simulator at 0.25 Hz rotation (default noise, seed 1) the filter held
+    /// the inertial distance too firmly without it (`fused` δ 0.0021 against the encoder's
+    /// 0.0003); 0.0004 with 0.01.
+    pub rotation_filter_accel_noise_m_s2_sqrt_hz: f64,
+    /// White noise of the pair's turn rate, rad/s/√Hz (`None`: from the setup's noise keys,
+    /// else measured over the initial static period, else 1e-4).
     pub gyro_noise_rad_s_sqrt_hz: Option<f64>,
     /// Random walk of the turn-rate bias, rad/s/√s.
     pub gyro_bias_random_walk: f64,
@@ -66,15 +86,18 @@ pub struct KalmanConfig {
     pub rate_coeff_sigma0: f64,
     /// Initial uncertainty of the accelerometer biases, m/s².
     pub accel_bias_sigma0: f64,
-    /// Initial uncertainty of the encoder scale error.
+    /// Initial uncertainty of the encoder scale error (a calibrated encoder: 0.1 %).
     pub encoder_scale_sigma0: f64,
     /// ZUPT velocity noise, m/s.
     pub zupt_sigma_m_s: f64,
-    /// Encoder speed noise, m/s.
+    /// Encoder speed noise, m/s (its distance over a block: this times the block's length).
     pub encoder_sigma_m_s: f64,
-    /// Non-holonomic constraint noise, m/s (0 disables the constraint).
+    /// Non-holonomic constraint noise, m/s (0 disables the constraint; the sideways
+    /// displacement over a block: this times the block's length).
     pub nhc_sigma_m_s: f64,
-    /// The constraint applies only while the turn rate is below this, rad/s.
+    /// The constraint applies only while the turn rate is below this, rad/s. The default
+    /// applies it in turns too: the trolley origin moves along its heading (the encoder
+    /// method's assumption as well).
     pub nhc_max_turn_rate_rad_s: f64,
 }
 
@@ -83,17 +106,18 @@ impl Default for KalmanConfig {
         Self {
             block_s: 0.1,
             accel_noise_m_s2_sqrt_hz: None,
+            rotation_filter_accel_noise_m_s2_sqrt_hz: 0.01,
             gyro_noise_rad_s_sqrt_hz: None,
             gyro_bias_random_walk: 5e-6,
             accel_bias_random_walk: 2e-5,
             gyro_bias_sigma0: 0.02,
             rate_coeff_sigma0: 1e-3,
             accel_bias_sigma0: 0.05,
-            encoder_scale_sigma0: 0.01,
+            encoder_scale_sigma0: 1e-3,
             zupt_sigma_m_s: 0.002,
             encoder_sigma_m_s: 0.003,
             nhc_sigma_m_s: 0.005,
-            nhc_max_turn_rate_rad_s: 0.02,
+            nhc_max_turn_rate_rad_s: 10.0,
         }
     }
 }
@@ -115,6 +139,8 @@ pub struct FusedState {
     pub accel_bias_m_s2: [f64; 2],
     /// Encoder scale error.
     pub encoder_scale: f64,
+    /// Position at the start of the current measurement block (the clone), m.
+    pub p_block_start_m: [f64; 2],
 }
 
 impl FusedState {
@@ -130,6 +156,8 @@ impl FusedState {
             self.accel_bias_m_s2[0],
             self.accel_bias_m_s2[1],
             self.encoder_scale,
+            self.p_block_start_m[0],
+            self.p_block_start_m[1],
         ])
     }
 
@@ -144,6 +172,8 @@ impl FusedState {
         self.accel_bias_m_s2[0] += d[IBA];
         self.accel_bias_m_s2[1] += d[IBA + 1];
         self.encoder_scale += d[IK];
+        self.p_block_start_m[0] += d[IPC];
+        self.p_block_start_m[1] += d[IPC + 1];
     }
 
     /// `a ⊖ b` in error coordinates (heading wrapped).
@@ -174,7 +204,8 @@ pub struct FusedInput {
     /// accelerations carry transients and a standing platform's bias is not averaged out:
     /// when the rate settles (this turning true) the accelerometer-bias states are reset to
     /// their prior once, forgetting what they learnt from the transient. A rate that keeps
-    /// changing (never "settled") does not reset them: the retuned filter tracks it.
+    /// changing (never "settled") does not reset them: the retuned filter tracks it. ZARU
+    /// uses only blocks whose every epoch has a settled rate, as the static alignment does.
     pub rate_settled: bool,
 }
 
@@ -183,10 +214,13 @@ struct BlockAcc {
     n: usize,
     t_s: f64,
     all_still: bool,
+    all_settled: bool,
     sum_w: f64,
     sum_wrot: f64,
-    sum_fwd: f64,
-    sum_side: f64,
+    /// Forward and sideways displacement over the block, each epoch's projected on the
+    /// heading at the middle of the epoch, m.
+    fwd_m: f64,
+    side_m: f64,
     enc_start: Option<f64>,
     /// Whether an epoch of the block had no (fresh) encoder distance.
     enc_gap: bool,
@@ -198,10 +232,11 @@ impl BlockAcc {
             n: 0,
             t_s: 0.0,
             all_still: true,
+            all_settled: true,
             sum_w: 0.0,
             sum_wrot: 0.0,
-            sum_fwd: 0.0,
-            sum_side: 0.0,
+            fwd_m: 0.0,
+            side_m: 0.0,
             enc_start: enc,
             enc_gap: false,
         }
@@ -276,12 +311,57 @@ pub struct BlockRecord {
     pub phi: Mat,
 }
 
+/// White-noise densities measured over the initial static period (settled samples of the
+/// first stop), for sensors whose density neither the configuration nor the setup gives.
+#[derive(Clone, Copy, Debug, Default)]
+struct StaticNoise {
+    accel: bool,
+    gyro: bool,
+    done: bool,
+    n: f64,
+    dt_sum: f64,
+    mean_w: f64,
+    m2_w: f64,
+    mean_a: [f64; 2],
+    m2_a: [f64; 2],
+}
+
+impl StaticNoise {
+    /// Fewest samples for an estimate (else the resolved defaults stay).
+    const MIN_SAMPLES: f64 = 100.0;
+
+    fn add(&mut self, dt: f64, w: f64, a: [f64; 2]) {
+        // Welford
+        self.n += 1.0;
+        self.dt_sum += dt;
+        let d = w - self.mean_w;
+        self.mean_w += d / self.n;
+        self.m2_w += d * (w - self.mean_w);
+        for i in 0..2 {
+            let d = a[i] - self.mean_a[i];
+            self.mean_a[i] += d / self.n;
+            self.m2_a[i] += d * (a[i] - self.mean_a[i]);
+        }
+    }
+
+    /// `(accel², gyro²)` densities: the samples' variance times their mean interval.
+    fn densities_sq(&self) -> Option<(f64, f64)> {
+        (self.n >= Self::MIN_SAMPLES).then(|| {
+            let dt = self.dt_sum / self.n;
+            let va = 0.5 * (self.m2_a[0] + self.m2_a[1]) / (self.n - 1.0);
+            let vw = self.m2_w / (self.n - 1.0);
+            (va * dt, vw * dt)
+        })
+    }
+}
+
 /// The forward error-state filter.
 #[derive(Clone, Debug)]
 pub struct FusedFilter {
     cfg: KalmanConfig,
     accel_q: f64,
     gyro_q: f64,
+    static_noise: StaticNoise,
     block_n: usize,
     /// The nominal state.
     pub state: FusedState,
@@ -305,7 +385,8 @@ pub struct FusedFilter {
 
 impl FusedFilter {
     /// A filter starting at rest at `p_m`, `heading_rad`, for epochs `dt_s` apart, with
-    /// white-noise densities `accel_noise`, `gyro_noise` (already resolved). With
+    /// the sensors' white-noise densities `accel_noise`, `gyro_noise` (already resolved; the
+    /// rotation filter's error is added to the first). With
     /// `history_blocks > 0` the per-block records for the smoother are kept (capacity
     /// reserved up front).
     pub fn new(
@@ -328,14 +409,26 @@ impl FusedFilter {
         p[(IBA, IBA)] = cfg.accel_bias_sigma0.powi(2);
         p[(IBA + 1, IBA + 1)] = cfg.accel_bias_sigma0.powi(2);
         p[(IK, IK)] = cfg.encoder_scale_sigma0.powi(2);
+        // the clone starts equal to the position
+        for i in 0..2 {
+            p[(IPC + i, IPC + i)] = p[(IP + i, IP + i)];
+            p[(IPC + i, IP + i)] = p[(IP + i, IP + i)];
+            p[(IP + i, IPC + i)] = p[(IP + i, IP + i)];
+        }
         let block_n = ((cfg.block_s / dt_s.max(1e-6)).round() as usize).max(1);
         Self {
             cfg,
-            accel_q: accel_noise * accel_noise,
+            accel_q: accel_noise * accel_noise
+                + cfg.rotation_filter_accel_noise_m_s2_sqrt_hz.powi(2),
             gyro_q: gyro_noise * gyro_noise,
+            static_noise: StaticNoise {
+                done: true,
+                ..StaticNoise::default()
+            },
             block_n,
             state: FusedState {
                 p_m,
+                p_block_start_m: p_m,
                 heading_rad,
                 ..FusedState::default()
             },
@@ -363,6 +456,19 @@ impl FusedFilter {
         self
     }
 
+    /// Measure the acceleration (`accel`) and turn-rate (`gyro`) white-noise densities over
+    /// the initial static period instead of taking the ones given to [`FusedFilter::new`]
+    /// (for sensors the setup gives none): the variance of the pair's turn rate and of its
+    /// filtered acceleration over the settled samples of the first stop, times the sample
+    /// interval, applied from the first moving epoch on (at least 100 samples; the given
+    /// densities stay otherwise).
+    pub fn with_noise_from_static(mut self, accel: bool, gyro: bool) -> Self {
+        self.static_noise.accel = accel;
+        self.static_noise.gyro = gyro;
+        self.static_noise.done = !(accel || gyro);
+        self
+    }
+
     /// The turn rate with the estimated error removed.
     #[inline]
     pub fn corrected_rate(&self, omega_motion: f64, omega_rot: f64) -> f64 {
@@ -376,11 +482,23 @@ impl FusedFilter {
             self.last_enc = u.encoder_m;
         }
         let dt = u.dt_s;
+        if !self.static_noise.done {
+            self.measure_static_noise(u);
+        }
         let s = &mut self.state;
-        // nominal propagation (trapezoid on rate and acceleration)
-        let rate = u.omega_motion_rad_s - s.gyro_bias_rad_s - s.rate_coeff * u.omega_rot_rad_s;
+        // nominal propagation (trapezoid on rate and acceleration); at a stop the trolley does
+        // not turn: the heading is held (the measured rate informs only ZARU), and no gyro
+        // noise enters it
+        let hold = u.stationary;
+        let rate = if hold {
+            0.0
+        } else {
+            u.omega_motion_rad_s - s.gyro_bias_rad_s - s.rate_coeff * u.omega_rot_rad_s
+        };
         let prev_rate = self.prev_rate.unwrap_or(rate);
-        s.heading_rad = heading_trapezoid(s.heading_rad, prev_rate, rate, dt);
+        // the step from 0 is the heading change (the same bits as the step from the heading)
+        let dpsi = heading_trapezoid(0.0, prev_rate, rate, dt);
+        s.heading_rad += dpsi;
         self.prev_rate = Some(rate);
         let mut a_t = [
             u.accel_trolley_m_s2[0] - s.accel_bias_m_s2[0],
@@ -401,7 +519,11 @@ impl FusedFilter {
             [v.x, v.y]
         };
         let prev_a = self.prev_a_nav.unwrap_or(a_n);
-        (s.v_m_s, s.p_m) = velocity_position_trapezoid(s.v_m_s, s.p_m, prev_a, a_n, dt);
+        // likewise the displacement over the epoch
+        let (v1, dp) = velocity_position_trapezoid(s.v_m_s, [0.0; 2], prev_a, a_n, dt);
+        s.v_m_s = v1;
+        s.p_m[0] += dp[0];
+        s.p_m[1] += dp[1];
         self.prev_a_nav = Some(a_n);
         // error-state transition Φ = I + F·dt, sparse: only rows IP.., IV.., IPSI carry
         // off-diagonal terms
@@ -410,14 +532,16 @@ impl FusedFilter {
             // J·R·a_t = (−a_n.y, a_n.x)
             v_psi: [-a_n[1] * dt, a_n[0] * dt],
             v_ba: [[-cs * dt, sn * dt], [-sn * dt, -cs * dt]],
-            psi_bg: -dt,
-            psi_c: -u.omega_rot_rad_s * dt,
+            psi_bg: if hold { 0.0 } else { -dt },
+            psi_c: if hold { 0.0 } else { -u.omega_rot_rad_s * dt },
         };
         e.left_mul(&mut self.p);
         e.right_mul_transpose(&mut self.p);
         self.p[(IV, IV)] += self.accel_q * dt;
         self.p[(IV + 1, IV + 1)] += self.accel_q * dt;
-        self.p[(IPSI, IPSI)] += self.gyro_q * dt;
+        if !hold {
+            self.p[(IPSI, IPSI)] += self.gyro_q * dt;
+        }
         self.p[(IBG, IBG)] += self.cfg.gyro_bias_random_walk.powi(2) * dt;
         self.p[(IBA, IBA)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
         self.p[(IBA + 1, IBA + 1)] += self.cfg.accel_bias_random_walk.powi(2) * dt;
@@ -439,23 +563,44 @@ impl FusedFilter {
                 self.p[(i, i)] = self.cfg.accel_bias_sigma0.powi(2);
             }
         }
-        // block statistics
-        let u_t = {
-            let v = rotate_xy(Vector2::new(s.v_m_s[0], s.v_m_s[1]), cs, -sn);
-            [v.x, v.y]
-        };
+        // block statistics: the epoch's displacement in the trolley frame at the end of the
+        // epoch, turned back by half the epoch's heading change to the middle of the epoch
+        let d_t = rotate_xy(Vector2::new(dp[0], dp[1]), cs, -sn);
+        let half = 0.5 * dpsi;
         let a = &mut self.acc;
         a.n += 1;
         a.t_s += dt;
         a.all_still &= u.stationary;
+        a.all_settled &= u.rate_settled;
         a.enc_gap |= u.encoder_m.is_none();
         a.sum_w += u.omega_motion_rad_s;
         a.sum_wrot += u.omega_rot_rad_s;
-        a.sum_fwd += u_t[0];
-        a.sum_side += u_t[1];
+        a.fwd_m += d_t.x - half * d_t.y;
+        a.side_m += d_t.y + half * d_t.x;
         self.epoch += 1;
         if a.n >= self.block_n {
             self.boundary(u.encoder_m);
+        }
+    }
+
+    /// [`FusedFilter::with_noise_from_static`]: accumulate while standing, apply at the
+    /// first moving epoch.
+    fn measure_static_noise(&mut self, u: &FusedInput) {
+        let sn = &mut self.static_noise;
+        if u.stationary {
+            if u.rate_settled {
+                sn.add(u.dt_s, u.omega_motion_rad_s, u.accel_trolley_m_s2);
+            }
+            return;
+        }
+        sn.done = true;
+        if let Some((qa, qg)) = sn.densities_sq() {
+            if sn.accel {
+                self.accel_q = qa + self.cfg.rotation_filter_accel_noise_m_s2_sqrt_hz.powi(2);
+            }
+            if sn.gyro {
+                self.gyro_q = qg;
+            }
         }
     }
 
@@ -496,7 +641,10 @@ impl FusedFilter {
                 let y = -self.state.v_m_s[i];
                 self.update(&h, y, self.cfg.zupt_sigma_m_s.powi(2));
             }
-            // ZARU: mean turn rate at rest = b_g + c·ω_rot
+        }
+        if acc.all_still && acc.all_settled {
+            // ZARU: mean turn rate at rest = b_g + c·ω_rot (not during a spin-up, whose rate
+            // transients the model does not hold)
             let wrot = acc.sum_wrot / n;
             let mut h = Vecn::zeros();
             h[IBG] = 1.0;
@@ -507,31 +655,33 @@ impl FusedFilter {
         // no encoder update over a block with a gap in the encoder (a held distance is not a
         // standstill)
         if let (Some(e0), Some(e1), false) = (acc.enc_start, encoder_m, acc.enc_gap) {
-            let z = (e1 - e0) / t;
+            // the encoder's distance over the block = (1 + k)·u(ψ)ᵀ(p − p_c)
             let k = self.state.encoder_scale;
-            let fwd = acc.sum_fwd / n;
-            let side = acc.sum_side / n;
+            let (fwd, side) = (acc.fwd_m, acc.side_m);
             let mut h = Vecn::zeros();
-            h[IV] = (1.0 + k) * cs;
-            h[IV + 1] = (1.0 + k) * sn;
+            h[IP] = (1.0 + k) * cs;
+            h[IP + 1] = (1.0 + k) * sn;
+            h[IPC] = -(1.0 + k) * cs;
+            h[IPC + 1] = -(1.0 + k) * sn;
             h[IPSI] = (1.0 + k) * side;
             h[IK] = fwd;
-            let y = z - (1.0 + k) * fwd;
-            self.update(&h, y, self.cfg.encoder_sigma_m_s.powi(2));
+            let y = (e1 - e0) - (1.0 + k) * fwd;
+            self.update(&h, y, (self.cfg.encoder_sigma_m_s * t).powi(2));
         }
         let turn =
             (acc.sum_w / n - self.state.gyro_bias_rad_s - self.state.rate_coeff * acc.sum_wrot / n)
                 .abs();
         if self.cfg.nhc_sigma_m_s > 0.0 && !acc.all_still && turn < self.cfg.nhc_max_turn_rate_rad_s
         {
+            // no sideways displacement over the block: u⊥(ψ)ᵀ(p − p_c) = 0
             let (sn, cs) = crate::dsp::trig::sin_cos(self.state.heading_rad);
-            let fwd = acc.sum_fwd / n;
-            let side = acc.sum_side / n;
             let mut h = Vecn::zeros();
-            h[IV] = -sn;
-            h[IV + 1] = cs;
-            h[IPSI] = -fwd;
-            self.update(&h, -side, self.cfg.nhc_sigma_m_s.powi(2));
+            h[IP] = -sn;
+            h[IP + 1] = cs;
+            h[IPC] = sn;
+            h[IPC + 1] = -cs;
+            h[IPSI] = -acc.fwd_m;
+            self.update(&h, -acc.side_m, (self.cfg.nhc_sigma_m_s * t).powi(2));
         }
         // keep the covariance symmetric
         self.p = 0.5 * (self.p + self.p.transpose());
@@ -545,10 +695,30 @@ impl FusedFilter {
                 phi: self.phi,
             });
         }
+        // the clone is reset to the position for the next block: δp_c ← δp in the
+        // covariance (rows, then columns), and as the first factor of the next block's
+        // transition
+        self.state.p_block_start_m = self.state.p_m;
+        for i in 0..2 {
+            for j in 0..N {
+                self.p[(IPC + i, j)] = self.p[(IP + i, j)];
+            }
+        }
+        for i in 0..2 {
+            for j in 0..N {
+                self.p[(j, IPC + i)] = self.p[(j, IP + i)];
+            }
+        }
+        self.phi = Mat::identity();
+        if self.history.is_some() {
+            for i in 0..2 {
+                self.phi[(IPC + i, IPC + i)] = 0.0;
+                self.phi[(IPC + i, IP + i)] = 1.0;
+            }
+        }
         // the next nominal acceleration starts from the updated state
         self.prev_a_nav = None;
         self.prev_rate = None;
-        self.phi = Mat::identity();
         self.last_enc = encoder_m;
         self.acc = BlockAcc::new(encoder_m);
     }
@@ -705,16 +875,20 @@ mod tests {
 
     /// The trolley turns on the spot about its origin; the input is the acceleration of the
     /// baseline's midpoint 0.15 m ahead, i.e. only its centripetal term `−ψ̇²·P`. With the
-    /// point the filter removes it and the origin stays put (without, it wanders off by
-    /// almost a metre in 10 s).
+    /// point the filter removes it and the origin stays put (without, and without the
+    /// non-holonomic constraint that would hide it, it wanders off by almost a metre in
+    /// 10 s).
     #[test]
     fn midpoint_turning_terms_are_removed() {
         let dt = 0.01;
         let point = [0.15, 0.0];
         let w = 0.5;
+        let cfg = KalmanConfig {
+            nhc_sigma_m_s: 0.0,
+            ..KalmanConfig::default()
+        };
         let run = |point: [f64; 2]| {
-            let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0)
-                .with_point(point);
+            let mut f = FusedFilter::new(cfg, [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0).with_point(point);
             for _ in 0..1000 {
                 f.step(&FusedInput {
                     dt_s: dt,
@@ -734,14 +908,19 @@ mod tests {
         assert!(without > 0.5, "{without}");
     }
 
-    /// Driving straight with an encoder that reads 1 % long: the filter with ZUPT at both
+    /// Driving straight with an encoder that reads 1 % long (an uncalibrated one, prior
+    /// 2 %) and exact accelerations (no rotation-filter error): the filter with ZUPT at both
     /// ends and RTS smoothing estimates the scale error.
     #[test]
     fn encoder_scale_is_estimated_and_smoothed() {
         let dt = 0.01;
         let n = 6000;
         let mut f = FusedFilter::new(
-            KalmanConfig::default(),
+            KalmanConfig {
+                encoder_scale_sigma0: 0.02,
+                rotation_filter_accel_noise_m_s2_sqrt_hz: 0.0,
+                ..KalmanConfig::default()
+            },
             [0.0; 2],
             0.0,
             dt,
@@ -784,5 +963,77 @@ mod tests {
         assert!((last.encoder_scale - 0.01).abs() < 2e-3, "{last:?}");
         let corr = epoch_corrections(f.history(), &sm, n);
         assert_eq!(corr.len(), n);
+    }
+
+    /// A circle of radius 1.5 m at 0.5 m/s with exact inputs (rate, centripetal
+    /// acceleration, encoder distance): the constrained displacements are projected on the
+    /// heading at the middle of each epoch, so the constraint adds no sideways drift: the
+    /// radius holds over a whole turn (on the heading at the end of the epoch the
+    /// constraint pushes it sideways: the radius then spans 7 mm over one turn).
+    #[test]
+    fn turning_at_constant_rate_follows_the_circle() {
+        let dt = 0.01;
+        let (r, v) = (1.5, 0.5);
+        let w = v / r;
+        let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.0, dt, 1e-3, 1e-4, 0);
+        let n = 4000;
+        // one full turn at the end: its centroid is the circle's centre
+        let turn_n = (std::f64::consts::TAU / w / dt).round() as usize;
+        let mut last = Vec::with_capacity(turn_n);
+        for k in 0..n {
+            let t = (k + 1) as f64 * dt;
+            let moving = k > 0;
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: if moving { w } else { 0.0 },
+                omega_rot_rad_s: std::f64::consts::TAU,
+                accel_trolley_m_s2: if moving { [0.0, v * w] } else { [0.0; 2] },
+                encoder_m: Some(v * t),
+                stationary: false,
+                rate_settled: true,
+            });
+            if k == 0 {
+                f.state.v_m_s = [v, 0.0];
+            }
+            if k >= n - turn_n {
+                last.push(f.state.p_m);
+            }
+        }
+        let m = last.len() as f64;
+        let c = [
+            last.iter().map(|p| p[0]).sum::<f64>() / m,
+            last.iter().map(|p| p[1]).sum::<f64>() / m,
+        ];
+        let (lo, hi) = last
+            .iter()
+            .map(|p| (p[0] - c[0]).hypot(p[1] - c[1]))
+            .fold((f64::MAX, f64::MIN), |(lo, hi), x| (lo.min(x), hi.max(x)));
+        assert!(hi - lo < 5e-4, "radius {lo}..{hi} m over the last turn");
+        assert!((0.5 * (lo + hi) - r).abs() < 2e-3, "radius {lo}..{hi} m");
+    }
+
+    /// Standing with a noisy gyro: the heading is held (the trolley does not turn at a
+    /// stop), whatever the rate samples say; ZARU takes them for the bias.
+    #[test]
+    fn heading_is_held_at_a_stop() {
+        let dt = 0.01;
+        let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-3, 0);
+        for k in 0..2000 {
+            // a bias and an alternating ±1e-2 rad/s "noise"
+            let noise = if k % 2 == 0 { 1e-2 } else { -1e-2 };
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: 2e-3 + noise,
+                omega_rot_rad_s: std::f64::consts::TAU,
+                accel_trolley_m_s2: [0.0; 2],
+                encoder_m: None,
+                stationary: true,
+                rate_settled: true,
+            });
+        }
+        let s = f.state;
+        assert!((s.heading_rad - 0.3).abs() < 1e-12, "{s:?}");
+        let rate = s.gyro_bias_rad_s + s.rate_coeff * std::f64::consts::TAU;
+        assert!((rate - 2e-3).abs() < 1e-5, "{s:?}");
     }
 }

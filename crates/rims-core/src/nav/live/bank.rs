@@ -120,6 +120,11 @@ pub(crate) struct FusedSetup {
     pub(crate) gyro_noise_rad_s_sqrt_hz: f64,
     /// The point whose acceleration the filter gets (the baseline's midpoint), m.
     pub(crate) point_m: [f64; 2],
+    /// Neither the configuration nor the setup gives the accelerometers' noise density:
+    /// the filter measures it over the initial static period.
+    pub(crate) accel_noise_from_static: bool,
+    /// Likewise for the gyros.
+    pub(crate) gyro_noise_from_static: bool,
 }
 
 impl FusedSetup {
@@ -135,6 +140,7 @@ impl FusedSetup {
             history_blocks,
         )
         .with_point(self.point_m)
+        .with_noise_from_static(self.accel_noise_from_static, self.gyro_noise_from_static)
     }
 }
 
@@ -188,25 +194,23 @@ impl NavBank {
         let p1 = setup.platform_position_m(0);
         let p2 = setup.platform_position_m(1);
         let mid = [0.5 * (p1.x + p2.x), 0.5 * (p1.y + p2.y)];
-        let accel_noise = cfg.kalman.accel_noise_m_s2_sqrt_hz.unwrap_or_else(|| {
-            let n = [
+        // the pair mean's density: the configured one, else the setup's (both IMUs), else
+        // measured by the filter over the initial static period (`None` here)
+        let pair = |n: [Option<f64>; 2]| match n {
+            [Some(a), Some(b)] => Some(0.5 * (a * a + b * b).sqrt()),
+            _ => None,
+        };
+        let accel_noise = cfg.kalman.accel_noise_m_s2_sqrt_hz.or_else(|| {
+            pair([
                 setup.imu1.accel_noise_density_m_s2_sqrt_hz,
                 setup.imu2.accel_noise_density_m_s2_sqrt_hz,
-            ];
-            match n {
-                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
-                _ => 1e-3,
-            }
+            ])
         });
-        let gyro_noise = cfg.kalman.gyro_noise_rad_s_sqrt_hz.unwrap_or_else(|| {
-            let n = [
+        let gyro_noise = cfg.kalman.gyro_noise_rad_s_sqrt_hz.or_else(|| {
+            pair([
                 setup.imu1.gyro_noise_density_rad_s_sqrt_hz,
                 setup.imu2.gyro_noise_density_rad_s_sqrt_hz,
-            ];
-            match n {
-                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
-                _ => 1e-4,
-            }
+            ])
         });
         let core = NavCore {
             detector: None,
@@ -221,9 +225,11 @@ impl NavBank {
                 kalman: cfg.kalman,
                 p0,
                 psi0,
-                accel_noise_m_s2_sqrt_hz: accel_noise,
-                gyro_noise_rad_s_sqrt_hz: gyro_noise,
+                accel_noise_m_s2_sqrt_hz: accel_noise.unwrap_or(1e-3),
+                gyro_noise_rad_s_sqrt_hz: gyro_noise.unwrap_or(1e-4),
                 point_m: mid,
+                accel_noise_from_static: accel_noise.is_none(),
+                gyro_noise_from_static: gyro_noise.is_none(),
             },
             t0: None,
             cfg_stop: cfg.stop,
