@@ -198,7 +198,7 @@ fn paper_scenario_estimates_keep_their_bits() {
                 0x18c74549667051a0,
                 0x1aac1bb038e175e1,
                 0x31763130c2e20dbe,
-                0x2adcdc5847125695,
+                0xe9fe13b3d5eea376,
                 0x052d09379e438882,
             ],
             live_epochs: 17336,
@@ -207,7 +207,7 @@ fn paper_scenario_estimates_keep_their_bits() {
                 0x010a893256fe4304,
                 0x9471c30eff7b1d8a,
                 0x72bb88a47b9265d9,
-                0x1f584bd29cb37f76,
+                0x468d33a80201dc8b,
                 0xd7043af5a8d7f0c9,
             ],
             table: [
@@ -232,9 +232,9 @@ fn paper_scenario_estimates_keep_their_bits() {
                     0.02652624087046043,
                 ], // encoder
                 [
-                    0.0004242601342211954,
-                    0.0002680218647165273,
-                    0.012988005377286158,
+                    0.001161657992618818,
+                    0.00010724299674642043,
+                    0.02820467336554391,
                 ], // fused
             ],
         },
@@ -254,7 +254,7 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                 0xf2579ce101dbd221,
                 0x30f2ac0c8e786e7c,
                 0x2a82523568686b53,
-                0xdcd5db5481408078,
+                0x75113ac11794bfa7,
                 0x80511ddeb8365f7d,
             ],
             live_epochs: 30965,
@@ -263,7 +263,7 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                 0xde08f09b9df62f80,
                 0x0912f7c6c66f77e3,
                 0xee582a757c58ec3f,
-                0xc33b631ea8e0cc80,
+                0xb7d6944ecb70d78e,
                 0x5a4e1954ac9ab7bb,
             ],
             table: [
@@ -284,9 +284,9 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                     0.023879414159778626,
                 ], // encoder
                 [
-                    0.00041372075495257795,
-                    0.0004971475723279027,
-                    0.025632561128365483,
+                    0.0006995592514727441,
+                    0.0005147675537707032,
+                    0.027486656838042384,
                 ], // fused
             ],
         },

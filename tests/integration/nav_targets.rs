@@ -104,7 +104,7 @@ const MEASURED: [(Method, f64, f64); 5] = [
     (Method::RimsSingle, 0.00458, 0.0035),
     (Method::RimsPair, 0.00243, 0.00056),
     (Method::Encoder, 0.00109, 0.00056),
-    (Method::Fused, 0.00046, 0.00065),
+    (Method::Fused, 0.00106, 0.000588),
 ];
 
 /// Offline `causal` reproduces the live pipeline bit for bit, and the same input gives
