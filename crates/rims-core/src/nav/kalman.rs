@@ -337,10 +337,10 @@ impl StaticNoise {
         let d = w - self.mean_w;
         self.mean_w += d / self.n;
         self.m2_w += d * (w - self.mean_w);
-        for i in 0..2 {
-            let d = a[i] - self.mean_a[i];
-            self.mean_a[i] += d / self.n;
-            self.m2_a[i] += d * (a[i] - self.mean_a[i]);
+        for ((x, mean), m2) in a.iter().zip(&mut self.mean_a).zip(&mut self.m2_a) {
+            let d = x - *mean;
+            *mean += d / self.n;
+            *m2 += d * (x - *mean);
         }
     }
 
