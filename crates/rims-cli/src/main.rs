@@ -44,6 +44,9 @@ enum Command {
     Run(commands::run::Args),
     /// Record an operator note in the running daemon's recording.
     Note(commands::run::NoteArgs),
+    /// Run a guided calibration in the running daemon (poses, turns, platform rates) and
+    /// wait for its result.
+    GuidedCalibration(commands::guided::Args),
     /// Write man pages and shell completions into a folder (packaging only).
     #[cfg(feature = "gen-docs")]
     #[command(hide = true)]
@@ -81,13 +84,24 @@ fn main() -> ExitCode {
     match std::panic::catch_unwind(|| run(cli)) {
         Ok(Ok(())) => ExitCode::SUCCESS,
         Ok(Err(e)) => exit::report(&e),
+        Err(_) if exit::stdout_closed() => ExitCode::from(exit::BROKEN_PIPE_CODE),
         Err(_) => ExitCode::from(exit::Failure::Internal.code()),
     }
 }
 
+/// The environment variable that makes a debug build panic before running its command:
+/// the trigger of the test that a panic is reported as a bug (`tests/integration/cli_panic.rs`).
+/// Release builds ignore it.
+#[cfg(debug_assertions)]
+const DEBUG_PANIC_ENV: &str = "RIMS_CLI_DEBUG_PANIC";
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     // the kernels' switch (docs/architecture.md): a typo must not silently mean `detect`
     exit::WithFailure::failure(rims_core::dsp::SimdMode::from_env(), exit::Failure::Usage)?;
+    #[cfg(debug_assertions)]
+    if std::env::var_os(DEBUG_PANIC_ENV).is_some() {
+        panic!("{DEBUG_PANIC_ENV} is set (the panic test's trigger in debug builds)");
+    }
     match cli.command {
         Command::Filter(args) => commands::filter::run(args),
         Command::Info(args) => commands::info::run(args),
@@ -101,6 +115,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Mark(args) => commands::mark::run(args),
         Command::Run(args) => commands::run::run(args),
         Command::Note(args) => commands::run::note(args),
+        Command::GuidedCalibration(args) => commands::guided::run(args),
         #[cfg(feature = "gen-docs")]
         Command::GenerateDocs { out } => {
             generate_docs(<Cli as clap::CommandFactory>::command(), &out).map_err(Into::into)

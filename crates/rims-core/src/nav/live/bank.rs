@@ -7,12 +7,13 @@ use crate::dsp::Recip;
 use crate::frames::rotate_xy;
 use crate::nav::config::NavConfig;
 use crate::nav::encoder::{LiveEncoder, LiveEncoderEpoch};
-use crate::nav::frontend::{settled, NavInput};
+use crate::nav::frontend::{settle_time_s, settled, NavInput};
 use crate::nav::fusion::pair_mean;
-use crate::nav::inertial::{InertialNav, Kind};
+use crate::nav::inertial::{navigators_epoch, InertialNav, Kind, NavEpoch};
 use crate::nav::kalman::{FusedFilter, KalmanConfig};
-use crate::nav::mechanize::{Mechanizer, Pose};
+use crate::nav::mechanize::Pose;
 use crate::nav::platform::AngleSource;
+use crate::nav::static_align::AlignmentProgress;
 use crate::nav::zupt::{QuietDetector, SegmentAccumulator, StopConfig, ZuptCorrection};
 use crate::setup::Setup;
 use crate::time::TimestampNs;
@@ -119,6 +120,11 @@ pub(crate) struct FusedSetup {
     pub(crate) gyro_noise_rad_s_sqrt_hz: f64,
     /// The point whose acceleration the filter gets (the baseline's midpoint), m.
     pub(crate) point_m: [f64; 2],
+    /// Neither the configuration nor the setup gives the accelerometers' noise density:
+    /// the filter measures it over the initial static period.
+    pub(crate) accel_noise_from_static: bool,
+    /// Likewise for the gyros.
+    pub(crate) gyro_noise_from_static: bool,
 }
 
 impl FusedSetup {
@@ -134,6 +140,7 @@ impl FusedSetup {
             history_blocks,
         )
         .with_point(self.point_m)
+        .with_noise_from_static(self.accel_noise_from_static, self.gyro_noise_from_static)
     }
 }
 
@@ -165,6 +172,8 @@ pub(crate) struct NavCore {
     /// Step only the pair's navigator ([`BankMode::StopFlags`]).
     flags_only: bool,
     inv_dt: Recip,
+    /// The epoch interval [`NavBank::init`] was given, s.
+    dt_s: f64,
     /// The motion segment since the last stop: the same for every navigator (they all
     /// enter and leave stops at the same epochs), read by them at stationary epochs,
     /// advanced in [`NavCore::emit`] at the others.
@@ -185,25 +194,23 @@ impl NavBank {
         let p1 = setup.platform_position_m(0);
         let p2 = setup.platform_position_m(1);
         let mid = [0.5 * (p1.x + p2.x), 0.5 * (p1.y + p2.y)];
-        let accel_noise = cfg.kalman.accel_noise_m_s2_sqrt_hz.unwrap_or_else(|| {
-            let n = [
+        // the pair mean's density: the configured one, else the setup's (both IMUs), else
+        // measured by the filter over the initial static period (`None` here)
+        let pair = |n: [Option<f64>; 2]| match n {
+            [Some(a), Some(b)] => Some(0.5 * (a * a + b * b).sqrt()),
+            _ => None,
+        };
+        let accel_noise = cfg.kalman.accel_noise_m_s2_sqrt_hz.or_else(|| {
+            pair([
                 setup.imu1.accel_noise_density_m_s2_sqrt_hz,
                 setup.imu2.accel_noise_density_m_s2_sqrt_hz,
-            ];
-            match n {
-                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
-                _ => 1e-3,
-            }
+            ])
         });
-        let gyro_noise = cfg.kalman.gyro_noise_rad_s_sqrt_hz.unwrap_or_else(|| {
-            let n = [
+        let gyro_noise = cfg.kalman.gyro_noise_rad_s_sqrt_hz.or_else(|| {
+            pair([
                 setup.imu1.gyro_noise_density_rad_s_sqrt_hz,
                 setup.imu2.gyro_noise_density_rad_s_sqrt_hz,
-            ];
-            match n {
-                [Some(a), Some(b)] => 0.5 * (a * a + b * b).sqrt(),
-                _ => 1e-4,
-            }
+            ])
         });
         let core = NavCore {
             detector: None,
@@ -218,9 +225,11 @@ impl NavBank {
                 kalman: cfg.kalman,
                 p0,
                 psi0,
-                accel_noise_m_s2_sqrt_hz: accel_noise,
-                gyro_noise_rad_s_sqrt_hz: gyro_noise,
+                accel_noise_m_s2_sqrt_hz: accel_noise.unwrap_or(1e-3),
+                gyro_noise_rad_s_sqrt_hz: gyro_noise.unwrap_or(1e-4),
                 point_m: mid,
+                accel_noise_from_static: accel_noise.is_none(),
+                gyro_noise_from_static: gyro_noise.is_none(),
             },
             t0: None,
             cfg_stop: cfg.stop,
@@ -228,6 +237,7 @@ impl NavBank {
             live_fused: cfg.live_fused && mode == BankMode::Live,
             flags_only: mode == BankMode::StopFlags,
             inv_dt: Recip::new(),
+            dt_s: 0.0,
             seg: SegmentAccumulator::default(),
         };
         Self {
@@ -247,10 +257,39 @@ impl NavBank {
         let d = QuietDetector::new(c.cfg_stop, dt_s);
         self.delay = Ring::with_capacity(2 * d.lag() + 4 + keep);
         self.keep_capacity = keep;
+        c.dt_s = dt_s;
         c.detector = Some(d);
         if c.live_fused {
             c.fused = Some(c.fused_setup.filter(dt_s, 0));
         }
+    }
+
+    /// The static-alignment progress of the pair's navigator (IMU1's without IMU2), as of
+    /// the newest navigated epoch, with the platform rate of the newest epoch pushed
+    /// ([`AlignmentProgress`]); `None` before [`NavBank::init`].
+    pub(crate) fn alignment(
+        &self,
+        settle_s: f64,
+        settle_periods: f64,
+    ) -> Option<AlignmentProgress> {
+        let c = &self.core;
+        c.detector.as_ref()?;
+        let nav = &c.navs[if c.has_pair { 2 } else { 1 }];
+        let (steady_s, omega) = self.delay.last_ref().map_or((0.0, f64::NAN), |e| {
+            let f = &e.input.front;
+            (f.rate_steady_s, f.omega_rot_smoothed_rad_s)
+        });
+        let aligned = nav.err.gyro.is_initialised();
+        let stationary = nav.in_stop;
+        let counted = if stationary { nav.acc.n } else { 0.0 };
+        Some(AlignmentProgress {
+            stationary,
+            static_s: counted * c.dt_s,
+            rate_steady_s: steady_s,
+            required_s: settle_time_s(omega, settle_s, settle_periods),
+            aligned,
+            ok_to_move: aligned || counted >= 1.0,
+        })
     }
 
     /// The fused filter's setup (the offline pass runs the filter itself, with its smoother).
@@ -413,42 +452,20 @@ impl NavCore {
         let flags_only = self.flags_only;
         let settled = stationary && settled(x, self.navs[2].settle_s, self.navs[2].settle_periods);
         let leaving_stop = !stationary && self.navs[2].in_stop;
-        let seg = &self.seg;
-        // the pair first: `zupt` takes its heading and turning terms
-        let [zupt, single, pair] = &mut self.navs;
-        let (s_pair, c_pair);
-        if !flags_only {
-            // both headings first, then their sines and cosines together
-            let turn_pair = pair.turn(Kind::Pair, x, t_s, stationary, settled, seg);
-            let turn_single = single.turn(Kind::Single, x, t_s, stationary, settled, seg);
-            if stationary {
-                // no rotation at a stop (`hold_still_zero`) but the encoder's heading unit
-                // (the pair holds its heading at stops: the cache is current)
-                pair.mech.heading_sin_cos();
-            } else {
-                Mechanizer::update_sin_cos2(&mut pair.mech, &mut single.mech);
-            }
-            (s_pair, c_pair) = pair.mech.cached_sin_cos();
-            poses[2] = Some(pair.motion(x, t_s, inv_dt, stationary, turn_pair));
-            poses[0] = Some(zupt.follow(
-                Kind::Zupt,
+        let navs = navigators_epoch(
+            &mut self.navs,
+            &NavEpoch {
                 x,
                 t_s,
                 inv_dt,
                 stationary,
                 settled,
-                seg,
-                pair,
-                s_pair,
-                c_pair,
-            ));
-            poses[1] = Some(single.motion(x, t_s, inv_dt, stationary, turn_single));
-        } else {
-            poses[2] = Some(pair.step(Kind::Pair, x, t_s, inv_dt, stationary, settled, seg));
-            (s_pair, c_pair) = pair.mech.cached_sin_cos();
-            poses[0] = None;
-            poses[1] = None;
-        }
+                seg: &self.seg,
+            },
+            flags_only,
+        );
+        [poses[0], poses[1], poses[2]] = navs.poses;
+        let (s_pair, c_pair) = navs.pair_sin_cos;
         if leaving_stop {
             self.seg.start();
         }
@@ -491,14 +508,8 @@ impl NavCore {
                 self.navs[2].settle_s,
                 self.navs[2].settle_periods,
             ));
-            let s = f.state;
-            poses[4] = Some(Pose {
-                x_m: s.p_m[0],
-                y_m: s.p_m[1],
-                heading_rad: s.heading_rad,
-                vx_m_s: s.v_m_s[0],
-                vy_m_s: s.v_m_s[1],
-            });
+            let s = &f.state;
+            poses[4] = Some(Pose::new(s.p_m, s.v_m_s, s.heading_rad));
         }
         *est_t = x.front.t;
         *est_stationary = stationary;
