@@ -13,6 +13,7 @@ mod cli_demo;
 mod cli_filter;
 mod cli_info_export;
 mod cli_panic;
+mod cli_recover;
 mod cli_simulate;
 mod daemon_bridge;
 mod daemon_control;

@@ -26,6 +26,8 @@ enum Command {
     Info(commands::info::Args),
     /// Export one topic's decoded messages as CSV, JSON or JSON Lines.
     Export(commands::export::Args),
+    /// Rewrite what is readable of a damaged recording into a complete, indexed one.
+    Recover(commands::recover::Args),
     /// Reprocess a recording with every method and compare them at the control points.
     Analyze(commands::analyze::Args),
     /// Simulate the paper's experiment, analyse it and write a report (start here).
@@ -90,6 +92,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Filter(args) => commands::filter::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Export(args) => commands::export::run(args),
+        Command::Recover(args) => commands::recover::run(args),
         Command::Analyze(args) => commands::analyze::run(args),
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),

@@ -35,6 +35,7 @@ pub mod cdr;
 pub mod error;
 pub mod msg;
 pub mod reader;
+pub mod recover;
 pub mod run;
 pub mod schema;
 pub mod writer;

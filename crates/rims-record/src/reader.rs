@@ -16,6 +16,7 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, PlatformSample};
 use rims_core::setup::{ParsedSetup, Setup};
 use rims_core::time::TimestampNs;
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
@@ -103,6 +104,22 @@ pub enum ChannelKind {
     Other,
 }
 
+impl ChannelKind {
+    /// What a topic carries.
+    pub fn of_topic(topic: &str) -> ChannelKind {
+        match topic {
+            TOPIC_IMU1 => ChannelKind::Imu(ImuId::Imu1),
+            TOPIC_IMU2 => ChannelKind::Imu(ImuId::Imu2),
+            TOPIC_ENCODER => ChannelKind::Encoder,
+            TOPIC_PLATFORMS => ChannelKind::Platforms,
+            TOPIC_CONTROL_POINT => ChannelKind::ControlPoint,
+            TOPIC_NAV_POSE | TOPIC_NAV_PAIR_POSE => ChannelKind::NavPose,
+            TOPIC_NAV_ROTATION_RATE => ChannelKind::RotationRate,
+            _ => ChannelKind::Other,
+        }
+    }
+}
+
 /// A channel of the recording.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ChannelInfo {
@@ -118,6 +135,8 @@ pub struct ChannelInfo {
     pub schema_text: String,
     /// Message encoding (`cdr`).
     pub message_encoding: String,
+    /// The channel's metadata (`offered_qos_profiles` in RIMS recordings).
+    pub metadata: BTreeMap<String, String>,
     /// What it carries.
     pub kind: ChannelKind,
 }
@@ -253,6 +272,16 @@ fn load_chunk(
     Ok(size)
 }
 
+/// The message time range in a chunk record's header (zeros when it cannot be read).
+fn chunk_times(record: &[u8]) -> (u64, u64) {
+    let word = |i: usize| {
+        record
+            .get(i..i + 8)
+            .map_or(0, |b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+    };
+    (word(0), word(8))
+}
+
 /// Decompress one LZ4 frame whole into `dst`, which must be exactly its decompressed size:
 /// one `LZ4F_decompress` call sequence straight into the chunk buffer (no intermediate
 /// copies). With `skip_checksums` the frame's own xxHash checksums are not computed — the
@@ -381,6 +410,24 @@ pub struct RecordingReader {
     dispatched: u64,
     done: bool,
     final_check_done: bool,
+    profile: Option<String>,
+    metadata_records: Vec<mcap::records::Metadata>,
+    in_summary: bool,
+    skipped_chunks: Vec<SkippedChunk>,
+}
+
+/// A chunk the reader could not use (bad CRC, undecodable compression…), as far as its header
+/// tells.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SkippedChunk {
+    /// Earliest log time of its messages (0 when the header is unreadable).
+    pub message_start_time: TimestampNs,
+    /// Latest log time of its messages (0 when the header is unreadable).
+    pub message_end_time: TimestampNs,
+    /// Size of the chunk record in bytes.
+    pub bytes: u64,
+    /// Why it was skipped.
+    pub reason: String,
 }
 
 impl RecordingReader {
@@ -449,6 +496,10 @@ impl RecordingReader {
             dispatched: 0,
             done: false,
             final_check_done: false,
+            profile: None,
+            metadata_records: Vec::new(),
+            in_summary: false,
+            skipped_chunks: Vec::new(),
         };
         // The summary (if the recording was finished) tells the channels up front.
         reader.read_summary();
@@ -512,6 +563,27 @@ impl RecordingReader {
     /// Messages returned so far.
     pub fn messages_read(&self) -> u64 {
         self.messages_read
+    }
+
+    /// The MCAP profile named by the file's header, once read.
+    pub fn profile(&self) -> Option<&str> {
+        self.profile.as_deref()
+    }
+
+    /// Every metadata record met so far in the data section (`rims.setup`, `rims.run`, …), in
+    /// file order.
+    pub fn metadata_records(&self) -> &[mcap::records::Metadata] {
+        &self.metadata_records
+    }
+
+    /// The schema with MCAP id `id` (name, encoding, text), once seen.
+    pub(crate) fn schema(&self, id: u16) -> Option<&(String, String, String)> {
+        self.schemas.get(id as usize).and_then(Option::as_ref)
+    }
+
+    /// Chunks skipped so far because they could not be used.
+    pub fn skipped_chunks(&self) -> &[SkippedChunk] {
+        &self.skipped_chunks
     }
 
     /// The next message as stored (channel and CDR bytes), in file order.
@@ -667,10 +739,19 @@ impl RecordingReader {
                                 self.chunk_len = n;
                                 self.chunk_pos = 0;
                             }
-                            Err(why) => self.warnings.push(format!(
-                                "chunk {} is damaged and was skipped: {why}",
-                                self.chunks_read
-                            )),
+                            Err(why) => {
+                                self.warnings.push(format!(
+                                    "chunk {} is damaged and was skipped: {why}",
+                                    self.chunks_read
+                                ));
+                                let (start, end) = chunk_times(data);
+                                self.skipped_chunks.push(SkippedChunk {
+                                    message_start_time: TimestampNs(start),
+                                    message_end_time: TimestampNs(end),
+                                    bytes: data.len() as u64 + 9,
+                                    reason: why,
+                                });
+                            }
                         }
                     }
                     op::MESSAGE => {
@@ -744,6 +825,12 @@ impl RecordingReader {
 
     fn handle_record(&mut self, record: mcap::records::Record<'static>) -> Result<(), RecordError> {
         use mcap::records::Record as R;
+        if let R::Header(h) = &record {
+            self.profile.get_or_insert_with(|| h.profile.clone());
+        }
+        if let (R::Metadata(m), false) = (&record, self.in_summary) {
+            self.metadata_records.push(m.clone());
+        }
         match record {
             R::Header(h) if h.profile != PROFILE => {
                 let w = format!(
@@ -790,16 +877,7 @@ impl RecordingReader {
             .cloned()
             .flatten()
             .unwrap_or_default();
-        let kind = match c.topic.as_str() {
-            TOPIC_IMU1 => ChannelKind::Imu(ImuId::Imu1),
-            TOPIC_IMU2 => ChannelKind::Imu(ImuId::Imu2),
-            TOPIC_ENCODER => ChannelKind::Encoder,
-            TOPIC_PLATFORMS => ChannelKind::Platforms,
-            TOPIC_CONTROL_POINT => ChannelKind::ControlPoint,
-            TOPIC_NAV_POSE | TOPIC_NAV_PAIR_POSE => ChannelKind::NavPose,
-            TOPIC_NAV_ROTATION_RATE => ChannelKind::RotationRate,
-            _ => ChannelKind::Other,
-        };
+        let kind = ChannelKind::of_topic(&c.topic);
         if let Some(expected) = schema_name_for_topic(&c.topic) {
             let ok = schema_name == expected
                 && schema_encoding == SCHEMA_ENCODING
@@ -833,6 +911,7 @@ impl RecordingReader {
             schema_encoding,
             schema_text,
             message_encoding: c.message_encoding,
+            metadata: c.metadata,
             kind,
         });
         Ok(())
@@ -913,6 +992,7 @@ impl RecordingReader {
                 Err(_) => return,
             }
         }
+        self.in_summary = true;
         // Schemas first (a channel names its schema by id).
         records.sort_by_key(|r| !matches!(r, mcap::records::Record::Schema { .. }));
         for r in records {
@@ -932,6 +1012,7 @@ impl RecordingReader {
                 }
             }
         }
+        self.in_summary = false;
         if let Some(s) = stats {
             let per_topic = s
                 .channel_message_counts
@@ -979,7 +1060,7 @@ impl Iterator for RecordingReader {
 }
 
 #[inline]
-fn decode_record(
+pub(crate) fn decode_record(
     channel: &ChannelInfo,
     log_time: TimestampNs,
     data: &[u8],
@@ -1015,7 +1096,7 @@ fn decode_record(
 }
 
 /// Fill `buf` as far as the file allows; returns bytes read (less than `buf.len()` at EOF).
-fn read_up_to(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
+pub(crate) fn read_up_to(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
     while n < buf.len() {
         match file.read(&mut buf[n..]) {
@@ -1028,34 +1109,43 @@ fn read_up_to(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
     Ok(n)
 }
 
-struct Tail {
-    lost_bytes: u64,
-    what: String,
+/// Where the last complete top-level record of a file ends.
+pub(crate) struct Tail {
+    /// Offset of the incomplete record (the file's length for a complete file).
+    pub(crate) offset: u64,
+    /// Its opcode (0 when not even that is there).
+    pub(crate) opcode: u8,
+    /// Bytes after it (0 for a complete file).
+    pub(crate) lost_bytes: u64,
+    /// What the incomplete rest is.
+    pub(crate) what: String,
 }
 
 /// Walk the top-level records (headers only, seeking over bodies) to find where the last
 /// complete one ends.
-fn scan_tail(path: &Path, file_len: u64) -> Option<Tail> {
+pub(crate) fn scan_tail(path: &Path, file_len: u64) -> Option<Tail> {
     let mut f = File::open(path).ok()?;
     let mut off = 8u64;
     let mut head = [0u8; 9];
+    let complete = |offset| Tail {
+        offset,
+        opcode: 0,
+        lost_bytes: 0,
+        what: String::new(),
+    };
     loop {
         if off == file_len {
-            return Some(Tail {
-                lost_bytes: 0,
-                what: String::new(),
-            });
+            return Some(complete(off));
         }
         f.seek(SeekFrom::Start(off)).ok()?;
         let n = read_up_to(&mut f, &mut head).ok()?;
         if n < 9 {
             if n == 8 && file_len - off == 8 {
-                return Some(Tail {
-                    lost_bytes: 0,
-                    what: String::new(),
-                }); // end magic
+                return Some(complete(off)); // end magic
             }
             return Some(Tail {
+                offset: off,
+                opcode: if n > 0 { head[0] } else { 0 },
                 lost_bytes: file_len - off,
                 what: "a partial record header".into(),
             });
@@ -1071,6 +1161,8 @@ fn scan_tail(path: &Path, file_len: u64) -> Option<Tail> {
                     op => format!("an incomplete record, opcode 0x{op:02x}"),
                 };
                 return Some(Tail {
+                    offset: off,
+                    opcode: head[0],
                     lost_bytes: file_len - off,
                     what,
                 });

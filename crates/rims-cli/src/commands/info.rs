@@ -290,6 +290,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for w in &report.warnings {
         eprintln!("rims-cli: warning: {w}");
     }
+    if !report.finished && args.json {
+        eprintln!(
+            "rims-cli: hint: {} has no summary; `rims-cli recover {} -o fixed.mcap` rewrites it \
+             as a complete, indexed recording",
+            report.path, report.path
+        );
+    }
     if !report.missing_required.is_empty() {
         let e = RecordError::MissingChannel {
             topic: report.missing_required.join(", "),
@@ -347,8 +354,12 @@ fn print_text(r: &Report) {
                 r.chunks.unwrap_or(0)
             )
         } else {
-            "NOT finished (no summary: recorder stopped abruptly; data read up to the cut)"
-                .to_string()
+            format!(
+                "NOT finished (no summary: recorder stopped abruptly; data read up to the cut)\n\
+                 {:11}`rims-cli recover {} -o fixed.mcap` rewrites it as a complete, indexed \
+                 recording (what tools that need the index, such as rosbag2, require)",
+                "", r.path
+            )
         }
     );
     match (r.start_ns, r.end_ns, r.duration_s) {

@@ -8,6 +8,7 @@ pub mod export;
 pub mod filter;
 pub mod info;
 pub mod mark;
+pub mod recover;
 pub mod run;
 pub mod simulate;
 pub mod status;
