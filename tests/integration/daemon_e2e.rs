@@ -129,6 +129,11 @@ fn emulator_daemon_twenty_seconds_with_faults_then_cli_and_python_read_it() {
         imu_times(&records, ImuId::Imu1).len() as u64
     );
 
+    // As a rosbag2 bag, `rosbags` decodes every topic to the values our reader decodes.
+    let bag_counts = crate::interop_rosbag2::check_bag(file);
+    assert_eq!(bag_counts["/control_point"], 2, "{bag_counts:?}");
+    assert!(bag_counts["/status"] > 10, "{bag_counts:?}");
+
     // The Python ROS 2 decoder reads every message of every channel.
     let Some(py) = python() else { return };
     let out = Command::new(&py)

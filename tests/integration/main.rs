@@ -22,6 +22,7 @@ mod daemon_faults;
 mod daemon_live;
 mod independent_sim;
 mod interop_python;
+mod interop_rosbag2;
 mod nav_hash;
 mod nav_retuning;
 mod nav_targets;

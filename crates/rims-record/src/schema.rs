@@ -12,6 +12,41 @@ pub const SETUP_METADATA_NAME: &str = "rims.setup";
 /// Key of the setup TOML inside [`SETUP_METADATA_NAME`].
 pub const SETUP_METADATA_KEY: &str = "setup.toml";
 
+/// Channel metadata key of the QoS profiles the publisher offered, as `rosbag2_storage_mcap`
+/// writes and expects it (a YAML list in a string).
+pub const QOS_METADATA_KEY: &str = "offered_qos_profiles";
+
+/// The QoS profile every RIMS channel carries: keep-last history, reliable, volatile, no
+/// deadline, lifespan or lease (rosbag2's YAML with the numeric policy values of `rmw`:
+/// history 1 = keep last, reliability 1 = reliable, durability 2 = volatile, liveliness 1 =
+/// automatic; infinite durations as rosbag2 writes them). `ros2 bag play` republishes each
+/// topic with it.
+pub const OFFERED_QOS_PROFILES: &str = "\
+- history: 1
+  depth: 1000
+  reliability: 1
+  durability: 2
+  deadline:
+    sec: 9223372036
+    nsec: 854775807
+  lifespan:
+    sec: 9223372036
+    nsec: 854775807
+  liveliness: 1
+  liveliness_lease_duration:
+    sec: 9223372036
+    nsec: 854775807
+  avoid_ros_namespace_conventions: false
+";
+
+/// The metadata of every channel a RIMS writer creates (`offered_qos_profiles`).
+pub fn channel_metadata() -> std::collections::BTreeMap<String, String> {
+    std::collections::BTreeMap::from([(
+        QOS_METADATA_KEY.to_string(),
+        OFFERED_QOS_PROFILES.to_string(),
+    )])
+}
+
 /// Topic of IMU1's raw measurements.
 pub const TOPIC_IMU1: &str = "/imu1/data_raw";
 /// Topic of IMU2's raw measurements.

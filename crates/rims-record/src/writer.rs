@@ -277,14 +277,14 @@ impl<W: Write + Seek> RecordingWriter<W> {
             metadata: meta,
         })
         .map_err(|e| self.mcap_err(e))?;
-        let no_meta = BTreeMap::new();
+        let meta = schema::channel_metadata();
         let register = |mcap: &mut mcap::Writer<Tracked<W>>,
                         topic: &str,
                         name: &str,
                         text: &str|
          -> Result<u16, mcap::McapError> {
             let schema = mcap.add_schema(name, SCHEMA_ENCODING, text.as_bytes())?;
-            mcap.add_channel(schema, topic, MESSAGE_ENCODING, &no_meta)
+            mcap.add_channel(schema, topic, MESSAGE_ENCODING, &meta)
         };
         for (i, (topic, name)) in STD_CHANNELS.iter().enumerate() {
             let text = schema::schema_text(name).expect("standard schemas are known");
@@ -471,7 +471,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 };
                 let registered = mcap
                     .add_schema(schema_name, SCHEMA_ENCODING, schema_text.as_bytes())
-                    .and_then(|s| mcap.add_channel(s, topic, MESSAGE_ENCODING, &BTreeMap::new()));
+                    .and_then(|s| {
+                        mcap.add_channel(s, topic, MESSAGE_ENCODING, &schema::channel_metadata())
+                    });
                 let id = registered.map_err(|e| self.mcap_err(e))?;
                 self.extra_ids
                     .insert(topic.to_string(), (id, schema_name.to_string()));

@@ -26,8 +26,17 @@ pub struct Args {
     /// The recording (`.mcap`).
     pub recording: PathBuf,
     /// Topic to export, e.g. `/imu1/data_raw` (see `rims-cli info`).
-    #[arg(long, short = 't')]
-    pub topic: String,
+    #[arg(
+        long,
+        short = 't',
+        required_unless_present = "rosbag2",
+        conflicts_with = "rosbag2"
+    )]
+    pub topic: Option<String>,
+    /// Write a rosbag2 bag directory instead (`metadata.yaml` beside the recording, which is
+    /// hard-linked, else symlinked, else copied); `ros2 bag play DIR` replays it.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["output", "format"])]
+    pub rosbag2: Option<PathBuf>,
     /// Output file (default: standard output).
     #[arg(long, short = 'o')]
     pub output: Option<PathBuf>,
@@ -233,6 +242,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn export(args: Args) -> anyhow::Result<()> {
+    if let Some(dir) = &args.rosbag2 {
+        return crate::commands::rosbag2::export(&args.recording, dir);
+    }
+    let topic = args.topic.clone().unwrap_or_default();
     let mut reader = RecordingReader::open_with(&args.recording, ReadOptions::lenient())
         .failure(Failure::Input)?;
     // With a summary the channels are known now; otherwise read until the topic appears.
@@ -247,7 +260,7 @@ fn export(args: Args) -> anyhow::Result<()> {
     let mut header_done = false;
     while let Some(m) = reader.next_raw() {
         let m = m.failure(Failure::Input)?;
-        if m.channel.topic != args.topic {
+        if m.channel.topic != topic {
             continue;
         }
         let cols = columns(m.channel.kind);
@@ -285,7 +298,7 @@ fn export(args: Args) -> anyhow::Result<()> {
     for w in reader.warnings() {
         eprintln!("rims-cli: warning: {w}");
     }
-    if !reader.channels().iter().any(|c| c.topic == args.topic) {
+    if !reader.channels().iter().any(|c| c.topic == topic) {
         // Nothing was written; remove an empty output file rather than leave it behind.
         drop(out);
         if let Some(p) = &args.output {
@@ -297,7 +310,7 @@ fn export(args: Args) -> anyhow::Result<()> {
             format!(
                 "{}: no channel `{}` (channels: {})",
                 args.recording.display(),
-                args.topic,
+                topic,
                 if topics.is_empty() {
                     "none".to_string()
                 } else {
@@ -311,7 +324,7 @@ fn export(args: Args) -> anyhow::Result<()> {
         let kind = reader
             .channels()
             .iter()
-            .find(|c| c.topic == args.topic)
+            .find(|c| c.topic == topic)
             .map(|c| c.kind)
             .unwrap_or(ChannelKind::Other);
         match args.format {

@@ -9,6 +9,7 @@ pub mod filter;
 pub mod info;
 pub mod mark;
 pub mod recover;
+pub mod rosbag2;
 pub mod run;
 pub mod simulate;
 pub mod status;
