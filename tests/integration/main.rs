@@ -8,6 +8,7 @@ mod daemon_support;
 mod calib_honest;
 mod cli_allan;
 mod cli_analyze;
+mod cli_analyze_batch;
 mod cli_calibrate;
 mod cli_demo;
 mod cli_filter;

@@ -56,6 +56,25 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Analyse every run found in the given folders and files (parts of a split run joined
+    /// by their `rims.run` record, else by the `<stem>_NNN.mcap` names), in parallel; needs
+    /// `--summary`.
+    #[arg(long, requires = "summary")]
+    pub batch: bool,
+    /// Runs analysed at once in `--batch` (default: the number of cores), within the memory
+    /// budget.
+    #[arg(long, value_name = "N", requires = "batch")]
+    pub jobs: Option<usize>,
+    /// `--batch`: the summary table (CSV, one row per run, failures included).
+    #[arg(long, value_name = "SUMMARY.csv", requires = "batch")]
+    pub summary: Option<PathBuf>,
+    /// `--batch`: write one HTML report per run here, and `index.html` linking them.
+    #[arg(long, value_name = "DIR", requires = "batch")]
+    pub report_dir: Option<PathBuf>,
+    /// `--batch`: memory budget of the runs in flight, MiB (default: half the available
+    /// memory). A run is budgeted at its IMU epochs × 220 bytes + 64 MiB.
+    #[arg(long, value_name = "MIB", requires = "batch")]
+    pub memory_mib: Option<u64>,
 }
 
 /// Check `--methods` and return them in the canonical order.
@@ -323,6 +342,9 @@ pub fn write_files(args: &Args, analysis: &Analysis) -> Result<()> {
 
 /// Run the command.
 pub fn run(args: Args) -> Result<()> {
+    if args.batch {
+        return crate::commands::batch::run(&args);
+    }
     let analysis = analyze(&args)?;
     write_files(&args, &analysis)?;
     let mut out = std::io::stdout().lock();

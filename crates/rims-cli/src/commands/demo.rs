@@ -114,6 +114,11 @@ pub fn run(args: Args) -> Result<()> {
         trajectory_rate_hz: 100.0,
         causal: false,
         quiet: false,
+        batch: false,
+        jobs: None,
+        summary: None,
+        report_dir: None,
+        memory_mib: None,
     };
     let analysis = analyze::analyze(&analyze_args)?;
     analyze::write_files(&analyze_args, &analysis)?;

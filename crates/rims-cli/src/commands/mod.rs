@@ -2,6 +2,7 @@
 
 pub mod allan;
 pub mod analyze;
+pub mod batch;
 pub mod calibrate;
 pub mod demo;
 pub mod export;
