@@ -14,6 +14,7 @@ mod cli_demo;
 mod cli_filter;
 mod cli_info_export;
 mod cli_panic;
+mod cli_progress;
 mod cli_recover;
 mod cli_simulate;
 mod daemon_bridge;

@@ -50,6 +50,9 @@ pub struct Args {
     /// densities and bias random walks, averaged over the axes and IMUs).
     #[arg(long, value_name = "NOISE.toml")]
     pub scenario_out: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// One axis' result.
@@ -106,6 +109,7 @@ fn read(
     path: &Path,
     requested: &[ImuId],
     explicit: bool,
+    quiet: bool,
 ) -> Result<(Vec<ImuId>, Vec<Columns>, Vec<String>)> {
     let mut reader = RecordingReader::open_with(path, ReadOptions::lenient())
         .map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
@@ -154,7 +158,9 @@ fn read(
             axes: Default::default(),
         })
         .collect();
+    let mut progress = crate::progress::ReadProgress::new(path, &reader, quiet);
     for rec in reader.by_ref() {
+        progress.tick();
         let rec = rec.map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
         if let Record::Imu { imu, sample, .. } = rec {
             if let Some(i) = imus_ref.iter().position(|x| *x == imu) {
@@ -167,6 +173,7 @@ fn read(
             }
         }
     }
+    progress.finish();
     let warnings = reader.warnings();
     Ok((imus, cols, warnings))
 }
@@ -193,7 +200,8 @@ pub fn run(args: Args) -> Result<()> {
         Some(_) => vec![ImuId::Imu2],
         None => vec![ImuId::Imu1, ImuId::Imu2],
     };
-    let (requested, cols, mut warnings) = read(&args.recording, &requested, args.imu.is_some())?;
+    let (requested, cols, mut warnings) =
+        read(&args.recording, &requested, args.imu.is_some(), args.quiet)?;
     let mut present = Vec::new();
     let mut rates = Vec::new();
     let mut counts = Vec::new();

@@ -64,6 +64,9 @@ pub struct Args {
     /// turn integrals, the platform regression; self-contained, inline SVG).
     #[arg(long, value_name = "CAL.html")]
     pub report: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// What the command read from the recording.
@@ -78,7 +81,7 @@ pub(crate) struct Input {
     pub warnings: Vec<String>,
 }
 
-fn read(path: &Path, only: Option<ImuId>) -> Result<Input> {
+fn read(path: &Path, only: Option<ImuId>, quiet: bool) -> Result<Input> {
     let reader = RecordingReader::open_with(path, ReadOptions::lenient())
         .map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))?;
     let present: Vec<String> = reader.channels().iter().map(|c| c.topic.clone()).collect();
@@ -127,7 +130,9 @@ fn read(path: &Path, only: Option<ImuId>) -> Result<Input> {
     let mut imus: Vec<(ImuId, Vec<ImuSample>)> =
         wanted.iter().map(|id| (*id, Vec::new())).collect();
     let mut platforms = Vec::new();
+    let mut progress = crate::progress::ReadProgress::new(path, &reader, quiet);
     for rec in reader.by_ref() {
+        progress.tick();
         match rec.map_err(|e| fail(Failure::Input, format!("{}: {e}", path.display())))? {
             Record::Imu {
                 imu: id, sample, ..
@@ -140,6 +145,7 @@ fn read(path: &Path, only: Option<ImuId>) -> Result<Input> {
             _ => {}
         }
     }
+    progress.finish();
     let warnings = reader.warnings();
     // File order is time order per channel for our writer; sort anyway (stable) so a merged
     // or re-muxed file works too.
@@ -190,7 +196,7 @@ pub fn run(args: Args) -> Result<()> {
     let only = args
         .imu
         .map(|i| if i == 1 { ImuId::Imu1 } else { ImuId::Imu2 });
-    let input = read(&args.recording, only)?;
+    let input = read(&args.recording, only, args.quiet)?;
     for w in &input.warnings {
         eprintln!("rims-cli: warning: {w}");
     }

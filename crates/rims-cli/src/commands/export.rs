@@ -43,6 +43,9 @@ pub struct Args {
     /// Output format.
     #[arg(long, short = 'f', value_enum, default_value = "csv")]
     pub format: Format,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// A cell of a row.
@@ -258,7 +261,9 @@ fn export(args: Args) -> anyhow::Result<()> {
     let mut rows = 0u64;
     let mut hex = String::new();
     let mut header_done = false;
+    let mut progress = crate::progress::ReadProgress::new(&args.recording, &reader, args.quiet);
     while let Some(m) = reader.next_raw() {
+        progress.tick();
         let m = m.failure(Failure::Input)?;
         if m.channel.topic != topic {
             continue;
@@ -295,6 +300,7 @@ fn export(args: Args) -> anyhow::Result<()> {
         }
         rows += 1;
     }
+    progress.finish();
     for w in reader.warnings() {
         eprintln!("rims-cli: warning: {w}");
     }

@@ -16,6 +16,9 @@ pub struct Args {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// Intervals used to estimate a channel's nominal sample period.
@@ -156,7 +159,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let chunks = reader.summary().map(|s| s.chunk_count);
     let mut timings: Vec<Timing> = Vec::new();
     let mut total = 0u64;
+    let mut progress = crate::progress::ReadProgress::new(&args.recording, &reader, args.quiet);
     while let Some(m) = reader.next_raw() {
+        progress.tick();
         let m = m.failure(Failure::Input)?;
         let idx = m.channel_index;
         if timings.len() <= idx {
@@ -208,6 +213,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         timings[idx].add(t);
         total += 1;
     }
+    progress.finish();
     let mut channels = Vec::new();
     let (mut start, mut end) = (None::<u64>, None::<u64>);
     for (i, c) in reader.channels().iter().enumerate() {
