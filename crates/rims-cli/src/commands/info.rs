@@ -16,6 +16,9 @@ pub struct Args {
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// Intervals used to estimate a channel's nominal sample period.
@@ -176,7 +179,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let chunks = reader.summary().map(|s| s.chunk_count);
     let mut timings: Vec<Timing> = Vec::new();
     let mut total = 0u64;
+    let mut progress = crate::progress::ReadProgress::new(&args.recording, &reader, args.quiet);
     while let Some(m) = reader.next_raw() {
+        progress.tick();
         let m = m.failure(Failure::Input)?;
         let idx = m.channel_index;
         if timings.len() <= idx {
@@ -228,6 +233,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         timings[idx].add(t);
         total += 1;
     }
+    progress.finish();
     let mut channels = Vec::new();
     let (mut start, mut end) = (None::<u64>, None::<u64>);
     for (i, c) in reader.channels().iter().enumerate() {
@@ -334,6 +340,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for w in &report.warnings {
         eprintln!("rims-cli: warning: {w}");
     }
+    if !report.finished && args.json {
+        eprintln!(
+            "rims-cli: hint: {} has no summary; `rims-cli recover {} -o fixed.mcap` rewrites it \
+             as a complete, indexed recording",
+            report.path, report.path
+        );
+    }
     if !report.missing_required.is_empty() {
         let e = RecordError::MissingChannel {
             topic: report.missing_required.join(", "),
@@ -391,8 +404,12 @@ fn print_text(r: &Report) {
                 r.chunks.unwrap_or(0)
             )
         } else {
-            "NOT finished (no summary: recorder stopped abruptly; data read up to the cut)"
-                .to_string()
+            format!(
+                "NOT finished (no summary: recorder stopped abruptly; data read up to the cut)\n\
+                 {:11}`rims-cli recover {} -o fixed.mcap` rewrites it as a complete, indexed \
+                 recording (what tools that need the index, such as rosbag2, require)",
+                "", r.path
+            )
         }
     );
     match (r.start_ns, r.end_ns, r.duration_s) {

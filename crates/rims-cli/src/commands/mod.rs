@@ -3,6 +3,7 @@
 pub mod allan;
 pub mod analyze;
 pub mod apply;
+pub mod batch;
 pub mod calibrate;
 pub mod demo;
 pub mod export;
@@ -10,6 +11,8 @@ pub mod filter;
 pub mod guided;
 pub mod info;
 pub mod mark;
+pub mod recover;
+pub mod rosbag2;
 pub mod run;
 pub mod simulate;
 pub mod status;
