@@ -163,6 +163,69 @@ def cdr_control_point(t_ns, cp_id):
     return bytes(c.buf)
 
 
+def _cdr_batch(t_ns, frame_id, f64_cols, i64_cols=None):
+    """Many messages of one fixed layout at once: header (stamp of `t_ns`, `frame_id`), then
+    `f64_cols` (n x k float64, already in message order, zeros included) and `i64_cols`
+    (n x m int64) — the same bytes as the `Cdr` writer (checked by `check_cdr_batch`), as a
+    list of `bytes`. The first primitive after the header string is 8-byte aligned."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    n = len(t_ns)
+    name = frame_id.encode() + b"\x00"
+    head = 12 + len(name)  # sec, nanosec, length, string (offsets counted after the 4 encapsulation bytes)
+    body0 = head + (-head) % 8
+    k = f64_cols.shape[1]
+    m = 0 if i64_cols is None else i64_cols.shape[1]
+    size = 4 + body0 + 8 * (k + m)
+    out = np.zeros((n, size), dtype=np.uint8)
+    out[:, 0:4] = np.frombuffer(b"\x00\x01\x00\x00", dtype=np.uint8)
+    out[:, 4:8] = (t_ns // 1_000_000_000).astype("<i4").view(np.uint8).reshape(n, 4)
+    out[:, 8:12] = (t_ns % 1_000_000_000).astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, 12:16] = np.frombuffer(struct.pack("<I", len(name)), dtype=np.uint8)
+    out[:, 16:16 + len(name)] = np.frombuffer(name, dtype=np.uint8)
+    o = 4 + body0
+    out[:, o:o + 8 * k] = np.ascontiguousarray(f64_cols, dtype="<f8").view(np.uint8).reshape(n, 8 * k)
+    if m:
+        o += 8 * k
+        out[:, o:o + 8 * m] = np.ascontiguousarray(i64_cols, dtype="<i8").view(np.uint8).reshape(n, 8 * m)
+    flat = out.tobytes()
+    return [flat[j * size:(j + 1) * size] for j in range(n)]
+
+
+def cdr_imu_batch(t_ns, frame_id, gyro, accel):
+    """`cdr_imu` for n samples at once (gyro, accel: n x 3)."""
+    n = len(t_ns)
+    cols = np.zeros((n, 37))
+    cols[:, 4] = -1.0  # orientation_covariance[0] = -1
+    cols[:, 13:16] = gyro
+    cols[:, 25:28] = accel
+    return _cdr_batch(t_ns, frame_id, cols)
+
+
+def cdr_platforms_batch(t_ns, rate1, rate2, steps1, steps2):
+    """`cdr_platforms` for n samples at once."""
+    return _cdr_batch(t_ns, "trolley", np.stack([rate1, rate2], axis=1), np.stack([steps1, steps2], axis=1))
+
+
+def cdr_encoder_batch(t_ns, count):
+    """`cdr_encoder` for n samples at once."""
+    return _cdr_batch(t_ns, "trolley", np.zeros((len(t_ns), 0)), np.asarray(count, dtype=np.int64)[:, None])
+
+
+def check_cdr_batch():
+    """The batch serialisers give the `Cdr` writer's bytes."""
+    rng = np.random.default_rng(0)
+    t = np.array([1_765_000_000 * 1_000_000_000 + 10_000_000, 1_765_000_123 * 1_000_000_000 + 999_999_999])
+    g, f = rng.normal(size=(2, 3)), rng.normal(size=(2, 3))
+    r, st = rng.normal(size=(2, 2)), np.array([[12345, -7], [-(2**40), 2**40]])
+    imu = cdr_imu_batch(t, "imu2", g, f)
+    pl = cdr_platforms_batch(t, r[:, 0], r[:, 1], st[:, 0], st[:, 1])
+    en = cdr_encoder_batch(t, st[:, 0])
+    for j in range(2):
+        assert imu[j] == cdr_imu(int(t[j]), "imu2", g[j], f[j])
+        assert pl[j] == cdr_platforms(int(t[j]), r[j, 0], r[j, 1], st[j, 0], st[j, 1])
+        assert en[j] == cdr_encoder(int(t[j]), st[j, 0])
+
+
 def check_cdr_against_docs():
     """The byte table of docs/recording-format.md (one /imu1/data_raw message)."""
     b = cdr_imu(1_765_000_000 * 1_000_000_000 + 10_000_000, "imu1", (0.01, -0.02, 5.5), (0.1, -0.2, 9.81))
@@ -837,6 +900,7 @@ def main(argv):
     rng = np.random.default_rng(a.seed)
     os.makedirs(a.out_dir, exist_ok=True)
     check_cdr_against_docs()
+    check_cdr_batch()
 
     if a.course_preset is not None:
         segments, closed = COURSE_PRESETS[a.course_preset]
@@ -972,9 +1036,9 @@ def main(argv):
         topic = f"/imu{i + 1}/data_raw"
         frame = f"imu{i + 1}"
         lat_ns = 2_000_000
-        for k in range(n):
-            stamp = T0_NS + int(ns[k])
-            messages.append((stamp + lat_ns, topic, stamp, cdr_imu(stamp, frame, raw_om[k], raw_f[k])))
+        stamps = T0_NS + ns
+        for stamp, payload in zip(stamps.tolist(), cdr_imu_batch(stamps, frame, raw_om, raw_f)):
+            messages.append((stamp + lat_ns, topic, stamp, payload))
 
     # platforms: own instants (offset --platform-offset-ms)
     npl = int(course.duration * a.platform_rate_hz)
@@ -982,19 +1046,18 @@ def main(argv):
     th, w, _ = rate.eval(ns.astype(float) * 1e-9)
     steps1 = np.round((theta0[0] + senses[0] * th) * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
     steps2 = np.round((theta0[1] + senses[1] * th) * a.steps_per_rev / (2.0 * math.pi)).astype(np.int64)
-    for k in range(npl):
-        stamp = T0_NS + int(ns[k])
-        messages.append((stamp + 800_000, "/platforms", stamp,
-                         cdr_platforms(stamp, senses[0] * w[k], senses[1] * w[k], steps1[k], steps2[k])))
+    stamps = T0_NS + ns
+    for stamp, payload in zip(stamps.tolist(), cdr_platforms_batch(stamps, senses[0] * w, senses[1] * w, steps1, steps2)):
+        messages.append((stamp + 800_000, "/platforms", stamp, payload))
 
     # encoder: own instants, offset 2.3 ms
     nen = int(course.duration * a.encoder_rate_hz)
     ns = np.arange(nen, dtype=np.int64) * round(1e9 / a.encoder_rate_hz) + 2_300_000
     dist = course.state(ns.astype(float) * 1e-9)["odo"]
     counts = np.floor(dist * a.encoder_cpm * (1.0 + a.encoder_scale_error) + 1e-9).astype(np.int64)
-    for k in range(nen):
-        stamp = T0_NS + int(ns[k])
-        messages.append((stamp + 1_500_000, "/encoder", stamp, cdr_encoder(stamp, counts[k])))
+    stamps = T0_NS + ns
+    for stamp, payload in zip(stamps.tolist(), cdr_encoder_batch(stamps, counts)):
+        messages.append((stamp + 1_500_000, "/encoder", stamp, payload))
 
     for cp, tm in zip(cps, mark_times):
         stamp = T0_NS + round(tm * 1e9)

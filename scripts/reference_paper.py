@@ -69,51 +69,79 @@ def _align(off, n):
     return off + ((-rel) % n)
 
 
+def _fixed(payloads, fmt_at):
+    """Decode same-layout CDR payloads at once: (stamps ns, fields n x k) with `fmt_at(off)`
+    giving (numpy dtype of the fields, their offset) from the offset after the header. Payloads
+    of another length than the first (another frame_id) are decoded one by one."""
+    if not payloads:
+        return np.zeros(0, dtype=np.int64), None
+    t0, off0 = _header(payloads[0])
+    dt, off = fmt_at(off0)
+    size = len(payloads[0])
+    if all(len(b) == size for b in payloads):
+        raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
+        sec = raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+        nsec = raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+        fields = raw[:, off:off + dt.itemsize].copy().view(dt)
+        return sec * 1_000_000_000 + nsec, fields
+    ts, rows = [], []
+    for b in payloads:
+        t, o = _header(b)
+        d, o = fmt_at(o)
+        ts.append(t)
+        rows.append(np.frombuffer(b, dtype=d, count=1, offset=o))
+    return np.array(ts, dtype=np.int64), np.concatenate(rows)
+
+
 def read_recording(path):
-    imu = {1: [], 2: []}
-    enc, plat, marks = [], [], []
+    payloads = {}
     setup_text = None
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         for rec in reader.iter_metadata():
             if rec.name == "rims.setup":
                 setup_text = rec.metadata["setup.toml"]
-        for _schema, channel, msg in reader.iter_messages(log_time_order=True):
-            buf = msg.data
-            t, off = _header(buf)
-            topic = channel.topic
-            if topic in ("/imu1/data_raw", "/imu2/data_raw"):
-                off = _align(off, 8)
-                v = struct.unpack_from("<28d", buf, off)
-                # orientation 4, covariance 9, angular_velocity 3, covariance 9, accel 3
-                imu[1 if topic[4] == "1" else 2].append((t, v[13], v[14], v[15], v[25], v[26], v[27]))
-            elif topic == "/encoder":
-                off = _align(off, 8)
-                enc.append((t, struct.unpack_from("<q", buf, off)[0]))
-            elif topic == "/platforms":
-                off = _align(off, 8)
-                r1, r2, s1, s2 = struct.unpack_from("<ddqq", buf, off)
-                plat.append((t, r1, r2, s1, s2))
-            elif topic == "/control_point":
-                off = _align(off, 4)
-                marks.append((t, struct.unpack_from("<I", buf, off)[0]))
+        # file order: every stream is sorted by its stamps below
+        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
+            payloads.setdefault(channel.topic, []).append(msg.data)
     if setup_text is None:
         raise SystemExit(f"{path}: no rims.setup metadata")
     setup = tomllib.loads(setup_text)
-
-
-    return dict(
-        setup=setup,
-        imu1=np.array(sorted(imu[1]), dtype=np.float64),
-        imu1_t=np.array(sorted(r[0] for r in imu[1]), dtype=np.int64),
-        imu2=np.array(sorted(imu[2]), dtype=np.float64),
-        imu2_t=np.array(sorted(r[0] for r in imu[2]), dtype=np.int64),
-        enc_t=np.array([r[0] for r in sorted(enc)], dtype=np.int64),
-        enc=np.array([r[1] for r in sorted(enc)], dtype=np.float64),
-        plat_t=np.array([r[0] for r in sorted(plat)], dtype=np.int64),
-        plat=np.array([r[1:] for r in sorted(plat)], dtype=np.float64).reshape(-1, 4),
-        marks=sorted(marks),
-    )
+    # orientation 4, covariance 9, angular_velocity 3, covariance 9, accel 3
+    imu_dt = np.dtype([("v", "<f8", (28,))])
+    out = dict(setup=setup)
+    for i in (1, 2):
+        t, v = _fixed(payloads.get(f"/imu{i}/data_raw", []), lambda o: (imu_dt, _align(o, 8)))
+        rows = np.zeros((len(t), 7))
+        if len(t):
+            v = v["v"].reshape(len(t), 28)
+            rows[:, 0] = t
+            rows[:, 1:4] = v[:, 13:16]
+            rows[:, 4:7] = v[:, 25:28]
+        # sorted rows, as the tuples they are (stamp first, then the values)
+        order = np.lexsort(rows.T[::-1])
+        out[f"imu{i}"] = rows[order]
+        out[f"imu{i}_t"] = np.sort(t)
+    t, v = _fixed(payloads.get("/encoder", []), lambda o: (np.dtype("<i8"), _align(o, 8)))
+    order = np.lexsort((v.reshape(-1) if len(t) else t, t))
+    out["enc_t"] = t[order]
+    out["enc"] = (v.reshape(-1)[order] if len(t) else np.zeros(0)).astype(np.float64)
+    pl_dt = np.dtype([("r1", "<f8"), ("r2", "<f8"), ("s1", "<i8"), ("s2", "<i8")])
+    t, v = _fixed(payloads.get("/platforms", []), lambda o: (pl_dt, _align(o, 8)))
+    if len(t):
+        v = v.reshape(-1)
+        order = np.lexsort((v["s2"], v["s1"], v["r2"], v["r1"], t))
+        out["plat_t"] = t[order]
+        out["plat"] = np.stack([v["r1"], v["r2"], v["s1"], v["s2"]], axis=1).astype(np.float64)[order]
+    else:
+        out["plat_t"] = t
+        out["plat"] = np.zeros((0, 4))
+    marks = []
+    for b in payloads.get("/control_point", []):
+        t, off = _header(b)
+        marks.append((t, struct.unpack_from("<I", b, _align(off, 4))[0]))
+    out["marks"] = sorted(marks)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
