@@ -123,7 +123,7 @@ def metrics_of(doc, names):
 
 
 def job(args):
-    name, sim_args, seed, work, py, cli = args
+    name, sim_args, seed, work, py, cli, floor = args
     d = os.path.join(work, f"{name}", f"seed{seed}")
     di = os.path.join(d, "ideal")
     t0 = time.time()
@@ -131,11 +131,12 @@ def job(args):
     try:
         base = [py, SIM, "--seed", str(seed), "--floor-runs", "100"] + sim_args
         run(base[:2] + [d] + base[2:])
-        run(base[:2] + [di] + base[2:] + ["--ideal"])
         res["rims"] = metrics_of(json.loads(run([cli, "analyze", os.path.join(d, "run.mcap"), "--json", "--quiet"])),
                                  RIMS_METHODS)
-        res["floor"] = metrics_of(json.loads(run([cli, "analyze", os.path.join(di, "run.mcap"), "--json", "--quiet"])),
-                                  RIMS_METHODS)
+        if floor:
+            run(base[:2] + [di] + base[2:] + ["--ideal"])
+            res["floor"] = metrics_of(json.loads(run([cli, "analyze", os.path.join(di, "run.mcap"), "--json", "--quiet"])),
+                                      RIMS_METHODS)
         res["plain"] = metrics_of(json.loads(run([py, REF, os.path.join(d, "run.mcap")])), PLAIN_METHODS)
     except Exception as e:  # recorded in the table, never hidden
         res["error"] = str(e)
@@ -155,7 +156,9 @@ def bound(plain):
 
 
 def evaluate(cell):
-    """Seed means per source and method, and the target checks (list of (method, text, met))."""
+    """Seed means per source and method, and the target checks: dicts with the method, the
+    metric (`delta` / `drift`), what the limit is (`what`), the value, the limit, `met` and a
+    readable `check` text."""
     m = {}
     for src in ("rims", "plain", "floor"):
         names = RIMS_METHODS if src != "plain" else PLAIN_METHODS
@@ -166,9 +169,10 @@ def evaluate(cell):
 
     def chk(meth, key, val, lim, what):
         if val is None or lim is None:
-            checks.append((meth, f"{key} {what}: not computable", False))
+            text, met = f"{key} {what}: not computable", False
         else:
-            checks.append((meth, f"{key} {val:.4g} <= {lim:.4g} ({what})", val <= lim))
+            text, met = f"{key} {val:.4g} <= {lim:.4g} ({what})", val <= lim
+        checks.append(dict(method=meth, metric=key, what=what, value=val, limit=lim, met=met, check=text))
 
     for meth in PLAIN_METHODS:
         for key in ("delta", "drift"):
@@ -194,16 +198,16 @@ def write_table(cells, path_md, path_json, meta):
     out_cells = []
     for c in cells:
         m, checks = evaluate(c)
-        missed = [t for _, t, ok in checks if not ok]
+        missed = [c["check"] for c in checks if not c["met"]]
         errors = [r["error"] for r in c["runs"] if "error" in r]
         out_cells.append(dict(name=c["name"], description=c["description"], sim_args=c["sim_args"],
                               seeds=[r["seed"] for r in c["runs"]], means=m,
-                              checks=[dict(method=a, check=t, met=ok) for a, t, ok in checks],
+                              checks=checks,
                               runs=c["runs"], errors=errors))
         summary.append((c["name"], len(missed) == 0 and not errors, missed, errors))
         for meth in RIMS_METHODS:
             r, p, f = m["rims"][meth], m["plain"].get(meth, {}), m["floor"][meth]
-            mine = [(t, ok) for a, t, ok in checks if a == meth]
+            mine = [(c["check"], c["met"]) for c in checks if c["method"] == meth]
             if meth == "zupt":
                 verdict = "guard only"
             elif not mine:
@@ -254,6 +258,7 @@ def write_table(cells, path_md, path_json, meta):
         "| cell | method | δ RIMS | δ plain | δ floor | drift RIMS | drift plain | drift floor | targets |",
         "|---|---|---|---|---|---|---|---|---|",
     ] + rows
+    lines += ci_subset_section()
     errs = [(s[0], s[3]) for s in summary if s[3]]
     if errs:
         lines += ["", "## Errors", ""]
@@ -268,6 +273,37 @@ def write_table(cells, path_md, path_json, meta):
     return n_ok, len(summary)
 
 
+SUBSET = os.path.join(REPO, "tests", "integration", "accuracy_subset.json")
+
+
+def ci_subset_section():
+    """docs/accuracy.md's account of the CI subset (tests/integration/accuracy_matrix.rs), from
+    the expectations file the test reads."""
+    try:
+        with open(SUBSET) as fh:
+            spec = json.load(fh)
+    except FileNotFoundError:
+        return []
+    f = spec["regression_factor"]
+    out = [
+        "",
+        "## CI subset",
+        "",
+        f"`cargo test --test integration accuracy_matrix` runs the cells {', '.join(spec['cells'])} at seeds "
+        f"{spec['seeds']} without the noise floor (`tests/integration/accuracy_subset.json`, with the test build's "
+        "`rims-cli`). Every check meets its target there except these, which miss it today and are held to "
+        f"{f} × the value measured then (a regression fails the test):",
+        "",
+        "| cell | method | missed target | measured | regression bound |",
+        "|---|---|---|---|---|",
+    ]
+    for e in spec["checks"]:
+        if "missed_measured" in e:
+            m = e["missed_measured"]
+            out.append(f"| {e['cell']} | {e['method']} | {e['metric']} ({e['what']}) | {m:.4g} | {f * m:.4g} |")
+    return out
+
+
 def main(argv):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--cells", default=None, help="comma-separated cell names (default: all)")
@@ -280,6 +316,8 @@ def main(argv):
     p.add_argument("--out", default=os.path.join(REPO, "docs", "accuracy"),
                    help="output stem: STEM.md and STEM.json (default docs/accuracy)")
     p.add_argument("--list", action="store_true", help="list the cells and exit")
+    p.add_argument("--no-floor", action="store_true",
+                   help="skip the noise floor (the --ideal recordings and their analysis)")
     a = p.parse_args(argv)
     if a.list:
         for name, desc, args in CELLS:
@@ -300,7 +338,7 @@ def main(argv):
     commit = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=REPO, capture_output=True,
                             text=True).stdout.strip()
     t0 = time.time()
-    jobs = [(name, args, s, a.work, a.python, a.rims_cli) for name, _, args in cells for s in seeds]
+    jobs = [(name, args, s, a.work, a.python, a.rims_cli, not a.no_floor) for name, _, args in cells for s in seeds]
     results = {}
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
         for r in ex.map(job, jobs):
