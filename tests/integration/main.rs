@@ -5,6 +5,7 @@
 pub mod common;
 mod daemon_support;
 
+mod accuracy_matrix;
 mod calib_honest;
 mod cli_allan;
 mod cli_analyze;
