@@ -5,6 +5,7 @@
 pub mod common;
 mod daemon_support;
 
+mod accuracy_matrix;
 mod allan_adis_real;
 mod calib_honest;
 mod cli_allan;
