@@ -54,9 +54,10 @@
 //!   the live four-channel calls (one choice per filter, made at construction);
 //! * the AVX2, AVX-512 and aarch64 kernels give the same bits as each other;
 //! * the unfused portable kernels differ from them in the last bits (about 1e-15 relative
-//!   per section). Blocks of frames go through chunked kernels that keep the state
-//! in registers and compute the retuned coefficients of many frames at once, vectorised
-//! across frames ([`RotationFilter::process_block_retuned`]). Numbers:
+//!   per section).
+//!
+//! Blocks of frames go through chunked kernels that keep the state in registers and compute
+//! the retuned coefficients of many frames at once, vectorised across frames ([`RotationFilter::process_block_retuned`]). Numbers:
 //! `benches/filter_loop.rs`.
 
 mod block;
