@@ -1,7 +1,7 @@
-//! Progress of the commands that read a whole recording (`info`, `export`, `allan`,
-//! `calibrate`), shown the way `analyze` shows it: only to a person (stderr is a terminal), only
-//! for a large input (at least [`MIN_BYTES`]), never with `--quiet`; a bar over the messages
-//! when the file's summary counts them, a counter otherwise.
+//! Progress of the commands that read a whole recording (`analyze`, `info`, `export`, `allan`,
+//! `calibrate`): shown only to a person (stderr is a terminal), only for a large input (at
+//! least [`MIN_BYTES`]), never with `--quiet`; a bar over the messages when the file's summary
+//! counts them, a counter otherwise.
 
 use rims_record::RecordingReader;
 use std::io::IsTerminal;
@@ -11,6 +11,38 @@ use std::path::Path;
 pub const MIN_BYTES: u64 = 32 << 20;
 /// Messages between two updates of the bar.
 const STEP: u64 = 4096;
+
+/// Whether progress is shown for an input of `bytes` (see the module docs).
+pub fn shown(quiet: bool, bytes: u64) -> bool {
+    !quiet && std::io::stderr().is_terminal() && bytes >= MIN_BYTES
+}
+
+/// The reading bar: over `total` messages when known, else a counter.
+pub fn reading_bar(total: Option<u64>) -> indicatif::ProgressBar {
+    let b = match total {
+        Some(total) => {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{spinner} reading {bar:30} {percent:>3}% {pos}/{len} messages, ETA {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            b
+        }
+        None => {
+            let b = indicatif::ProgressBar::new_spinner();
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{spinner} reading {pos} messages")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+            );
+            b
+        }
+    };
+    b.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
+    b
+}
 
 /// The reading progress of one command.
 pub struct ReadProgress {
@@ -22,32 +54,8 @@ impl ReadProgress {
     /// A bar for reading `path` through `reader`, or nothing (see the module docs).
     pub fn new(path: &Path, reader: &RecordingReader, quiet: bool) -> Self {
         let bytes = std::fs::metadata(path).map_or(0, |m| m.len());
-        let show = !quiet && std::io::stderr().is_terminal() && bytes >= MIN_BYTES;
-        let bar = show.then(|| {
-            let b = match reader.summary() {
-                Some(s) => {
-                    let b = indicatif::ProgressBar::new(s.message_count);
-                    b.set_style(
-                        indicatif::ProgressStyle::with_template(
-                            "{spinner} reading {bar:30} {percent:>3}% {pos}/{len} messages, ETA {eta}",
-                        )
-                        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                        .progress_chars("=> "),
-                    );
-                    b
-                }
-                None => {
-                    let b = indicatif::ProgressBar::new_spinner();
-                    b.set_style(
-                        indicatif::ProgressStyle::with_template("{spinner} reading {pos} messages")
-                            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-                    );
-                    b
-                }
-            };
-            b.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
-            b
-        });
+        let bar =
+            shown(quiet, bytes).then(|| reading_bar(reader.summary().map(|s| s.message_count)));
         Self { bar, n: 0 }
     }
 

@@ -12,11 +12,8 @@ use crate::report::input::{resolve_setup, JoinedInput};
 use crate::report::{self, Analysis, METHOD_ORDER};
 use anyhow::Result;
 use rims_record::Record;
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
-
-/// Input size from which a progress bar is shown (when stderr is a terminal).
-const PROGRESS_MIN_BYTES: u64 = 32 << 20;
 
 /// Arguments of `rims-cli analyze`.
 #[derive(clap::Args, Debug, Clone)]
@@ -253,36 +250,11 @@ fn stream(
 
 /// Progress is shown only to a person: stderr is a terminal, the input is large, no `--quiet`.
 fn show_progress(args: &Args, input: &JoinedInput) -> bool {
-    !args.quiet && std::io::stderr().is_terminal() && input.total_bytes >= PROGRESS_MIN_BYTES
+    crate::progress::shown(args.quiet, input.total_bytes)
 }
 
 fn progress_bar(args: &Args, input: &JoinedInput) -> Option<indicatif::ProgressBar> {
-    if !show_progress(args, input) {
-        return None;
-    }
-    let bar = match input.total_messages {
-        Some(total) => {
-            let b = indicatif::ProgressBar::new(total);
-            b.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{spinner} reading {bar:30} {percent:>3}% {pos}/{len} messages, ETA {eta}",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-                .progress_chars("=> "),
-            );
-            b
-        }
-        None => {
-            let b = indicatif::ProgressBar::new_spinner();
-            b.set_style(
-                indicatif::ProgressStyle::with_template("{spinner} reading {pos} messages")
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-            );
-            b
-        }
-    };
-    bar.set_draw_target(indicatif::ProgressDrawTarget::stderr_with_hz(5));
-    Some(bar)
+    show_progress(args, input).then(|| crate::progress::reading_bar(input.total_messages))
 }
 
 /// Write `bytes` to `path` through a temporary file in the same directory, so a failed run
