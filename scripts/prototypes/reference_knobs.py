@@ -27,156 +27,31 @@ import numpy as np
 from mcap.reader import make_reader
 from scipy.signal import butter, sosfiltfilt
 
+import os
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from reference_paper import (  # noqa: E402  the plain reference's reading, SPSE, stop detection and metrics
+    _header,
+    _align,
+    _fixed,
+    read_recording,
+    spse,
+    interp,
+    moving_window_max_abs_diff,
+    window_mean,
+    stop_intervals,
+    heading_error_along,
+    metrics,
+    window_mean_2,
+)
+
 # ---------------------------------------------------------------------------------------------
 # Reading (docs/recording-format.md)
 # ---------------------------------------------------------------------------------------------
 
 
-def _header(buf):
-    """(stamp_ns, offset after the header) of a CDR message; offsets count from byte 4."""
-    sec, nsec, slen = struct.unpack_from("<iII", buf, 4)
-    off = 16 + slen  # absolute offset after the frame_id string
-    return sec * 1_000_000_000 + nsec, off
-
-
-def _align(off, n):
-    rel = off - 4
-    return off + ((-rel) % n)
-
-
-def _fixed(payloads, fmt_at):
-    """Decode same-layout CDR payloads at once: (stamps ns, fields n x k) with `fmt_at(off)`
-    giving (numpy dtype of the fields, their offset) from the offset after the header. Payloads
-    of another length than the first (another frame_id) are decoded one by one."""
-    if not payloads:
-        return np.zeros(0, dtype=np.int64), None
-    t0, off0 = _header(payloads[0])
-    dt, off = fmt_at(off0)
-    size = len(payloads[0])
-    if all(len(b) == size for b in payloads):
-        raw = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
-        sec = raw[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-        nsec = raw[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-        fields = raw[:, off:off + dt.itemsize].copy().view(dt)
-        return sec * 1_000_000_000 + nsec, fields
-    ts, rows = [], []
-    for b in payloads:
-        t, o = _header(b)
-        d, o = fmt_at(o)
-        ts.append(t)
-        rows.append(np.frombuffer(b, dtype=d, count=1, offset=o))
-    return np.array(ts, dtype=np.int64), np.concatenate(rows)
-
-
-def read_recording(path):
-    payloads = {}
-    setup_text = None
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        for rec in reader.iter_metadata():
-            if rec.name == "rims.setup":
-                setup_text = rec.metadata["setup.toml"]
-        # file order: every stream is sorted by its stamps below
-        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-            payloads.setdefault(channel.topic, []).append(msg.data)
-    if setup_text is None:
-        raise SystemExit(f"{path}: no rims.setup metadata")
-    setup = tomllib.loads(setup_text)
-    # orientation 4, covariance 9, angular_velocity 3, covariance 9, accel 3
-    imu_dt = np.dtype([("v", "<f8", (28,))])
-    out = dict(setup=setup)
-    for i in (1, 2):
-        t, v = _fixed(payloads.get(f"/imu{i}/data_raw", []), lambda o: (imu_dt, _align(o, 8)))
-        rows = np.zeros((len(t), 7))
-        if len(t):
-            v = v["v"].reshape(len(t), 28)
-            rows[:, 0] = t
-            rows[:, 1:4] = v[:, 13:16]
-            rows[:, 4:7] = v[:, 25:28]
-        # sorted rows, as the tuples they are (stamp first, then the values)
-        order = np.lexsort(rows.T[::-1])
-        out[f"imu{i}"] = rows[order]
-        out[f"imu{i}_t"] = np.sort(t)
-    t, v = _fixed(payloads.get("/encoder", []), lambda o: (np.dtype("<i8"), _align(o, 8)))
-    order = np.lexsort((v.reshape(-1) if len(t) else t, t))
-    out["enc_t"] = t[order]
-    out["enc"] = (v.reshape(-1)[order] if len(t) else np.zeros(0)).astype(np.float64)
-    pl_dt = np.dtype([("r1", "<f8"), ("r2", "<f8"), ("s1", "<i8"), ("s2", "<i8")])
-    t, v = _fixed(payloads.get("/platforms", []), lambda o: (pl_dt, _align(o, 8)))
-    if len(t):
-        v = v.reshape(-1)
-        order = np.lexsort((v["s2"], v["s1"], v["r2"], v["r1"], t))
-        out["plat_t"] = t[order]
-        out["plat"] = np.stack([v["r1"], v["r2"], v["s1"], v["s2"]], axis=1).astype(np.float64)[order]
-    else:
-        out["plat_t"] = t
-        out["plat"] = np.zeros((0, 4))
-    marks = []
-    for b in payloads.get("/control_point", []):
-        t, off = _header(b)
-        marks.append((t, struct.unpack_from("<I", b, _align(off, 4))[0]))
-    out["marks"] = sorted(marks)
-    return out
-
-
 # ---------------------------------------------------------------------------------------------
 # Processing
 # ---------------------------------------------------------------------------------------------
-
-
-def spse(rows, cal):
-    """true = matrix^-1 (raw - bias) for gyro and accel of one IMU (rows: t, g3, a3)."""
-    gm = np.array(cal.get("gyro_matrix", np.eye(3)), dtype=float)
-    gb = np.array(cal.get("gyro_bias_rad_s", [0.0] * 3), dtype=float)
-    am = np.array(cal.get("accel_matrix", np.eye(3)), dtype=float)
-    ab = np.array(cal.get("accel_bias_m_s2", [0.0] * 3), dtype=float)
-    g = np.linalg.solve(gm, (rows[:, 1:4] - gb).T).T
-    a = np.linalg.solve(am, (rows[:, 4:7] - ab).T).T
-    return g, a
-
-
-def interp(t_to, t_from, v):
-    """Linear interpolation of columns v (held flat outside), times in ns."""
-    x = (t_from - t_from[0]).astype(np.float64)
-    xt = (t_to - t_from[0]).astype(np.float64)
-    if v.ndim == 1:
-        return np.interp(xt, x, v)
-    return np.stack([np.interp(xt, x, v[:, j]) for j in range(v.shape[1])], axis=1)
-
-
-def moving_window_max_abs_diff(values, half):
-    """max |values[k+j] - values[k]| over |j| <= half (edges clipped)."""
-    n = len(values)
-    out = np.zeros(n)
-    for j in range(1, half + 1):
-        d = np.abs(values[j:] - values[:-j])
-        out[:-j] = np.maximum(out[:-j], d)
-        out[j:] = np.maximum(out[j:], d)
-    return out
-
-
-def window_mean(x, half):
-    c = np.concatenate([[0.0], np.cumsum(x)])
-    n = len(x)
-    lo = np.clip(np.arange(n) - half, 0, n)
-    hi = np.clip(np.arange(n) + half + 1, 0, n)
-    return (c[hi] - c[lo]) / (hi - lo)
-
-
-def stop_intervals(flags):
-    out = []
-    k = 0
-    n = len(flags)
-    while k < n:
-        if flags[k]:
-            j = k
-            while j < n and flags[j]:
-                j += 1
-            out.append((k, j - 1))
-            k = j
-        else:
-            k += 1
-    return out
 
 
 def mechanise(t_s, acc_nav, stops, p0):
@@ -223,52 +98,6 @@ def mechanise(t_s, acc_nav, stops, p0):
     for k in range(1, n):
         p[k] = p[k - 1] + 0.5 * (vc[k] + vc[k - 1]) * dt[k - 1]
     return p, vc
-
-
-def heading_error_along(h, chord):
-    e = (h - chord + math.pi) % (2 * math.pi) - math.pi
-    if abs(e) > math.pi / 2:
-        e = (e - math.pi + math.pi) % (2 * math.pi) - math.pi
-    return e
-
-
-def metrics(t_ns, x, y, psi, moving, travelled, mark_idx, cps, motion_start_ns):
-    """The docs/navigation.md metrics of one trajectory."""
-    used = [(i, cps[cid]) for i, cid in mark_idx if cid in cps]
-    out = dict(control_points=[])
-    deltas = []
-    for k, (i, cp) in enumerate(used):
-        err = math.hypot(x[i] - cp[0], y[i] - cp[1])
-        d = travelled[i]
-        rel = err / d if k > 0 and d > 1e-6 else None
-        out["control_points"].append(dict(error_m=err, travelled_m=d, relative_position_difference=rel))
-        if rel is not None:
-            deltas.append(rel)
-    out["mean_relative_position_difference"] = float(np.mean(deltas)) if deltas else None
-    pts = []
-    for (i0, c0), (i1, c1) in zip(used[:-1], used[1:]):
-        sur = math.hypot(c1[0] - c0[0], c1[1] - c0[1])
-        if sur < 1e-6 or i1 <= i0:
-            continue
-        if abs(psi[i1] - psi[i0]) >= math.radians(10.0):
-            continue
-        chord = math.atan2(c1[1] - c0[1], c1[0] - c0[0])
-        sel = np.arange(i0, i1 + 1)
-        sel = sel[moving[sel]]
-        if len(sel) == 0:
-            continue
-        e = np.mean([heading_error_along(h, chord) for h in psi[sel]])
-        tm = np.mean((t_ns[sel] - motion_start_ns) * 1e-9)
-        pts.append((tm, math.degrees(e)))
-    drift = None
-    if len(pts) >= 2:
-        tt = np.array([p[0] for p in pts])
-        ee = np.array([p[1] for p in pts])
-        stt = np.sum((tt - tt.mean()) ** 2)
-        if stt > 0:
-            drift = float(abs(np.sum((tt - tt.mean()) * (ee - ee.mean())) / stt))
-    out["heading_drift_deg_per_s"] = drift
-    return out
 
 
 def process(rec):
@@ -464,10 +293,6 @@ def process(rec):
         stops=len(stops),
         methods=[out[k] for k in ("rims_single", "rims_pair", "encoder") if k in out],
     )
-
-
-def window_mean_2(x, half):
-    return np.stack([window_mean(x[:, j], half) for j in range(x.shape[1])], axis=1)
 
 
 def main(argv):
