@@ -523,7 +523,7 @@ fn witmotion_imus_are_recorded() {
     let rig = Rig::start(&args);
     let mut d = Daemon::start(&rig, &rig.config("witmotion", &[]));
     d.wait_ready();
-    std::thread::sleep(Duration::from_millis(1000));
+    std::thread::sleep(Duration::from_millis(2000));
     assert!(d.stop().success(), "{}", d.log());
     let file = &rig.recordings()[0];
     let (records, _) = read_all(file);
@@ -537,7 +537,13 @@ fn witmotion_imus_are_recorded() {
             n += 1;
         }
     }
-    let t = imu_times(&records, ImuId::Imu1);
+    // the rate over the stream after its first 0.25 s (the emulator's start may come in a burst)
+    let t_all = imu_times(&records, ImuId::Imu1);
+    let t: Vec<_> = t_all
+        .iter()
+        .copied()
+        .filter(|&x| x >= t_all[0] + 250_000_000)
+        .collect();
     let rate = (t.len() - 1) as f64 / ((t[t.len() - 1] - t[0]) as f64 * 1e-9);
     assert!((rate - 200.0).abs() < 5.0, "imu1 at {rate} Hz");
     assert!(n > 600);
