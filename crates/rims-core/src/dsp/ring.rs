@@ -1,169 +1,155 @@
-//! A ring buffer of fixed capacity, allocated once (the delay lines of the stop detector
-//! and the live navigators).
+//! The crate's one ring buffer: fixed capacity, storage written once at construction (the
+//! time aligner's stream buffers, the stop detector's window, the live navigators' delay
+//! line).
 
-/// A ring buffer of fixed capacity, allocated once.
+/// A ring buffer of fixed capacity whose storage is allocated and written once.
 ///
-/// The storage is reserved in [`Ring::with_capacity`] (rounded up to a power of two, so
-/// that indices wrap by one mask instead of a compare or an integer division) and filled
-/// on the first pass, so no slot needs an `Option` (no tag to write and test per item) and
-/// no push allocates. At most `capacity` items are held: the capacity, [`Ring::is_full`] and
-/// what a push into a full ring drops are those of the capacity asked for, whatever the
-/// storage.
+/// The storage, a power of two of slots at least the capacity asked for, is filled with a
+/// given item in [`Ring::new`] and never reallocated; items are indexed by free-running
+/// (wrapping) counters masked into it. So no slot needs an `Option` (no tag to write and
+/// test per item), a push writes its slot without a first-pass branch, and a masked
+/// counter is always a slot (no bounds check the optimiser cannot drop). At most
+/// `capacity` items are held: the capacity, [`Ring::is_full`] and what a push into a full
+/// ring drops are those of the capacity asked for, whatever the storage.
 #[derive(Clone, Debug)]
 pub struct Ring<T: Copy> {
-    /// Slots `0..buf.len()` have been written; `buf.capacity() > mask`. Items are appended
-    /// at `(head + len) & mask`, one slot further each push, so the first pass reaches the
-    /// slots in order.
-    ///
-    /// Invariant (what [`Ring::at`] relies on): `buf.len() == mask + 1` (every slot
-    /// written), or `head + len <= buf.len()`. So every held item's slot,
-    /// `(head + i) & mask` for `i < len`, is below `buf.len()`. It holds when empty
-    /// (`head = len = 0`), and every method keeps it: a push (into a ring that is not full,
-    /// or after dropping the oldest) writes slot `head + len <= buf.len()` (no wrap before
-    /// the storage is full), appending when it is `buf.len()`, so `head + len` stays at
-    /// most `buf.len()`; dropping the oldest moves `head` up by one and `len` down by one
-    /// (no wrap while `head < buf.len() < mask + 1`); `clear` empties; `buf` never shrinks.
-    buf: Vec<T>,
+    /// Invariant: `buf.len() == mask + 1` (sized once in [`Ring::new`]), so `i & mask` is
+    /// in `buf` for every `i`.
+    buf: Box<[T]>,
     /// The storage size (a power of two, at least `cap`) minus 1.
     mask: usize,
     cap: usize,
+    /// Items removed so far (wrapping): the oldest held item is in slot `head & mask`.
     head: usize,
-    len: usize,
+    /// Items pushed so far (wrapping): `tail - head` items, at most `cap`, are held, the
+    /// `i`-th oldest in slot `(head + i) & mask`.
+    tail: usize,
 }
 
 impl<T: Copy> Ring<T> {
-    /// A ring holding at most `capacity` items (at least 2).
-    pub fn with_capacity(capacity: usize) -> Self {
+    /// A ring holding at most `capacity` items (at least 2), its storage written with
+    /// `fill` (what [`Ring::push_slot`] hands out before the slot held an item).
+    pub fn new(capacity: usize, fill: T) -> Self {
         let cap = capacity.max(2);
         let size = cap.next_power_of_two();
         Self {
-            buf: Vec::with_capacity(size),
+            buf: vec![fill; size].into_boxed_slice(),
             mask: size - 1,
             cap,
             head: 0,
-            len: 0,
+            tail: 0,
         }
     }
 
-    /// `i` wrapped into the storage.
-    #[inline]
-    fn wrap(&self, i: usize) -> usize {
-        i & self.mask
-    }
-
-    #[inline]
-    fn slot(&self, i: usize) -> usize {
-        self.wrap(self.head + i)
-    }
-
-    /// The item in slot `i`, which must hold an item: `i` is `head`, with `len > 0`, or
-    /// `slot(k)` for some `k < len` (those slots are below `buf.len()`: the invariant on
-    /// `buf`).
+    /// Slot `i & mask`.
     #[inline]
     fn at(&self, i: usize) -> &T {
-        &self.buf[i]
+        &self.buf[i & self.mask]
     }
 
     /// [`Ring::at`], mutably.
     #[inline]
     fn at_mut(&mut self, i: usize) -> &mut T {
-        &mut self.buf[i]
+        &mut self.buf[i & self.mask]
     }
 
     /// Number of items held.
     #[inline]
     pub fn len(&self) -> usize {
-        self.len
+        self.tail.wrapping_sub(self.head)
     }
 
     /// Whether the ring is empty.
     #[inline]
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.tail == self.head
     }
 
     /// Whether the ring is full.
     #[inline]
     pub fn is_full(&self) -> bool {
-        self.len == self.cap
+        self.len() == self.cap
     }
 
     /// Append; when full, the oldest item is dropped and returned.
     #[inline]
     pub fn push(&mut self, v: T) -> Option<T> {
-        let dropped = if self.len == self.cap {
-            // full, so not empty: `head` holds the oldest item
+        let dropped = if self.is_full() {
             let old = *self.at(self.head);
-            self.head = self.slot(1);
-            self.len -= 1;
+            self.head = self.head.wrapping_add(1);
             Some(old)
         } else {
             None
         };
-        // slots are written in order 0, 1, …, size − 1, 0, …: the first pass appends into
-        // the reserved storage (never reallocating), later passes overwrite
-        let idx = self.slot(self.len);
-        if idx < self.buf.len() {
-            self.buf[idx] = v;
-        } else {
-            self.buf.push(v);
-        }
-        self.len += 1;
+        *self.at_mut(self.tail) = v;
+        self.tail = self.tail.wrapping_add(1);
         dropped
     }
 
-    /// Append an item written in place: returns its slot, which holds a stale item (on the
-    /// first pass through the storage, `fill()`) to be overwritten. When full, the oldest item
-    /// is dropped. For large items, which [`Ring::push`] would copy in.
+    /// Append an item written in place: returns its slot, which holds a stale item (or,
+    /// before the slot held one, the ring's fill) to be overwritten. When full, the oldest
+    /// item is dropped. For large items, which [`Ring::push`] would copy in.
     #[inline]
-    pub fn push_slot(&mut self, fill: impl FnOnce() -> T) -> &mut T {
-        if self.len == self.cap {
-            self.head = self.slot(1);
-            self.len -= 1;
+    pub fn push_slot(&mut self) -> &mut T {
+        if self.is_full() {
+            self.head = self.head.wrapping_add(1);
         }
-        let idx = self.slot(self.len);
-        if idx >= self.buf.len() {
-            // first pass: slots are reached in order, within the reserved storage
-            self.buf.push(fill());
-        }
-        self.len += 1;
-        // the newest item, `slot(len - 1)`
-        self.at_mut(idx)
+        let i = self.tail;
+        self.tail = i.wrapping_add(1);
+        self.at_mut(i)
     }
 
     /// Remove and return the oldest item.
     #[inline]
     pub fn pop(&mut self) -> Option<T> {
-        if self.len == 0 {
-            return None;
-        }
-        let v = *self.at(self.head);
-        self.head = self.slot(1);
-        self.len -= 1;
-        Some(v)
+        self.pop_ref().copied()
     }
 
     /// Remove the oldest item and return it by reference (no copy out: for large items).
     /// The reference is to its slot, which stays untouched until the next push.
     #[inline]
     pub fn pop_ref(&mut self) -> Option<&T> {
-        if self.len == 0 {
+        if self.is_empty() {
             return None;
         }
         let i = self.head;
-        self.head = self.slot(1);
-        self.len -= 1;
-        // (held until this call: below `buf.len()`)
+        self.head = i.wrapping_add(1);
         Some(self.at(i))
     }
 
     /// Drop the oldest item (nothing when empty).
     #[inline]
     pub fn discard(&mut self) {
-        if self.len > 0 {
-            self.head = self.slot(1);
-            self.len -= 1;
+        if !self.is_empty() {
+            self.head = self.head.wrapping_add(1);
         }
+    }
+
+    /// Drop the oldest items while the one after it satisfies `drop_before` (the oldest
+    /// item is then the last one that does, or the oldest of all); return the oldest item
+    /// and, if held, the one after it (which does not). `None` when empty. With items in
+    /// time order and `drop_before` "at or before `t`", the two bracket `t`.
+    #[inline]
+    pub fn seek(&mut self, drop_before: impl Fn(&T) -> bool) -> Option<(&T, Option<&T>)> {
+        let tail = self.tail;
+        let mut head = self.head;
+        if head == tail {
+            return None;
+        }
+        while tail.wrapping_sub(head) >= 2 {
+            let next = head.wrapping_add(1);
+            if !drop_before(self.at(next)) {
+                break;
+            }
+            head = next;
+        }
+        self.head = head;
+        let b = if tail.wrapping_sub(head) >= 2 {
+            Some(self.at(head.wrapping_add(1)))
+        } else {
+            None
+        };
+        Some((self.at(head), b))
     }
 
     /// The `i`-th oldest item.
@@ -175,26 +161,26 @@ impl<T: Copy> Ring<T> {
     /// The `i`-th oldest item, by reference.
     #[inline]
     pub fn get_ref(&self, i: usize) -> Option<&T> {
-        if i >= self.len {
+        if i >= self.len() {
             return None;
         }
-        Some(self.at(self.slot(i)))
+        Some(self.at(self.head.wrapping_add(i)))
     }
 
     /// The `i`-th oldest item, mutably.
     #[inline]
     pub fn get_mut(&mut self, i: usize) -> Option<&mut T> {
-        if i >= self.len {
+        if i >= self.len() {
             return None;
         }
-        let k = self.slot(i);
+        let k = self.head.wrapping_add(i);
         Some(self.at_mut(k))
     }
 
     /// The oldest item, by reference (what [`Ring::pop`] would return, without copying it).
     #[inline]
     pub fn front(&self) -> Option<&T> {
-        if self.len == 0 {
+        if self.is_empty() {
             None
         } else {
             Some(self.at(self.head))
@@ -210,17 +196,16 @@ impl<T: Copy> Ring<T> {
     /// The newest item, by reference.
     #[inline]
     pub fn last_ref(&self) -> Option<&T> {
-        if self.len == 0 {
+        if self.is_empty() {
             None
         } else {
-            Some(self.at(self.slot(self.len - 1)))
+            Some(self.at(self.tail.wrapping_sub(1)))
         }
     }
 
     /// Remove everything.
     pub fn clear(&mut self) {
-        self.head = 0;
-        self.len = 0;
+        self.head = self.tail;
     }
 }
 
@@ -228,15 +213,24 @@ impl<T: Copy> Ring<T> {
 mod tests {
     use super::*;
 
-    /// The ring behaves like a bounded `VecDeque` through many wrap-arounds, drops the
-    /// oldest item when full, and never grows its storage (a power of two at least the
-    /// capacity), whether the capacity is a power of two or not, also when it is cleared on
-    /// the first pass through its storage (the unchecked slot accesses assert their
-    /// invariant in debug builds).
+    /// The ring behaves like a bounded `VecDeque` through many wrap-arounds of its storage
+    /// and of its counters (started just below `usize::MAX`), drops the oldest item when
+    /// full (also when the capacity is the storage size, where the new item takes the
+    /// dropped one's slot), whether the capacity is a power of two or not, also when it is
+    /// cleared, and keeps its storage size (a power of two at least the capacity).
     #[test]
     fn ring_matches_a_bounded_deque() {
-        for (cap, size) in [(5, 8), (4, 4), (2, 2), (9, 16)] {
-            let mut r = Ring::with_capacity(cap);
+        for (cap, size, start) in [
+            (5, 8, 0),
+            (4, 4, 0),
+            (2, 2, 0),
+            (9, 16, 0),
+            (5, 8, usize::MAX - 20),
+            (4, 4, usize::MAX - 1),
+            (3, 4, usize::MAX),
+        ] {
+            let mut r = Ring::new(cap, u64::MAX);
+            (r.head, r.tail) = (start, start);
             let mut d = std::collections::VecDeque::new();
             let mut x = 7u64 + cap as u64;
             for k in 0..3000u64 {
@@ -252,7 +246,7 @@ mod tests {
                     } else {
                         let full = r.is_full();
                         let old = r.front().copied();
-                        *r.push_slot(|| u64::MAX) = k;
+                        *r.push_slot() = k;
                         if full {
                             old
                         } else {
@@ -277,15 +271,63 @@ mod tests {
                     d.pop_front();
                 }
                 assert_eq!(r.len(), d.len());
+                assert_eq!(r.is_empty(), d.is_empty());
                 assert_eq!(r.is_full(), d.len() == cap);
                 assert_eq!(r.last(), d.back().copied());
                 for i in 0..cap + 1 {
                     assert_eq!(r.get(i), d.get(i).copied());
                 }
-                assert!(r.buf.capacity() == size && r.buf.len() <= size);
+                assert_eq!(r.buf.len(), size);
             }
             r.clear();
             assert!(r.is_empty() && r.pop().is_none());
+        }
+    }
+
+    /// A new ring's [`Ring::push_slot`] hands out the fill, a later one the item dropped
+    /// or popped from that slot; [`Ring::get_mut`] writes the item [`Ring::get`] reads.
+    #[test]
+    fn push_slot_hands_out_the_fill_then_stale_items() {
+        let mut r = Ring::new(2, 9u8);
+        assert_eq!(*r.push_slot(), 9);
+        *r.push_slot() = 1;
+        assert_eq!(r.get(1), Some(1));
+        // full: the oldest (the fill, never overwritten) is dropped, its slot handed out
+        assert_eq!(*r.push_slot(), 9);
+        *r.get_mut(0).expect("held") = 5;
+        assert_eq!(r.pop(), Some(5));
+        assert_eq!(r.get_mut(1), None);
+    }
+
+    /// `seek` keeps the oldest item at or before `t` (or the oldest of all) and the one
+    /// after it, as a scan of a deque would.
+    #[test]
+    fn seek_matches_a_scan() {
+        let mut r = Ring::new(6, (0u64, 0u64));
+        (r.head, r.tail) = (usize::MAX - 100, usize::MAX - 100);
+        let mut d = std::collections::VecDeque::new();
+        let mut x = 3u64;
+        let mut now = 0;
+        for k in 0..3000u64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            if !(x >> 33).is_multiple_of(4) {
+                now += 1 + (x >> 60);
+                r.push((now, k));
+                if d.len() == 6 {
+                    d.pop_front();
+                }
+                d.push_back((now, k));
+            } else {
+                let t = now.saturating_sub((x >> 58) * 2);
+                while d.len() >= 2 && d[1].0 <= t {
+                    d.pop_front();
+                }
+                let got = r.seek(|s| s.0 <= t).map(|(a, b)| (*a, b.copied()));
+                assert_eq!(got, d.front().map(|a| (*a, d.get(1).copied())));
+                assert_eq!(r.len(), d.len());
+            }
         }
     }
 }

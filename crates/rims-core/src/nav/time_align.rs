@@ -32,140 +32,14 @@
 //! vectors are rotated and interpolated in two lanes too (SSE2 on x86_64; lane by lane the
 //! scalar operations, so the same bits). The release of an epoch is inlined into the
 //! caller's [`TimeAligner::pop`], which then builds the epoch in place. The aligner's
-//! rings (`Slots`) are filled at construction and indexed by masked free-running
-//! counters, so a push writes its slot without a first-pass branch or a bounds check.
+//! buffers are [`crate::dsp::ring::Ring`]s: filled at construction and indexed by masked
+//! free-running counters, so a push writes its slot without a first-pass branch or a
+//! bounds check.
 
+use crate::dsp::ring::Ring;
 use crate::dsp::Recip;
 use crate::sample::{EncoderSample, ImuId, ImuSample, PlatformSample};
 use crate::time::TimestampNs;
-
-/// The aligner's buffers: a ring whose storage, exactly a power of two of slots, is written
-/// at construction and never reallocated, indexed by free-running counters. A push writes
-/// slot `tail & mask` and moves `tail` (and `head` too when that drops the oldest item), a
-/// pop moves `head`: no first-pass branch, no bounds check (a masked counter is always a
-/// slot), no separate length to keep. At most `cap` items are held (the capacity asked
-/// for, whatever the storage), as in [`Ring`].
-#[derive(Clone, Debug)]
-struct Slots<T: Copy> {
-    /// Invariant: `buf.len() == mask + 1` (a boxed slice, sized once in [`Slots::new`]),
-    /// so `i & mask` is in `buf` for every `i`.
-    buf: Box<[T]>,
-    /// The storage size (a power of two, at least `cap`) minus 1.
-    mask: usize,
-    cap: usize,
-    /// Items removed so far (wrapping): the oldest held item is in slot `head & mask`.
-    head: usize,
-    /// Items pushed so far (wrapping): `tail - head` items, at most `cap`, are held, the
-    /// `i`-th oldest in slot `(head + i) & mask`.
-    tail: usize,
-}
-
-impl<T: Copy> Slots<T> {
-    /// A ring holding at most `capacity` items (at least 2), its storage written with `fill`.
-    fn new(capacity: usize, fill: T) -> Self {
-        let cap = capacity.max(2);
-        let size = cap.next_power_of_two();
-        Self {
-            buf: vec![fill; size].into_boxed_slice(),
-            mask: size - 1,
-            cap,
-            head: 0,
-            tail: 0,
-        }
-    }
-
-    /// Slot `i & mask`.
-    #[inline]
-    fn at(&self, i: usize) -> &T {
-        &self.buf[i & self.mask]
-    }
-
-    /// [`Slots::at`], mutably.
-    #[inline]
-    fn at_mut(&mut self, i: usize) -> &mut T {
-        &mut self.buf[i & self.mask]
-    }
-
-    /// Number of items held.
-    #[inline]
-    fn len(&self) -> usize {
-        self.tail.wrapping_sub(self.head)
-    }
-
-    #[inline]
-    fn is_empty(&self) -> bool {
-        self.tail == self.head
-    }
-
-    #[inline]
-    fn is_full(&self) -> bool {
-        self.len() == self.cap
-    }
-
-    /// Append; when full, the oldest item is dropped: whether it was. (With `cap` the
-    /// storage size, the new item overwrites the oldest one's slot, which is dropped.)
-    #[inline]
-    fn push(&mut self, v: T) -> bool {
-        *self.at_mut(self.tail) = v;
-        self.tail = self.tail.wrapping_add(1);
-        let over = self.len() > self.cap;
-        if over {
-            self.head = self.head.wrapping_add(1);
-        }
-        over
-    }
-
-    /// The oldest item.
-    #[inline]
-    fn front(&self) -> Option<&T> {
-        if self.is_empty() {
-            None
-        } else {
-            Some(self.at(self.head))
-        }
-    }
-
-    /// Remove the oldest item (nothing when empty; the aligner pops in
-    /// [`TimeAligner::pop_ready`]).
-    #[cfg(test)]
-    fn pop(&mut self) -> Option<T> {
-        if self.is_empty() {
-            return None;
-        }
-        let v = *self.at(self.head);
-        self.head = self.head.wrapping_add(1);
-        Some(v)
-    }
-
-    /// Drop items while the second-oldest is at or before `t` (by `time`); then the oldest
-    /// item and, if held, the next one (which is after `t`). `None` when empty.
-    #[inline]
-    fn seek(
-        &mut self,
-        t: TimestampNs,
-        time: impl Fn(&T) -> TimestampNs,
-    ) -> Option<(&T, Option<&T>)> {
-        let tail = self.tail;
-        let mut head = self.head;
-        if head == tail {
-            return None;
-        }
-        while tail.wrapping_sub(head) >= 2 {
-            let next = head.wrapping_add(1);
-            if time(self.at(next)) > t {
-                break;
-            }
-            head = next;
-        }
-        self.head = head;
-        let b = if tail.wrapping_sub(head) >= 2 {
-            Some(self.at(head.wrapping_add(1)))
-        } else {
-            None
-        };
-        Some((self.at(head), b))
-    }
-}
 
 /// One IMU1 instant with every other stream brought onto it.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -231,10 +105,10 @@ const ENCODER: usize = 3;
 /// The stage-1 aligner (see the module docs).
 #[derive(Clone, Debug)]
 pub struct TimeAligner {
-    imu1: Slots<ImuSample>,
-    imu2: Slots<ImuSample>,
-    platforms: Slots<PlatformState>,
-    encoder: Slots<EncoderState>,
+    imu1: Ring<ImuSample>,
+    imu2: Ring<ImuSample>,
+    platforms: Ring<PlatformState>,
+    encoder: Ring<EncoderState>,
     /// The time of IMU1's oldest held sample (`u64::MAX` when none is held): what
     /// [`Self::ready`] compares, without a load through the ring.
     front_t: u64,
@@ -308,10 +182,10 @@ impl TimeAligner {
             count: 0.0,
         };
         Self {
-            imu1: Slots::new(capacity, imu),
-            imu2: Slots::new(capacity, imu),
-            platforms: Slots::new(capacity, platforms),
-            encoder: Slots::new(capacity, encoder),
+            imu1: Ring::new(capacity, imu),
+            imu2: Ring::new(capacity, imu),
+            platforms: Ring::new(capacity, platforms),
+            encoder: Ring::new(capacity, encoder),
             front_t: u64::MAX,
             max_wait_ns,
             stats: AlignStats::default(),
@@ -372,7 +246,7 @@ impl TimeAligner {
                 // held samples are older than `s` (in order): `s` is the oldest only when
                 // the ring was empty (`front_t` is `u64::MAX` then)
                 self.front_t = self.front_t.min(s.t.0);
-                if self.imu1.push(*s) {
+                if self.imu1.push(*s).is_some() {
                     self.imu1_overflow();
                 }
                 // not empty now
@@ -384,7 +258,7 @@ impl TimeAligner {
                 if !self.accept(IMU2, s.t) {
                     return false;
                 }
-                if self.imu2.push(*s) {
+                if self.imu2.push(*s).is_some() {
                     self.stats.overflow += 1;
                 }
                 self.below_gates(self.front_t)
@@ -398,7 +272,7 @@ impl TimeAligner {
     #[inline(never)]
     fn imu1_overflow(&mut self) {
         self.stats.overflow += 1;
-        self.front_t = self.imu1.at(self.imu1.head).t.0;
+        self.front_t = self.imu1.front().map_or(u64::MAX, |s| s.t.0);
     }
 
     /// The first `max_wait_ns` of IMU1 data: streams without data are waited for; after
@@ -456,7 +330,7 @@ impl TimeAligner {
             steps: [s.steps[0] as f64, s.steps[1] as f64],
             cmd: s.commanded_rate_rad_s,
         };
-        if self.platforms.push(v) {
+        if self.platforms.push(v).is_some() {
             self.stats.overflow += 1;
         }
         self.below_gates(self.front_t)
@@ -499,7 +373,7 @@ impl TimeAligner {
             t: s.t,
             count: s.count as f64,
         };
-        if self.encoder.push(v) {
+        if self.encoder.push(v).is_some() {
             self.stats.overflow += 1;
         }
         self.below_gates(self.front_t)
@@ -512,18 +386,16 @@ impl TimeAligner {
         if !self.ready(flush) {
             return None;
         }
-        Some(self.pop_ready())
+        self.pop_ready()
     }
 
     /// [`Self::pop`] when the caller has found [`Self::ready`] (for its `flush`): the epoch
-    /// of IMU1's oldest sample, which there is.
+    /// of IMU1's oldest sample (`None` only if IMU1 holds none, which `ready` rules out).
     #[inline(always)]
-    pub(crate) fn pop_ready(&mut self) -> AlignedEpoch {
-        debug_assert!(!self.imu1.is_empty());
-        let s1 = *self.imu1.at(self.imu1.head);
-        self.imu1.head = self.imu1.head.wrapping_add(1);
+    pub(crate) fn pop_ready(&mut self) -> Option<AlignedEpoch> {
+        let s1 = self.imu1.pop()?;
         self.front_t = self.imu1.front().map_or(u64::MAX, |s| s.t.0);
-        self.release(s1)
+        Some(self.release(s1))
     }
 
     /// Whether [`Self::pop`] would release an epoch now: a few inlined instructions, so a
@@ -562,7 +434,7 @@ impl TimeAligner {
             e.imu2_interpolated = interp;
             held |= !interp;
         }
-        if let Some((a, b)) = self.platforms.seek(t, |s| s.t) {
+        if let Some((a, b)) = self.platforms.seek(|s| s.t <= t) {
             let interp = match b {
                 Some(b) if a.t <= t => {
                     let w = t.ns_since(a.t) as f64 * r_plat.of(b.t.ns_since(a.t) as f64);
@@ -581,7 +453,7 @@ impl TimeAligner {
             e.steps_held = !interp;
             held |= !interp;
         }
-        if let Some((a, b)) = self.encoder.seek(t, |s| s.t) {
+        if let Some((a, b)) = self.encoder.seek(|s| s.t <= t) {
             let interp = match b {
                 Some(b) if a.t <= t => {
                     let w = t.ns_since(a.t) as f64 * r_enc.of(b.t.ns_since(a.t) as f64);
@@ -604,12 +476,12 @@ impl TimeAligner {
     /// (untouched when there are no samples): whether interpolated.
     #[inline(always)]
     fn bracket_imu(
-        ring: &mut Slots<ImuSample>,
+        ring: &mut Ring<ImuSample>,
         t: TimestampNs,
         inv: &mut Recip,
         out: &mut ImuSample,
     ) -> Option<bool> {
-        let (a, b) = ring.seek(t, |s| s.t)?;
+        let (a, b) = ring.seek(|s| s.t <= t)?;
         let b = match b {
             Some(b) if a.t <= t => b,
             _ => {
@@ -818,86 +690,6 @@ mod tests {
         assert!(n >= 4);
     }
 
-    /// The aligner's ring behaves like a bounded `VecDeque` through many wrap-arounds of its
-    /// storage and of its counters (started just below `usize::MAX`), drops the oldest
-    /// item when full (also when the capacity is the storage size, where the new item
-    /// takes the dropped one's slot), and keeps its storage size.
-    #[test]
-    fn slots_match_a_bounded_deque() {
-        for (cap, size, start) in [
-            (5, 8, 0),
-            (4, 4, 0),
-            (2, 2, 0),
-            (9, 16, 0),
-            (5, 8, usize::MAX - 20),
-            (4, 4, usize::MAX - 1),
-            (3, 4, usize::MAX),
-        ] {
-            let mut r = Slots::new(cap, u64::MAX);
-            (r.head, r.tail) = (start, start);
-            let mut d = std::collections::VecDeque::new();
-            let mut x = 11u64 + cap as u64;
-            for k in 0..3000u64 {
-                x = x
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                if !(x >> 33).is_multiple_of(3) {
-                    let old = r.front().copied();
-                    let dropped = r.push(k);
-                    if d.len() == cap {
-                        assert!(dropped);
-                        assert_eq!(old, d.pop_front());
-                    } else {
-                        assert!(!dropped);
-                    }
-                    d.push_back(k);
-                } else {
-                    assert_eq!(r.front().copied(), d.front().copied());
-                    assert_eq!(r.pop(), d.pop_front());
-                }
-                assert_eq!(r.len(), d.len());
-                assert_eq!(r.is_empty(), d.is_empty());
-                assert_eq!(r.is_full(), d.len() == cap);
-                for (i, v) in d.iter().enumerate() {
-                    assert_eq!(r.at(r.head.wrapping_add(i)), v);
-                }
-                assert_eq!(r.buf.len(), size);
-            }
-        }
-    }
-
-    /// `seek` keeps the oldest item at or before `t` (or the oldest of all) and the one
-    /// after it, as a scan of a deque would.
-    #[test]
-    fn seek_matches_a_scan() {
-        let mut r = Slots::new(6, (TimestampNs(0), 0u64));
-        (r.head, r.tail) = (usize::MAX - 100, usize::MAX - 100);
-        let mut d = std::collections::VecDeque::new();
-        let mut x = 3u64;
-        let mut now = 0;
-        for k in 0..3000u64 {
-            x = x
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            if !(x >> 33).is_multiple_of(4) {
-                now += 1 + (x >> 60);
-                r.push((TimestampNs(now), k));
-                if d.len() == 6 {
-                    d.pop_front();
-                }
-                d.push_back((TimestampNs(now), k));
-            } else {
-                let t = TimestampNs(now.saturating_sub((x >> 58) * 2));
-                while d.len() >= 2 && d[1].0 <= t {
-                    d.pop_front();
-                }
-                let got = r.seek(t, |s| s.0).map(|(a, b)| (*a, b.copied()));
-                assert_eq!(got, d.front().map(|a| (*a, d.get(1).copied())));
-                assert_eq!(r.len(), d.len());
-            }
-        }
-    }
-
     #[test]
     fn out_of_order_is_dropped() {
         let mut a = TimeAligner::new(4, 0);
@@ -997,11 +789,21 @@ mod tests {
 
         impl OldAligner {
             pub fn new(capacity: usize, max_wait_ns: i64) -> Self {
+                let imu = ImuSample {
+                    t: TimestampNs(0),
+                    gyro_body_rad_s: nalgebra::Vector3::zeros(),
+                    accel_body_m_s2: nalgebra::Vector3::zeros(),
+                };
+                let scalar = Scalar2 {
+                    t: TimestampNs(0),
+                    v: [0.0; 2],
+                    cmd: [0.0; 2],
+                };
                 Self {
-                    imu1: Ring::with_capacity(capacity),
-                    imu2: Ring::with_capacity(capacity),
-                    platforms: Ring::with_capacity(capacity),
-                    encoder: Ring::with_capacity(capacity),
+                    imu1: Ring::new(capacity, imu),
+                    imu2: Ring::new(capacity, imu),
+                    platforms: Ring::new(capacity, scalar),
+                    encoder: Ring::new(capacity, scalar),
                     max_wait_ns,
                     stats: AlignStats::default(),
                     last_t: [None; 4],

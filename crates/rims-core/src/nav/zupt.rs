@@ -65,6 +65,17 @@ struct WinSample {
     check_accel: bool,
 }
 
+impl WinSample {
+    /// What the window's storage is filled with before it holds samples.
+    const BLANK: Self = Self {
+        a: [0.0; 2],
+        w: 0.0,
+        enc: 0.0,
+        has_enc: false,
+        check_accel: false,
+    };
+}
+
 /// The window's running sums are recomputed from the window every this many samples, so
 /// that the rounding of the add-newest/subtract-oldest updates cannot accumulate (a drift
 /// of at most a few thousand ulp of the sums, far below any threshold); deterministic, as
@@ -107,7 +118,7 @@ impl QuietDetector {
             cfg,
             half,
             margin,
-            win: Ring::with_capacity(2 * half + 1),
+            win: Ring::new(2 * half + 1, WinSample::BLANK),
             inv_len: 1.0 / (2 * half + 1) as f64,
             sum_a: [0.0; 2],
             sum_aa: [0.0; 2],
@@ -468,7 +479,7 @@ mod tests {
             Self {
                 cfg,
                 margin,
-                win: Ring::with_capacity(2 * half + 1),
+                win: Ring::new(2 * half + 1, (WinSample::BLANK, None)),
                 inv_len: 1.0 / (2 * half + 1) as f64,
                 sum_a: [0.0; 2],
                 sum_aa: [0.0; 2],

@@ -241,7 +241,7 @@ impl NavBank {
             seg: SegmentAccumulator::default(),
         };
         Self {
-            delay: Ring::with_capacity(2),
+            delay: Ring::new(2, LiveEstimate::blank()),
             ready: 0,
             keep_capacity: 0,
             scratch: NavInput::blank(),
@@ -255,7 +255,7 @@ impl NavBank {
     pub(crate) fn init(&mut self, dt_s: f64, keep: usize) {
         let c = &mut self.core;
         let d = QuietDetector::new(c.cfg_stop, dt_s);
-        self.delay = Ring::with_capacity(2 * d.lag() + 4 + keep);
+        self.delay = Ring::new(2 * d.lag() + 4 + keep, LiveEstimate::blank());
         self.keep_capacity = keep;
         c.dt_s = dt_s;
         c.detector = Some(d);
@@ -334,7 +334,7 @@ impl NavBank {
         // never full: it holds at most the detector's first window (`2·lag + 1` pending)
         // plus `keep_capacity` completed ones, which `emit_oldest` keeps to that
         debug_assert!(!self.delay.is_full());
-        &mut self.delay.push_slot(LiveEstimate::blank).input
+        &mut self.delay.push_slot().input
     }
 
     /// Run the stop detector on the input just written into [`NavBank::input_slot`], and

@@ -289,7 +289,9 @@ impl LivePipeline {
     /// Release and process one epoch, which the aligner has ready.
     #[inline(always)]
     fn drain_portable(&mut self) {
-        let e = self.aligner.pop_ready();
+        let Some(e) = self.aligner.pop_ready() else {
+            return;
+        };
         if self.bank.is_none() {
             if self.pending_first.is_none() {
                 self.first_t = Some(e.t);
