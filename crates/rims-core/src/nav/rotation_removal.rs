@@ -105,16 +105,20 @@ impl RotationRemover {
 
     /// The first half of [`RotationRemover::process`]: retune to the smoothed measured rate
     /// as soon as it is known, so that the coefficients' divisions overlap the work that
-    /// produces the frame; then [`RotationRemover::filter`].
-    #[inline]
+    /// produces the frame; then [`RotationRemover::filter`]. Always inlined, like
+    /// [`RotationRemover::filter`].
+    #[inline(always)]
     pub fn retune(&mut self, omega_rot_smoothed_rad_s: f64) {
         self.filter
             .retune_live4(self.cfg.f_rot_for(omega_rot_smoothed_rad_s));
     }
 
     /// The second half of [`RotationRemover::process`]: filter one frame in place with the
-    /// tuning of the last [`RotationRemover::retune`].
-    #[inline]
+    /// tuning of the last [`RotationRemover::retune`]. Always inlined: the kernels'
+    /// multiply-adds are fused, and so compiled for hardware FMA only in the caller's copy
+    /// built for it (the live drain's AVX2 + FMA copy); out of line, in a baseline build,
+    /// each would be a call to the C library's `fma`.
+    #[inline(always)]
     pub fn filter(&mut self, frame: &mut [f64; 4]) {
         if !self.started {
             self.state.init_steady(frame);

@@ -83,12 +83,6 @@ fn feed_live(live: &mut LivePipeline, events: &[Ev]) -> usize {
     seen
 }
 
-/// Most `fma` calls of one live pipeline where the wide kernels run: its first epoch goes
-/// through the cold `LivePipeline::start`, outside the drain's AVX2 + FMA copy, so its
-/// filter step (five multiply-adds per section and lane, two sections, four lanes) calls
-/// the C library's `fma`, which such a CPU runs in hardware. Every later epoch must not.
-const FIRST_EPOCH_FMA_CALLS: u64 = 5 * 2 * 4;
-
 /// The live pipelines, both configurations: `(outputs, fma calls)`.
 fn live_workload() -> (usize, u64) {
     let setup = nav_synth::setup(true, 2.0);
@@ -160,7 +154,6 @@ fn workload() -> usize {
 /// The kernels of this process's mode never call `fma`.
 #[test]
 fn kernels_of_this_process_never_call_fma() {
-    let wide = SimdMode::kernels().contains("fma");
     let (live_seen, live_calls) = live_workload();
     let mut seen = 0;
     let calls = fma_calls_during(|| seen = workload());
@@ -173,19 +166,12 @@ fn kernels_of_this_process_never_call_fma() {
         "the live workload ran: {live_seen} outputs"
     );
     assert!(seen > 1000, "the workload ran: {seen} outputs");
-    if wide {
-        // Test profile (opt-level 1): the live drain's AVX2 + FMA copy leaves
-        // `RotationRemover::filter` (`#[inline]`, not `#[inline(always)]`) out of line, so its
-        // multiply-adds call `fma`, which a CPU with FMA runs in hardware (same bits).
-        // Reported, not failed, until that function is inlined into the drain.
-        println!("wide kernels: fma calls reported, not failed");
-        return;
-    }
-    let live_allowed = if wide { 2 * FIRST_EPOCH_FMA_CALLS } else { 0 };
-    assert!(
-        live_calls <= live_allowed,
-        "the {} live pipelines called the C library's fma {live_calls} times (at most \
-         {live_allowed})",
+    // every epoch of the live pipelines, the first included, runs the drain's copy of the
+    // mode: with FMA the rotation filter's multiply-adds are instructions there
+    assert_eq!(
+        live_calls,
+        0,
+        "the {} live pipelines called the C library's fma",
         SimdMode::kernels()
     );
     assert_eq!(

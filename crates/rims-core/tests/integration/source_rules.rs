@@ -23,7 +23,7 @@ const TRICKS_ALLOWED: [&str; 4] = [
 /// Per-epoch stage functions the live drain's AVX2 copy must inline to compile them for
 /// AVX2 (`nav/live/mod.rs`, `LivePipeline::drain_one`): `#[inline(always)]` is allowed on
 /// these and nothing else outside [`TRICKS_ALLOWED`].
-const DRAIN_INLINED: [(&str, &str); 25] = [
+const DRAIN_INLINED: [(&str, &str); 27] = [
     ("nav/time_align.rs", "bracket_imu"),
     ("nav/time_align.rs", "interp_rotated"),
     ("nav/platform.rs", "sin_cos2"),
@@ -35,6 +35,8 @@ const DRAIN_INLINED: [(&str, &str); 25] = [
     ("nav/frontend.rs", "process_into"),
     ("nav/platform.rs", "update"),
     ("nav/platform.rs", "extrapolate"),
+    ("nav/rotation_removal.rs", "retune"),
+    ("nav/rotation_removal.rs", "filter"),
     ("nav/zupt.rs", "push"),
     ("nav/inertial.rs", "navigators_epoch"),
     ("nav/inertial.rs", "turn"),

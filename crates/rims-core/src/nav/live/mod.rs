@@ -300,13 +300,18 @@ impl LivePipeline {
             }
             // (not `&e`: the epoch stays in registers)
             self.start(e.t, e.imu2_present);
+            // the first epoch, here rather than in `start`, so that it runs in this copy
+            // (the AVX2 + FMA one where it runs) like every other
+            if let Some(first) = self.pending_first.take() {
+                self.process(&first);
+            }
         }
         self.process(&e);
     }
 
     /// The second epoch, at `t`, fixes the sample rate: set up the navigators and the
-    /// rotation filter, and process the first epoch (waiting in `pending_first`). Once, out
-    /// of line (so that the drain's frame stays small).
+    /// rotation filter (the caller then processes the first epoch, waiting in
+    /// `pending_first`). Once, out of line (so that the drain's frame stays small).
     #[cold]
     #[inline(never)]
     fn start(&mut self, t: TimestampNs, imu2_present: bool) {
@@ -326,9 +331,6 @@ impl LivePipeline {
         bank.init(1.0 / fs, self.cfg.align_capacity);
         self.bank = Some(bank);
         self.remover = RotationRemover::new(&self.cfg.filter, fs).ok();
-        if let Some(first) = self.pending_first {
-            self.process(&first);
-        }
     }
 
     #[inline(always)]
