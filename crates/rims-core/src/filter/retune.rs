@@ -1220,6 +1220,26 @@ mod tests {
         }
     }
 
+    /// The portable retuned kernel with rounding `M`, out of line: each instantiation is
+    /// compiled once (inlined four times into one test function, the kernels made that
+    /// function take most of the crate's test build).
+    #[inline(never)]
+    fn retuned_portable<M: MulAdd>(
+        f: &mut RotationFilter,
+        state: &mut BankState,
+        data: &mut [f64],
+        rates: &[f64],
+    ) {
+        f.frames_retuned_portable::<M>(state, data, rates)
+    }
+
+    /// The portable fixed-coefficient kernel with rounding `M`, out of line (as
+    /// [`retuned_portable`]).
+    #[inline(never)]
+    fn fixed_portable<M: MulAdd>(f: &RotationFilter, state: &mut BankState, data: &mut [f64]) {
+        f.frames_fixed_portable::<M>(state, data)
+    }
+
     /// The dispatched kernels equal the portable code compiled with their rounding, bit for
     /// bit; the unfused portable code stays within 1e-12 relative of the fused one.
     #[test]
@@ -1245,26 +1265,26 @@ mod tests {
             let (mut fc, mut sc, mut c) = (fa.clone(), sa.clone(), data.clone());
             fa.process_block_retuned(&mut sa, &mut a, &rates);
             if fb.fused() {
-                fb.frames_retuned_portable::<Fused>(&mut sb, &mut b, &rates);
+                retuned_portable::<Fused>(&mut fb, &mut sb, &mut b, &rates);
             } else {
-                fb.frames_retuned_portable::<Unfused>(&mut sb, &mut b, &rates);
+                retuned_portable::<Unfused>(&mut fb, &mut sb, &mut b, &rates);
             }
             assert_eq!(a, b, "retuned, {nch} channels");
             fa.process_block(&mut sa, &mut a);
             if fb.fused() {
-                fb.frames_fixed_portable::<Fused>(&mut sb, &mut b);
+                fixed_portable::<Fused>(&fb, &mut sb, &mut b);
             } else {
-                fb.frames_fixed_portable::<Unfused>(&mut sb, &mut b);
+                fixed_portable::<Unfused>(&fb, &mut sb, &mut b);
             }
             assert_eq!(a, b, "fixed, {nch} channels");
             assert_eq!(sa, sb);
             // the other rounding: close, not equal
             if fb.fused() {
-                fc.frames_retuned_portable::<Unfused>(&mut sc, &mut c, &rates);
-                fc.frames_fixed_portable::<Unfused>(&mut sc, &mut c);
+                retuned_portable::<Unfused>(&mut fc, &mut sc, &mut c, &rates);
+                fixed_portable::<Unfused>(&fc, &mut sc, &mut c);
             } else {
-                fc.frames_retuned_portable::<Fused>(&mut sc, &mut c, &rates);
-                fc.frames_fixed_portable::<Fused>(&mut sc, &mut c);
+                retuned_portable::<Fused>(&mut fc, &mut sc, &mut c, &rates);
+                fixed_portable::<Fused>(&fc, &mut sc, &mut c);
             }
             let worst = a
                 .iter()
