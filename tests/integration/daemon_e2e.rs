@@ -81,6 +81,8 @@ fn emulator_daemon_twenty_seconds_with_faults_then_cli_and_python_read_it() {
 
     // What the daemon's own counters say.
     let (records, _) = read_all(file);
+    // Read chunk by chunk, forwards and backwards, and through the mcap crate's index.
+    crate::record_chunks::check_chunked(file);
     let last = statuses(file).pop().unwrap();
     assert!(
         last.checksum_errors[0] > 0 && last.checksum_errors[2] > 0,

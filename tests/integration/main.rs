@@ -31,4 +31,5 @@ mod interop_rosbag2;
 mod nav_hash;
 mod nav_retuning;
 mod nav_targets;
+mod record_chunks;
 mod report_html;

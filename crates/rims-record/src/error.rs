@@ -67,6 +67,19 @@ pub enum RecordError {
         #[source]
         source: crate::cdr::CdrError,
     },
+    /// The recording cannot be read through its chunk index
+    /// ([`crate::ChunkedReader`]): no summary, no chunk index, or an index that does not match
+    /// the file.
+    #[error(
+        "{path}: cannot be read chunk by chunk: {reason}; `rims-cli recover` rewrites it \
+         with a complete index"
+    )]
+    NoChunkIndex {
+        /// The file.
+        path: PathBuf,
+        /// What is missing or wrong.
+        reason: String,
+    },
     /// The caller's request is not valid (e.g. a second channel with the same topic and a
     /// different schema).
     #[error("{0}")]

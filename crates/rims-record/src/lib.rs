@@ -32,6 +32,7 @@
 //! ```
 
 pub mod cdr;
+pub mod chunks;
 pub mod error;
 pub mod msg;
 pub mod reader;
@@ -40,6 +41,7 @@ pub mod run;
 pub mod schema;
 pub mod writer;
 
+pub use chunks::{ChunkRecords, ChunkRef, ChunkedReader, Chunks};
 pub use error::RecordError;
 pub use reader::{ChannelInfo, ChannelKind, RawMessage, ReadOptions, Record, RecordingReader};
 pub use writer::{Compression, RecordingWriter, SplitOptions, WriterOptions};

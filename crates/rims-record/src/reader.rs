@@ -216,7 +216,7 @@ const MAX_CHUNK_BYTES: u64 = 1 << 30;
 
 /// Decompress a chunk record's content into `buf` (reused), checking its CRC. Returns the
 /// content length, or why the chunk cannot be used.
-fn load_chunk(
+pub(crate) fn load_chunk(
     record: &[u8],
     buf: &mut Vec<u8>,
     zstd_ctx: &mut Option<zstd::bulk::Decompressor<'static>>,
@@ -415,6 +415,20 @@ pub struct RecordingReader {
     metadata_records: Vec<mcap::records::Metadata>,
     in_summary: bool,
     skipped_chunks: Vec<SkippedChunk>,
+    /// The summary's chunk index records, in file order (empty without a summary).
+    chunk_index: Vec<mcap::records::ChunkIndex>,
+}
+
+/// What [`RecordingReader::into_parts`] hands over.
+pub(crate) struct ReaderParts {
+    pub(crate) path: PathBuf,
+    pub(crate) file: File,
+    pub(crate) file_len: u64,
+    pub(crate) channels: Vec<ChannelInfo>,
+    pub(crate) setup_toml: Option<String>,
+    pub(crate) chunk_index: Vec<mcap::records::ChunkIndex>,
+    pub(crate) summary: Option<SummaryStats>,
+    pub(crate) warnings: Vec<String>,
 }
 
 /// A chunk the reader could not use (bad CRC, undecodable compression…), as far as its header
@@ -502,6 +516,7 @@ impl RecordingReader {
             metadata_records: Vec::new(),
             in_summary: false,
             skipped_chunks: Vec::new(),
+            chunk_index: Vec::new(),
         };
         // The summary (if the recording was finished) tells the channels up front.
         reader.read_summary();
@@ -589,6 +604,21 @@ impl RecordingReader {
     /// The schema with MCAP id `id` (name, encoding, text), once seen.
     pub(crate) fn schema(&self, id: u16) -> Option<&(String, String, String)> {
         self.schemas.get(id as usize).and_then(Option::as_ref)
+    }
+
+    /// Hand over what [`crate::chunks::ChunkedReader`] needs: the file, the channels, the
+    /// setup text and the warnings so far.
+    pub(crate) fn into_parts(self) -> ReaderParts {
+        ReaderParts {
+            path: self.path,
+            file: self.file,
+            file_len: self.file_len,
+            channels: self.channels,
+            setup_toml: self.setup_toml,
+            chunk_index: self.chunk_index,
+            summary: self.summary,
+            warnings: self.warnings,
+        }
     }
 
     /// Chunks skipped so far because they could not be used.
@@ -985,6 +1015,7 @@ impl RecordingReader {
         }
         let mut stats = None;
         let mut metadata_offset = None;
+        let mut chunk_index = Vec::new();
         let mut pos = 0usize;
         let mut records = Vec::new();
         while pos + 9 <= section.len() {
@@ -996,6 +1027,7 @@ impl RecordingReader {
             pos += 9 + len;
             match mcap::parse_record(opcode, body) {
                 Ok(mcap::records::Record::Statistics(s)) => stats = Some(s),
+                Ok(mcap::records::Record::ChunkIndex(c)) => chunk_index.push(c),
                 Ok(mcap::records::Record::MetadataIndex(m)) if m.name == SETUP_METADATA_NAME => {
                     metadata_offset = Some((m.offset, m.length))
                 }
@@ -1006,6 +1038,8 @@ impl RecordingReader {
                 Err(_) => return,
             }
         }
+        chunk_index.sort_by_key(|c| c.chunk_start_offset);
+        self.chunk_index = chunk_index;
         self.in_summary = true;
         // Schemas first (a channel names its schema by id).
         records.sort_by_key(|r| !matches!(r, mcap::records::Record::Schema { .. }));

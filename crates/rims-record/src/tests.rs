@@ -402,3 +402,183 @@ fn power_cut_while_a_chunk_is_open_loses_at_most_the_flush_interval() {
     assert_eq!(warnings.len(), 1, "{warnings:?}");
     assert!(warnings[0].contains("cut off"), "{warnings:?}");
 }
+
+/// Every chunk of `bytes` has a message index the mcap crate's indexed reader accepts, and
+/// the messages it indexes add up to the file's.
+fn assert_every_chunk_indexed(bytes: &[u8]) -> usize {
+    let summary = mcap::Summary::read(bytes).unwrap().expect("a summary");
+    let mut n = 0;
+    for (i, index) in summary.chunk_indexes.iter().enumerate() {
+        let per_channel = summary
+            .read_message_indexes(bytes, index)
+            .unwrap_or_else(|e| panic!("chunk {i} of {}: {e}", summary.chunk_indexes.len()));
+        let in_chunk: usize = per_channel.values().map(Vec::len).sum();
+        assert!(in_chunk > 0, "chunk {i} has no message");
+        n += in_chunk;
+    }
+    assert_eq!(n as u64, summary.stats.as_ref().unwrap().message_count);
+    summary.chunk_indexes.len()
+}
+
+#[test]
+fn metadata_and_flushes_before_the_first_message_make_no_chunk_without_messages() {
+    // The daemon's pattern: a `rims.run` record and flushes before the first sample, an extra
+    // channel later, metadata again at the end.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("daemon.mcap");
+    let mut w = RecordingWriter::create(&path, SETUP, WriterOptions::default()).unwrap();
+    let run = |complete: &str| {
+        std::collections::BTreeMap::from([("complete".to_string(), complete.to_string())])
+    };
+    w.write_metadata(crate::run::RUN_METADATA_NAME, run("false"))
+        .unwrap();
+    w.sync().unwrap();
+    w.sync().unwrap();
+    // Flushed before any message: the setup and the run record are on disk, no chunk yet.
+    let early = std::fs::read(&path).unwrap();
+    assert!(early.windows(10).any(|x| x == b"rims.setup"));
+    assert!(early.windows(8).any(|x| x == b"rims.run"));
+    let mut pos = 8;
+    while pos + 9 <= early.len() {
+        assert_ne!(
+            early[pos],
+            mcap::records::op::CHUNK,
+            "a chunk before any message"
+        );
+        pos += 9 + u64::from_le_bytes(early[pos + 1..pos + 9].try_into().unwrap()) as usize;
+    }
+    assert_eq!(pos, early.len());
+    let mut buf = Vec::new();
+    let pose = crate::msg::Pose::planar(1.0, 2.0, 0.3);
+    crate::msg::encode_pose_stamped(&mut buf, TimestampNs(T0), NAV_FRAME_ID, &pose);
+    for i in 0..400u64 {
+        let t = TimestampNs(T0 + i * 10_000_000);
+        w.write_imu(ImuId::Imu1, &imu(i, ImuId::Imu1), t).unwrap();
+        if i % 100 == 99 {
+            w.sync().unwrap();
+            w.sync().unwrap(); // a second flush with nothing new
+            w.write_metadata("note", run("x")).unwrap();
+        }
+        if i == 250 {
+            let topic = TOPIC_NAV_POSE;
+            w.write_message(
+                topic,
+                POSE_STAMPED_SCHEMA_NAME,
+                POSE_STAMPED_SCHEMA,
+                &buf,
+                t,
+            )
+            .unwrap();
+        }
+    }
+    w.write_metadata(crate::run::RUN_METADATA_NAME, run("true"))
+        .unwrap();
+    w.finish().unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    assert!(assert_every_chunk_indexed(&bytes) >= 4);
+    // The run record precedes the first message: a reader sees it as soon as it is open.
+    let r = RecordingReader::open(&path).unwrap();
+    assert!(
+        r.metadata_records()
+            .iter()
+            .any(|m| m.name == crate::run::RUN_METADATA_NAME),
+        "{:?}",
+        r.metadata_records()
+    );
+    let (records, warnings) = read_all(&path);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    assert_eq!(records.len(), 401);
+
+    // A recording without any message still lists every channel.
+    let empty = dir.path().join("empty.mcap");
+    let mut w = RecordingWriter::create(&empty, SETUP, WriterOptions::default()).unwrap();
+    w.write_metadata(crate::run::RUN_METADATA_NAME, run("true"))
+        .unwrap();
+    w.finish().unwrap();
+    let r = RecordingReader::open(&empty).unwrap();
+    assert_eq!(r.channels().len(), 5);
+    assert_eq!(r.summary().unwrap().message_count, 0);
+}
+
+#[test]
+fn chunked_reader_forwards_and_backwards_equals_the_forward_reader() {
+    for (compression, chunk_size_bytes) in [
+        (Compression::Zstd, 4096),
+        (Compression::Lz4, 16 * 1024),
+        (Compression::None, 2048),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        let options = WriterOptions {
+            compression,
+            chunk_size_bytes,
+            flush_on_wall_clock: false,
+            ..WriterOptions::default()
+        };
+        let expected = write_run(&path, 600, options);
+        let mut r = ChunkedReader::open(&path).unwrap();
+        assert_eq!(r.setup_toml(), Some(SETUP));
+        assert_eq!(r.channels().len(), 5);
+        let n = r.chunks().len();
+        assert!(n >= 8, "{compression:?}: {n} chunks");
+        assert!(
+            r.chunks()
+                .windows(2)
+                .all(|c| c[0].offset < c[1].offset
+                    && c[0].message_end_time <= c[1].message_start_time)
+        );
+        let forward: Vec<Record> = r
+            .chunks_forward()
+            .flat_map(|c| c.unwrap().records)
+            .collect();
+        assert_eq!(forward, expected, "{compression:?}");
+        let mut backward: Vec<Record> = r
+            .chunks_backward()
+            .flat_map(|c| c.unwrap().records)
+            .collect();
+        backward.reverse();
+        assert_eq!(backward, expected, "{compression:?}");
+        // one chunk at a time into a reused buffer
+        let mut buf = Vec::new();
+        r.read_chunk(n - 1, &mut buf).unwrap();
+        assert_eq!(&buf[..], &expected[expected.len() - buf.len()..]);
+        let e = r.read_chunk(n, &mut buf).unwrap_err();
+        assert!(e.to_string().contains("does not exist"), "{e}");
+        assert!(r.warnings().is_empty() && r.decode_errors() == 0);
+    }
+}
+
+#[test]
+fn chunked_reader_skips_a_damaged_chunk_like_the_forward_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mcap");
+    let options = WriterOptions {
+        chunk_size_bytes: 4096,
+        flush_on_wall_clock: false,
+        ..WriterOptions::default()
+    };
+    write_run(&path, 400, options);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let victim = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+    // a byte in the middle of the compressed data: the CRC of the content no longer matches
+    let at =
+        (victim.chunk_start_offset + victim.chunk_length - victim.compressed_size / 2) as usize;
+    bytes[at] ^= 0x5a;
+    std::fs::write(&path, &bytes).unwrap();
+    let (forward, forward_warnings) = {
+        let mut r = RecordingReader::open(&path).unwrap();
+        let got: Vec<Record> = r.by_ref().map(|x| x.unwrap()).collect();
+        (got, r.warnings())
+    };
+    assert_eq!(forward_warnings.len(), 1, "{forward_warnings:?}");
+    let mut r = ChunkedReader::open(&path).unwrap();
+    let mut backward: Vec<Record> = r
+        .chunks_backward()
+        .flat_map(|c| c.unwrap().records)
+        .collect();
+    backward.reverse();
+    assert_eq!(backward, forward);
+    assert_eq!(r.skipped_chunks().len(), 1);
+    assert_eq!(r.warnings(), &forward_warnings[..]);
+}

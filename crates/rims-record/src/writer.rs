@@ -163,6 +163,9 @@ pub struct RecordingWriter<W: Write + Seek> {
     part_start_log: Option<u64>,
     part_factory: Option<PartFactory<W>>,
     part_index: u32,
+    /// Whether the schemas and channels are in the current part yet (they go in with its
+    /// first message, see [`RecordingWriter::ensure_channels`]).
+    channels_written: bool,
 }
 
 fn part_path(path: &Path, index: u32) -> PathBuf {
@@ -243,6 +246,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             part_start_log: None,
             part_factory: None,
             part_index: 0,
+            channels_written: false,
         };
         out.start_part(w)?;
         Ok(out)
@@ -255,7 +259,8 @@ impl<W: Write + Seek> RecordingWriter<W> {
         }
     }
 
-    /// Open the mcap writer on `w`, register every known channel and write the setup.
+    /// Open the mcap writer on `w` and write the setup; the channels follow with the first
+    /// message ([`Self::ensure_channels`]).
     fn start_part(&mut self, w: W) -> Result<(), RecordError> {
         self.end.store(0, Ordering::Relaxed);
         let tracked = Tracked {
@@ -277,6 +282,39 @@ impl<W: Write + Seek> RecordingWriter<W> {
             metadata: meta,
         })
         .map_err(|e| self.mcap_err(e))?;
+        self.sequences.clear();
+        self.channels_written = false;
+        self.mcap = Some(mcap);
+        Ok(())
+    }
+
+    /// Register every known schema and channel in the current part, once, right before its
+    /// first message.
+    ///
+    /// The mcap crate writes a schema or channel record into the open chunk (opening one), and
+    /// any metadata record or flush closes that chunk. Registered at the start of a part, the
+    /// channels would make a chunk without messages whenever a metadata record (the daemon's
+    /// `rims.run`) or a flush came before the first message; such a chunk's index has an empty
+    /// `message_index_offsets`, which the MCAP specification reads as "no message index" and
+    /// the mcap crate's `read_message_indexes` rejects (`BadIndex`). The Python `mcap` writer
+    /// never writes a chunk without messages either. Registering them with the first message
+    /// puts them in the same chunk as that message. A part that never gets a message
+    /// registers them in [`Self::finish`] instead (its one chunk then has no message).
+    #[inline]
+    fn ensure_channels(&mut self) -> Result<(), RecordError> {
+        if self.channels_written {
+            return Ok(());
+        }
+        self.write_channels()
+    }
+
+    #[cold]
+    fn write_channels(&mut self) -> Result<(), RecordError> {
+        let Some(mut mcap) = self.mcap.take() else {
+            return Err(RecordError::InvalidRequest(
+                "recording writer already failed".into(),
+            ));
+        };
         let meta = schema::channel_metadata();
         let register = |mcap: &mut mcap::Writer<Tracked<W>>,
                         topic: &str,
@@ -286,22 +324,23 @@ impl<W: Write + Seek> RecordingWriter<W> {
             let schema = mcap.add_schema(name, SCHEMA_ENCODING, text.as_bytes())?;
             mcap.add_channel(schema, topic, MESSAGE_ENCODING, &meta)
         };
-        for (i, (topic, name)) in STD_CHANNELS.iter().enumerate() {
-            let text = schema::schema_text(name).expect("standard schemas are known");
-            let id = register(&mut mcap, topic, name, text).map_err(|e| self.mcap_err(e))?;
-            self.std_ids[i] = id;
-        }
-        for (topic, name, text) in &self.extra_defs {
-            let id = register(&mut mcap, topic, name, text).map_err(|e| RecordError::Mcap {
-                path: self.path.clone(),
-                source: e,
-            })?;
-            if let Some(entry) = self.extra_ids.get_mut(topic) {
-                entry.0 = id;
+        let mut registered = || -> Result<(), mcap::McapError> {
+            for (i, (topic, name)) in STD_CHANNELS.iter().enumerate() {
+                let text = schema::schema_text(name).expect("standard schemas are known");
+                self.std_ids[i] = register(&mut mcap, topic, name, text)?;
             }
-        }
-        self.sequences.clear();
+            for (topic, name, text) in &self.extra_defs {
+                let id = register(&mut mcap, topic, name, text)?;
+                if let Some(entry) = self.extra_ids.get_mut(topic) {
+                    entry.0 = id;
+                }
+            }
+            Ok(())
+        };
+        let result = registered();
         self.mcap = Some(mcap);
+        result.map_err(|e| self.mcap_err(e))?;
+        self.channels_written = true;
         Ok(())
     }
 
@@ -359,6 +398,11 @@ impl<W: Write + Seek> RecordingWriter<W> {
     }
 
     fn close_current(&mut self) -> Result<(), RecordError> {
+        if self.mcap.is_none() {
+            return Ok(());
+        }
+        // A part without any message still lists every channel.
+        self.ensure_channels()?;
         let Some(mut mcap) = self.mcap.take() else {
             return Ok(());
         };
@@ -401,6 +445,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             ImuId::Imu1 => Std::Imu1,
             ImuId::Imu2 => Std::Imu2,
         };
+        self.ensure_channels()?;
         self.write_on(self.std_ids[which as usize], log_time)
     }
 
@@ -411,6 +456,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         log_time: TimestampNs,
     ) -> Result<(), RecordError> {
         msg::encode_encoder(&mut self.buf, s);
+        self.ensure_channels()?;
         self.write_on(self.std_ids[Std::Encoder as usize], log_time)
     }
 
@@ -421,6 +467,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         log_time: TimestampNs,
     ) -> Result<(), RecordError> {
         msg::encode_platforms(&mut self.buf, s);
+        self.ensure_channels()?;
         self.write_on(self.std_ids[Std::Platforms as usize], log_time)
     }
 
@@ -431,6 +478,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         log_time: TimestampNs,
     ) -> Result<(), RecordError> {
         msg::encode_control_point(&mut self.buf, s);
+        self.ensure_channels()?;
         self.write_on(self.std_ids[Std::ControlPoint as usize], log_time)
     }
 
@@ -445,6 +493,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         cdr: &[u8],
         log_time: TimestampNs,
     ) -> Result<(), RecordError> {
+        self.ensure_channels()?;
         if let Some(i) = STD_CHANNELS.iter().position(|(t, _)| *t == topic) {
             if STD_CHANNELS[i].1 != schema_name {
                 return Err(RecordError::InvalidRequest(format!(
@@ -537,6 +586,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
 
     /// Finish and hand back the stream (for [`RecordingWriter::new`] on in-memory buffers).
     pub fn into_inner(mut self) -> Result<W, RecordError> {
+        if self.mcap.is_some() {
+            self.ensure_channels()?;
+        }
         let Some(mut mcap) = self.mcap.take() else {
             return Err(RecordError::InvalidRequest(
                 "recording writer already failed".into(),
