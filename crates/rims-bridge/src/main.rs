@@ -59,6 +59,13 @@ enum Command {
         #[arg(long)]
         group: Option<String>,
     },
+    /// Write man pages and shell completions into a folder (packaging only).
+    #[cfg(feature = "gen-docs")]
+    #[command(hide = true)]
+    GenerateDocs {
+        /// Output folder (`man/`, `completions/` inside).
+        out: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -79,6 +86,11 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
+        #[cfg(feature = "gen-docs")]
+        Command::GenerateDocs { out } => {
+            rims_daemon::gen_docs::generate(<Cli as clap::CommandFactory>::command(), &out)
+                .with_context(|| out.display().to_string())
+        }
         Command::InitToken { config, group } => Config::load(&config)
             .map_err(|e| anyhow::anyhow!("{e}"))
             .and_then(|cfg| {

@@ -28,6 +28,8 @@ pub mod config;
 pub mod control;
 pub mod emulator;
 pub mod framing;
+#[cfg(feature = "gen-docs")]
+pub mod gen_docs;
 pub mod guided;
 pub mod hostclock;
 pub mod live;

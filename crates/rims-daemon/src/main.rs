@@ -71,26 +71,6 @@ enum Command {
     },
 }
 
-/// Write the man pages (one per command and subcommand) and the bash, zsh and fish
-/// completions of `cmd` into `out/man` and `out/completions` (for the Debian package).
-#[cfg(feature = "gen-docs")]
-fn generate_docs(mut cmd: clap::Command, out: &std::path::Path) -> std::io::Result<()> {
-    let name = cmd.get_name().to_string();
-    let man = out.join("man");
-    let completions = out.join("completions");
-    std::fs::create_dir_all(&man)?;
-    std::fs::create_dir_all(&completions)?;
-    clap_mangen::generate_to(cmd.clone(), &man)?;
-    for shell in [
-        clap_complete::Shell::Bash,
-        clap_complete::Shell::Zsh,
-        clap_complete::Shell::Fish,
-    ] {
-        clap_complete::generate_to(shell, &mut cmd, &name, &completions)?;
-    }
-    Ok(())
-}
-
 fn main() -> ExitCode {
     rims_daemon::logging::init();
     let cli = match Cli::try_parse() {
@@ -104,7 +84,7 @@ fn main() -> ExitCode {
     match cli.command {
         #[cfg(feature = "gen-docs")]
         Command::GenerateDocs { out } => {
-            match generate_docs(<Cli as clap::CommandFactory>::command(), &out) {
+            match rims_daemon::gen_docs::generate(<Cli as clap::CommandFactory>::command(), &out) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("error: {}: {e}", out.display());
