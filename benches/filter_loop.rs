@@ -14,24 +14,10 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use rims_core::filter::{RotationFilter, RotationFilterSpec};
 use std::hint::black_box;
 
-const FS_HZ: f64 = 1000.0;
-const FRAMES: usize = 4096;
+#[path = "common/filter_input.rs"]
+mod filter_input;
 
-/// Interleaved input: gravity-like constant plus a rotation-locked tone and noise-like terms.
-fn input(n_channels: usize) -> (Vec<f64>, Vec<f64>) {
-    let mut data = Vec::with_capacity(FRAMES * n_channels);
-    let mut rates = Vec::with_capacity(FRAMES);
-    let mut phase = 0.0_f64;
-    for i in 0..FRAMES {
-        let f_rot = 1.0 + 0.5 * (i as f64 * 1e-3).sin() + 1e-3 * ((i * 7919) % 13) as f64;
-        rates.push(f_rot);
-        phase += 2.0 * std::f64::consts::PI * f_rot / FS_HZ;
-        for ch in 0..n_channels {
-            data.push(9.81 * (ch % 2) as f64 + 0.05 * (phase + ch as f64).cos());
-        }
-    }
-    (data, rates)
-}
+use filter_input::{input, FRAMES, FS_HZ};
 
 fn filter_loop(c: &mut Criterion) {
     let mut g = c.benchmark_group("filter_loop");
