@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
 """Compare two outputs of the same command on two machines (x86-64 and aarch64).
 
-    compare_numbers.py json A.json B.json [REL]   JSON documents: same structure, same
-                                                  strings, numbers within REL relative
-    compare_numbers.py text A.txt B.txt [REL]     text: same words, numbers within REL
+    compare_numbers.py json A.json B.json [REL [ABS]]   JSON documents: same structure,
+                                                        same strings, numbers within REL
+                                                        relative or ABS absolute
+    compare_numbers.py text A.txt B.txt [REL [ABS]]     text: same words, numbers likewise
 
-REL defaults to 1e-9. Prints the largest relative difference; exits 1 on a mismatch.
+REL defaults to 1e-9, ABS to 0 (relative only). ABS is for values that are zero up to
+rounding (a coordinate of a few micrometres, whose last bits are a large share of it).
+Prints the largest relative difference and the largest absolute one among the values past
+REL; exits 1 on a mismatch.
 """
 import json
 import math
@@ -56,6 +60,7 @@ def text_items(t):
 def main():
     kind, fa, fb = sys.argv[1:4]
     limit = float(sys.argv[4]) if len(sys.argv) > 4 else 1e-9
+    floor = float(sys.argv[5]) if len(sys.argv) > 5 else 0.0
     ta, tb = open(fa).read(), open(fb).read()
     out = []
     if kind == "json":
@@ -70,7 +75,15 @@ def main():
     worst = max(out, default=(0.0, "-", None, None))
     print(f"{fa} vs {fb}: {len(out)} values ({numbers} numeric), largest relative difference "
           f"{worst[0]:.3g} at {worst[1]} ({worst[2]} vs {worst[3]})")
-    bad = [o for o in out if o[0] > limit]
+    past = [o for o in out if o[0] > limit]
+    bad = [o for o in past if not (isinstance(o[2], (int, float)) and isinstance(o[3], (int, float))
+                                   and abs(o[2] - o[3]) <= floor)]
+    if past:
+        worst_abs = max((abs(o[2] - o[3]) for o in past
+                         if isinstance(o[2], (int, float)) and isinstance(o[3], (int, float))),
+                        default=math.inf)
+        print(f"  {len(past)} values past {limit:g} relative, largest absolute difference among "
+              f"them {worst_abs:.3g} (limit {floor:g})")
     for o in bad[:10]:
         print(f"  MISMATCH {o[1]}: {o[2]} vs {o[3]} (relative {o[0]:.3g})")
     sys.exit(1 if bad else 0)
