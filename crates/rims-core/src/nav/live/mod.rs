@@ -86,7 +86,8 @@ pub struct LivePipeline {
     /// each epoch's front-end output goes here and the causal filter and navigators are
     /// skipped.
     pub(crate) front_log: Option<Vec<FrontEpoch>>,
-    /// The CPU has AVX2 and FMA ([`LivePipeline::drain`]).
+    /// The CPU has AVX2 and FMA ([`LivePipeline::drain`]; read on x86-64 only).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
     x86_64_v3: bool,
 }
 
