@@ -709,7 +709,7 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     let scenario = dir.path().join("short.toml");
     std::fs::write(
         &scenario,
-        "name = \"short-static\"\n[course]\ninitial_static_s = 30.0\n",
+        "name = \"short-static\"\n[course]\ninitial_static_s = 45.0\n",
     )
     .unwrap();
     let mut args = EMU_200HZ.to_vec();
@@ -754,9 +754,10 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
         let p = pos(&mut b);
         (p.0 - start.0).hypot(p.1 - start.1) > 1.0
     });
-    // The alignment was done before the trolley left: 30 s standing (from the emulator's
+    // The alignment was done before the trolley left: 45 s standing (from the emulator's
     // start, before the daemon's) cover the daemon's start on a loaded machine, the spin-up,
-    // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold.
+    // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold (30 s were
+    // not always enough with the whole suite running beside it).
     let banner = b.eval("document.getElementById('align').textContent");
     assert_eq!(banner, "OK to move");
 
