@@ -6,6 +6,9 @@
 * ZMEAN=1        ZUPT anchors: the mean mechanised velocity over each stop instead of the
                  velocity at the stop's boundary sample; ZMEAN=2: a line fitted over the stop,
                  evaluated at the boundary
+* LEVEL=m        the level: static (the initial static period's, held; default), linear
+                 (each stop's mean, linear between the stops' middles), prev (each segment
+                 the previous stop's), segconst (each segment the mean of its two stops')
 * JOINT=1        no band stop: per IMU, the trolley-frame horizontal specific force at each
                  stop is fitted as L + Rz(theta_i) b (level L, body-frame bias b, four
                  unknowns, TRIM_S seconds trimmed from each stop end), interpolated between
@@ -183,6 +186,26 @@ def process(rec):
     b_pair = float(np.mean(omega_motion[st]))
     level_pair = np.mean(f_pair[st], axis=0)
     level_single = np.mean(f_single[st], axis=0)
+    lv_mode = os.environ.get("LEVEL", "static")
+    if lv_mode != "static":
+        # per-stop levels (the initial static period's settled stretch, then each whole stop)
+        def per_stop(f):
+            mids, lv = [], []
+            for k_, (a_, b_) in enumerate(stops):
+                sl = st if k_ == 0 else slice(a_, b_ + 1)
+                mids.append(t_s[(a_ + b_) // 2])
+                lv.append(np.mean(f[sl], axis=0))
+            mids, lv = np.array(mids), np.array(lv)
+            if lv_mode == "linear":
+                return np.stack([np.interp(t_s, mids, lv[:, j]) for j in range(2)], axis=1)
+            out = np.tile(lv[0], (n, 1))
+            for k_ in range(len(stops) - 1):
+                seg = slice(stops[k_][0], stops[k_ + 1][0])
+                out[seg] = lv[k_] if lv_mode == "prev" else 0.5 * (lv[k_] + lv[k_ + 1])
+            out[stops[-1][0]:] = lv[-1]
+            return out
+        level_pair = per_stop(f_pair)
+        level_single = per_stop(f_single)
     if os.environ.get("JOINT") == "1":
         th2 = 2 * math.pi * interp(t_ns, rec["plat_t"], steps[:, 1]) / spr
         trim = int(round(float(os.environ.get("TRIM_S", "0.3")) * fs))

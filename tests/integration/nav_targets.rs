@@ -100,7 +100,7 @@ const GUARD: f64 = 1.3;
 /// Mean δ and heading drift (°/s) per method as the current code measures them here (the
 /// table this test prints; README "Accuracy").
 const MEASURED: [(Method, f64, f64); 5] = [
-    (Method::Zupt, 0.00319, 0.00056),
+    (Method::Zupt, 0.00316, 0.00056),
     (Method::RimsSingle, 0.00458, 0.0035),
     (Method::RimsPair, 0.00243, 0.00056),
     (Method::Encoder, 0.00109, 0.00056),

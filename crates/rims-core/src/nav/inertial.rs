@@ -77,14 +77,14 @@ impl InertialNav {
         Self {
             kind,
             mech: Mechanizer::new(p0, psi0),
-            err: ErrorState {
-                slope: 0.0,
-                gyro: BiasTracker::new(cfg.gyro_bias, false),
-                level: [
+            err: ErrorState::new(
+                BiasTracker::new(cfg.gyro_bias, false),
+                [
                     BiasTracker::new(cfg.level, false),
                     BiasTracker::new(cfg.level, false),
                 ],
-            },
+                kind != Kind::Single,
+            ),
             lines: ErrorLines::zero(),
             zaru,
             in_stop: false,

@@ -3,10 +3,13 @@
 //!
 //! * **Gyro**: at rest the heading-rate channel (`ω_motion` of the pair, or `ω_z,1 − θ̇_1` of
 //!   IMU1) reads only its error. It is modelled as `b + c·ω_rot`: a bias plus a sensitivity
-//!   to the platform rate (scale-factor mismatch of the two z gyros, which does not cancel in
-//!   the pair when the rate changes). During the initial static period — which covers the
-//!   platforms' spin-up — both are fitted by least squares ([`RateRegression`]); at later
-//!   stops `c` is kept and `b` re-measured.
+//!   to the platform rate (for the pair `(s₁ − s₂)/2`, half the difference of the two z-gyro
+//!   scale residuals, which does not cancel when the rate changes). `c` is one value for the
+//!   run, fitted on every stationary sample of every stop at whatever rate (the spin-up of
+//!   the initial static period, and every stop during which the rate changes), by pooling the
+//!   stops' within-stop regressions with a prior `c ~ N(0, σ_c²)` ([`RateSensitivity`]);
+//!   `b` is measured at every stop as the stop's mean of `y − c·ω_rot`. A stop at a rate the
+//!   pipeline judges unsteady still measures `b` (only the level needs a steady rate).
 //! * **Levelling**: at rest the trolley-frame horizontal specific force is the gravity leaked
 //!   by the tilt of the platform axes (`g·sin(tilt)`; body-frame biases and lever-arm terms
 //!   oscillate at `f_rot` and average out). Its mean is the level correction
@@ -88,6 +91,23 @@ impl RateRegression {
             count: n,
             residual_std: resid.sqrt(),
         })
+    }
+
+    /// Centred second moments of the pairs added: `(n, Σ(x − x̄)², Σ(x − x̄)(y − ȳ),
+    /// Σ(y − ȳ)²)`.
+    pub fn centred(&self) -> (f64, f64, f64, f64) {
+        if self.n < 1.0 {
+            return (0.0, 0.0, 0.0, 0.0);
+        }
+        let n = self.n;
+        let mx = self.sx / n;
+        let my = self.sy / n;
+        (
+            n,
+            (self.sxx - n * mx * mx).max(0.0),
+            self.sxy - n * mx * my,
+            (self.syy - n * my * my).max(0.0),
+        )
     }
 
     /// Mean of `y − slope·x` and its per-sample standard deviation, for a known slope.
@@ -369,26 +389,110 @@ impl BiasTrack {
     }
 }
 
+/// Prior standard deviation of the rate sensitivity `c` of the turn-rate error (rad/s per
+/// rad/s): a calibrated z gyro's scale residual is well below 1e-3, and so is the pair's
+/// `(s₁ − s₂)/2`; the prior only matters when the stops' rates hardly vary.
+pub const RATE_SENSITIVITY_SIGMA: f64 = 1e-3;
+
+/// The rate sensitivity `c` of the turn-rate error `b + c·ω_rot`, pooled over stops: each
+/// stop has its own `b`, all share `c`, so `c` is the ratio of the summed within-stop
+/// co-moments `Σ(x − x̄)(y − ȳ)` to the summed `Σ(x − x̄)²` plus the prior's weight
+/// `σ²/σ_c²` (`σ²` the per-sample variance of `y` about the stops' fits). Stops at one
+/// steady rate add almost nothing; the spin-up and stops at changing rates fix it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RateSensitivity {
+    sxx: f64,
+    sxy: f64,
+    /// Summed squared residuals about each stop's own least-squares line, and their count.
+    rss: f64,
+    dof: f64,
+}
+
+impl RateSensitivity {
+    /// Add one stop's pairs `(ω_rot, turn rate)`.
+    pub fn add(&mut self, reg: &RateRegression) {
+        let (n, sxx, sxy, syy) = reg.centred();
+        if n < 3.0 {
+            return;
+        }
+        self.sxx += sxx;
+        self.sxy += sxy;
+        let own = if sxx > 0.0 { sxy * sxy / sxx } else { 0.0 };
+        self.rss += (syy - own).max(0.0);
+        self.dof += n - 2.0;
+    }
+
+    /// The pooled `c` (0 before any stop, and while the stops show neither a spread of
+    /// rates nor of turn rates: noise-free constant signals leave `c` unobservable, and
+    /// 0/0 would make every later turn-rate error, and so the stop detector, NaN).
+    pub fn slope(&self) -> f64 {
+        if self.dof <= 0.0 {
+            return 0.0;
+        }
+        let var = self.rss / self.dof;
+        let den = self.sxx + var / (RATE_SENSITIVITY_SIGMA * RATE_SENSITIVITY_SIGMA);
+        if den > 0.0 {
+            self.sxy / den
+        } else {
+            0.0
+        }
+    }
+}
+
 /// Gyro + level error model of one inertial method.
 #[derive(Clone, Debug)]
 pub(crate) struct ErrorState {
     pub(crate) slope: f64,
+    /// The stops' evidence on `slope`.
+    pub(crate) sensitivity: RateSensitivity,
+    /// A slope known in advance (offline: pooled over the whole run first), used instead of
+    /// the running `sensitivity`.
+    pub(crate) fixed_slope: Option<f64>,
+    /// Whether `slope` is pooled over every stationary sample ([`RateSensitivity`]): the
+    /// pair's `(s₁ − s₂)/2`, which the spin-up and every stop at a changing rate show. A
+    /// single IMU's turn rate `ω_z,1 − θ̇_1` is a difference of a gyro and a step count, whose
+    /// timing offsets leave an error of `θ̈·Δt` while the platform accelerates: its model is
+    /// fitted on settled samples only.
+    pub(crate) pooled: bool,
     pub(crate) gyro: BiasTracker,
     pub(crate) level: [BiasTracker; 2],
 }
 
+impl ErrorState {
+    /// A model without measurements; `pooled`: see [`ErrorState::pooled`].
+    pub(crate) fn new(gyro: BiasTracker, level: [BiasTracker; 2], pooled: bool) -> Self {
+        Self {
+            slope: 0.0,
+            sensitivity: RateSensitivity::default(),
+            fixed_slope: None,
+            pooled,
+            gyro,
+            level,
+        }
+    }
+}
+
 pub(crate) struct StopAcc {
+    /// Every stationary sample `(ω_rot, turn rate)`.
     pub(crate) reg: RateRegression,
+    /// The settled ones only.
+    pub(crate) reg_settled: RateRegression,
+    /// Sum of the times of the settled gyro samples.
+    pub(crate) settled_t_sum: f64,
     pub(crate) level: Leveling,
+    /// Sum of the times of the gyro samples (every stationary one).
+    pub(crate) gyro_t_sum: f64,
+    /// Sum of the times of the level samples (the last settled stretch).
     pub(crate) t_sum: f64,
     pub(crate) n: f64,
 }
 
 impl StopAcc {
-    /// Add one stationary sample. The gyro regression takes every settled sample (also
-    /// those before a spin-up, which fix the rate sensitivity); the level only the last
-    /// contiguous settled stretch, since a body-frame bias is constant in the trolley frame
-    /// while the platform stands and averages out only once it turns steadily.
+    /// Add one stationary sample. The gyro regression takes every stationary sample, at
+    /// whatever rate (a changing rate is what fixes the rate sensitivity; the error model
+    /// holds at any rate); the level only the last contiguous settled stretch, since a
+    /// body-frame bias is constant in the trolley frame while the platform stands and
+    /// averages out only once it turns steadily.
     /// `settled`: whether the platform rate has settled at this sample
     /// ([`crate::nav::frontend::settled`]); `omega_rot_rad_s` the smoothed platform rate, `rate`
     /// the method's turn rate, `accel` its trolley-frame acceleration.
@@ -400,14 +504,13 @@ impl StopAcc {
         rate: f64,
         accel: [f64; 2],
     ) {
+        self.reg.add(omega_rot_rad_s, rate);
+        self.gyro_t_sum += t_s;
         if settled {
-            self.reg.add(omega_rot_rad_s, rate);
-            self.level.add(accel);
-            self.t_sum += t_s;
-            self.n += 1.0;
-        } else {
-            self.level = Leveling::default();
+            self.reg_settled.add(omega_rot_rad_s, rate);
+            self.settled_t_sum += t_s;
         }
+        self.add_level_settled(settled, t_s, accel);
     }
 
     /// [`StopAcc::add`] for the level only (a navigator whose turn rate is
@@ -420,13 +523,18 @@ impl StopAcc {
             self.n += 1.0;
         } else {
             self.level = Leveling::default();
+            self.t_sum = 0.0;
+            self.n = 0.0;
         }
     }
 
     pub(crate) fn new() -> Self {
         Self {
             reg: RateRegression::default(),
+            reg_settled: RateRegression::default(),
+            settled_t_sum: 0.0,
             level: Leveling::default(),
+            gyro_t_sum: 0.0,
             t_sum: 0.0,
             n: 0.0,
         }
@@ -462,35 +570,71 @@ pub struct AlignmentProgress {
 const RATE_SIGMA0: f64 = 1e-5;
 
 pub(crate) fn stop_update(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
+    if err.pooled {
+        gyro_update_pooled(err, acc, first, zaru);
+    } else {
+        gyro_update_settled(err, acc, first, zaru);
+    }
     if acc.n < 1.0 {
         return;
     }
     let t = acc.t_sum / acc.n;
-    if first || !err.gyro.is_initialised() {
-        // the initial alignment; when the first stop had no settled sample (a short initial
-        // static period) it happens at the first stop that has some; without a rate
-        // sensitivity fit (the rate-correlated error then stays in the bias) when the
-        // platform rate did not vary enough there
-        if let Some(fit) = acc.reg.fit(0.5) {
-            err.slope = fit.slope;
-            let r = (fit.residual_std.powi(2) / fit.count).max(1e-16);
-            err.gyro.update(t, fit.bias, r, RATE_SIGMA0);
-        } else if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
-            let r = (s * s / acc.reg.count()).max(1e-16);
-            err.gyro.update(t, m, r, RATE_SIGMA0);
-        }
-    } else if zaru {
-        if let Some((m, s)) = acc.reg.mean_with_slope(err.slope) {
-            let r = (s * s / acc.reg.count()).max(1e-16);
-            err.gyro.update(t, m, r, RATE_SIGMA0);
-        }
-    }
     if let Some((m, s)) = acc.level.mean() {
         for i in 0..2 {
             // samples after the rotation filter are correlated: inflate
             let r = (4.0 * s[i] * s[i] / acc.level.count()).max(1e-12);
             err.level[i].update(t, m[i], r, 0.0);
         }
+    }
+}
+
+/// [`stop_update`] of a pooled model ([`ErrorState::pooled`]): the initial alignment (at the
+/// first stop with stationary samples), then ZARU at every stop where enabled: the stop's
+/// samples join the evidence on `c`, and `b` is measured with the updated `c` on the stop's
+/// settled samples (on all of them when none is settled).
+fn gyro_update_pooled(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
+    let ng = acc.reg.count();
+    if ng >= 1.0 && (first || !err.gyro.is_initialised() || zaru) {
+        err.sensitivity.add(&acc.reg);
+        err.slope = err.fixed_slope.unwrap_or_else(|| err.sensitivity.slope());
+        // `b` where the rate is steady (there `b + c·ω_rot` holds whatever the error of
+        // `c`), at a stop without such samples from all of them
+        let settled = acc.reg_settled.count();
+        let (reg, n, t) = if settled >= 1.0 {
+            (&acc.reg_settled, settled, acc.settled_t_sum / settled)
+        } else {
+            (&acc.reg, ng, acc.gyro_t_sum / ng)
+        };
+        if let Some((m, s)) = reg.mean_with_slope(err.slope) {
+            let r = (s * s / n).max(1e-16);
+            err.gyro.update(t, m, r, RATE_SIGMA0);
+        }
+    }
+}
+
+/// [`stop_update`] of a model on settled samples: the initial alignment at the first stop
+/// with settled samples (`b` and, when the settled rates vary by more than 0.5 rad/s, `c` by
+/// least squares), then, where ZARU applies, `b` re-measured at each stop with that `c`.
+fn gyro_update_settled(err: &mut ErrorState, acc: &StopAcc, first: bool, zaru: bool) {
+    let reg = &acc.reg_settled;
+    let ng = reg.count();
+    if ng < 1.0 {
+        return;
+    }
+    let t = acc.settled_t_sum / ng;
+    if first || !err.gyro.is_initialised() {
+        if let Some(fit) = reg.fit(0.5) {
+            err.slope = fit.slope;
+            let r = (fit.residual_std.powi(2) / fit.count).max(1e-16);
+            err.gyro.update(t, fit.bias, r, RATE_SIGMA0);
+            return;
+        }
+    } else if !zaru {
+        return;
+    }
+    if let Some((m, s)) = reg.mean_with_slope(err.slope) {
+        let r = (s * s / ng).max(1e-16);
+        err.gyro.update(t, m, r, RATE_SIGMA0);
     }
 }
 
@@ -587,6 +731,27 @@ mod tests {
         // small-angle: leakage about x (roll) appears on y, about y (pitch) on x
         assert!((tilt[1] - roll).abs() < 1e-9, "{}", tilt[1]);
         assert!((tilt[0] + pitch).abs() < 1e-9, "{}", tilt[0]);
+    }
+
+    /// Noise-free stops at one constant rate show no spread at all: `c` is unobservable and
+    /// stays 0 (not 0/0), with a spin-up it is found exactly.
+    #[test]
+    fn pooled_rate_sensitivity_of_constant_signals_is_zero_not_nan() {
+        let mut flat = RateRegression::default();
+        for _ in 0..2000 {
+            flat.add(std::f64::consts::TAU, 0.0);
+        }
+        let mut sens = RateSensitivity::default();
+        sens.add(&flat);
+        assert_eq!(sens.slope(), 0.0);
+        let c = 3.0e-5;
+        let mut spin = RateRegression::default();
+        for k in 0..2000 {
+            let w = (k as f64 / 500.0).min(1.0) * std::f64::consts::TAU;
+            spin.add(w, 1e-4 + c * w);
+        }
+        sens.add(&spin);
+        assert!((sens.slope() - c).abs() < 1e-12, "{}", sens.slope());
     }
 
     #[test]

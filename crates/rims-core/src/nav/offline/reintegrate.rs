@@ -322,38 +322,53 @@ pub(super) fn reintegrate(
     let cfg = st.cfg;
     let flags = st.flags;
     let zaru = kind != Kind::Single || cfg.zaru_single;
-    let mut err = ErrorState {
-        slope: 0.0,
-        gyro: BiasTracker::new(cfg.gyro_bias, true),
-        level: [
+    let mut err = ErrorState::new(
+        BiasTracker::new(cfg.gyro_bias, true),
+        [
             BiasTracker::new(cfg.level, true),
             BiasTracker::new(cfg.level, true),
         ],
-    };
-    // stop measurements
-    let mut k = 0;
-    let mut stop_no = 0;
-    while k < n {
-        if !flags[k] {
-            k += 1;
-            continue;
+        kind != Kind::Single,
+    );
+    // stop measurements, twice: the first pass pools the rate sensitivity `c` over every
+    // stop whose bias is measured, the second measures each stop's bias with that `c`
+    for pass in 0..2 {
+        let mut k = 0;
+        let mut stop_no = 0;
+        while k < n {
+            if !flags[k] {
+                k += 1;
+                continue;
+            }
+            let mut acc = StopAcc::new();
+            while k < n && flags[k] {
+                let r = method_rate(kind, &st.fronts.get(k));
+                let x = st.input(k);
+                let a = method_accel(kind, &x);
+                acc.add(
+                    settled(&x, cfg.settle_s, cfg.settle_periods),
+                    x.front.omega_rot_smoothed_rad_s,
+                    st.ts(k),
+                    r,
+                    a,
+                );
+                k += 1;
+            }
+            stop_update(&mut err, &acc, stop_no == 0, zaru);
+            stop_no += 1;
         }
-        let mut acc = StopAcc::new();
-        while k < n && flags[k] {
-            let r = method_rate(kind, &st.fronts.get(k));
-            let x = st.input(k);
-            let a = method_accel(kind, &x);
-            acc.add(
-                settled(&x, cfg.settle_s, cfg.settle_periods),
-                x.front.omega_rot_smoothed_rad_s,
-                st.ts(k),
-                r,
-                a,
+        if pass == 0 {
+            let slope = err.slope;
+            err = ErrorState::new(
+                BiasTracker::new(cfg.gyro_bias, true),
+                [
+                    BiasTracker::new(cfg.level, true),
+                    BiasTracker::new(cfg.level, true),
+                ],
+                kind != Kind::Single,
             );
-            k += 1;
+            err.fixed_slope = Some(slope);
         }
-        stop_update(&mut err, &acc, stop_no == 0, zaru);
-        stop_no += 1;
     }
     let track =
         |b: &BiasTracker| BiasTrack::new(b.smooth().into_iter().map(|(t, b, _)| (t, b)).collect());
