@@ -16,8 +16,12 @@
 //! ```
 //!
 //! Propagation runs every IMU epoch; measurements are applied at block boundaries
-//! (`block_s`, default 0.1 s): at stops ZUPT (`v = 0`) and, over blocks where the platform
-//! rate has settled, ZARU (the mean turn rate is `b_g + c·ω_rot`); the encoder's distance
+//! (`block_s`, default 0.1 s): at stops ZUPT (`v = 0`) and ZARU (the block's mean turn rate
+//! is `b_g + c·ω_rot`) over blocks whose platform rate has settled, and over every block of
+//! a later stop that has no settled block (a rate that keeps changing); at a stop with
+//! settled blocks (the initial static period, a rate step during a stop) the unsettled ones
+//! are differenced instead, and the change of the turn rate measures `c` alone (times the
+//! change of `ω_rot`: the rate transients are no evidence on `b_g`); the encoder's distance
 //! over the block against the block's forward displacement `u(ψ)ᵀ(p − p_c)`, and the
 //! non-holonomic constraint (no sideways displacement `u⊥(ψ)ᵀ(p − p_c)`), every
 //! displacement projected on the heading at the middle of its epoch. The clone makes both
@@ -204,8 +208,9 @@ pub struct FusedInput {
     /// accelerations carry transients and a standing platform's bias is not averaged out:
     /// when the rate settles (this turning true) the accelerometer-bias states are reset to
     /// their prior once, forgetting what they learnt from the transient. A rate that keeps
-    /// changing (never "settled") does not reset them: the retuned filter tracks it. ZARU
-    /// uses only blocks whose every epoch has a settled rate, as the static alignment does.
+    /// changing (never "settled") does not reset them: the retuned filter tracks it. At a
+    /// stop with settled blocks ZARU uses only those; the others measure the rate
+    /// sensitivity alone (see the module docs).
     pub rate_settled: bool,
 }
 
@@ -374,6 +379,13 @@ pub struct FusedFilter {
     last_enc: Option<f64>,
     /// `rate_settled` of the previous epoch (the reset happens on its rising edge).
     rate_was_settled: bool,
+    /// A block with motion has ended: the initial static period is over.
+    moved: bool,
+    /// The current stop has had a block with a settled rate.
+    stop_settled: bool,
+    /// The previous block's mean turn rate, mean platform rate and length (s), when it stood
+    /// in the current stop (the rate-sensitivity measurement differences consecutive blocks).
+    prev_still: Option<(f64, f64, f64)>,
     /// Trolley-frame position of the point whose acceleration the input is (the baseline's
     /// midpoint), m; its turning terms are removed to navigate the trolley origin.
     point_m: [f64; 2],
@@ -440,6 +452,9 @@ impl FusedFilter {
             prev_a_nav: None,
             last_enc: None,
             rate_was_settled: false,
+            moved: false,
+            stop_settled: false,
+            prev_still: None,
             point_m: [0.0; 2],
             turn_smooth: OnePole::new(TURN_RATE_SMOOTHING_S),
             prev_turn: None,
@@ -642,15 +657,36 @@ impl FusedFilter {
                 self.update(&h, y, self.cfg.zupt_sigma_m_s.powi(2));
             }
         }
-        if acc.all_still && acc.all_settled {
-            // ZARU: mean turn rate at rest = b_g + c·ω_rot (not during a spin-up, whose rate
-            // transients the model does not hold)
-            let wrot = acc.sum_wrot / n;
-            let mut h = Vecn::zeros();
-            h[IBG] = 1.0;
-            h[IC] = wrot;
-            let y = acc.sum_w / n - self.state.gyro_bias_rad_s - self.state.rate_coeff * wrot;
-            self.update(&h, y, self.gyro_q / t);
+        if acc.all_still {
+            let (w, wrot) = (acc.sum_w / n, acc.sum_wrot / n);
+            self.stop_settled |= acc.all_settled;
+            if acc.all_settled || (self.moved && !self.stop_settled) {
+                // ZARU: mean turn rate at rest = b_g + c·ω_rot, at a settled rate and, at a
+                // stop after the initial static period without a settled block so far, at
+                // whatever rate (a rate that keeps changing never settles, and its stops are
+                // the only evidence on b_g and c)
+                let mut h = Vecn::zeros();
+                h[IBG] = 1.0;
+                h[IC] = wrot;
+                let y = w - self.state.gyro_bias_rad_s - self.state.rate_coeff * wrot;
+                self.update(&h, y, self.gyro_q / t);
+            } else if let Some((w0, wrot0, t0)) = self.prev_still {
+                // a rate change (the spin-up, a rate step) during a stop that has or will
+                // have settled blocks: its transients (timing offsets times the platform's
+                // angular acceleration) are no evidence on b_g, but the change of the turn
+                // rate between consecutive blocks is c times the change of ω_rot (b_g and a
+                // slowly varying transient cancel)
+                let dw = wrot - wrot0;
+                let mut h = Vecn::zeros();
+                h[IC] = dw;
+                let y = (w - w0) - self.state.rate_coeff * dw;
+                self.update(&h, y, self.gyro_q / t + self.gyro_q / t0);
+            }
+            self.prev_still = Some((w, wrot, t));
+        } else {
+            self.moved = true;
+            self.stop_settled = false;
+            self.prev_still = None;
         }
         // no encoder update over a block with a gap in the encoder (a held distance is not a
         // standstill)
@@ -871,6 +907,72 @@ mod tests {
             step(&mut f, true);
         }
         assert!(f.p[(IBA, IBA)] < 0.01 * after_reset);
+    }
+
+    /// The turn-rate error model `b_g + c·ω_rot` at stops: a spin-up transient in the initial
+    /// static period (the turn rate off by up to 3e-4 rad/s while the rate ramps) does not reach
+    /// `b_g` (the ramp's blocks are differenced: `c` only); a later stop at a rate that keeps
+    /// changing (never settled) measures `b_g` and `c` (ZARU on every block), and a rate ramp
+    /// during a stop that has settled blocks again leaves `b_g` alone.
+    #[test]
+    fn zaru_measures_the_bias_where_the_rate_settles_or_never_does() {
+        let dt = 0.01;
+        let (b, c) = (2e-4, 3e-4);
+        let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0);
+        let mut step = |f: &mut FusedFilter, w_rot: f64, extra: f64, still: bool, settled| {
+            f.step(&FusedInput {
+                dt_s: dt,
+                omega_motion_rad_s: b + c * w_rot + extra,
+                omega_rot_rad_s: w_rot,
+                accel_trolley_m_s2: [0.0; 2],
+                encoder_m: None,
+                stationary: still,
+                rate_settled: settled,
+            })
+        };
+        let tau = std::f64::consts::TAU;
+        // spin-up over 3 s with a transient, then 20 s settled
+        let bump = |k: usize| 3e-4 * (std::f64::consts::PI * k as f64 / 300.0).sin();
+        for k in 0..300 {
+            step(&mut f, tau * k as f64 / 300.0, bump(k), true, false);
+        }
+        for _ in 0..2000 {
+            step(&mut f, tau, 0.0, true, true);
+        }
+        let s = f.state;
+        assert!(
+            (s.gyro_bias_rad_s + s.rate_coeff * tau - (b + c * tau)).abs() < 2e-6,
+            "{s:?}"
+        );
+        // move for 1 s, then a stop at a swinging rate (never settled): b_g and c from it
+        for _ in 0..100 {
+            step(&mut f, tau, 0.0, false, true);
+        }
+        for k in 0..1000 {
+            let w = tau * (1.0 + 0.3 * (k as f64 * dt * 0.5).sin());
+            step(&mut f, w, 0.0, true, false);
+        }
+        let s = f.state;
+        assert!((s.gyro_bias_rad_s - b).abs() < 5e-6, "{s:?}");
+        assert!((s.rate_coeff - c).abs() < 1e-6, "{s:?}");
+        // move again; a stop that settles, then a ramp with a transient: b_g stays
+        for _ in 0..100 {
+            step(&mut f, tau, 0.0, false, true);
+        }
+        for _ in 0..300 {
+            step(&mut f, tau, 0.0, true, true);
+        }
+        for k in 0..300 {
+            step(
+                &mut f,
+                tau * (1.0 + 0.3 * k as f64 / 300.0),
+                bump(k),
+                true,
+                false,
+            );
+        }
+        let s2 = f.state;
+        assert!((s2.gyro_bias_rad_s - b).abs() < 5e-6, "{s2:?}");
     }
 
     /// The trolley turns on the spot about its origin; the input is the acceleration of the
