@@ -132,6 +132,37 @@ impl QuietDetector {
         }
     }
 
+    /// Raise the accelerometer thresholds above the white noise of the tested acceleration
+    /// (`accel_noise_m_s2_sqrt_hz`, its density per axis; `None`: unknown, the configured
+    /// thresholds stay). A still sensor's window then passes the tests whatever its noise: the
+    /// spread test (before the level is known) needs at least 1.5 × the two axes' expected
+    /// window standard deviation `√2·σ` (a window's sample standard deviation scatters by
+    /// about 10 %), the mean test 4 × the standard deviation `σ/√n` of a window mean per
+    /// axis (a false "moving" about once in e⁸ windows), with `σ = density·√(1/dt)` the
+    /// per-sample noise. Without this a noisy sensor (10 × the default white noise) breaks
+    /// the initial static period into pieces, and a navigator aligned once (`rims_single`)
+    /// aligns on the first piece alone.
+    pub fn with_accel_noise(mut self, accel_noise_m_s2_sqrt_hz: Option<f64>, dt_s: f64) -> Self {
+        if let (Some(d), true) = (accel_noise_m_s2_sqrt_hz, dt_s > 0.0) {
+            let sigma = d / dt_s.sqrt();
+            let n = (2 * self.half + 1) as f64;
+            let c = &mut self.cfg;
+            c.accel_std_threshold_m_s2 = c
+                .accel_std_threshold_m_s2
+                .max(1.5 * std::f64::consts::SQRT_2 * sigma);
+            c.accel_threshold_m_s2 = c.accel_threshold_m_s2.max(4.0 * sigma / n.sqrt());
+        }
+        self
+    }
+
+    /// The accelerometer thresholds in use `(mean test, spread test)`, m/s².
+    pub fn accel_thresholds_m_s2(&self) -> (f64, f64) {
+        (
+            self.cfg.accel_threshold_m_s2,
+            self.cfg.accel_std_threshold_m_s2,
+        )
+    }
+
     /// The look-ahead (latency) in samples: the flag for sample `j − lag()` is known once
     /// sample `j` was pushed.
     pub fn lag(&self) -> usize {
@@ -401,6 +432,54 @@ mod tests {
         let c = acc.position_correction(drift);
         assert!((p_uncorr[0] - c[0] - p[n - 1][0]).abs() < 1e-12);
         assert!((p_uncorr[1] - c[1] - p[n - 1][1]).abs() < 1e-12);
+    }
+
+    /// A still, noisy sensor (10 × the default white noise, about 0.07 m/s² per sample
+    /// and axis): with the configured thresholds alone its initial static period breaks
+    /// into pieces; with thresholds above its noise it is one stop.
+    #[test]
+    fn noise_aware_thresholds_keep_a_noisy_static_period_whole() {
+        use proptest::prelude::RngCore;
+        use proptest::test_runner::{RngAlgorithm, TestRng};
+        let dt = 0.01;
+        let density = 7.07e-3;
+        let sigma = density / dt.sqrt();
+        let stops_of = |d: QuietDetector| {
+            let mut d = d;
+            let mut rng = TestRng::deterministic_rng(RngAlgorithm::ChaCha);
+            // Irwin–Hall: twelve uniforms minus 6 is close to a unit normal
+            let mut normal = || {
+                (0..12)
+                    .map(|_| (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+                    .sum::<f64>()
+                    - 6.0
+            };
+            let (mut flags, mut pieces, mut prev) = (0usize, 0usize, false);
+            for _ in 0..2000 {
+                let a = [sigma * normal(), sigma * normal()];
+                if let Some(f) = d.push(a, 0.0, None, None, true, 0.0) {
+                    flags += usize::from(f);
+                    pieces += usize::from(f && !prev);
+                    prev = f;
+                }
+            }
+            (pieces, flags)
+        };
+        let cfg = StopConfig::default();
+        let (pieces, _) = stops_of(QuietDetector::new(cfg, dt));
+        assert!(pieces != 1, "{pieces}");
+        let aware = QuietDetector::new(cfg, dt).with_accel_noise(Some(density), dt);
+        let (m, s) = aware.accel_thresholds_m_s2();
+        assert!(m > 0.039 && s > 0.14, "{m} {s}");
+        let (pieces, flags) = stops_of(aware);
+        assert_eq!(pieces, 1);
+        assert!(flags > 1900, "{flags}");
+        // the default sensor's noise leaves the configured thresholds as they are
+        let quiet = QuietDetector::new(cfg, dt).with_accel_noise(Some(7.07e-4), dt);
+        assert_eq!(
+            quiet.accel_thresholds_m_s2(),
+            (cfg.accel_threshold_m_s2, cfg.accel_std_threshold_m_s2)
+        );
     }
 
     #[test]

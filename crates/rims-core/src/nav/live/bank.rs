@@ -165,6 +165,9 @@ pub(crate) struct NavCore {
     fused_setup: FusedSetup,
     t0: Option<TimestampNs>,
     cfg_stop: StopConfig,
+    /// The density of the pair mean's acceleration noise (configured or from the setup),
+    /// which the stop detector's thresholds must clear ([`QuietDetector::with_accel_noise`]).
+    detector_accel_noise: Option<f64>,
     /// IMU2 is present (without it only `rims_single` runs).
     has_pair: bool,
     /// Run the fused filter.
@@ -233,6 +236,7 @@ impl NavBank {
             },
             t0: None,
             cfg_stop: cfg.stop,
+            detector_accel_noise: accel_noise,
             has_pair,
             live_fused: cfg.live_fused && mode == BankMode::Live,
             flags_only: mode == BankMode::StopFlags,
@@ -254,7 +258,7 @@ impl NavBank {
     /// for a sink that keeps them.
     pub(crate) fn init(&mut self, dt_s: f64, keep: usize) {
         let c = &mut self.core;
-        let d = QuietDetector::new(c.cfg_stop, dt_s);
+        let d = QuietDetector::new(c.cfg_stop, dt_s).with_accel_noise(c.detector_accel_noise, dt_s);
         self.delay = Ring::new(2 * d.lag() + 4 + keep, LiveEstimate::blank());
         self.keep_capacity = keep;
         c.dt_s = dt_s;
