@@ -919,7 +919,7 @@ mod tests {
         let dt = 0.01;
         let (b, c) = (2e-4, 3e-4);
         let mut f = FusedFilter::new(KalmanConfig::default(), [0.0; 2], 0.3, dt, 1e-3, 1e-4, 0);
-        let mut step = |f: &mut FusedFilter, w_rot: f64, extra: f64, still: bool, settled| {
+        let step = |f: &mut FusedFilter, w_rot: f64, extra: f64, still: bool, settled| {
             f.step(&FusedInput {
                 dt_s: dt,
                 omega_motion_rad_s: b + c * w_rot + extra,

@@ -439,9 +439,9 @@ mod tests {
     /// into pieces; with thresholds above its noise it is one stop.
     #[test]
     fn noise_aware_thresholds_keep_a_noisy_static_period_whole() {
-        use proptest::prelude::RngCore;
+        use proptest::prelude::Rng;
         use proptest::test_runner::{RngAlgorithm, TestRng};
-        let dt = 0.01;
+        let dt: f64 = 0.01;
         let density = 7.07e-3;
         let sigma = density / dt.sqrt();
         let stops_of = |d: QuietDetector| {
