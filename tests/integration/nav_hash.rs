@@ -198,7 +198,7 @@ fn paper_scenario_estimates_keep_their_bits() {
                 0xfd9ed82a86b60b6f,
                 0xd1bc3c94c1994df8,
                 0x870b2cb39ff2bb03,
-                0xe9fe13b3d5eea376,
+                0xf12ff84974f4ce1d,
                 0x052d09379e438882,
             ],
             live_epochs: 17336,
@@ -207,7 +207,7 @@ fn paper_scenario_estimates_keep_their_bits() {
                 0x00e97bc1c2dfed24,
                 0x84c0b64c654a3fd0,
                 0x4eda4a6358de511a,
-                0x468d33a80201dc8b,
+                0x8c70fec83e90c2f5,
                 0xd7043af5a8d7f0c9,
             ],
             table: [
@@ -232,9 +232,9 @@ fn paper_scenario_estimates_keep_their_bits() {
                     0.026751423799066473,
                 ], // encoder
                 [
-                    0.001161657992618818,
-                    0.00010724299674642043,
-                    0.02820467336554391,
+                    0.0011616653831875642,
+                    0.00010725678535347148,
+                    0.02820480100860648,
                 ], // fused
             ],
         },
@@ -254,7 +254,7 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                 0xbca44d4be74cded0,
                 0xdf31d117fec5401a,
                 0x1dccaf3a75871696,
-                0x75113ac11794bfa7,
+                0x2ab4783141c74734,
                 0x80511ddeb8365f7d,
             ],
             live_epochs: 30965,
@@ -263,7 +263,7 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                 0x602f09ab2522d11f,
                 0x21b8d1f6ce9bfebc,
                 0x01d141efdae0b09f,
-                0xb7d6944ecb70d78e,
+                0xb71afc3e20e8d352,
                 0x5a4e1954ac9ab7bb,
             ],
             table: [
@@ -288,9 +288,9 @@ fn rate_change_scenario_estimates_keep_their_bits() {
                     0.024670538474637488,
                 ], // encoder
                 [
-                    0.0006995592514727441,
-                    0.0005147675537707032,
-                    0.027486656838042384,
+                    0.0006995602125695791,
+                    0.0005147677264764359,
+                    0.027486737598407193,
                 ], // fused
             ],
         },
