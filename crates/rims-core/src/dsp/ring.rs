@@ -72,7 +72,7 @@ impl<T: Copy> Ring<T> {
     }
 
     /// Append; when full, the oldest item is dropped and returned.
-    #[inline]
+    #[inline(always)]
     pub fn push(&mut self, v: T) -> Option<T> {
         let dropped = if self.is_full() {
             let old = *self.at(self.head);

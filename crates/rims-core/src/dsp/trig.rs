@@ -94,7 +94,7 @@ pub(crate) fn sin_cos2_reduced_lanes(r: F2, k_round: F2) -> (F2, F2) {
 use crate::dsp::lanes::F2;
 
 /// [`kernel`] in both lanes at once: the same operations lane by lane, so the same bits.
-#[inline]
+#[inline(always)]
 pub(crate) fn kernel_lanes(r: F2) -> (F2, F2) {
     let k = F2::splat;
     let z = r * r;

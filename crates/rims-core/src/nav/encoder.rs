@@ -121,7 +121,7 @@ impl LiveEncoder {
     }
 
     /// One epoch: the encoder method's pose.
-    #[inline]
+    #[inline(always)]
     pub fn step(&mut self, x: &LiveEncoderEpoch) -> Pose {
         let [c, s] = x.heading_unit;
         let (dn, v) = match (self.last_m, x.fresh) {

@@ -205,7 +205,7 @@ impl QuietDetector {
     }
 
     /// The tests on the full window whose newest sample is `newest`.
-    #[inline]
+    #[inline(always)]
     fn verdict(
         &mut self,
         newest: WinSample,

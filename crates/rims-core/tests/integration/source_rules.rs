@@ -22,8 +22,10 @@ const TRICKS_ALLOWED: [&str; 4] = [
 
 /// Per-epoch stage functions the live drain's AVX2 copy must inline to compile them for
 /// AVX2 (`nav/live/mod.rs`, `LivePipeline::drain_one`): `#[inline(always)]` is allowed on
-/// these and nothing else outside [`TRICKS_ALLOWED`].
-const DRAIN_INLINED: [(&str, &str); 27] = [
+/// these and nothing else outside [`TRICKS_ALLOWED`]. The last four are helpers that LLVM
+/// would leave out of line there (it takes their call sites for cold): each inlined saves
+/// 1–2.3 % of the drain's instructions and more of its time (docs/architecture.md).
+const DRAIN_INLINED: [(&str, &str); 31] = [
     ("nav/time_align.rs", "bracket_imu"),
     ("nav/time_align.rs", "interp_rotated"),
     ("nav/platform.rs", "sin_cos2"),
@@ -51,6 +53,10 @@ const DRAIN_INLINED: [(&str, &str); 27] = [
     ("nav/live/bank.rs", "push_with"),
     ("nav/live/bank.rs", "take_ref"),
     ("nav/live/bank.rs", "flush_with"),
+    ("dsp/trig.rs", "kernel_lanes"),
+    ("dsp/ring.rs", "push"),
+    ("nav/zupt.rs", "verdict"),
+    ("nav/encoder.rs", "step"),
 ];
 
 /// The name of the first function declared at or after line `from`.
