@@ -81,6 +81,8 @@ pub const RUN_QUEUE_CAPACITY: usize = 8;
 const RUN_REPLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// Period of the `status` lines of a watch.
 const WATCH_STATUS_PERIOD: Duration = Duration::from_secs(1);
+/// A watcher's lines are written in one batch this often (the push stream's added latency).
+pub const WATCH_FLUSH_PERIOD: Duration = Duration::from_millis(20);
 
 /// `[control]` in the daemon configuration.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -558,7 +560,7 @@ fn serve_client(mut s: UnixStream, ctx: &Context, timeout: Duration) -> io::Resu
     loop {
         match reader.next(&mut s, timeout)? {
             Line::Complete(line) => match watch_request(&line) {
-                Some(Ok(topics)) => return watch(s, ctx, topics, timeout),
+                Some(Ok(topics)) => return watch(s, ctx, topics),
                 Some(Err(e)) => s.write_all(error_reply(&e).as_bytes())?,
                 None => {
                     let reply = handle_line(&line, ctx);
@@ -658,9 +660,14 @@ fn watch_request(line: &[u8]) -> Option<Result<Topics, String>> {
     Some(Ok(topics))
 }
 
-/// Stream the push topics to `s` until the client leaves, a write times out, or the
-/// publishers drop this watcher for falling behind.
-fn watch(mut s: UnixStream, ctx: &Context, topics: Topics, timeout: Duration) -> io::Result<()> {
+/// Stream the push topics to `s` until the client leaves, a write times out (the socket's
+/// write timeout, `client_timeout_s`), or the publishers drop this watcher for falling behind.
+///
+/// The thread wakes every [`WATCH_FLUSH_PERIOD`], takes every line queued meanwhile with
+/// `try_recv` and writes them with one `write`: it never blocks on the queue, so a
+/// publisher's `try_send` never has to wake it (no futex call per line on the writer and
+/// live threads), and the socket costs one system call per period instead of one per line.
+fn watch(mut s: UnixStream, ctx: &Context, topics: Topics) -> io::Result<()> {
     let sub = ctx.push.subscribe(topics, WATCH_QUEUE_CAPACITY);
     let result = (|| {
         s.write_all(
@@ -670,35 +677,62 @@ fn watch(mut s: UnixStream, ctx: &Context, topics: Topics, timeout: Duration) ->
             )
             .as_bytes(),
         )?;
+        let wants_status = topics.contains(Topic::Status);
+        // at most the queue's capacity of lines between two writes: bounded
+        let mut batch: Vec<u8> = Vec::with_capacity(16 * 1024);
         let mut next_status = Instant::now();
+        let mut last_write = Instant::now();
+        let mut next_tick = Instant::now();
         loop {
+            let mut left = false;
+            loop {
+                match sub.rx.try_recv() {
+                    Ok(line) => batch.extend_from_slice(line.as_bytes()),
+                    Err(crossbeam_channel::TryRecvError::Empty) => break,
+                    Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                        left = true;
+                        break;
+                    }
+                }
+            }
             if sub.dropped.load(Ordering::Relaxed) {
-                let _ = s.write_all(
+                // the lines queued before the drop go out first, then the reason
+                batch.extend_from_slice(
                     b"{\"topic\":\"dropped\",\"reason\":\"the watcher fell behind (its queue was full); reconnect\"}\n",
                 );
+                let _ = s.write_all(&batch);
                 return Ok(());
             }
             let now = Instant::now();
-            if topics.contains(Topic::Status) && now >= next_status {
+            if wants_status && now >= next_status {
                 next_status = now + WATCH_STATUS_PERIOD;
-                let mut line = json!({"topic": "status", "status": status_json(ctx)}).to_string();
-                line.push('\n');
-                s.write_all(line.as_bytes())?;
+                serde_json::to_writer(
+                    &mut batch,
+                    &json!({"topic": "status", "status": status_json(ctx)}),
+                )
+                .map_err(io::Error::other)?;
+                batch.push(b'\n');
             }
-            let wait = if topics.contains(Topic::Status) {
-                next_status.saturating_duration_since(Instant::now())
+            if batch.is_empty() && !wants_status && now - last_write >= WATCH_STATUS_PERIOD {
+                // a keep-alive that also finds a client that has left
+                batch.extend_from_slice(b"{\"topic\":\"idle\"}\n");
+            }
+            if !batch.is_empty() {
+                s.write_all(&batch)?;
+                batch.clear();
+                last_write = Instant::now();
+            }
+            if left {
+                // the publishers are gone (the daemon is stopping)
+                return Ok(());
+            }
+            next_tick += WATCH_FLUSH_PERIOD;
+            let now = Instant::now();
+            if next_tick > now {
+                std::thread::sleep(next_tick - now);
             } else {
-                WATCH_STATUS_PERIOD
-            };
-            match sub.rx.recv_timeout(wait.min(timeout)) {
-                Ok(line) => s.write_all(line.as_bytes())?,
-                Err(crossbeam_channel::RecvTimeoutError::Timeout) => {
-                    if !topics.contains(Topic::Status) {
-                        // a keep-alive that also finds a client that has left
-                        s.write_all(b"{\"topic\":\"idle\"}\n")?;
-                    }
-                }
-                Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Ok(()),
+                // a write that blocked for a while: no burst of catch-up ticks
+                next_tick = now;
             }
         }
     })();
@@ -1122,6 +1156,100 @@ mod tests {
         let v = reply(&c, "{\"cmd\":\"mark\",\"id\":1}");
         assert_eq!(v["ok"], false);
         assert!(v["error"].as_str().unwrap().contains("not recording"));
+    }
+
+    /// A watcher on a served socket: the `watch` reply read, the stream handed back.
+    fn watcher(dir: &Path, timeout_s: f64) -> (Server, Arc<Push>, io::BufReader<UnixStream>) {
+        use io::BufRead as _;
+        let (c, rx) = ctx();
+        std::mem::forget(rx);
+        let push = Arc::clone(&c.push);
+        let cfg = ControlConfig {
+            socket: dir.join("c.sock"),
+            client_timeout_s: timeout_s,
+            ..ControlConfig::default()
+        };
+        let server = Server::start(&cfg, c).unwrap();
+        let mut s = UnixStream::connect(&cfg.socket).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        s.write_all(b"{\"cmd\":\"watch\",\"topics\":[\"mark\"]}\n")
+            .unwrap();
+        let mut r = io::BufReader::new(s);
+        let mut line = String::new();
+        r.read_line(&mut line).unwrap();
+        assert!(line.starts_with("{\"ok\":true,\"watch\""), "{line}");
+        let t0 = Instant::now();
+        while push.watchers() == 0 {
+            assert!(
+                t0.elapsed() < Duration::from_secs(5),
+                "the watcher subscribes"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        (server, push, r)
+    }
+
+    #[test]
+    fn a_watch_gets_every_line_in_order_in_batches() {
+        use io::BufRead as _;
+        let dir = tempfile::tempdir().unwrap();
+        let (_server, push, mut r) = watcher(dir.path(), 5.0);
+        // a burst well within one flush period, then lines spread over several periods
+        for k in 0..200 {
+            push.publish(Topic::Marks, || {
+                format!("{{\"topic\":\"mark\",\"id\":{k}}}")
+            });
+        }
+        for k in 200..210 {
+            std::thread::sleep(WATCH_FLUSH_PERIOD / 2);
+            push.publish(Topic::Marks, || {
+                format!("{{\"topic\":\"mark\",\"id\":{k}}}")
+            });
+        }
+        let mut line = String::new();
+        for k in 0..210 {
+            line.clear();
+            r.read_line(&mut line).unwrap();
+            let v: Value = serde_json::from_str(&line).unwrap();
+            assert_eq!(v["id"], k, "{line}");
+        }
+        // nothing else to say: a keep-alive within about a second
+        let t0 = Instant::now();
+        line.clear();
+        r.read_line(&mut line).unwrap();
+        assert_eq!(line, "{\"topic\":\"idle\"}\n");
+        assert!(t0.elapsed() < WATCH_STATUS_PERIOD * 2, "{:?}", t0.elapsed());
+    }
+
+    #[test]
+    fn a_watcher_that_never_reads_is_dropped_without_slowing_the_publisher() {
+        use io::Read as _;
+        let dir = tempfile::tempdir().unwrap();
+        let (_server, push, mut r) = watcher(dir.path(), 0.5);
+        // 1 kB lines: the socket buffer fills, the watcher's write blocks, its queue fills
+        let body = "x".repeat(1000);
+        let t0 = Instant::now();
+        let mut published = 0;
+        while push.watchers() > 0 {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the watcher is dropped ({published} lines published)"
+            );
+            push.publish(Topic::Marks, || {
+                format!("{{\"topic\":\"mark\",\"pad\":\"{body}\"}}")
+            });
+            published += 1;
+            if published % 64 == 0 {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
+        assert!(!push.wants(Topic::Marks));
+        // more than the queue plus what the socket took: nothing waited without bound
+        assert!(published > WATCH_QUEUE_CAPACITY, "{published}");
+        // the daemon closes the connection: what was written is read, then the end
+        let mut rest = Vec::new();
+        r.read_to_end(&mut rest).unwrap();
+        assert!(rest.len() < published * 1100, "{} bytes", rest.len());
     }
 
     #[test]

@@ -162,6 +162,7 @@ impl Push {
         }
         let mut s = line();
         s.push('\n');
+        // one copy into the shared line; every watcher gets the same bytes
         let line: Arc<str> = Arc::from(s);
         let mut subs = self.subs.lock().unwrap_or_else(|e| e.into_inner());
         let before = subs.len();
@@ -200,15 +201,32 @@ impl Push {
 }
 
 /// A recorded message as a `record` line: `{"topic":"record","channel":…,"schema":…,
-/// "log_time_ns":…,"cdr":"<base64>"}`.
+/// "log_time_ns":…,"cdr":"<base64>"}` (one allocation, sized for the line and its newline).
 pub fn record_line(channel: &str, schema_name: &str, log_time_ns: u64, cdr: &[u8]) -> String {
     use base64::Engine as _;
-    let b64 = base64::engine::general_purpose::STANDARD.encode(cdr);
-    format!(
-        "{{\"topic\":\"record\",\"channel\":{},\"schema\":{},\"log_time_ns\":{log_time_ns},\"cdr\":\"{b64}\"}}",
-        serde_json::Value::from(channel),
-        serde_json::Value::from(schema_name)
-    )
+    use std::fmt::Write as _;
+    let mut s = String::with_capacity(
+        96 + channel.len() + schema_name.len() + base64::encoded_len(cdr.len(), true).unwrap_or(0),
+    );
+    s.push_str("{\"topic\":\"record\",\"channel\":");
+    push_json_str(&mut s, channel);
+    s.push_str(",\"schema\":");
+    push_json_str(&mut s, schema_name);
+    let _ = write!(s, ",\"log_time_ns\":{log_time_ns},\"cdr\":\"");
+    base64::engine::general_purpose::STANDARD.encode_string(cdr, &mut s);
+    s.push_str("\"}");
+    s
+}
+
+/// Append `text` as a JSON string (quoted; escaped by serde_json when it has to be).
+fn push_json_str(s: &mut String, text: &str) {
+    if text.bytes().all(|b| b >= 0x20 && b != b'"' && b != b'\\') {
+        s.push('"');
+        s.push_str(text);
+        s.push('"');
+    } else {
+        s.push_str(&serde_json::Value::from(text).to_string());
+    }
 }
 
 /// Time-based decimation of one stream to at most one message per `period_ns`.
@@ -287,7 +305,20 @@ mod tests {
             &[0, 1, 2, 255],
         );
         let v: serde_json::Value = serde_json::from_str(&l).unwrap();
+        assert_eq!(v["topic"], "record");
+        assert_eq!(v["channel"], "/nav/pose");
+        assert_eq!(v["schema"], "geometry_msgs/msg/PoseStamped");
         assert_eq!(v["cdr"], "AAEC/w==");
         assert_eq!(v["log_time_ns"], 7);
+        assert!(
+            l.capacity() > l.len(),
+            "room for the newline: no reallocation"
+        );
+        // names that need escaping stay valid JSON
+        let l = record_line("/a\"b\\c\n", "s", u64::MAX, &[]);
+        let v: serde_json::Value = serde_json::from_str(&l).unwrap();
+        assert_eq!(v["channel"], "/a\"b\\c\n");
+        assert_eq!(v["log_time_ns"], u64::MAX);
+        assert_eq!(v["cdr"], "");
     }
 }
