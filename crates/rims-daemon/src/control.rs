@@ -82,7 +82,7 @@ const RUN_REPLY_TIMEOUT: Duration = Duration::from_secs(10);
 /// Period of the `status` lines of a watch.
 const WATCH_STATUS_PERIOD: Duration = Duration::from_secs(1);
 /// A watcher's lines are written in one batch this often (the push stream's added latency).
-pub const WATCH_FLUSH_PERIOD: Duration = Duration::from_millis(20);
+pub const WATCH_FLUSH_PERIOD: Duration = Duration::from_millis(50);
 
 /// `[control]` in the daemon configuration.
 #[derive(Clone, Debug, PartialEq, Deserialize)]

@@ -33,7 +33,7 @@ use rims_core::sample::{ControlPointMark, EncoderSample, ImuId, ImuSample, Platf
 use rims_core::setup::Setup;
 use rims_core::time::TimestampNs;
 use rims_record::{msg, schema, RecordError};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::cell::RefCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -173,19 +173,38 @@ impl Alignment {
 
     /// The `alignment` object of `status`.
     pub fn to_json(&self) -> Value {
-        let (done, total) = self.progress_s();
-        json!({
-            "phase": self.phase.name(),
-            "ok_to_move": self.ok_to_move(),
-            "message": self.message(),
-            "progress_s": done,
-            "required_s": total,
-            "rate_steady_s": self.rate_steady_s,
-            "settle_required_s": self.settle_required_s,
-            "settled_s": self.settled_s,
-            "hold_s": self.hold_s,
-        })
+        serde_json::to_value(self.out()).unwrap_or(Value::Null)
     }
+
+    /// The `alignment` object's fields, serialized straight into a line.
+    fn out(&self) -> AlignmentOut {
+        let (done, total) = self.progress_s();
+        AlignmentOut {
+            phase: self.phase.name(),
+            ok_to_move: self.ok_to_move(),
+            message: self.message(),
+            progress_s: done,
+            required_s: total,
+            rate_steady_s: self.rate_steady_s,
+            settle_required_s: self.settle_required_s,
+            settled_s: self.settled_s,
+            hold_s: self.hold_s,
+        }
+    }
+}
+
+/// The `alignment` object (`status`, `pose` lines).
+#[derive(Serialize)]
+struct AlignmentOut {
+    phase: &'static str,
+    ok_to_move: bool,
+    message: String,
+    progress_s: f64,
+    required_s: f64,
+    rate_steady_s: f64,
+    settle_required_s: f64,
+    settled_s: f64,
+    hold_s: f64,
 }
 
 /// Follows [`Alignment`] epoch by epoch.
@@ -286,13 +305,72 @@ pub struct LiveShared {
 
 fn pose_json(p: Option<Pose>) -> Value {
     p.map_or(Value::Null, |p| {
-        json!({
-            "x_m": p.x_m,
-            "y_m": p.y_m,
-            "heading_deg": p.heading_rad.to_degrees(),
-            "speed_m_s": p.vx_m_s.hypot(p.vy_m_s),
-        })
+        serde_json::to_value(PoseOut::from(p)).unwrap_or(Value::Null)
     })
+}
+
+/// A pose in `live.last`'s schema (non-finite numbers become `null`, as in a JSON tree).
+#[derive(Serialize)]
+struct PoseOut {
+    x_m: f64,
+    y_m: f64,
+    heading_deg: f64,
+    speed_m_s: f64,
+}
+
+impl From<Pose> for PoseOut {
+    fn from(p: Pose) -> Self {
+        PoseOut {
+            x_m: p.x_m,
+            y_m: p.y_m,
+            heading_deg: p.heading_rad.to_degrees(),
+            speed_m_s: p.vx_m_s.hypot(p.vy_m_s),
+        }
+    }
+}
+
+/// Every method's pose by name (`null` for a method without one).
+struct PosesOut<'a>(&'a [Option<Pose>]);
+
+impl Serialize for PosesOut<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(Method::ALL.iter().map(|&m| {
+            (
+                m.name(),
+                self.0.get(m as usize).copied().flatten().map(PoseOut::from),
+            )
+        }))
+    }
+}
+
+/// A `pose` line of the push stream.
+#[derive(Serialize)]
+struct PoseLine<'a> {
+    topic: &'static str,
+    t_ns: u64,
+    stationary: bool,
+    poses: PosesOut<'a>,
+    alignment: AlignmentOut,
+}
+
+/// A `rate` line of the push stream.
+#[derive(Serialize)]
+struct RateLine {
+    topic: &'static str,
+    t_ns: u64,
+    omega_rot_rad_s: f64,
+    omega_rot_smoothed_rad_s: f64,
+    f_rot_hz: f64,
+}
+
+/// `line` as JSON, serialized straight into one buffer of `capacity` bytes (no JSON tree).
+fn line_json(line: &impl Serialize, capacity: usize) -> String {
+    let mut buf = Vec::with_capacity(capacity);
+    match serde_json::to_writer(&mut buf, line) {
+        // serde_json writes UTF-8 only
+        Ok(()) => String::from_utf8(buf).unwrap_or_default(),
+        Err(e) => json!({"topic": "error", "error": e.to_string()}).to_string(),
+    }
 }
 
 impl LiveShared {
@@ -481,28 +559,24 @@ fn run(
                     alignment,
                 });
                 push.publish(Topic::Pose, || {
-                    let mut poses = serde_json::Map::new();
-                    for m in Method::ALL {
-                        poses.insert(m.name().into(), pose_json(e.poses[m as usize]));
-                    }
-                    json!({
-                        "topic": "pose",
-                        "t_ns": e.t.0,
-                        "stationary": e.stationary,
-                        "poses": poses,
-                        "alignment": alignment.to_json(),
-                    })
-                    .to_string()
+                    let line = PoseLine {
+                        topic: "pose",
+                        t_ns: e.t.0,
+                        stationary: e.stationary,
+                        poses: PosesOut(&e.poses),
+                        alignment: alignment.out(),
+                    };
+                    line_json(&line, 1024)
                 });
                 push.publish(Topic::Rate, || {
-                    json!({
-                        "topic": "rate",
-                        "t_ns": e.t.0,
-                        "omega_rot_rad_s": e.input.front.omega_rot_rad_s,
-                        "omega_rot_smoothed_rad_s": e.input.front.omega_rot_smoothed_rad_s,
-                        "f_rot_hz": e.input.f_rot_hz,
-                    })
-                    .to_string()
+                    let line = RateLine {
+                        topic: "rate",
+                        t_ns: e.t.0,
+                        omega_rot_rad_s: e.input.front.omega_rot_rad_s,
+                        omega_rot_smoothed_rad_s: e.input.front.omega_rot_smoothed_rad_s,
+                        f_rot_hz: e.input.f_rot_hz,
+                    };
+                    line_json(&line, 160)
                 });
             }
         }
@@ -698,6 +772,63 @@ impl Hub {
 mod tests {
     use super::*;
     use nalgebra::Vector3;
+
+    #[test]
+    fn pose_lines_have_the_status_schema() {
+        let pose = Pose::new([1.5, -2.25], [3.0, 4.0], std::f64::consts::FRAC_PI_2);
+        let poses = [
+            Some(pose),
+            None,
+            Some(Pose {
+                x_m: f64::NAN,
+                ..pose
+            }),
+            None,
+            Some(pose),
+        ];
+        let alignment = Alignment {
+            phase: AlignPhase::Static,
+            rate_steady_s: 4.0,
+            settle_required_s: 5.0,
+            settled_s: 2.0,
+            hold_s: 10.0,
+        };
+        let line = line_json(
+            &PoseLine {
+                topic: "pose",
+                t_ns: 1_765_700_000_123_456_789,
+                stationary: true,
+                poses: PosesOut(&poses),
+                alignment: alignment.out(),
+            },
+            16,
+        );
+        let v: Value = serde_json::from_str(&line).unwrap();
+        let mut by_method = serde_json::Map::new();
+        for m in Method::ALL {
+            by_method.insert(m.name().into(), pose_json(poses[m as usize]));
+        }
+        let expected = json!({
+            "topic": "pose",
+            "t_ns": 1_765_700_000_123_456_789_u64,
+            "stationary": true,
+            "poses": by_method,
+            "alignment": {
+                "phase": "static", "ok_to_move": false,
+                "message": "initial static: 6 s of 15 s — keep still",
+                "progress_s": 6.0, "required_s": 15.0, "rate_steady_s": 4.0,
+                "settle_required_s": 5.0, "settled_s": 2.0, "hold_s": 10.0,
+            },
+        });
+        assert_eq!(v, expected, "{line}");
+        let fused = &v["poses"]["fused"];
+        assert_eq!(fused["heading_deg"], 90.0);
+        assert_eq!(fused["speed_m_s"], 5.0);
+        assert_eq!(v["poses"]["rims_single"], Value::Null);
+        // a non-finite number is null, as in a JSON tree
+        assert_eq!(v["poses"][Method::ALL[2].name()]["x_m"], Value::Null);
+        assert!(line.starts_with("{\"topic\":\"pose\",\"t_ns\":"), "{line}");
+    }
 
     fn sample(k: u64) -> ImuSample {
         ImuSample {

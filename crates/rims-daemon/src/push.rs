@@ -107,7 +107,7 @@ impl Topics {
 
 struct Sub {
     topics: Topics,
-    tx: Sender<Arc<str>>,
+    tx: Sender<Arc<String>>,
     dropped: Arc<AtomicBool>,
 }
 
@@ -122,7 +122,7 @@ pub struct Push {
 /// One watcher's end.
 pub struct Subscription {
     /// Its lines, newline-terminated.
-    pub rx: Receiver<Arc<str>>,
+    pub rx: Receiver<Arc<String>>,
     /// Set when the publishers dropped it (its queue was full).
     pub dropped: Arc<AtomicBool>,
 }
@@ -162,8 +162,8 @@ impl Push {
         }
         let mut s = line();
         s.push('\n');
-        // one copy into the shared line; every watcher gets the same bytes
-        let line: Arc<str> = Arc::from(s);
+        // the line itself is shared (not copied): every watcher gets the same bytes
+        let line = Arc::new(s);
         let mut subs = self.subs.lock().unwrap_or_else(|e| e.into_inner());
         let before = subs.len();
         subs.retain(|sub| {
