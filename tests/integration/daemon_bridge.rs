@@ -709,7 +709,7 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     let scenario = dir.path().join("short.toml");
     std::fs::write(
         &scenario,
-        "name = \"short-static\"\n[course]\ninitial_static_s = 45.0\n",
+        "name = \"short-static\"\n[course]\ninitial_static_s = 75.0\n",
     )
     .unwrap();
     let mut args = EMU_200HZ.to_vec();
@@ -750,14 +750,14 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
         (v[0].as_f64().unwrap(), v[1].as_f64().unwrap())
     };
     let start = pos(&mut b);
-    wait_for(Duration::from_secs(60), || {
+    wait_for(Duration::from_secs(100), || {
         let p = pos(&mut b);
         (p.0 - start.0).hypot(p.1 - start.1) > 1.0
     });
-    // The alignment was done before the trolley left: 45 s standing (from the emulator's
+    // The alignment was done before the trolley left: 75 s standing (from the emulator's
     // start, before the daemon's) cover the daemon's start on a loaded machine, the spin-up,
-    // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold (30 s were
-    // not always enough with the whole suite running beside it).
+    // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold, with the
+    // suite's other tests running beside it (45 s were not always enough at a load of 12).
     let banner = b.eval("document.getElementById('align').textContent");
     assert_eq!(banner, "OK to move");
 
