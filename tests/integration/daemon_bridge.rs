@@ -759,7 +759,12 @@ fn operator_page_in_chromium_follows_the_trolley_and_marks_with_the_token() {
     // the settle criterion (3 rotation periods at 0.5 Hz = 6 s) and the 3 s hold, with the
     // suite's other tests running beside it (45 s were not always enough at a load of 12).
     let banner = b.eval("document.getElementById('align').textContent");
-    assert_eq!(banner, "OK to move");
+    assert_eq!(
+        banner,
+        "OK to move",
+        "the daemon's live navigation: {}",
+        control_status(&rig)["live"]
+    );
 
     // Mark with the token (the page's own button).
     b.eval(
